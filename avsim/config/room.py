@@ -1,0 +1,40 @@
+"""The room: a shoebox around the rig (world frame: origin on the floor below the rig centre)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .core import param
+
+# Materials are pyroomacoustics' database names (octave-band absorption); see DATASET.md.
+WALL_MATERIALS = ("plasterboard", "gypsum_board", "brickwork", "rough_concrete", "unpainted_concrete",
+                  "smooth_brickwork_flush_pointing", "ceramic_tiles", "wooden_lining", "wood_16mm",
+                  "glass_window", "double_glazing_inside", "panel_fabric_covered_6pcf",
+                  "acoustical_plaster_25mm", "curtains_cotton_0.5", "hard_surface")
+FLOOR_MATERIALS = ("concrete_floor", "marble_floor", "linoleum_on_concrete", "stage_floor",
+                   "audience_floor", "carpet_thin", "carpet_cotton", "carpet_tufted_9.5mm",
+                   "carpet_soft_10mm", "hard_surface")
+CEILING_MATERIALS = ("ceiling_plasterboard", "ceiling_fibre_absorber", "ceiling_fissured_tile",
+                     "ceiling_perforated_gypsum_board", "ceiling_metal_panel", "plasterboard",
+                     "rough_concrete", "hard_surface")
+
+
+@dataclass(frozen=True)
+class RoomConfig:
+    length_x_m: float = param(4.5, 1.5, 30.0, doc="extent along world x")
+    width_y_m: float = param(3.5, 1.5, 30.0, doc="extent along world y")
+    height_z_m: float = param(3.0, 2.0, 10.0, doc="floor to ceiling")
+    center_x_m: float = param(0.0, -15.0, 15.0, doc="room centre minus rig centre, world x")
+    center_y_m: float = param(0.0, -15.0, 15.0, doc="room centre minus rig centre, world y")
+    wall_material: str = param("plasterboard", choices=WALL_MATERIALS)
+    floor_material: str = param("concrete_floor", choices=FLOOR_MATERIALS)
+    ceiling_material: str = param("ceiling_plasterboard", choices=CEILING_MATERIALS)
+    floor_surface: str = param("concrete", choices=("concrete", "wood", "carpet"),
+                               doc="what footsteps strike (footstep timbre)")
+
+    @property
+    def bounds_m(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """((xmin, ymin, zmin), (xmax, ymax, zmax)) in the world frame."""
+        hx, hy = self.length_x_m / 2, self.width_y_m / 2
+        return ((self.center_x_m - hx, self.center_y_m - hy, 0.0),
+                (self.center_x_m + hx, self.center_y_m + hy, self.height_z_m))

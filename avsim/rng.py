@@ -1,0 +1,28 @@
+"""Seeds: one root seed → per session → per subsystem ``numpy.random.Generator``.
+
+Each stream is keyed by (root seed, scope, index, subsystem name), so adding a draw in one subsystem
+never shifts another, and a session's streams do not depend on which worker runs it.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+
+MAX_SEED = 2**63 - 1
+
+
+def _key(name: str) -> int:
+    return zlib.crc32(name.encode())
+
+
+def stream(seed: int, scope: str, index: int, subsystem: str) -> np.random.Generator:
+    """A Generator for ``subsystem`` of item ``index`` in ``scope`` ("session", "person", …)."""
+    ss = np.random.SeedSequence(entropy=seed, spawn_key=(_key(scope), index, _key(subsystem)))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def draw_root_seed() -> int:
+    """A fresh root seed from the OS, for runs that give none (it is recorded in the output)."""
+    return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] & MAX_SEED)

@@ -1,0 +1,1 @@
+"""Footstep sound presets and banks, packaged as avsim.footsteps."""

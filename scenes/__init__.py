@@ -1,0 +1,1 @@
+"""Scene presets (TOML), packaged as avsim.scenes."""

@@ -1,0 +1,1 @@
+"""The audio-visual student (packaged as avsim.train)."""
