@@ -1,0 +1,532 @@
+"""Camera adapter: world → RGB frames, instance masks, depth and 2D labels, rendered with MuJoCo.
+
+The scene is compiled once per session (``camera_scene.build_model``); each frame writes every walker
+part's world pose into ``MjData.geom_xpos`` / ``geom_xmat`` and renders through ``mjr_render`` +
+``mjr_readPixels`` on an offscreen buffer (EGL, or OSMesa where EGL is missing):
+
+1. the RGB pass (with depth when asked) — lit, textured; no shadows or MSAA on the fast path;
+2. the segmentation pass — every geom in a flat id colour, mapped to walker index + 1;
+3. for walkers seen in 2, an unoccluded-silhouette pass (static scene hidden, other walkers moved
+   away), at ``1 / visibility_downsample`` resolution, for the visible fraction.
+
+The render is a pinhole image with the focal length of ``camera_matrix(cfg)`` (padded when the lens
+distorts, then remapped), treated as relative radiance by the sensor model (``camera_sensor``).
+
+Pixel convention: OpenCV's (pixel centres at integers, u right, v down); ``world_from_camera`` maps
+the OpenCV camera frame (x right, y down, z forward) to the world.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..config import SceneConfig
+from ..geometry import camera_matrix, world_from_camera
+from .camera_sensor import (Exposure, Sensor, distortion_coeffs, has_distortion, lens_map,
+                            project_distorted, remap_bilinear, remap_nearest)
+
+_GL_BACKEND: str | None = None
+
+
+def gl_backend() -> str:
+    """Choose MuJoCo's headless GL backend before MuJoCo is imported: ``MUJOCO_GL`` if set, else EGL
+    when it can make a context (probed once, in a subprocess), else OSMesa."""
+    global _GL_BACKEND
+    if _GL_BACKEND is None:
+        if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules:
+            probe = "import mujoco; c = mujoco.GLContext(8, 8); c.make_current(); c.free()"
+            env = dict(os.environ, MUJOCO_GL="egl")
+            try:
+                ok = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                                    timeout=60).returncode == 0
+            except (OSError, subprocess.TimeoutExpired):
+                ok = False
+            os.environ["MUJOCO_GL"] = "egl" if ok else "osmesa"
+        _GL_BACKEND = os.environ.get("MUJOCO_GL", "egl")
+    return _GL_BACKEND
+
+
+def segment_frames(duration_s: float, fps: float, segment_s: float) -> np.ndarray:
+    """(n,) int: for each whole segment [j·L, (j+1)·L) of the session, the frame nearest its centre."""
+    n_frames = int(math.floor(duration_s * fps + 1e-9))
+    n_seg = int(math.floor(duration_s / segment_s + 1e-9))
+    centres = (np.arange(n_seg) + 0.5) * segment_s
+    frames = np.clip(np.rint(centres * fps).astype(int), 0, max(n_frames - 1, 0))
+    return np.unique(frames)
+
+
+def _bodies_api():
+    from ..world.bodies import PART_COLOR, pose_bodies  # noqa: PLC0415
+    return pose_bodies, PART_COLOR
+
+
+def walker_shapes(world, poser: Callable, part_color: dict):
+    """Per walker, the part sizes (from a pose at t = 0) and their colours."""
+    from .camera_scene import WalkerShape  # noqa: PLC0415
+    shapes = []
+    for w in world.walkers:
+        p = poser(w, np.zeros(1))
+        colors = {}
+        for name in list(p.capsule_names) + list(p.sphere_names) + list(p.box_names):
+            key = part_color.get(name, "top")
+            colors[name] = tuple(float(c) for c in w.individual.colors[key])
+        shapes.append(WalkerShape(list(p.capsule_names), np.asarray(p.capsule_radius, float),
+                                  list(p.sphere_names), np.asarray(p.sphere_radius, float),
+                                  list(p.box_names), np.asarray(p.box_half, float), colors))
+    return shapes
+
+
+def _capsule_frames(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (C, 3), rotations (C, 3, 3) with z along p0→p1, half lengths (C,)."""
+    d = p1 - p0
+    length = np.linalg.norm(d, axis=-1)
+    z = d / np.maximum(length, 1e-12)[:, None]
+    z[length < 1e-12] = (0.0, 0.0, 1.0)
+    a = np.where(np.abs(z[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    return (p0 + p1) / 2, np.stack([x, y, z], axis=-1), length / 2
+
+
+class CameraRenderer:
+    """Renders one session's camera from a world. Use as a context manager, or call :meth:`close`.
+
+    ``lighting``: "normal" | "dark" (resolved; see :func:`resolve_lighting`); ``poser`` /
+    ``part_color`` default to ``avsim.world.bodies``; ``sensor_rng`` draws the sensor noise.
+    """
+
+    def __init__(self, world, lighting: str, sensor_rng: np.random.Generator, poser: Callable | None = None,
+                 part_color: dict | None = None, quality: str | None = None):
+        gl_backend()
+        import mujoco  # noqa: PLC0415
+
+        from .camera_scene import build_model  # noqa: PLC0415
+        self.mj = mujoco
+        self.world = world
+        cfg: SceneConfig = world.cfg
+        self.cfg = cfg
+        cam = cfg.camera
+        if poser is None or part_color is None:
+            p, c = _bodies_api()
+            poser, part_color = poser or p, part_color or c
+        self.poser = poser
+        self.lighting = lighting
+        self.quality = (quality or cam.quality) == "quality"
+        self.K = camera_matrix(cfg)
+        self.world_from_camera = world_from_camera(cfg)
+        self.dist = distortion_coeffs(cam)
+        self.width, self.height = cam.width_px, cam.height_px
+        self.lens = lens_map(self.K, self.width, self.height, self.dist)
+        self.rw, self.rh = self.width + 2 * self.lens.pad_x, self.height + 2 * self.lens.pad_y
+        fovy = math.degrees(2 * math.atan((self.rh / 2) / self.K[1, 1]))
+        self.shapes = walker_shapes(world, poser, part_color)
+        self.model, self.index = build_model(cfg, lighting, self.shapes, self.rw, self.rh, fovy, self.quality)
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, self.data)  # static geoms, lights and the camera, once
+        self.exposure = Exposure.from_config(cam, lighting)
+        self.sensor = Sensor(self.exposure, (self.height, self.width, 3), sensor_rng)
+        self.ds = int(cam.visibility_downsample)
+
+        self.gl = mujoco.GLContext(self.rw, self.rh)
+        self.gl.make_current()
+        self.con = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_50)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
+        self.scn = mujoco.MjvScene(self.model, maxgeom=self.model.ngeom + 16)
+        self.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.quality)
+        self.scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        self.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self.opt = mujoco.MjvOption()
+        self.opt_sil = mujoco.MjvOption()
+        self.opt_sil.geomgroup[0] = 0
+        self.cam = mujoco.MjvCamera()
+        self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.cam.fixedcamid = 0
+        self.pert = mujoco.MjvPerturb()
+        self.rect = mujoco.MjrRect(0, 0, self.rw, self.rh)
+        self.rect_sil = mujoco.MjrRect(0, 0, max(1, self.rw // self.ds), max(1, self.rh // self.ds))
+        self._rgb = np.empty((self.rh, self.rw, 3), np.uint8)
+        self._seg = np.empty((self.rh, self.rw, 3), np.uint8)
+        self._sil = np.empty((self.rect_sil.height, self.rect_sil.width, 3), np.uint8)
+        self._depth = np.empty((self.rh, self.rw), np.float32)
+        self._luts: dict = {}
+        self._parked = {}
+        self.n_walkers = len(world.walkers)
+        self.renderer_name = gl_backend()
+        self.rig_rect = self._rig_rect()
+
+    def _rig_rect(self) -> np.ndarray | None:
+        """x0, y0, x1, y1 (render pixels, 2 px margin) of the rig parts in view — the only static
+        geometry that can stand between the camera and a walker; None when no rig part is seen."""
+        mj = self.mj
+        rig = {i for i, nm in enumerate(self.index.geom_part) if self.index.geom_walker[i] == 0
+               and nm not in self.index.room_parts}
+        self._park_others([])
+        mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
+        self._seg_pass(self.rect, self._seg)
+        lut_geom, _ = self._lut("rig")
+        g = np.take(lut_geom, self._decode(self._seg[::-1], self.scn.ngeom))
+        self._unpark()
+        hit = np.isin(g, sorted(rig))
+        if not hit.any():
+            return None
+        cols, rows = np.flatnonzero(hit.any(axis=0)), np.flatnonzero(hit.any(axis=1))
+        return np.array([cols[0] - 2, rows[0] - 2, cols[-1] + 2, rows[-1] + 2])
+
+    # --- lifecycle --------------------------------------------------------------------------------
+    def close(self) -> None:
+        if getattr(self, "gl", None) is not None:
+            self.con.free()
+            self.gl.free()
+            self.gl = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- posing -----------------------------------------------------------------------------------
+    def pose(self, t: np.ndarray) -> list:
+        """The walkers' parts at times ``t`` (T,) s: a list (per walker) of ``pose_bodies`` results."""
+        return [self.poser(w, np.asarray(t, float)) for w in self.world.walkers]
+
+    def place(self, posed: list, i: int) -> None:
+        """Write frame ``i`` of ``posed`` (from :meth:`pose`) into the geom poses."""
+        d, m = self.data, self.model
+        for k, p in enumerate(posed):
+            ids = self.index.walker_geoms[k]
+            if len(ids["capsule"]):
+                c, R, half = _capsule_frames(np.asarray(p.capsule_p0[i], float), np.asarray(p.capsule_p1[i], float))
+                d.geom_xpos[ids["capsule"]] = c
+                d.geom_xmat[ids["capsule"]] = R.reshape(-1, 9)
+                m.geom_size[ids["capsule"], 1] = half
+                m.geom_rbound[ids["capsule"]] = half + m.geom_size[ids["capsule"], 0]
+            if len(ids["sphere"]):
+                d.geom_xpos[ids["sphere"]] = p.sphere_center[i]
+                d.geom_xmat[ids["sphere"]] = np.eye(3).ravel()
+            if len(ids["box"]):
+                d.geom_xpos[ids["box"]] = p.box_center[i]
+                d.geom_xmat[ids["box"]] = np.asarray(p.box_rot[i], float).reshape(-1, 9)
+
+    # --- rendering --------------------------------------------------------------------------------
+    def _lut(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """segment id colour → (geom id or -1, walker index + 1 or 0) for the current scene."""
+        n = self.scn.ngeom
+        hit = self._luts.get(key)
+        if hit is not None and hit[0] == n:
+            return hit[1], hit[2]
+        geom = np.full(n + 2, -1, np.int32)
+        walker = np.zeros(n + 2, np.uint8)
+        for j in range(n):
+            g = self.scn.geoms[j]
+            if g.segid >= 0 and g.objtype == self.mj.mjtObj.mjOBJ_GEOM:
+                geom[g.segid + 1] = g.objid
+                walker[g.segid + 1] = self.index.geom_walker[g.objid]
+        self._luts[key] = (n, geom, walker)
+        return geom, walker
+
+    @staticmethod
+    def _decode(buf: np.ndarray, n: int) -> np.ndarray:
+        if n < 255:
+            return buf[..., 0]
+        b = buf.astype(np.int32)
+        return b[..., 0] | (b[..., 1] << 8) | (b[..., 2] << 16)
+
+    def _seg_pass(self, rect, buf) -> None:
+        f = self.mj.mjtRndFlag
+        self.scn.flags[f.mjRND_SEGMENT] = 1
+        self.scn.flags[f.mjRND_IDCOLOR] = 1
+        self.mj.mjr_render(rect, self.scn, self.con)
+        self.mj.mjr_readPixels(buf, None, rect, self.con)
+        self.scn.flags[f.mjRND_SEGMENT] = 0
+        self.scn.flags[f.mjRND_IDCOLOR] = 0
+
+    def render(self, depth: bool = False, geom_ids: bool = False, visibility: bool = True,
+               rects: np.ndarray | None = None) -> dict:
+        """Render the current pose (after :meth:`place`), in the padded pinhole render space.
+
+        Returns ``rgb`` (Hr, Wr, 3) uint8 (relative radiance, before the sensor), ``mask`` (Hr, Wr) uint8
+        (walker index + 1), ``pixels`` (n_walkers,) mask pixel counts, ``silhouette`` (n_walkers,)
+        unoccluded pixel counts (from the reduced-resolution pass, scaled to full resolution; equal to
+        ``pixels`` where nothing can occlude the walker; 0 where it is not seen), optionally ``depth``
+        (Hr, Wr) float32 metres along the optical axis (inf: nothing) and ``geom`` (Hr, Wr) int32 geom ids
+        (-1: none). Rows run top to bottom. ``rects`` (n_walkers, 4): each walker's projected 3D box
+        x0, y0, x1, y1 in render pixels (from :meth:`geometry_labels`), used to skip the silhouette pass
+        where no occluder can overlap; None renders it for every seen walker.
+        """
+        mj = self.mj
+        mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
+        mj.mjr_render(self.rect, self.scn, self.con)
+        mj.mjr_readPixels(self._rgb, self._depth if depth else None, self.rect, self.con)
+        out = {"rgb": self._rgb[::-1]}
+        if depth:
+            out["depth"] = self._metric_depth(self._depth[::-1])
+        self._seg_pass(self.rect, self._seg)
+        lut_geom, lut_walker = self._lut("main")
+        ids = self._decode(self._seg[::-1], self.scn.ngeom)
+        mask = np.take(lut_walker, ids)
+        out["mask"] = mask
+        if geom_ids:
+            out["geom"] = np.take(lut_geom, ids)
+        counts = np.array([np.count_nonzero(mask == k + 1) for k in range(self.n_walkers)])
+        out["pixels"] = counts
+        sil = counts.astype(float)
+        seen = np.flatnonzero(counts > 0)
+        if visibility and len(seen):
+            alone, shared = self._occlusion_groups(seen, rects)
+            for grp in [[k] for k in alone] + ([shared] if shared else []):
+                self._park_others(grp)
+                mj.mjv_updateScene(self.model, self.data, self.opt_sil, self.pert, self.cam,
+                                   mj.mjtCatBit.mjCAT_ALL, self.scn)
+                self._seg_pass(self.rect_sil, self._sil)
+                _, lw = self._lut(f"sil{len(grp)}")
+                sm = np.take(lw, self._decode(self._sil, self.scn.ngeom))
+                scale = (self.rw * self.rh) / (self.rect_sil.width * self.rect_sil.height)
+                for k in grp:
+                    sil[k] = max(np.count_nonzero(sm == k + 1) * scale, counts[k])
+                self._unpark()
+        out["silhouette"] = sil
+        return out
+
+    def _occlusion_groups(self, seen: np.ndarray, rects: np.ndarray | None) -> tuple[list, list]:
+        """Which seen walkers need an unoccluded pass: alone (another walker may hide them) or together
+        with the others that only the rig may hide. Walkers that nothing can hide need none."""
+        if rects is None:
+            return ([] if len(seen) == 1 else list(seen)), (list(seen) if len(seen) == 1 else [])
+
+        def overlap(a, b) -> bool:
+            return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
+
+        alone = [k for k in seen if any(overlap(rects[k], rects[j]) for j in seen if j != k)]
+        shared = [k for k in seen if k not in alone and self.rig_rect is not None
+                  and overlap(rects[k], self.rig_rect)]
+        return alone, shared
+
+    def _park_others(self, keep) -> None:
+        """Move every walker not in ``keep`` far below the floor (restored by :meth:`_unpark`)."""
+        for k in range(self.n_walkers):
+            if k in keep:
+                continue
+            for ids in self.index.walker_geoms[k].values():
+                self._parked[tuple(ids)] = self.data.geom_xpos[ids].copy()
+                self.data.geom_xpos[ids] = (0.0, 0.0, -1000.0)
+
+    def _unpark(self) -> None:
+        for ids, pos in self._parked.items():
+            self.data.geom_xpos[list(ids)] = pos
+        self._parked = {}
+
+    def _metric_depth(self, buf: np.ndarray) -> np.ndarray:
+        """MuJoCo's reversed-Z depth buffer → metres along the optical axis (as mujoco.Renderer)."""
+        extent = self.model.stat.extent
+        znear = np.float32(self.model.vis.map.znear * extent)
+        zfar = np.float32(self.model.vis.map.zfar * extent)
+        c = -(zfar + znear) / (zfar - znear)
+        d = -(np.float32(2) * zfar * znear) / (zfar - znear)
+        c = np.float32(-0.5) * c - np.float32(0.5)
+        d = np.float32(-0.5) * d
+        z = (d / (buf.astype(np.float64) + c)).astype(np.float32)
+        z[buf <= 0] = np.inf
+        return z
+
+    def finish(self, r: dict, frame: int) -> dict:
+        """Sensor model and lens on a :meth:`render` result → output-space ``image``, ``mask``
+        (and ``depth``) of the final (distorted) image size."""
+        rgb = r["rgb"]
+        if not self.lens.identity:
+            rgb = remap_bilinear(rgb, self.lens) if self.quality else remap_nearest(rgb, self.lens)
+        out = {"image": self.sensor.apply(np.ascontiguousarray(rgb), frame),
+               "mask": np.ascontiguousarray(remap_nearest(r["mask"], self.lens))}
+        if "depth" in r:
+            out["depth"] = remap_nearest(r["depth"], self.lens)
+        return out
+
+    # --- labels -----------------------------------------------------------------------------------
+    def geometry_labels(self, t: np.ndarray) -> dict:
+        """Geometric per-walker labels at times ``t`` (T,): ``in_view`` (T, n) bool — the 3D box centre
+        is in front of the camera and inside the image; ``truncation`` (T, n) — the share of the 3D
+        box's volume (sampled on a 5×5×9 grid) outside the view frustum (0: all inside); ``rect``
+        (T, n, 4) — the pinhole-render pixel rectangle x0, y0, x1, y1 around the projected box corners
+        (the whole render where a corner is behind the camera)."""
+        t = np.asarray(t, float)
+        n = self.n_walkers
+        in_view = np.zeros((len(t), n), bool)
+        trunc = np.ones((len(t), n))
+        rect = np.tile(np.array([0.0, 0.0, self.rw - 1.0, self.rh - 1.0]), (len(t), n, 1))
+        corners = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
+        g = np.linspace(-0.5, 0.5, 5)
+        gz = np.linspace(-0.5, 0.5, 9)
+        grid = np.stack(np.meshgrid(g, g, gz, indexing="ij"), -1).reshape(-1, 3)
+        for k, w in enumerate(self.world.walkers):
+            b = np.asarray(w.box(t), float)  # (T, 7)
+            in_view[:, k] = self.in_image(b[:, :3])
+            c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
+            lx, ly, lz = grid[None, :, 0] * b[:, 3:4], grid[None, :, 1] * b[:, 4:5], grid[None, :, 2] * b[:, 5:6]
+            pts = np.stack([b[:, :1] + c[:, None] * lx - s[:, None] * ly,
+                            b[:, 1:2] + s[:, None] * lx + c[:, None] * ly, b[:, 2:3] + lz], -1)
+            inside = self.in_image(pts.reshape(-1, 3)).reshape(len(t), -1)
+            trunc[:, k] = 1.0 - inside.mean(axis=1)
+            cl, cz = corners[None, :, 0] * b[:, 3:4], corners[None, :, 2] * b[:, 5:6]
+            cw = corners[None, :, 1] * b[:, 4:5]
+            cp = np.stack([b[:, :1] + c[:, None] * cl - s[:, None] * cw,
+                           b[:, 1:2] + s[:, None] * cl + c[:, None] * cw, b[:, 2:3] + cz], -1)
+            uv, z = project_distorted(self.K, self.world_from_camera, np.zeros(5), cp.reshape(-1, 3))
+            uv, z = uv.reshape(len(t), 8, 2), z.reshape(len(t), 8)
+            ok = (z > 0.01).all(axis=1)
+            pad = np.array([self.lens.pad_x, self.lens.pad_y])
+            rect[ok, k, :2] = uv[ok].min(axis=1) + pad - 1
+            rect[ok, k, 2:] = uv[ok].max(axis=1) + pad + 1
+        return {"in_view": in_view, "truncation": trunc, "rect": rect}
+
+    def in_image(self, pts: np.ndarray) -> np.ndarray:
+        """(n,) bool: world points in front of the camera (z > 1 cm) that land inside the output image."""
+        uv, z = project_distorted(self.K, self.world_from_camera, self.dist, pts)
+        with np.errstate(invalid="ignore"):
+            return ((z > 0.01) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= self.width - 0.5)
+                    & (uv[:, 1] >= -0.5) & (uv[:, 1] <= self.height - 0.5))
+
+    def meta(self) -> dict:
+        cam = self.cfg.camera
+        import mujoco  # noqa: PLC0415
+        return {
+            "K": self.K.tolist(), "width": self.width, "height": self.height, "fps": cam.fps,
+            "world_from_camera": self.world_from_camera.tolist(),
+            "distortion": {"model": "brown_conrady_opencv", "k1": cam.k1, "k2": cam.k2, "p1": cam.p1,
+                           "p2": cam.p2, "k3": cam.k3, "coeffs": self.dist.tolist()},
+            "lighting": self.lighting, "lights": self.index.lights,
+            "sensor": self.exposure.to_meta(),
+            "renderer": self.renderer_name, "mujoco_version": mujoco.__version__,
+            "quality": "quality" if self.quality else "fast",
+            "render": {"width": self.rw, "height": self.rh, "pad_x": self.lens.pad_x,
+                       "pad_y": self.lens.pad_y, "fovy_deg": self.index.fovy_deg,
+                       "shadows": self.quality, "msaa": 4 if self.quality else 0},
+            "shutter": "global",
+        }
+
+
+def resolve_lighting(cfg: SceneConfig, rng: np.random.Generator) -> str:
+    """``camera.lighting`` → "normal" | "dark" (random: dark with ``camera.dark_probability``)."""
+    mode = cfg.camera.lighting
+    if mode == "random":
+        return "dark" if rng.random() < cfg.camera.dark_probability else "normal"
+    return mode
+
+
+def _label_columns(n_walkers: int) -> list[str]:
+    cols = ["frame", "t_s", "file", "mask_file"]
+    for k in range(n_walkers):
+        cols += [f"w{k}_visible", f"w{k}_pixels", f"w{k}_x0", f"w{k}_y0", f"w{k}_x1", f"w{k}_y1",
+                 f"w{k}_truncation", f"w{k}_in_view"]
+    return cols
+
+
+def mask_boxes(mask: np.ndarray, n_walkers: int) -> np.ndarray:
+    """(n, 4) int: per walker the inclusive pixel bounds x0, y0, x1, y1 of its mask; -1 where empty."""
+    out = np.full((n_walkers, 4), -1, int)
+    for k in range(n_walkers):
+        hit = mask == k + 1
+        cols = np.flatnonzero(hit.any(axis=0))
+        if len(cols):
+            rows = np.flatnonzero(hit.any(axis=1))
+            out[k] = (cols[0], rows[0], cols[-1], rows[-1])
+    return out
+
+
+def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
+                 progress: Callable | None = None, poser: Callable | None = None,
+                 part_color: dict | None = None) -> dict:
+    """Render and write one session's camera into ``session_dir``; returns its meta.json dict.
+
+    ``frames``: frame indices to render (None: ``camera.frame_selection`` — every frame
+    ``0 .. floor(duration·fps) - 1``, or the frame nearest each ``segment_s`` segment centre); frame i is
+    exposed at t = i / fps. Writes ``camera/NNNNNN.jpg`` (or .png), ``camera/NNNNNN_mask.png``,
+    optionally ``camera/NNNNNN_depth.png`` and ``camera.csv``. Draws from ``rng_for("camera")``
+    (random lighting) and ``rng_for("camera_noise")`` (sensor noise).
+    """
+    from PIL import Image  # noqa: PLC0415
+
+    cfg: SceneConfig = world.cfg
+    cam = cfg.camera
+    session_dir = Path(session_dir)
+    n_all = int(math.floor(world.duration_s * cam.fps + 1e-9))
+    selection_given = frames is not None
+    if frames is None:
+        frames = (segment_frames(world.duration_s, cam.fps, cam.segment_s)
+                  if cam.frame_selection == "segments" else np.arange(n_all))
+    selection = "given" if selection_given else cam.frame_selection
+    frames = np.asarray(frames, dtype=int)
+    if len(frames) and (frames.min() < 0 or frames.max() >= max(n_all, 1)):
+        raise ValueError(f"write_camera frames: indices must lie in [0, {n_all - 1}] "
+                         f"(duration_s x camera.fps)")
+    lighting = resolve_lighting(cfg, rng_for("camera"))
+    out_dir = session_dir / "camera"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ext = cam.image_format
+    n_w = len(world.walkers)
+    if n_w > 254:
+        raise ValueError(f"write_camera: {n_w} walkers do not fit a uint8 mask (at most 254)")
+    rows = []
+    pool = ThreadPoolExecutor(max_workers=2)
+    pending: list = []
+
+    def save(image, mask, depth, i):
+        path = out_dir / f"{i:06d}.{ext}"
+        if ext == "jpg":
+            Image.fromarray(image).save(path, quality=cam.jpeg_quality)
+        else:
+            Image.fromarray(image).save(path, compress_level=1)
+        Image.fromarray(mask).save(out_dir / f"{i:06d}_mask.png", compress_level=1)
+        if depth is not None:
+            mm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 1000), 0, 65535), 0).astype(np.uint16)
+            Image.fromarray(mm).save(out_dir / f"{i:06d}_depth.png", compress_level=1)
+
+    with CameraRenderer(world, lighting, rng_for("camera_noise"), poser, part_color) as r:
+        chunk = 64
+        for start in range(0, len(frames), chunk):
+            fr = frames[start:start + chunk]
+            t = fr / cam.fps
+            posed = r.pose(t)
+            geo = r.geometry_labels(t)
+            for j, i in enumerate(fr):
+                r.place(posed, j)
+                res = r.render(depth=cam.depth, rects=geo["rect"][j])
+                fin = r.finish(res, int(i))
+                boxes = mask_boxes(fin["mask"], n_w)
+                px = np.bincount(fin["mask"].ravel(), minlength=n_w + 1)[1:n_w + 1]
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    vis = np.where(res["pixels"] > 0, np.minimum(1.0, res["pixels"] / res["silhouette"]), 0.0)
+                row = [int(i), f"{i / cam.fps:.6f}", f"camera/{i:06d}.{ext}", f"camera/{i:06d}_mask.png"]
+                for k in range(n_w):
+                    row += [f"{vis[k]:.4f}", int(px[k]), *[int(v) for v in boxes[k]],
+                            f"{geo['truncation'][j, k]:.4f}", int(geo["in_view"][j, k])]
+                rows.append(row)
+                pending.append(pool.submit(save, fin["image"], fin["mask"], fin.get("depth"), int(i)))
+                if len(pending) > 4:
+                    pending.pop(0).result()
+                if progress is not None:
+                    progress(start + j + 1, len(frames))
+        for f in pending:
+            f.result()
+        pool.shutdown()
+        meta = r.meta()
+    with open(session_dir / "camera.csv", "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(_label_columns(n_w))
+        wr.writerows(rows)
+    meta.update({"n_frames": int(len(frames)), "frame_selection": selection,
+                 "image_format": ext, "jpeg_quality": cam.jpeg_quality if ext == "jpg" else None,
+                 "files": {"image": f"camera/NNNNNN.{ext}", "mask": "camera/NNNNNN_mask.png",
+                           "depth": "camera/NNNNNN_depth.png" if cam.depth else None, "labels": "camera.csv"},
+                 "mask_encoding": "uint8 PNG, 0 = background, walker index + 1",
+                 "depth_encoding": "uint16 PNG, millimetres along the optical axis, 0 = none" if cam.depth else None})
+    return meta

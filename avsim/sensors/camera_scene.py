@@ -1,0 +1,318 @@
+"""The camera's MuJoCo scene, built in code with ``MjSpec`` from the plain-data scene description.
+
+Room surfaces (textured boxes just outside ``cfg.room.bounds_m``), the rig (``avsim.world.static``),
+ceiling lamps or the dark room's door spill, the camera, and every walker part as a world-body geom
+whose pose is written into ``MjData.geom_xpos`` / ``geom_xmat`` each frame (MuJoCo's visualiser reads
+those arrays, so no kinematics is needed per frame). Static geoms are in geom group 0, walker geoms in
+group 1. Import this module only where MuJoCo is wanted.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import SceneConfig
+from ..geometry import world_from_camera
+from ..world.static import rig_parts
+
+STATIC_GROUP, WALKER_GROUP = 0, 1
+KINDS = ("capsule", "sphere", "box")
+
+
+@dataclass
+class WalkerShape:
+    """The parts of one walker (sizes that do not change with time) and their colours (RGB 0..1)."""
+
+    capsule_names: list
+    capsule_radius: np.ndarray  # (C,) m
+    sphere_names: list
+    sphere_radius: np.ndarray   # (S,) m
+    box_names: list
+    box_half: np.ndarray        # (B, 3) m
+    colors: dict = field(default_factory=dict)  # part name -> (r, g, b)
+
+
+@dataclass
+class SceneIndex:
+    """Geom ids of the compiled model: ``walker_geoms[k][kind]`` (array of ids, in part order)."""
+
+    walker_geoms: list
+    geom_walker: np.ndarray       # (ngeom,) int: walker index + 1, 0 for the static scene
+    geom_part: list               # (ngeom,) part name or static name
+    render_width: int
+    render_height: int
+    fovy_deg: float
+    lights: list                  # [{name, pos, dir, diffuse, kind}] as placed
+    room_parts: tuple = ("floor", "ceiling", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max",
+                         "door", "lamp_0", "lamp_1", "lamp_2", "lamp_3")  # cannot hide a walker
+
+
+def hsv_rgb(hue_deg: float, sat: float, val: float) -> tuple[float, float, float]:
+    return colorsys.hsv_to_rgb((hue_deg % 360.0) / 360.0, sat, val)
+
+
+def color_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
+    """Approximate RGB (max component 1) of a black body at ``kelvin`` (Tanner Helland's fit)."""
+    t = kelvin / 100.0
+    r = 255.0 if t <= 66 else 329.698727446 * (t - 60) ** -0.1332047592
+    g = 99.4708025861 * math.log(t) - 161.1195681661 if t <= 66 else 288.1221695283 * (t - 60) ** -0.0755148492
+    b = 255.0 if t >= 66 else (0.0 if t <= 19 else 138.5177312231 * math.log(t - 10) - 305.0447927307)
+    rgb = np.clip([r, g, b], 0, 255) / 255.0
+    return tuple(float(c) for c in rgb / rgb.max())
+
+
+def _quat_from_mat(R: np.ndarray) -> list:
+    import mujoco  # noqa: PLC0415
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
+    return q.tolist()
+
+
+def _texture(spec, name: str, kind: str, rgb: tuple, contrast: float, tile_m: float):
+    """A material for a room surface; ``None`` for flat colour (the geom's rgba is used)."""
+    import mujoco  # noqa: PLC0415
+    if kind == "flat":
+        return None
+    rgb1 = np.clip(np.asarray(rgb) * (1 + contrast / 2), 0, 1).tolist()
+    rgb2 = np.clip(np.asarray(rgb) * (1 - contrast / 2), 0, 1).tolist()
+    tex = spec.add_texture()
+    tex.name = f"tex_{name}"
+    tex.type = mujoco.mjtTexture.mjTEXTURE_2D
+    tex.width = tex.height = 256
+    tex.rgb1, tex.rgb2 = rgb1, rgb2
+    if kind == "checker":
+        tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_CHECKER
+    elif kind == "gradient":
+        tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    elif kind == "grid":
+        tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_FLAT
+        tex.rgb2 = rgb1
+        tex.mark = mujoco.mjtMark.mjMARK_EDGE
+        tex.markrgb = rgb2
+    elif kind == "noise":
+        tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_FLAT
+        tex.rgb1 = tex.rgb2 = list(rgb)
+        tex.mark = mujoco.mjtMark.mjMARK_RANDOM
+        tex.random = 0.25
+        tex.markrgb = rgb2
+    else:
+        raise ValueError(f"camera texture {kind!r}: unknown")
+    mat = spec.add_material()
+    mat.name = f"mat_{name}"
+    textures = [""] * len(mat.textures)
+    textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = tex.name
+    mat.textures = textures
+    mat.texuniform = True
+    # texrepeat with texuniform is repetitions per metre; checker/grid draw 2 cells per repeat.
+    rep = 1.0 / tile_m / (2.0 if kind == "checker" else 1.0)
+    mat.texrepeat = [rep, rep]
+    mat.specular = 0.1
+    mat.shininess = 0.1
+    return mat.name
+
+
+def _emissive(spec, name: str, rgb, emission: float) -> str:
+    """A plain material that glows with ``emission`` × its colour (lamp panels, the lit doorway)."""
+    mat = spec.add_material()
+    mat.name = f"mat_{name}"
+    mat.rgba = [*rgb, 1.0]
+    mat.emission = float(emission)
+    mat.specular = 0.0
+    return mat.name
+
+
+def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], render_width: int,
+                render_height: int, fovy_deg: float, quality: bool):
+    """Compile the scene. Returns ``(MjModel, SceneIndex)``.
+
+    ``render_width`` × ``render_height`` is the pinhole render (the output image plus any lens padding)
+    with vertical field of view ``fovy_deg``; the camera sits at ``world_from_camera(cfg)``.
+    """
+    import mujoco  # noqa: PLC0415
+
+    cam = cfg.camera
+    spec = mujoco.MjSpec()
+    spec.modelname = "avsim_camera"
+    spec.visual.global_.offwidth = int(render_width)
+    spec.visual.global_.offheight = int(render_height)
+    spec.visual.quality.offsamples = 4 if quality else 0
+    spec.visual.quality.shadowsize = 2048 if quality else 0
+    spec.visual.quality.numslices = 20
+    spec.visual.quality.numstacks = 12
+    (x0, y0, z0), (x1, y1, z1) = cfg.room.bounds_m
+    extent = float(math.dist((x0, y0, z0), (x1, y1, z1)))
+    spec.stat.extent = extent
+    spec.stat.center = [(x0 + x1) / 2, (y0 + y1) / 2, z1 / 2]
+    spec.visual.map.znear = 0.01 / extent      # near plane at 1 cm
+    spec.visual.map.zfar = 4.0                 # far plane at 4 × the room diagonal
+    dark = lighting == "dark"
+    spec.visual.headlight.active = 1           # used as the scene's ambient light only
+    spec.visual.headlight.diffuse = [0, 0, 0]
+    spec.visual.headlight.specular = [0, 0, 0]
+    amb = cam.dark_ambient if dark else cam.ambient
+    spec.visual.headlight.ambient = [amb] * 3
+
+    wb = spec.worldbody
+    names: list = []
+    owner: list = []
+
+    def add_geom(name, gtype, size, pos, rgba, quat=None, material=None, group=STATIC_GROUP,
+                 walker=0, emission=None):
+        g = wb.add_geom()
+        g.name = name
+        g.type = gtype
+        g.size = list(size) + [0.0] * (3 - len(size))
+        g.pos = list(pos)
+        if quat is not None:
+            g.quat = list(quat)
+        g.rgba = list(rgba)
+        g.group = group
+        g.contype = g.conaffinity = 0
+        if material:
+            g.material = material
+        names.append(name)
+        owner.append(walker)
+        return g
+
+    # Room: six slabs 5 cm thick just outside the bounds.
+    floor_rgb = hsv_rgb(cam.floor_hue_deg, cam.floor_saturation, cam.floor_value)
+    wall_rgb = hsv_rgb(cam.wall_hue_deg, cam.wall_saturation, cam.wall_value)
+    ceil_rgb = (cam.ceiling_value,) * 3
+    floor_mat = _texture(spec, "floor", cam.floor_texture, floor_rgb, cam.texture_contrast, cam.floor_tile_m)
+    wall_mat = _texture(spec, "wall", cam.wall_texture, wall_rgb, cam.texture_contrast, cam.wall_tile_m)
+    th = 0.05
+    cx, cy, hx, hy, hz = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2, z1 / 2
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    white = (1, 1, 1, 1)
+    add_geom("floor", box, (hx + th, hy + th, th / 2), (cx, cy, -th / 2),
+             white if floor_mat else (*floor_rgb, 1), material=floor_mat)
+    add_geom("ceiling", box, (hx + th, hy + th, th / 2), (cx, cy, z1 + th / 2), (*ceil_rgb, 1))
+    wall_rgba = white if wall_mat else (*wall_rgb, 1)
+    add_geom("wall_x_min", box, (th / 2, hy, hz), (x0 - th / 2, cy, hz), wall_rgba, material=wall_mat)
+    add_geom("wall_x_max", box, (th / 2, hy, hz), (x1 + th / 2, cy, hz), wall_rgba, material=wall_mat)
+    add_geom("wall_y_min", box, (hx, th / 2, hz), (cx, y0 - th / 2, hz), wall_rgba, material=wall_mat)
+    add_geom("wall_y_max", box, (hx, th / 2, hz), (cx, y1 + th / 2, hz), wall_rgba, material=wall_mat)
+
+    # The door (always there); in the dark it is open onto a lit corridor, seen as an emissive panel.
+    door_w, door_h = 0.9, 2.0
+    wall = cam.dark_spill_wall
+    along = cam.dark_spill_offset_m
+    if wall in ("x_min", "x_max"):
+        along = float(np.clip(cy + along, y0 + door_w / 2 + 0.05, y1 - door_w / 2 - 0.05))
+        xw = x0 if wall == "x_min" else x1
+        inward = np.array([1.0 if wall == "x_min" else -1.0, 0, 0])
+        door_pos = (xw + inward[0] * 0.004, along, door_h / 2)
+        door_size = (0.004, door_w / 2, door_h / 2)
+    else:
+        along = float(np.clip(cx + along, x0 + door_w / 2 + 0.05, x1 - door_w / 2 - 0.05))
+        yw = y0 if wall == "y_min" else y1
+        inward = np.array([0, 1.0 if wall == "y_min" else -1.0, 0])
+        door_pos = (along, yw + inward[1] * 0.004, door_h / 2)
+        door_size = (door_w / 2, 0.004, door_h / 2)
+    spill_rgb = color_temperature_rgb(cam.dark_spill_color_temp_k)
+    door_rgb = tuple(np.asarray(spill_rgb) * 0.9) if dark else (0.42, 0.30, 0.2)
+    add_geom("door", box, door_size, door_pos, (1, 1, 1, 1),
+             material=_emissive(spec, "door", door_rgb, 0.9 if dark else 0.0))
+
+    # The rig.
+    cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
+    for part in rig_parts(cfg):
+        quat = [math.cos(part.yaw_rad / 2), 0, 0, math.sin(part.yaw_rad / 2)]
+        if part.kind == "box":
+            add_geom(part.name, box, part.half_m, part.center_m, (*part.rgb, 1), quat=quat)
+        else:
+            add_geom(part.name, cyl, (part.half_m[0], part.half_m[2]), part.center_m, (*part.rgb, 1))
+
+    # Lights.
+    lights = []
+    lamp_rgb = color_temperature_rgb(cam.lamp_color_temp_k)
+    along_x = (x1 - x0) >= (y1 - y0)
+    n = cam.lamp_count
+    lamp_fixture_rgba = (1.0, 1.0, 1.0, 1.0) if not dark else (0.75, 0.75, 0.75, 1.0)
+    for i in range(n):
+        s = (i - (n - 1) / 2) * cam.lamp_spacing_m
+        lx = cx + cam.lamp_offset_x_m + (s if along_x else 0.0)
+        ly = cy + cam.lamp_offset_y_m + (0.0 if along_x else s)
+        lx = float(np.clip(lx, x0 + 0.15, x1 - 0.15))
+        ly = float(np.clip(ly, y0 + 0.15, y1 - 0.15))
+        lz = z1 - cam.lamp_drop_m - 0.01
+        add_geom(f"lamp_{i}", box, (0.3, 0.3, 0.01), (lx, ly, lz + 0.005), (1, 1, 1, 1),
+                 material=_emissive(spec, f"lamp_{i}", lamp_fixture_rgba[:3], 0.0 if dark else 1.0))
+        if not dark:
+            light = wb.add_light()
+            light.name = f"lamp_{i}"
+            light.type = mujoco.mjtLightType.mjLIGHT_SPOT
+            light.pos = [lx, ly, lz - 0.02]
+            light.dir = [0, 0, -1]
+            light.cutoff = 80.0
+            light.exponent = 2.0
+            light.attenuation = [1.0, 0.0, 0.02]
+            d = float(cam.lamp_intensity)
+            light.diffuse = [d * c for c in lamp_rgb]
+            light.specular = [0.1, 0.1, 0.1]
+            light.ambient = [0, 0, 0]
+            light.castshadow = bool(quality)
+            lights.append({"name": light.name, "kind": "lamp", "pos": [lx, ly, lz - 0.02], "dir": [0, 0, -1],
+                           "diffuse": [d * c for c in lamp_rgb]})
+    if dark:
+        # Corridor light through the open door: a spot just inside the door, aimed into the room.
+        pos = np.array(door_pos) + inward * 0.25
+        pos[2] = door_h - 0.1
+        aim = np.array([cx, cy, 0.0]) - pos
+        aim /= np.linalg.norm(aim)
+        light = wb.add_light()
+        light.name = "door_spill"
+        light.type = mujoco.mjtLightType.mjLIGHT_SPOT
+        light.pos = pos.tolist()
+        light.dir = aim.tolist()
+        light.cutoff = 70.0
+        light.exponent = 3.0
+        light.attenuation = [0.3, 0.0, 0.15]
+        light.diffuse = list(spill_rgb)
+        light.specular = [0.05, 0.05, 0.05]
+        light.ambient = [0, 0, 0]
+        light.castshadow = bool(quality)
+        lights.append({"name": "door_spill", "kind": "door", "pos": pos.tolist(), "dir": aim.tolist(),
+                       "diffuse": list(spill_rgb)})
+
+    # The camera: MuJoCo's camera looks along its -z with +y up; OpenCV's along +z with +y down.
+    T = world_from_camera(cfg)
+    R_mj = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+    c = wb.add_camera()
+    c.name = "rgb"
+    c.pos = T[:3, 3].tolist()
+    c.quat = _quat_from_mat(R_mj)
+    c.fovy = float(fovy_deg)
+
+    # Walkers: every part is a world geom placed per frame.
+    walker_geoms = []
+    kinds = {"capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+             "box": mujoco.mjtGeom.mjGEOM_BOX}
+    for k, sh in enumerate(shapes):
+        ids = {}
+        for kind, pnames, sizes in (("capsule", sh.capsule_names, [(r, 0.1) for r in sh.capsule_radius]),
+                                    ("sphere", sh.sphere_names, [(r,) for r in sh.sphere_radius]),
+                                    ("box", sh.box_names, [tuple(h) for h in sh.box_half])):
+            lst = []
+            for name, size in zip(pnames, sizes):
+                rgb = sh.colors.get(name, (0.5, 0.5, 0.5))
+                g = add_geom(f"w{k}_{name}", kinds[kind], [float(s) for s in size], (0, 0, -10),
+                             (*rgb, 1), group=WALKER_GROUP, walker=k + 1)
+                g.material = ""
+                lst.append(len(names) - 1)
+            ids[kind] = np.array(lst, dtype=np.intp)
+        walker_geoms.append(ids)
+
+    model = spec.compile()
+    if model.ngeom != len(names):
+        raise RuntimeError("camera scene: geom count changed in compilation")
+    for i, nm in enumerate(names):  # compiled order equals insertion order for world geoms
+        if model.geom(i).name != nm:
+            raise RuntimeError(f"camera scene: geom {i} is {model.geom(i).name!r}, expected {nm!r}")
+    index = SceneIndex(walker_geoms, np.array(owner, dtype=np.int32), names, int(render_width),
+                       int(render_height), float(fovy_deg), lights)
+    return model, index

@@ -1,0 +1,219 @@
+"""The camera's lens and image sensor, in numpy only: Brown–Conrady distortion and a photon-counting
+sensor (exposure, gain, shot and read noise, 8-bit quantisation).
+
+Pixel convention: OpenCV's — pixel centres at integer coordinates, ``u`` right, ``v`` down. Distortion
+acts on normalised image coordinates ``(x, y) = (X/Z, Y/Z)`` of the OpenCV camera frame, as in OpenCV:
+``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)``,
+``y_d = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import CameraConfig
+
+
+# --- lens -------------------------------------------------------------------------------------------
+
+def distortion_coeffs(cam: CameraConfig) -> np.ndarray:
+    """(5,) float: OpenCV order k1, k2, p1, p2, k3."""
+    return np.array([cam.k1, cam.k2, cam.p1, cam.p2, cam.k3], dtype=float)
+
+
+def has_distortion(dist: np.ndarray) -> bool:
+    return bool(np.any(np.asarray(dist) != 0.0))
+
+
+def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Distort normalised coordinates ``xy`` (..., 2) → (..., 2)."""
+    k1, k2, p1, p2, k3 = dist
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([xd, yd], axis=-1)
+
+
+def undistort(xy_d: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndarray:
+    """Invert :func:`distort` by fixed-point iteration (OpenCV's ``undistortPoints`` scheme)."""
+    k1, k2, p1, p2, k3 = dist
+    xy = np.array(xy_d, dtype=float, copy=True)
+    for _ in range(iterations):
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        xy = np.stack([(xy_d[..., 0] - dx) / radial, (xy_d[..., 1] - dy) / radial], axis=-1)
+    return xy
+
+
+def project_distorted(K: np.ndarray, world_from_cam: np.ndarray, dist: np.ndarray,
+                      points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (n, 2) of the *distorted* image and depth (n,) along the optical axis, for world
+    ``points`` (n, 3). With zero distortion this equals ``avsim.geometry.project``."""
+    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
+    pc = (np.asarray(points, float) - t) @ R
+    z = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = pc[..., :2] / z[..., None]
+    if has_distortion(dist):
+        xy = distort(xy, dist)
+    return xy * np.diag(K)[:2] + K[:2, 2], z
+
+
+@dataclass(frozen=True)
+class LensMap:
+    """Where each output (distorted) pixel samples the padded pinhole render.
+
+    The render has the same focal length as K and ``pad`` extra pixels on each side, so that every
+    output pixel maps inside it. ``u``, ``v`` (H, W) float32 are render pixel coordinates.
+    """
+
+    pad_x: int
+    pad_y: int
+    u: np.ndarray | None
+    v: np.ndarray | None
+
+    @property
+    def identity(self) -> bool:
+        return self.u is None
+
+
+def lens_map(K: np.ndarray, width: int, height: int, dist: np.ndarray) -> LensMap:
+    """The remap from the output image to a padded pinhole render (identity without distortion)."""
+    if not has_distortion(dist):
+        return LensMap(0, 0, None, None)
+    uu, vv = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    xy_d = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1]], axis=-1)
+    xy = undistort(xy_d, dist)
+    if not np.all(np.isfinite(xy)) or np.abs(distort(xy, dist) - xy_d).max() > 1e-3:
+        raise ValueError("camera.k1..k3, p1, p2: the distortion cannot be inverted over the image "
+                         "(too strong for this field of view)")
+    u = xy[..., 0] * K[0, 0] + K[0, 2]
+    v = xy[..., 1] * K[1, 1] + K[1, 2]
+    pad_x = int(math.ceil(max(0.0, -u.min(), u.max() - (width - 1)))) + 2
+    pad_y = int(math.ceil(max(0.0, -v.min(), v.max() - (height - 1)))) + 2
+    return LensMap(pad_x, pad_y, (u + pad_x).astype(np.float32), (v + pad_y).astype(np.float32))
+
+
+def remap_nearest(img: np.ndarray, lm: LensMap) -> np.ndarray:
+    """Sample ``img`` (Hr, Wr[, C]) at the nearest render pixel of each output pixel."""
+    if lm.identity:
+        return img
+    ui = np.clip(np.rint(lm.u).astype(np.intp), 0, img.shape[1] - 1)
+    vi = np.clip(np.rint(lm.v).astype(np.intp), 0, img.shape[0] - 1)
+    return img[vi, ui]
+
+
+def remap_bilinear(img: np.ndarray, lm: LensMap) -> np.ndarray:
+    """Bilinear sampling of ``img`` (Hr, Wr, C) uint8 → (H, W, C) uint8."""
+    if lm.identity:
+        return img
+    u0 = np.clip(np.floor(lm.u).astype(np.intp), 0, img.shape[1] - 2)
+    v0 = np.clip(np.floor(lm.v).astype(np.intp), 0, img.shape[0] - 2)
+    fu = (lm.u - u0)[..., None]
+    fv = (lm.v - v0)[..., None]
+    f = img.astype(np.float32)
+    top = f[v0, u0] * (1 - fu) + f[v0, u0 + 1] * fu
+    bot = f[v0 + 1, u0] * (1 - fu) + f[v0 + 1, u0 + 1] * fu
+    return np.clip(top * (1 - fv) + bot * fv + 0.5, 0, 255).astype(np.uint8)
+
+
+# --- sensor -----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Exposure:
+    """The sensor settings of one lighting condition."""
+
+    lighting: str            # "normal" | "dark"
+    illuminance_lux: float
+    exposure_ms: float
+    gain: float
+    sensitivity_e_per_lux_ms: float
+    full_well_e: float
+    read_noise_e: float
+    shot_noise: bool
+
+    @classmethod
+    def from_config(cls, cam: CameraConfig, lighting: str) -> Exposure:
+        if lighting not in ("normal", "dark"):
+            raise ValueError(f"camera.lighting: resolved lighting must be normal or dark, got {lighting!r}")
+        dark = lighting == "dark"
+        return cls(lighting, cam.dark_lux if dark else cam.normal_lux,
+                   cam.dark_exposure_ms if dark else cam.normal_exposure_ms,
+                   cam.dark_gain if dark else cam.normal_gain, cam.sensitivity_e_per_lux_ms,
+                   cam.full_well_e, cam.read_noise_e, cam.shot_noise)
+
+    @property
+    def electrons_at_white(self) -> float:
+        """Charge (e⁻) collected from a render value of 1.0, before saturation."""
+        return self.illuminance_lux * self.exposure_ms * self.sensitivity_e_per_lux_ms
+
+    @property
+    def dn_per_electron(self) -> float:
+        return self.gain * 255.0 / self.full_well_e
+
+    def luts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per render value 0..255: mean output DN (+0.5, for rounding by truncation) and noise σ (DN)."""
+        v = np.arange(256) / 255.0
+        signal = np.minimum(v * self.electrons_at_white, self.full_well_e)
+        var = (signal if self.shot_noise else 0.0) + self.read_noise_e ** 2
+        mean = signal * self.dn_per_electron + 0.5
+        sigma = np.sqrt(var) * self.dn_per_electron
+        sigma = np.where(signal >= self.full_well_e, 0.0, sigma)  # a saturated pixel reads full scale
+        return mean.astype(np.float32), sigma.astype(np.float32)
+
+    def to_meta(self) -> dict:
+        return {"lighting": self.lighting, "illuminance_lux": self.illuminance_lux,
+                "exposure_ms": self.exposure_ms, "gain": self.gain,
+                "sensitivity_e_per_lux_ms": self.sensitivity_e_per_lux_ms,
+                "full_well_e": self.full_well_e, "read_noise_e": self.read_noise_e,
+                "shot_noise": self.shot_noise, "response": "linear", "bits": 8,
+                "electrons_at_white": self.electrons_at_white}
+
+
+class Sensor:
+    """Turns renders (relative radiance, uint8) into noisy 8-bit sensor images.
+
+    The output of a pixel depends only on its render value ``v`` and the noise, so the sensor is a
+    table: ``table[v, q]`` is the output DN at the noise quantile ``(q + 0.5) / 256`` of the Gaussian
+    N(mean(v), σ(v)²) (shot + read noise, clipped, rounded), i.e. the exact output distribution sampled at
+    256 quantiles (tails beyond ±2.9 σ are cut). Each pixel draws ``q`` uniformly from a bank of uniform
+    bytes twice the image size, drawn once per session; each frame reads the bank at an offset drawn from
+    a stream keyed by the frame index, so a frame's noise does not depend on which other frames are
+    rendered.
+    """
+
+    def __init__(self, exposure: Exposure, shape: tuple[int, int, int], rng: np.random.Generator):
+        from statistics import NormalDist  # noqa: PLC0415
+        self.exposure = exposure
+        self.mean_lut, self.sigma_lut = exposure.luts()
+        self.size = int(np.prod(shape))
+        self.shape = shape
+        z = np.array([NormalDist().inv_cdf((q + 0.5) / 256) for q in range(256)])
+        table = self.mean_lut[:, None].astype(float) + self.sigma_lut[:, None] * z[None, :]
+        self.table = np.clip(np.floor(table), 0, 255).astype(np.uint8).ravel()
+        self.noisy = bool(self.sigma_lut.max() > 0)
+        self.bank = rng.integers(0, 256, 2 * self.size, dtype=np.uint8) if self.noisy else None
+        self.base_seed = int(rng.integers(2**63 - 1))
+
+    def offset(self, frame: int) -> int:
+        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.base_seed, int(frame)])))
+        return int(g.integers(self.size))
+
+    def apply(self, render: np.ndarray, frame: int) -> np.ndarray:
+        """``render`` (H, W, 3) uint8 → sensor image (H, W, 3) uint8 for frame index ``frame``."""
+        idx = render.astype(np.intp)
+        idx <<= 8
+        if self.noisy:
+            o = self.offset(frame)
+            idx |= self.bank[o:o + self.size].reshape(self.shape)
+        else:
+            idx |= 128
+        return np.take(self.table, idx)
