@@ -453,8 +453,13 @@ def part_reflectivity(cfg: SceneConfig, walker: Any, bodies: Any) -> np.ndarray:
     except ImportError:
         PART_COLOR = {}  # noqa: N806
     colors = getattr(getattr(walker, "individual", None), "colors", None) or {}
-    names = list(bodies.capsule_names) + list(bodies.sphere_names) + list(bodies.box_names)
     out = []
+    for kind, count in (("capsule", len(bodies.capsule_radius)), ("sphere", len(bodies.sphere_radius)),
+                        ("box", len(bodies.box_half))):
+        names = list(getattr(bodies, f"{kind}_names", ()) or ())
+        for name in names[:count] + [""] * (count - len(names)):
+            out.append(name)
+    names, out = out, []
     for name in names:
         rgb = colors.get(PART_COLOR.get(name, ""))
         out.append(lo + (hi - lo) * float(np.mean(rgb)) if rgb is not None else (lo + hi) / 2)
