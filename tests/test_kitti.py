@@ -1,0 +1,184 @@
+"""KITTI and OpenPCDet exports: files parse as their formats and the boxes round-trip."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+from test_lidar import fake_pose, fake_world, make_cfg, person_like, rng_for
+
+from avsim.geometry import camera_matrix, world_from_camera, world_from_lidar
+from avsim.io import kitti as K
+from avsim.sensors.lidar import write_lidar
+
+
+def _write_session(sdir, cfg, walkers, duration_s):
+    meta = {"lidar": write_lidar(fake_world(cfg, walkers, duration_s), sdir, rng_for, pose_fn=fake_pose),
+            "camera": {"K": camera_matrix(cfg).tolist(), "width": cfg.camera.width_px,
+                       "height": cfg.camera.height_px, "world_from_camera": world_from_camera(cfg).tolist()}}
+    (sdir / "meta.json").write_text(json.dumps(meta))
+    t = np.arange(0, duration_s + 1e-9, 0.01)
+    with open(sdir / "trajectory.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["walker", "t_s", "x", "y", "z", "l", "w", "h", "yaw"])
+        for k, wk in enumerate(walkers):
+            for ti, b in zip(t, wk.box(t)):
+                w.writerow([k, f"{ti:.6f}"] + [f"{v:.9f}" for v in b])
+
+
+WALKERS = [dict(pos0=(1.5, 0.3, 0), vel=(0.2, 1.2, 0), yaw0=1.4, yaw_rate=0.5),
+           dict(pos0=(-1.2, -0.8, 0), vel=(1.3, 0.0, 0), yaw0=0.0),
+           dict(pos0=(0.2, 1.3, 0), vel=(-0.9, -0.4, 0), yaw0=3.5, yaw_rate=-1.0)]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    cfg = make_cfg("lidar.columns=512", "lidar.beams=32")
+    sessions = []
+    for i, ws in enumerate((WALKERS, WALKERS[:1])):
+        sdir = root / f"session_{i:03d}"
+        sdir.mkdir()
+        walkers = [person_like(**w) for w in ws]
+        _write_session(sdir, cfg, walkers, 0.5)
+        sessions.append({"id": f"session_{i:03d}", "dir": f"session_{i:03d}", "walkers": len(ws),
+                         "duration_s": 0.5})
+    (root / "dataset.json").write_text(json.dumps({"schema_version": 1, "sessions": sessions}))
+    return root, cfg, {0: [person_like(**w) for w in WALKERS], 1: [person_like(**WALKERS[0])]}
+
+
+def _expected_boxes(root, cfg, walkers, session, scan):
+    """Independently: the walker's box at the median firing time of its points, in the LIDAR frame."""
+    s = np.load(root / f"session_{session:03d}" / "lidar" / f"{scan:06d}.npy")
+    T = world_from_lidar(cfg)
+    out = {}
+    for k, w in enumerate(walkers):
+        m = (s["instance"] == k + 1) & (s["range"] > 0)
+        if not m.any():
+            continue
+        t = scan / cfg.lidar.rate_hz + float(np.median(s["t_offset"][m].astype(float)))
+        b = w.box(np.array([t]))[0]
+        c = T[:3, :3].T @ (b[:3] - T[:3, 3])
+        out[k] = np.r_[c, b[3:6], math.remainder(b[6] - math.radians(cfg.lidar.yaw_deg), 2 * math.pi)]
+    return out, s
+
+
+def _box_err(a, b):
+    d = np.abs(np.asarray(a[:6]) - np.asarray(b[:6])).max()
+    return max(d, abs(math.remainder(a[6] - b[6], 2 * math.pi)))
+
+
+def test_kitti_files_parse_and_boxes_round_trip(dataset, tmp_path):
+    root, cfg, walkers = dataset
+    out = tmp_path / "kitti"
+    summary = K.export_kitti(root, out)
+    assert summary["frames"] == 10 and summary["calib_camera"] == {"session_000": "rig", "session_001": "rig"}
+    frames = list(csv.DictReader(open(out / "frames.csv")))
+    assert len(frames) == 10
+    n_labels = 0
+    for fr in frames:
+        name, session, scan = fr["frame"], int(fr["session"][-3:]), int(fr["scan"])
+        raw = (out / "training" / "velodyne" / f"{name}.bin").read_bytes()
+        assert len(raw) % 16 == 0
+        pts = np.frombuffer(raw, dtype="<f4").reshape(-1, 4)
+        expect, s = _expected_boxes(root, cfg, walkers[session], session, scan)
+        ok = s["range"] > 0
+        assert len(pts) == ok.sum()
+        np.testing.assert_array_equal(pts[:, 0], s["x"][ok])
+        assert pts[:, 3].min() >= 0 and pts[:, 3].max() <= 1
+        calib = K.read_kitti_calib(out / "training" / "calib" / f"{name}.txt")
+        assert set(calib) == {"P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"}
+        # the rig camera at (0.1, 0, 1.1) looking along +x, the LIDAR at (0, 0, 1.4): the LIDAR's origin
+        # in KITTI camera axes (x = −y_world, y = −z_world, z = x_world) relative to the camera
+        dc = np.array([cfg.lidar.x_m - cfg.camera.x_m, cfg.lidar.y_m - cfg.camera.y_m,
+                       cfg.lidar.height_m - cfg.camera.height_m])
+        np.testing.assert_allclose(calib["Tr_velo_to_cam"][:, 3], [-dc[1], -dc[2], dc[0]], atol=1e-9)
+        lines = (out / "training" / "label_2" / f"{name}.txt").read_text().splitlines()
+        assert len(lines) == len(expect)
+        got = {}
+        for line in lines:
+            f = line.split()
+            assert len(f) == 15 and f[0] == "Pedestrian"
+            box = K.kitti_label_to_lidar(f, calib)
+            # OpenPCDet's own conversion of a KITTI label: heading = −(π/2 + rotation_y)
+            assert abs(math.remainder(box[6] + math.pi / 2 + float(f[14]), 2 * math.pi)) < 1e-3
+            k = min(expect, key=lambda j: _box_err(expect[j], box))
+            got[k] = box
+            assert _box_err(expect[k], box) < 2e-3
+        assert set(got) == set(expect)
+        n_labels += len(lines)
+        assert (out / "training" / "image_2" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert n_labels == summary["labels"] == 20   # every walker is seen in every scan
+    train = (out / "ImageSets" / "train.txt").read_text().split()
+    val = (out / "ImageSets" / "val.txt").read_text().split()
+    assert sorted(train + val) == [f["frame"] for f in frames] and len(val) == 2
+
+
+def test_labels_in_front_of_the_camera_get_a_projected_2d_box(dataset, tmp_path):
+    root, cfg, _ = dataset
+    out = tmp_path / "kitti"
+    K.export_kitti(root, out)
+    seen = 0
+    for path in sorted((out / "training" / "label_2").glob("*.txt")):
+        calib = K.read_kitti_calib(out / "training" / "calib" / path.name)
+        for line in path.read_text().splitlines():
+            f = line.split()
+            loc = np.array([float(v) for v in f[11:14]])
+            x1, y1, x2, y2 = (float(v) for v in f[4:8])
+            if loc[2] > 1.0 and float(f[1]) < 0.5:                     # ahead of the camera, in the image
+                uvw = calib["P2"] @ np.r_[loc + [0, -float(f[8]) / 2, 0], 1.0]
+                u, v = uvw[:2] / uvw[2]
+                assert x1 <= u <= x2 and y1 <= v <= y2
+                seen += 1
+            elif loc[2] < 0:
+                assert (x1, y1, x2, y2) == (0, 0, 0, 0) and float(f[1]) == 1.0
+    assert seen > 0
+
+
+def test_openpcdet_custom_format(dataset, tmp_path):
+    root, cfg, walkers = dataset
+    out = tmp_path / "pcdet"
+    summary = K.export_openpcdet(root, out)
+    frames = list(csv.DictReader(open(out / "frames.csv")))
+    assert summary["frames"] == len(frames) == 10
+    for fr in frames:
+        name, session, scan = fr["frame"], int(fr["session"][-3:]), int(fr["scan"])
+        pts = np.load(out / "points" / f"{name}.npy")
+        assert pts.dtype == np.float32 and pts.ndim == 2 and pts.shape[1] == 4
+        expect, _ = _expected_boxes(root, cfg, walkers[session], session, scan)
+        rows = [line.split() for line in (out / "labels" / f"{name}.txt").read_text().splitlines()]
+        assert len(rows) == len(expect)
+        for r in rows:
+            assert len(r) == 8 and r[7] == "Pedestrian"
+            box = np.array([float(v) for v in r[:7]])
+            assert min(_box_err(e, box) for e in expect.values()) < 1e-3
+    yaml = (out / "avsim_custom_dataset.yaml").read_text()
+    rng = [float(v) for v in yaml.split("POINT_CLOUD_RANGE: [")[1].split("]")[0].split(",")]
+    all_pts = np.concatenate([np.load(p) for p in sorted((out / "points").glob("*.npy"))])
+    assert rng[0] == -rng[3] and rng[1] == -rng[4]
+    assert np.all(all_pts[:, 0] >= rng[0]) and np.all(all_pts[:, 2] >= rng[2]) and np.all(all_pts[:, 2] <= rng[5])
+    assert round(2 * rng[3] / 0.05) % 16 == 0 and round((rng[5] - rng[2]) / 0.1) == 40
+
+
+def test_untrusted_paths_never_leave_the_dataset(dataset, tmp_path):
+    root, _, _ = dataset
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(root, bad)
+    (tmp_path / "outside").mkdir()
+    for evil in ("../outside", "/etc", "session_000/../../outside"):
+        (bad / "dataset.json").write_text(json.dumps({"sessions": [{"id": "x", "dir": evil}]}))
+        with pytest.raises(K.ExportError, match="sessions\\[0\\].dir"):
+            K.export_kitti(bad, tmp_path / "o1")
+    (bad / "dataset.json").write_text(json.dumps({"sessions": [{"id": "x", "dir": "session_001"}]}))
+    rows = (bad / "session_001" / "lidar.csv").read_text().splitlines()
+    np.save(tmp_path / "evil.npy", np.zeros(3))
+    rows[1] = rows[1].replace("lidar/000000.npy", "../../evil.npy")
+    (bad / "session_001" / "lidar.csv").write_text("\n".join(rows) + "\n")
+    with pytest.raises(K.ExportError, match="lidar.csv: file"):
+        K.export_openpcdet(bad, tmp_path / "o2")
+    assert not any((tmp_path / "o1").rglob("*.bin")) if (tmp_path / "o1").exists() else True
