@@ -182,3 +182,19 @@ def test_untrusted_paths_never_leave_the_dataset(dataset, tmp_path):
     with pytest.raises(K.ExportError, match="lidar.csv: file"):
         K.export_openpcdet(bad, tmp_path / "o2")
     assert not any((tmp_path / "o1").rglob("*.bin")) if (tmp_path / "o1").exists() else True
+
+
+def test_bev_preview_draws_the_scan(dataset, tmp_path):
+    from PIL import Image
+
+    from avsim.preview_lidar import bev_png
+
+    root, _, _ = dataset
+    out = bev_png(root / "session_000", 2, tmp_path / "bev.png")
+    img = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    assert img.shape[0] > 300 and img.shape[1] > 300
+    # walker 0's colour (tab10 blue, 31 119 180) appears: its points and its box are drawn
+    blue = (np.abs(img - [31, 119, 180]).sum(-1) < 30).sum()
+    assert blue > 50
+    with pytest.raises(ValueError, match="scan_index"):
+        bev_png(root / "session_000", 99, tmp_path / "x.png")
