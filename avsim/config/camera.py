@@ -17,6 +17,7 @@ from .core import param
 
 LIGHTING = ("normal", "dark", "random")
 TEXTURES = ("flat", "checker", "grid", "noise", "gradient")
+WALL_TEXTURES = TEXTURES + ("panels",)
 WALLS = ("x_min", "x_max", "y_min", "y_max")
 
 
@@ -91,7 +92,8 @@ class CameraConfig:
     wall_hue_deg: float = param(40.0, 0.0, 360.0)
     wall_saturation: float = param(0.08, 0.0, 1.0)
     wall_value: float = param(0.82, 0.05, 1.0)
-    wall_texture: str = param("noise", choices=TEXTURES)
-    wall_tile_m: float = param(1.0, 0.05, 5.0)
+    wall_texture: str = param("panels", choices=WALL_TEXTURES,
+                              doc="panels: geometric strips + skirting (cheap); others are GL textures")
+    wall_tile_m: float = param(0.75, 0.05, 5.0, doc="texture repeat / panel width")
     ceiling_value: float = param(0.9, 0.05, 1.0, doc="the ceiling is a light grey")
     texture_contrast: float = param(0.15, 0.0, 0.8, doc="relative brightness difference within a texture")

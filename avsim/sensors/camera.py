@@ -51,8 +51,15 @@ def gl_backend() -> str:
             except (OSError, subprocess.TimeoutExpired):
                 ok = False
             os.environ["MUJOCO_GL"] = "egl" if ok else "osmesa"
-        _GL_BACKEND = os.environ.get("MUJOCO_GL", "egl")
+        elif "MUJOCO_GL" not in os.environ:
+            raise RuntimeError("camera: mujoco was imported before MUJOCO_GL was set, so it cannot "
+                               "render headless; set MUJOCO_GL=egl (or osmesa), or import "
+                               "avsim.sensors.camera first")
+        _GL_BACKEND = os.environ["MUJOCO_GL"]
     return _GL_BACKEND
+
+
+gl_backend()  # before anything imports mujoco: it picks its GL platform on import
 
 
 def segment_frames(duration_s: float, fps: float, segment_s: float) -> np.ndarray:
@@ -148,6 +155,9 @@ class CameraRenderer:
         self.opt = mujoco.MjvOption()
         self.opt_sil = mujoco.MjvOption()
         self.opt_sil.geomgroup[0] = 0
+        self.opt_sil.geomgroup[2] = 0
+        self.opt_seg = mujoco.MjvOption()  # the mask pass: walkers and the rig (the room hides no one)
+        self.opt_seg.geomgroup[2] = 0
         self.cam = mujoco.MjvCamera()
         self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self.cam.fixedcamid = 0
@@ -163,13 +173,13 @@ class CameraRenderer:
         self.n_walkers = len(world.walkers)
         self.renderer_name = gl_backend()
         self.rig_rect = self._rig_rect()
+        self._static = None
 
     def _rig_rect(self) -> np.ndarray | None:
         """x0, y0, x1, y1 (render pixels, 2 px margin) of the rig parts in view — the only static
         geometry that can stand between the camera and a walker; None when no rig part is seen."""
         mj = self.mj
-        rig = {i for i, nm in enumerate(self.index.geom_part) if self.index.geom_walker[i] == 0
-               and nm not in self.index.room_parts}
+        rig = {i for i, nm in enumerate(self.index.geom_part) if nm in self.index.rig_parts}
         self._park_others([])
         mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
         self._seg_pass(self.rect, self._seg)
@@ -265,19 +275,31 @@ class CameraRenderer:
         where no occluder can overlap; None renders it for every seen walker.
         """
         mj = self.mj
-        mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
-        mj.mjr_render(self.rect, self.scn, self.con)
-        mj.mjr_readPixels(self._rgb, self._depth if depth else None, self.rect, self.con)
-        out = {"rgb": self._rgb[::-1]}
-        if depth:
-            out["depth"] = self._metric_depth(self._depth[::-1])
+        roi = self._roi(rects)
+        if roi is None and not geom_ids:
+            # No walker can be in the picture: the empty room, rendered once and reused.
+            if self._static is None or (depth and "depth" not in self._static):
+                self._park_others([])
+                self._static = self._render_rgb(depth)
+                self._unpark()
+            out = dict(self._static)
+            out["mask"] = np.zeros((self.rh, self.rw), np.uint8)
+            out["pixels"] = np.zeros(self.n_walkers, int)
+            out["silhouette"] = np.zeros(self.n_walkers)
+            return out
+        out = self._render_rgb(depth)
+        if not geom_ids:
+            mj.mjv_updateScene(self.model, self.data, self.opt_seg, self.pert, self.cam,
+                               mj.mjtCatBit.mjCAT_ALL, self.scn)
         self._seg_pass(self.rect, self._seg)
-        lut_geom, lut_walker = self._lut("main")
+        lut_geom, lut_walker = self._lut("main" if geom_ids else "seg")
         ids = self._decode(self._seg[::-1], self.scn.ngeom)
-        mask = np.take(lut_walker, ids)
-        out["mask"] = mask
         if geom_ids:
             out["geom"] = np.take(lut_geom, ids)
+        mask = np.zeros((self.rh, self.rw), np.uint8)
+        x0, y0, x1, y1 = roi if roi is not None else (0, 0, self.rw - 1, self.rh - 1)
+        mask[y0:y1 + 1, x0:x1 + 1] = np.take(lut_walker, ids[y0:y1 + 1, x0:x1 + 1])
+        out["mask"] = mask
         counts = np.array([np.count_nonzero(mask == k + 1) for k in range(self.n_walkers)])
         out["pixels"] = counts
         sil = counts.astype(float)
@@ -297,6 +319,29 @@ class CameraRenderer:
                 self._unpark()
         out["silhouette"] = sil
         return out
+
+    def _render_rgb(self, depth: bool) -> dict:
+        mj = self.mj
+        mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
+        mj.mjr_render(self.rect, self.scn, self.con)
+        mj.mjr_readPixels(self._rgb, self._depth if depth else None, self.rect, self.con)
+        out = {"rgb": self._rgb[::-1].copy()}
+        if depth:
+            out["depth"] = self._metric_depth(self._depth[::-1])
+        return out
+
+    def _roi(self, rects: np.ndarray | None):
+        """Integer x0, y0, x1, y1 of the union of the walkers' rects clipped to the render; None when
+        no rect meets the render; the whole render when ``rects`` is None."""
+        if rects is None:
+            return (0, 0, self.rw - 1, self.rh - 1)
+        r = np.asarray(rects, float)
+        ok = (r[:, 2] >= 0) & (r[:, 0] <= self.rw - 1) & (r[:, 3] >= 0) & (r[:, 1] <= self.rh - 1)
+        if not ok.any():
+            return None
+        r = r[ok]
+        return (int(max(0, np.floor(r[:, 0].min()))), int(max(0, np.floor(r[:, 1].min()))),
+                int(min(self.rw - 1, np.ceil(r[:, 2].max()))), int(min(self.rh - 1, np.ceil(r[:, 3].max()))))
 
     def _occlusion_groups(self, seen: np.ndarray, rects: np.ndarray | None) -> tuple[list, list]:
         """Which seen walkers need an unoccluded pass: alone (another walker may hide them) or together
@@ -327,17 +372,16 @@ class CameraRenderer:
         self._parked = {}
 
     def _metric_depth(self, buf: np.ndarray) -> np.ndarray:
-        """MuJoCo's reversed-Z depth buffer → metres along the optical axis (as mujoco.Renderer)."""
+        """MuJoCo's depth buffer (the default mjDEPTH_ZERONEAR map: 0 at the near plane, 1 at the far)
+        → metres along the optical axis; inf where nothing was drawn."""
         extent = self.model.stat.extent
-        znear = np.float32(self.model.vis.map.znear * extent)
-        zfar = np.float32(self.model.vis.map.zfar * extent)
-        c = -(zfar + znear) / (zfar - znear)
-        d = -(np.float32(2) * zfar * znear) / (zfar - znear)
-        c = np.float32(-0.5) * c - np.float32(0.5)
-        d = np.float32(-0.5) * d
-        z = (d / (buf.astype(np.float64) + c)).astype(np.float32)
-        z[buf <= 0] = np.inf
-        return z
+        near = self.model.vis.map.znear * extent
+        far = self.model.vis.map.zfar * extent
+        d = buf.astype(np.float64)
+        with np.errstate(divide="ignore"):
+            z = near / (1.0 - d * (1.0 - near / far))
+        z[d >= 1.0] = np.inf
+        return z.astype(np.float32)
 
     def finish(self, r: dict, frame: int) -> dict:
         """Sensor model and lens on a :meth:`render` result → output-space ``image``, ``mask``
@@ -362,7 +406,7 @@ class CameraRenderer:
         n = self.n_walkers
         in_view = np.zeros((len(t), n), bool)
         trunc = np.ones((len(t), n))
-        rect = np.tile(np.array([0.0, 0.0, self.rw - 1.0, self.rh - 1.0]), (len(t), n, 1))
+        rect = np.zeros((len(t), n, 4))
         corners = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
         g = np.linspace(-0.5, 0.5, 5)
         gz = np.linspace(-0.5, 0.5, 9)
@@ -380,13 +424,32 @@ class CameraRenderer:
             cw = corners[None, :, 1] * b[:, 4:5]
             cp = np.stack([b[:, :1] + c[:, None] * cl - s[:, None] * cw,
                            b[:, 1:2] + s[:, None] * cl + c[:, None] * cw, b[:, 2:3] + cz], -1)
-            uv, z = project_distorted(self.K, self.world_from_camera, np.zeros(5), cp.reshape(-1, 3))
-            uv, z = uv.reshape(len(t), 8, 2), z.reshape(len(t), 8)
-            ok = (z > 0.01).all(axis=1)
-            pad = np.array([self.lens.pad_x, self.lens.pad_y])
-            rect[ok, k, :2] = uv[ok].min(axis=1) + pad - 1
-            rect[ok, k, 2:] = uv[ok].max(axis=1) + pad + 1
+            rect[:, k] = self._box_rects(cp)
         return {"in_view": in_view, "truncation": trunc, "rect": rect}
+
+    def _box_rects(self, corners: np.ndarray) -> np.ndarray:
+        """(T, 4) render-pixel rects around world box ``corners`` (T, 8, 3) clipped to the near plane
+        (z ≥ 1 cm): the projections of the corners in front and of the edges' crossings of the plane.
+        Boxes wholly behind get an empty rect (x0 > x1)."""
+        near = 0.01
+        R, tc = self.world_from_camera[:3, :3], self.world_from_camera[:3, 3]
+        pc = (corners - tc) @ R  # camera frame
+        a, b = _BOX_EDGES[:, 0], _BOX_EDGES[:, 1]
+        za, zb = pc[:, a, 2], pc[:, b, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = (near - za) / (zb - za)
+            cross = pc[:, a] + f[..., None] * (pc[:, b] - pc[:, a])
+        cross_ok = ((za - near) * (zb - near) < 0)
+        pts = np.concatenate([pc, cross], axis=1)
+        ok = np.concatenate([pc[..., 2] >= near, cross_ok], axis=1)
+        z = np.where(ok, pts[..., 2], 1.0)
+        xy = pts[..., :2] / z[..., None]
+        uv = xy * np.diag(self.K)[:2] + self.K[:2, 2] + np.array([self.lens.pad_x, self.lens.pad_y])
+        big = 1e9
+        lo = np.where(ok[..., None], uv, big).min(axis=1) - 1
+        hi = np.where(ok[..., None], uv, -big).max(axis=1) + 1
+        lo, hi = np.clip(lo, -big, big), np.clip(hi, -big, big)
+        return np.concatenate([lo, hi], axis=1)
 
     def in_image(self, pts: np.ndarray) -> np.ndarray:
         """(n,) bool: world points in front of the camera (z > 1 cm) that land inside the output image."""
@@ -412,6 +475,10 @@ class CameraRenderer:
                        "shadows": self.quality, "msaa": 4 if self.quality else 0},
             "shutter": "global",
         }
+
+
+_BOX_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
+                       if bin(i ^ j).count("1") == 1])  # corner index bits = (x, y, z) signs
 
 
 def resolve_lighting(cfg: SceneConfig, rng: np.random.Generator) -> str:

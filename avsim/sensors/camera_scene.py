@@ -3,8 +3,8 @@
 Room surfaces (textured boxes just outside ``cfg.room.bounds_m``), the rig (``avsim.world.static``),
 ceiling lamps or the dark room's door spill, the camera, and every walker part as a world-body geom
 whose pose is written into ``MjData.geom_xpos`` / ``geom_xmat`` each frame (MuJoCo's visualiser reads
-those arrays, so no kinematics is needed per frame). Static geoms are in geom group 0, walker geoms in
-group 1. Import this module only where MuJoCo is wanted.
+those arrays, so no kinematics is needed per frame). Rig geoms are in geom group 0, walker geoms in group 1,
+room surfaces in group 2. Import this module only where MuJoCo is wanted.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from ..config import SceneConfig
 from ..geometry import world_from_camera
 from ..world.static import rig_parts
 
-STATIC_GROUP, WALKER_GROUP = 0, 1
+RIG_GROUP, WALKER_GROUP, ROOM_GROUP = 0, 1, 2  # room surfaces can never hide a walker
 KINDS = ("capsule", "sphere", "box")
 
 
@@ -47,8 +47,7 @@ class SceneIndex:
     render_height: int
     fovy_deg: float
     lights: list                  # [{name, pos, dir, diffuse, kind}] as placed
-    room_parts: tuple = ("floor", "ceiling", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max",
-                         "door", "lamp_0", "lamp_1", "lamp_2", "lamp_3")  # cannot hide a walker
+    rig_parts: tuple = ()         # names of the rig's geoms: the only static parts that can hide a walker
 
 
 def hsv_rgb(hue_deg: float, sat: float, val: float) -> tuple[float, float, float]:
@@ -160,7 +159,7 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
     names: list = []
     owner: list = []
 
-    def add_geom(name, gtype, size, pos, rgba, quat=None, material=None, group=STATIC_GROUP,
+    def add_geom(name, gtype, size, pos, rgba, quat=None, material=None, group=ROOM_GROUP,
                  walker=0, emission=None):
         g = wb.add_geom()
         g.name = name
@@ -183,7 +182,9 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
     wall_rgb = hsv_rgb(cam.wall_hue_deg, cam.wall_saturation, cam.wall_value)
     ceil_rgb = (cam.ceiling_value,) * 3
     floor_mat = _texture(spec, "floor", cam.floor_texture, floor_rgb, cam.texture_contrast, cam.floor_tile_m)
-    wall_mat = _texture(spec, "wall", cam.wall_texture, wall_rgb, cam.texture_contrast, cam.wall_tile_m)
+    panels = cam.wall_texture == "panels"
+    wall_mat = None if panels else _texture(spec, "wall", cam.wall_texture, wall_rgb, cam.texture_contrast,
+                                            cam.wall_tile_m)
     th = 0.05
     cx, cy, hx, hy, hz = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2, z1 / 2
     box = mujoco.mjtGeom.mjGEOM_BOX
@@ -192,10 +193,28 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
              white if floor_mat else (*floor_rgb, 1), material=floor_mat)
     add_geom("ceiling", box, (hx + th, hy + th, th / 2), (cx, cy, z1 + th / 2), (*ceil_rgb, 1))
     wall_rgba = white if wall_mat else (*wall_rgb, 1)
-    add_geom("wall_x_min", box, (th / 2, hy, hz), (x0 - th / 2, cy, hz), wall_rgba, material=wall_mat)
-    add_geom("wall_x_max", box, (th / 2, hy, hz), (x1 + th / 2, cy, hz), wall_rgba, material=wall_mat)
-    add_geom("wall_y_min", box, (hx, th / 2, hz), (cx, y0 - th / 2, hz), wall_rgba, material=wall_mat)
-    add_geom("wall_y_max", box, (hx, th / 2, hz), (cx, y1 + th / 2, hz), wall_rgba, material=wall_mat)
+    walls = {"wall_x_min": ((x0 - th / 2, cy), 1, hy), "wall_x_max": ((x1 + th / 2, cy), 1, hy),
+             "wall_y_min": ((cx, y0 - th / 2), 0, hx), "wall_y_max": ((cx, y1 + th / 2), 0, hx)}
+    for wname, ((wx, wy), axis, half) in walls.items():
+        if not panels:
+            size = (th / 2, half, hz) if axis == 1 else (half, th / 2, hz)
+            add_geom(wname, box, size, (wx, wy, hz), wall_rgba, material=wall_mat)
+            continue
+        # Panels: vertical strips of alternating shade and a dark skirting board, all untextured
+        # geometry (texture sampling costs ~9 ms a frame on a software rasteriser).
+        n = max(1, int(round(2 * half / cam.wall_tile_m)))
+        w = 2 * half / n
+        for j in range(n):
+            c0 = -half + (j + 0.5) * w
+            shade = 1 + cam.texture_contrast * (0.5 if j % 2 else -0.5)
+            rgb = tuple(float(np.clip(c * shade, 0, 1)) for c in wall_rgb)
+            pos = (wx, wy + c0, hz) if axis == 1 else (wx + c0, wy, hz)
+            size = (th / 2, w / 2, hz) if axis == 1 else (w / 2, th / 2, hz)
+            add_geom(f"{wname}_p{j}", box, size, pos, (*rgb, 1))
+        inward = (1.0 if wname.endswith("min") else -1.0) * (th / 2 + 0.006)
+        pos = (wx + inward, wy, 0.05) if axis == 1 else (wx, wy + inward, 0.05)
+        size = (0.006, half, 0.05) if axis == 1 else (half, 0.006, 0.05)
+        add_geom(f"{wname}_skirting", box, size, pos, (*(np.asarray(wall_rgb) * 0.35), 1))
 
     # The door (always there); in the dark it is open onto a lit corridor, seen as an emissive panel.
     door_w, door_h = 0.9, 2.0
@@ -215,17 +234,19 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
         door_size = (door_w / 2, 0.004, door_h / 2)
     spill_rgb = color_temperature_rgb(cam.dark_spill_color_temp_k)
     door_rgb = tuple(np.asarray(spill_rgb) * 0.9) if dark else (0.42, 0.30, 0.2)
-    add_geom("door", box, door_size, door_pos, (1, 1, 1, 1),
+    add_geom("door", box, door_size, door_pos, (*door_rgb, 1),
              material=_emissive(spec, "door", door_rgb, 0.9 if dark else 0.0))
 
     # The rig.
     cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
-    for part in rig_parts(cfg):
+    rig = rig_parts(cfg)
+    for part in rig:
         quat = [math.cos(part.yaw_rad / 2), 0, 0, math.sin(part.yaw_rad / 2)]
         if part.kind == "box":
-            add_geom(part.name, box, part.half_m, part.center_m, (*part.rgb, 1), quat=quat)
+            add_geom(part.name, box, part.half_m, part.center_m, (*part.rgb, 1), quat=quat, group=RIG_GROUP)
         else:
-            add_geom(part.name, cyl, (part.half_m[0], part.half_m[2]), part.center_m, (*part.rgb, 1))
+            add_geom(part.name, cyl, (part.half_m[0], part.half_m[2]), part.center_m, (*part.rgb, 1),
+                     group=RIG_GROUP)
 
     # Lights.
     lights = []
@@ -240,7 +261,7 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
         lx = float(np.clip(lx, x0 + 0.15, x1 - 0.15))
         ly = float(np.clip(ly, y0 + 0.15, y1 - 0.15))
         lz = z1 - cam.lamp_drop_m - 0.01
-        add_geom(f"lamp_{i}", box, (0.3, 0.3, 0.01), (lx, ly, lz + 0.005), (1, 1, 1, 1),
+        add_geom(f"lamp_{i}", box, (0.3, 0.3, 0.01), (lx, ly, lz + 0.005), lamp_fixture_rgba,
                  material=_emissive(spec, f"lamp_{i}", lamp_fixture_rgba[:3], 0.0 if dark else 1.0))
         if not dark:
             light = wb.add_light()
@@ -314,5 +335,5 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
         if model.geom(i).name != nm:
             raise RuntimeError(f"camera scene: geom {i} is {model.geom(i).name!r}, expected {nm!r}")
     index = SceneIndex(walker_geoms, np.array(owner, dtype=np.int32), names, int(render_width),
-                       int(render_height), float(fovy_deg), lights)
+                       int(render_height), float(fovy_deg), lights, tuple(p.name for p in rig))
     return model, index
