@@ -13,6 +13,12 @@ class MicArrayConfig:
     height_m: float = param(1.0, 0.05, 5.0, doc="mic plane above the floor")
     yaw_deg: float = param(0.0, -180.0, 180.0, doc="azimuth of mic 0 (0 = +x); mics follow at +90°")
     fs_hz: int = param(48000, choices=(8000, 16000, 22050, 24000, 32000, 44100, 48000, 96000))
+    # The microphone model (drawn per session from the "audio.mics" stream; the draws go to meta.json).
+    self_noise_db_spl: float = param(20.0, 0.0, 80.0, doc="white self-noise of each mic, dB SPL (rms)")
+    gain_sd_db: float = param(0.5, 0.0, 6.0, doc="std. dev. of each mic's gain error")
+    position_sd_m: float = param(0.002, 0.0, 0.05,
+                                 doc="std. dev. per axis of each mic's true position about its nominal one")
+    clock_offset_sd_s: float = param(0.0, 0.0, 0.01, doc="std. dev. of each channel's constant time offset")
 
 
 @dataclass(frozen=True)
@@ -21,3 +27,32 @@ class AudioConfig:
     speed_of_sound_mps: float = param(343.0, 300.0, 370.0)
     footstep_source_height_m: float = param(0.03, 0.005, 0.2,
                                             doc="acoustic source height of a foot contact")
+    # Footstep sound.
+    footstep_bank_dir: str = param("", doc="folder of recorded footstep WAVs to use instead of synthesis")
+    level_window_s: float = param(0.05, 0.005, 0.5,
+                                  doc="a contact's level_db is its rms SPL at 1 m over this window")
+    # Room acoustics engine.
+    ism_order: int = param(3, 0, 12, doc="exact image sources up to this order; 0 = direct path only")
+    late_tail: bool = param(True, doc="add the late tail (image orders above ism_order)")
+    air_absorption: bool = param(True)
+    tail_split_s: float = param(0.1, 0.02, 1.0,
+                                doc="tail after this time since emission is shared by all contacts")
+    tail_max_s: float = param(4.0, 0.2, 10.0, doc="longest RIR (the tail stops 80 dB down or here)")
+    # Output.
+    full_scale_db_spl: float = param(110.0, 80.0, 140.0, doc="SPL of an int16 full-scale sample")
+    # Ambient noise.
+    noise_enabled: bool = param(True, doc="ambient (machinery + diffuse) and mic self-noise")
+    noise_mode: str = param("snr", choices=("snr", "level"),
+                            doc="snr: ambient set by snr_db; level: by ambient_level_db")
+    snr_db: float = param(20.0, -20.0, 80.0,
+                          doc="median over footsteps and mics of the per-event SNR (noise_mode snr)")
+    ambient_level_db: float = param(40.0, 0.0, 100.0, doc="ambient SPL at the mics (noise_mode level)")
+    machine_count: int = param(1, 0, 4, doc="machinery point sources (fan / HVAC / machine)")
+    mains_hz: int = param(50, choices=(50, 60))
+    diffuse_to_machine_db: float = param(0.0, -40.0, 40.0,
+                                         doc="diffuse-field power over machinery power at the mics")
+    diffuse_slope_db_per_oct: float = param(-4.0, -12.0, 3.0)
+    machine_slope_db_per_oct: float = param(-5.0, -12.0, 3.0)
+    drift_db: float = param(1.5, 0.0, 10.0, doc="slow level drift of each machine (std. dev.)")
+    noise_loop_s: float = param(29.0, 1.0, 600.0,
+                                doc="stationary noise is built on loops of this and a co-prime length")

@@ -1,0 +1,487 @@
+"""The fast room engine: exact shoebox image sources to order N plus a late tail from the ISM's own decay.
+
+Frames and units
+----------------
+Positions are metres in the **world frame** (see :mod:`avsim.geometry`); internally the room frame has its
+origin at the room corner ``(xmin, ymin, 0)``. Pressures follow pyroomacoustics' convention: an image at
+distance ``d`` contributes amplitude ``1 / d`` (so a source signal in pascal *at 1 m* gives pascal at the
+microphone).
+
+Time axis of an engine RIR
+--------------------------
+Sample ``k`` of an RIR returned by :meth:`RoomEngine.rir` is at ``(k - delay_samples) / fs`` seconds after
+emission, where ``delay_samples = (frac_delay_length - 1) // 2`` (40 with pyroomacoustics' default 81-tap
+fractional-delay filter), exactly as pyroomacoustics' ``compute_rir``. :func:`write_audio` compensates it,
+so sample ``k`` of ``audio.wav`` is at ``k / fs`` seconds from session start.
+
+How it is built
+---------------
+*Early part* (image order ``<= N``): the closed-form shoebox image lattice (positions, per-wall reflection
+counts), octave-band reflection amplitudes ``prod sqrt(1 - alpha)``, air absorption ``exp(-m d / 2)``,
+pyroomacoustics' own ``libroom.rir_builder`` (windowed-sinc fractional delays with its LUT) per band and its
+Antoni octave filter bank (zero-phase, ``G_b^2`` on the same FFT grid), so it equals pyroomacoustics'
+order-N ISM RIR (``rir_hpf_enable`` off) to float32 rounding.
+
+*Late part* (order ``> N``): the ISM's energy arrival rate for a shoebox in closed form. Images fill space
+with density ``1 / V``; an image at displacement ``D`` has had ``|D_a| / L_a`` reflections on the walls
+normal to axis ``a`` (half on each), so the band-``b`` energy reaching a receiver per second at time ``t``
+is::
+
+    E_b(t) = 4 pi c / V * < exp(c t sum_a |u_a| ln(rho_a0,b rho_a1,b) / (2 L_a)) * [order(u, t) > N] >_u
+             * exp(-m_b c t)
+
+averaged over directions ``u`` (``rho = 1 - alpha``; ``order(u, t) = c t sum_a |u_a| / L_a``, cut at
+``N + 1/2``). This is the specular shoebox decay itself (not Sabine/Eyring: grazing directions between
+hard walls decay slowly), so it needs no per-room simulation. The tail is 4-channel noise with the
+diffuse-field coherence ``sinc(2 pi f d / c)`` between microphones, split by the same octave filters
+(``G_b^2``) and scaled per sample to ``sqrt(E_b(t) / fs)``. Per contact and microphone it is gated to
+start at that microphone's first order-``N+1`` image arrival. The first ``split_s`` seconds of tail use one
+of ``n_realizations`` pre-drawn realisations per contact (times the 8 distance-preserving permutations of
+the square array); the rest (``t >= split_s``, far below the direct sound) is one fixed realisation per
+room, so a session convolves it once for all contacts (:meth:`RoomEngine.late_filter`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+WALL_NAMES = ("west", "east", "south", "north", "floor", "ceiling")  # x0, x1, y0, y1, z0, z1
+BASE_FREQ_HZ = 125.0
+
+
+def _pra():
+    try:
+        import pyroomacoustics as pra  # noqa: PLC0415
+    except ImportError as exc:  # pragma: no cover
+        raise ImportError("audio needs pyroomacoustics: pip install 'avsim[audio]'") from exc
+    return pra
+
+
+@dataclass(frozen=True)
+class RoomSpec:
+    """Plain-data room description the engine is built from (hashable, so engines are cached).
+
+    size_m : (3,) float, room extent along x, y, z; origin_m : (3,) float, world position of the room
+    corner (xmin, ymin, 0); materials : 6 pyroomacoustics material names (west, east, south, north,
+    floor, ceiling).
+    """
+
+    size_m: tuple
+    origin_m: tuple
+    materials: tuple
+    fs_hz: int
+    c_mps: float = 343.0
+    order: int = 3
+    air_absorption: bool = True
+    late_tail: bool = True
+    split_s: float = 0.1
+    tail_max_s: float = 4.0
+    tail_floor_db: float = -80.0
+    n_realizations: int = 24
+    mic_positions_m: tuple = ()  # (4, 3) nominal positions, world frame: the tail's coherence
+    tail_seed: int = 0
+
+
+def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
+    """The :class:`RoomSpec` of a :class:`~avsim.config.SceneConfig` (keyword overrides win)."""
+    from avsim.geometry import mic_positions  # noqa: PLC0415
+
+    r, a = cfg.room, cfg.audio
+    (x0, y0, _), _ = r.bounds_m
+    mats = (r.wall_material,) * 4 + (r.floor_material, r.ceiling_material)
+    pos = mic_positions(cfg) if positions_m is None else positions_m
+    kw = dict(size_m=(r.length_x_m, r.width_y_m, r.height_z_m), origin_m=(x0, y0, 0.0), materials=mats,
+              fs_hz=int(cfg.mics.fs_hz), c_mps=float(a.speed_of_sound_mps), order=int(a.ism_order),
+              air_absorption=bool(a.air_absorption), late_tail=bool(a.late_tail),
+              split_s=float(a.tail_split_s), tail_max_s=float(a.tail_max_s),
+              mic_positions_m=tuple(map(tuple, np.round(np.asarray(pos, float), 9))))
+    kw.update(over)
+    return RoomSpec(**kw)
+
+
+def _lattice(order: int):
+    """Shoebox images up to ``order``: image = sign * src + offset (room frame, per axis in units of L).
+
+    Returns sign (n, 3), offset_units (n, 3) (multiples of 2 L_a), counts (n, 6) reflections per wall
+    (x0, x1, y0, y1, z0, z1) and the total order (n,).
+    """
+    axis = []
+    for n in range(-order - 1, order + 2):
+        for q in (0, 1):
+            lo, hi = abs(n - q), abs(n)
+            if lo + hi <= order:
+                axis.append((1 - 2 * q, 2 * n, lo, hi))
+    axis = np.array(axis)
+    ia, ib, ic = np.meshgrid(*(np.arange(len(axis)),) * 3, indexing="ij")
+    ia, ib, ic = ia.ravel(), ib.ravel(), ic.ravel()
+    tot = axis[ia, 2] + axis[ia, 3] + axis[ib, 2] + axis[ib, 3] + axis[ic, 2] + axis[ic, 3]
+    keep = tot <= order
+    ia, ib, ic, tot = ia[keep], ib[keep], ic[keep], tot[keep]
+    sign = np.stack([axis[ia, 0], axis[ib, 0], axis[ic, 0]], 1).astype(float)
+    off = np.stack([axis[ia, 1], axis[ib, 1], axis[ic, 1]], 1).astype(float)
+    counts = np.stack([axis[ia, 2], axis[ia, 3], axis[ib, 2], axis[ib, 3], axis[ic, 2], axis[ic, 3]], 1)
+    return sign, off, counts, tot
+
+
+def _fibonacci_octant(n: int) -> np.ndarray:
+    """(n, 3) unit vectors, uniform on the sphere, folded into the positive octant (|u|)."""
+    k = np.arange(n) + 0.5
+    z = 1 - 2 * k / n
+    phi = k * math.pi * (3 - math.sqrt(5))
+    r = np.sqrt(1 - z * z)
+    return np.abs(np.stack([r * np.cos(phi), r * np.sin(phi), z], 1))
+
+
+def diffuse_mixing(positions_m: np.ndarray, n_fft: int, fs_hz: float, c_mps: float,
+                   n_grid: int = 4097) -> np.ndarray:
+    """(F, M, M) matrices C(f) = Gamma(f)^(1/2) (symmetric root), Gamma_ij = sinc(2 pi f d_ij / c).
+
+    Multiplying independent unit-variance spectra (M, F) by C gives signals with the diffuse-field
+    coherence. The root is smooth in f, so it is computed on ``n_grid`` frequencies and interpolated.
+    """
+    pos = np.asarray(positions_m, float)
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    f = np.fft.rfftfreq(n_fft, 1 / fs_hz)
+    fg = np.linspace(0, fs_hz / 2, min(n_grid, len(f)))
+    gamma = np.sinc(2 * fg[:, None, None] * d[None] / c_mps)
+    w, v = np.linalg.eigh(gamma)
+    root = np.einsum("fik,fk,fjk->fij", v, np.sqrt(np.clip(w, 0, None)), v)
+    if len(fg) == len(f):
+        return root
+    pos_f = f / (fs_hz / 2) * (len(fg) - 1)
+    i = np.minimum(pos_f.astype(int), len(fg) - 2)
+    t = (pos_f - i)[:, None, None]
+    return (1 - t) * root[i] + t * root[i + 1]
+
+
+def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, c_mps: float,
+                   shape=None) -> np.ndarray:
+    """(M, n) float64 diffuse-field noise, unit variance per channel before ``shape``, circular in n.
+
+    shape : None or callable f_hz (F,) -> amplitude (F,) applied to every channel (spectral colour).
+    When the coherence matrices share their eigenvectors at every frequency (any square / cross
+    array: they are circulant), the mixing is two fixed 4x4 rotations and per-bin eigenvalue scaling.
+    """
+    import scipy.fft as sfft  # noqa: PLC0415
+
+    pos = np.asarray(positions_m, float)
+    m = len(pos)
+    f = np.fft.rfftfreq(n, 1 / fs_hz)
+    spec = (rng.standard_normal((m, len(f))) + 1j * rng.standard_normal((m, len(f)))) / math.sqrt(2)
+    spec[:, 0] = spec[:, 0].real * math.sqrt(2)
+    if n % 2 == 0:
+        spec[:, -1] = spec[:, -1].real * math.sqrt(2)
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    probe = np.sinc(2 * np.array([97.0, 613.0, 1877.0])[:, None, None] * d[None] / c_mps)
+    _, v = np.linalg.eigh(probe[1] + 0.37 * probe[0])
+    off = np.einsum("ji,fjk,kl->fil", v, probe, v)
+    if np.abs(off - np.einsum("fii->fi", off)[:, :, None] * np.eye(m)).max() < 1e-9:
+        # lam_i(f) = v_i^T Gamma(f) v_i, computed on a grid and interpolated (smooth in f).
+        fg = np.linspace(0, fs_hz / 2, 8193)
+        gam = np.sinc(2 * fg[:, None, None] * d[None] / c_mps)
+        lam = np.clip(np.einsum("ji,fjk,ki->fi", v, gam, v), 0, None)
+        root = np.stack([np.interp(f, fg, np.sqrt(lam[:, i])) for i in range(m)])  # (M, F)
+        spec = v @ (root * (v.T @ spec))
+    else:
+        spec = np.einsum("fij,jf->if", diffuse_mixing(pos, n, fs_hz, c_mps), spec)
+    if shape is not None:
+        spec *= shape(f)[None]
+    return sfft.irfft(spec * math.sqrt(n), n, axis=1, workers=-1)
+
+
+# The eight permutations of a square array that preserve every pairwise distance (rotations, flips).
+SQUARE_SYMMETRIES = tuple(tuple((r + s * i) % 4 for i in range(4)) for r in range(4) for s in (1, -1))
+
+
+class RoomEngine:
+    """Per-room precomputation and per-contact RIRs. Build with :func:`engine_for` (cached)."""
+
+    def __init__(self, spec: RoomSpec):
+        pra = _pra()
+        self.spec = spec
+        self.fs = int(spec.fs_hz)
+        self.c = float(spec.c_mps)
+        self.size = np.asarray(spec.size_m, float)
+        self.origin = np.asarray(spec.origin_m, float)
+        self.fdl = int(pra.constants.get("frac_delay_length"))
+        self.delay_samples = (self.fdl - 1) // 2
+        self.lut = int(pra.constants.get("sinc_lut_granularity"))
+        self.bank = pra.acoustics.AntoniOctaveFilterBank(
+            base_frequency=float(pra.constants.get("octave_bands_base_freq")), fs=self.fs,
+            n_fft=int(pra.constants.get("octave_bands_n_fft")))
+        self.centers_hz = np.asarray(self.bank.centers, float)
+        nb = len(self.centers_hz)
+        alpha = np.zeros((6, nb))
+        for i, name in enumerate(spec.materials):
+            mat = pra.Material(name)
+            mat.resample(self.bank)
+            alpha[i] = np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")
+                                  else mat.energy_absorption["coeffs"], float)
+        self.absorption = alpha
+        if spec.air_absorption:
+            phys = pra.parameters.Physics()
+            self.air = np.asarray(self.bank(**phys.get_air_absorption()), float)
+        else:
+            self.air = np.zeros(nb)
+        log_beta = 0.5 * np.log(np.clip(1 - alpha, 1e-12, None))  # (6, B) amplitude per reflection
+        sign, off, counts, tot = _lattice(spec.order + 1)
+        early = tot <= spec.order
+        self.sign, self.off = sign[early], off[early] * self.size
+        self.log_fac = (counts[early] @ log_beta).astype(float)  # (n, B)
+        # Band amplitudes of the early images are nearly low-rank (smooth across octaves): an
+        # orthonormal basis (R, B) from the SVD over the lattice at distances 0.5-32 m, R the smallest
+        # rank leaving < 1e-5 of the energy (checked against pyroomacoustics in the bench).
+        rows = np.vstack([np.exp(self.log_fac - 0.5 * self.air * dd) for dd in (0.5, 1, 2, 4, 8, 16, 32)])
+        _, sv, vt = np.linalg.svd(rows, full_matrices=False)
+        resid = 1 - np.cumsum(sv**2) / np.sum(sv**2)
+        rank = int(np.argmax(resid < 1e-5)) + 1 if np.any(resid < 1e-5) else len(sv)
+        self.band_basis = vt[:rank]
+        self.gate_sign, self.gate_off = sign[tot == spec.order + 1], off[tot == spec.order + 1] * self.size
+        self._g2 = {}
+        self._mix = {}
+        # Longest early arrival anywhere in the room bounds the early buffer and the split time.
+        dmax = np.max(np.linalg.norm(np.abs(self.off) + self.size, axis=-1))
+        self.early_max_s = dmax / self.c
+        self.split_s = max(spec.split_s, self.early_max_s + 0.005)
+        self.n_head = self.delay_samples + int(math.ceil(self.split_s * self.fs)) + self.delay_samples + 2
+        self.mics_nominal = (np.asarray(spec.mic_positions_m, float) if len(spec.mic_positions_m)
+                             else np.zeros((4, 3)))
+        if spec.late_tail:
+            self._build_tail()
+        else:
+            self.n_tail = self.n_head
+            self.head_tail = None
+            self.late = None
+
+    # -- late tail ---------------------------------------------------------------------------------
+    def band_energy_rate(self, t_s: np.ndarray, n_dirs: int = 800, cut_order: float | None = None):
+        """(B, T) E_b(t): ISM energy arrival rate (1/(m^2 s)) of image orders > ``cut_order`` at t_s (T,)."""
+        u = _fibonacci_octant(n_dirs)
+        L = self.size
+        lam = np.stack([(np.log(1 - self.absorption[2 * a]) + np.log(1 - self.absorption[2 * a + 1]))
+                        / (2 * L[a]) for a in range(3)])  # (3, B)
+        kappa = self.c * (u @ lam)  # (U, B)
+        rate_order = self.c * (u / L).sum(1)  # (U,) orders per second
+        N = self.spec.order if cut_order is None else cut_order
+        t = np.asarray(t_s, float)
+        out = np.empty((len(self.centers_hz), len(t)))
+        vol = float(np.prod(L))
+        for b in range(len(self.centers_hz)):
+            e = np.exp(np.outer(kappa[:, b], t))  # (U, T)
+            e *= (rate_order[:, None] * t[None] > N + 0.5)
+            out[b] = 4 * math.pi * self.c / vol * e.mean(0) * np.exp(-self.air[b] * self.c * t)
+        return out
+
+    def _g2_grid(self, n_fft: int) -> np.ndarray:
+        if n_fft not in self._g2:
+            g, *_ = self.bank._make_window_function(n_fft)
+            self._g2[n_fft] = (np.asarray(g) ** 2).astype(np.float64)  # (B, n_fft//2 + 1)
+        return self._g2[n_fft]
+
+    def _band_noise(self, rng, n: int) -> np.ndarray:
+        """(B, 4, n) coherent noise split by the octave filters (G_b^2), white unit variance before."""
+        n_fft = 1 << int(math.ceil(math.log2(n)))
+        m = len(self.mics_nominal)
+        spec = (rng.standard_normal((m, n_fft // 2 + 1)) + 1j * rng.standard_normal((m, n_fft // 2 + 1)))
+        spec *= math.sqrt(n_fft / 2)
+        if n_fft not in self._mix:
+            self._mix[n_fft] = diffuse_mixing(self.mics_nominal, n_fft, self.fs, self.c)
+        spec = np.einsum("fij,jf->if", self._mix[n_fft], spec)
+        import scipy.fft as sfft  # noqa: PLC0415
+
+        g2 = self._g2_grid(n_fft)
+        return sfft.irfft(spec[None] * g2[:, None], n_fft, axis=-1, workers=-1)[..., :n]
+
+    def _build_tail(self):
+        sp = self.spec
+        rng = np.random.default_rng(np.random.SeedSequence([int(sp.tail_seed), 0x7A11]))
+        # Envelope on a 0.5 ms grid, then per sample.
+        fine = np.arange(0.0, self.split_s + 0.05, 2.5e-4)
+        grid = np.concatenate([fine, np.arange(fine[-1] + 2e-3, sp.tail_max_s + 2e-3, 2e-3)])
+        energy = self.band_energy_rate(grid)
+        peak = energy[:, grid <= self.split_s + 0.05].max()
+        alive = (energy > peak * 10 ** (sp.tail_floor_db / 10)).any(0)
+        t_end = grid[np.nonzero(alive)[0].max()] if alive.any() else self.split_s
+        t_end = min(max(t_end, self.split_s + 0.01), sp.tail_max_s)
+        self.tail_end_s = float(t_end)
+        self.n_tail = self.delay_samples + int(math.ceil(t_end * self.fs))
+        k = np.arange(self.n_tail)
+        t = (k - self.delay_samples) / self.fs
+        env = np.stack([np.sqrt(np.interp(t, grid, energy[b], left=0.0) / self.fs)
+                        for b in range(len(energy))])  # (B, n_tail)
+        env[:, t < 0] = 0.0
+        h = self.n_head
+        heads = np.empty((sp.n_realizations, 4, h), np.float32)
+        for p in range(sp.n_realizations):
+            noise = self._band_noise(rng, h)
+            heads[p] = np.einsum("bmn,bn->mn", noise, env[:, :h])
+        self.head_tail = heads
+        late = self._band_noise(rng, self.n_tail)
+        late = np.einsum("bmn,bn->mn", late, env)
+        late[:, :h] = 0.0
+        self.late = late.astype(np.float32)  # (4, n_tail), zero before the split
+
+    # -- per contact ---------------------------------------------------------------------------------
+    def images(self, src_world: np.ndarray) -> np.ndarray:
+        """(n, 3) early image positions (world frame) of a source (3,) world."""
+        s = np.asarray(src_world, float) - self.origin
+        return self.sign * s + self.off + self.origin
+
+    def _frac_taps(self, times_s: np.ndarray):
+        """pyroomacoustics' windowed-sinc fractional delays (its LUT and linear interpolation).
+
+        times_s : (..., n) arrival times including the filter delay. Returns first index (..., n) int
+        and taps (..., n, fdl) float64: tap k lands at sample ``first + k``.
+        """
+        fdl, fdl2, gran = self.fdl, self.delay_samples, self.lut
+        if not hasattr(self, "_lut"):
+            x = -fdl2 - 1 + np.arange((fdl + 2) * gran) / gran
+            self._lut = np.sinc(x)
+            self._hann = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(fdl) / (fdl - 1))
+        frac = self.fs * times_s
+        ip = np.floor(frac)
+        fp = frac - ip
+        xf = (1.0 - fp) * gran
+        lg = np.floor(xf)
+        xo = (xf - lg)[..., None]
+        pos = lg.astype(np.int64)[..., None] + gran * np.arange(fdl)
+        lut = self._lut
+        taps = self._hann * (lut[pos] + xo * (lut[pos + 1] - lut[pos]))
+        return ip.astype(np.int64) - fdl2, taps
+
+    def early(self, src_world, mics_world, extra_delay_s=0.0, n_out: int | None = None,
+              pra_length: bool = False):
+        """(M, n) float64: the exact order-<=N part (direct sound included), pyroomacoustics' time axis.
+
+        extra_delay_s : scalar or (M,) added to every arrival (sub-sample emission time, clock offset).
+        pra_length : return a list of per-mic arrays sized as pyroomacoustics sizes them (for
+        bit-level comparisons with ``compute_rir``).
+        """
+        if not pra_length:
+            return self.early_batch(np.asarray(src_world, float)[None], mics_world,
+                                    np.asarray(extra_delay_s, float)[None], n_out)[0].astype(float)
+        mics = np.atleast_2d(np.asarray(mics_world, float))
+        bufs, out_len = self._band_trains(np.asarray(src_world, float)[None], mics,
+                                          np.broadcast_to(extra_delay_s, (1, len(mics))), None)
+        res = []
+        for m in range(len(mics)):
+            k = int(out_len[0, m]) - 1
+            n_fft = 1 << int(math.ceil(math.log2(2 * k)))
+            spec = np.fft.rfft(bufs[0, m, :, :k].astype(np.float64), n_fft, axis=-1)
+            res.append(np.fft.irfft((spec * self._g2_grid(n_fft)).sum(0), n_fft)[:k])
+        return res
+
+    def _band_trains(self, srcs, mics, extra, n, basis=None):
+        """(K, M, R, n) float32 fractional-delay impulse trains, one per band-basis vector (rows of
+        ``basis`` (R, B); None = the B bands themselves), and (K, M) pyroomacoustics lengths."""
+        s = srcs - self.origin  # (K, 3)
+        img = self.sign[None] * s[:, None] + self.off[None] + self.origin  # (K, I, 3)
+        d = np.linalg.norm(img[:, None] - mics[None, :, None], axis=-1)  # (K, M, I)
+        amp = np.exp(self.log_fac - 0.5 * self.air * d[..., None]) / d[..., None]  # (K, M, I, B)
+        times = d / self.c + extra[..., None] + self.delay_samples / self.fs
+        if np.any(times <= self.delay_samples / self.fs):
+            raise ValueError("an image arrives at or before emission (source at a microphone?)")
+        first, taps = self._frac_taps(times)  # (K, M, I), (K, M, I, fdl)
+        out_len = np.ceil(times.max(-1) * self.fs + self.delay_samples + 1).astype(int) + 2
+        n = int(out_len.max()) if n is None else max(int(n), int(out_len.max()))
+        if basis is not None:
+            amp = amp @ basis.T  # (K, M, I, R)
+        n_k, n_m, n_b = len(srcs), len(mics), amp.shape[-1]
+        n_i = first.shape[-1]
+        # Per receiver: the (I, n) tap rows in a reused dense buffer, then (B, I) @ (I, n) in BLAS.
+        dense = np.zeros((n_i, n), np.float32)
+        flat = dense.reshape(-1)
+        amp_t = np.ascontiguousarray(np.swapaxes(amp, -1, -2), dtype=np.float32)  # (K, M, B, I)
+        cols = (np.arange(n_i) * n)[:, None] + np.arange(self.fdl)
+        taps = taps.astype(np.float32)
+        bufs = np.empty((n_k, n_m, n_b, n), np.float32)
+        for k in range(n_k):
+            for m in range(n_m):
+                pos = (cols + first[k, m][:, None]).ravel()
+                flat[pos] = taps[k, m].ravel()
+                np.dot(amp_t[k, m], dense, out=bufs[k, m])
+                flat[pos] = 0.0
+        return bufs, out_len
+
+    def early_batch(self, srcs, mics_world, extra_delay_s=0.0, n_out: int | None = None):
+        """(K, M, n) float32 early parts for K sources (K, 3) at mics (M, 3); extra delays (K, M)."""
+        import scipy.fft as sfft  # noqa: PLC0415
+
+        srcs = np.atleast_2d(np.asarray(srcs, float))
+        mics = np.atleast_2d(np.asarray(mics_world, float))
+        extra = np.broadcast_to(np.asarray(extra_delay_s, float), (len(srcs), len(mics)))
+        bufs, out_len = self._band_trains(srcs, mics, extra, n_out, self.band_basis)
+        n = bufs.shape[-1]
+        # Zero-phase band filters on an FFT grid with room for their ringing (>= 2048 samples of
+        # margin: the lowest band's response has decayed by then) -- see the bench for the match.
+        n_fft = sfft.next_fast_len(int(out_len.max()) + max(2048, int(0.045 * self.fs)), real=True)
+        k = min(n, n_fft)
+        spec = sfft.rfft(bufs[..., :k], n_fft, axis=-1, workers=-1)
+        filt = (self.band_basis @ self._g2_grid(n_fft)).astype(np.float32)  # (R, F)
+        spec = np.einsum("kmrf,rf->kmf", spec, filt)
+        early = sfft.irfft(spec, n_fft, axis=-1, workers=-1)
+        out = np.zeros(bufs.shape[:2] + (n,), np.float32)
+        out[..., :k] = early[..., :k]
+        return out
+
+    def heads(self, srcs, mics_world, extra_delay_s=0.0, realizations=None, symmetries=None):
+        """(K, M, n_head) float32: early part + the gated first ``split_s`` of tail, per contact.
+
+        srcs (K, 3) world; mics_world (M, 3) world (actual positions); extra_delay_s (K, M) s;
+        realizations, symmetries (K,) int: which pre-drawn tail and which square symmetry.
+        """
+        srcs = np.atleast_2d(np.asarray(srcs, float))
+        mics = np.atleast_2d(np.asarray(mics_world, float))
+        extra = np.broadcast_to(np.asarray(extra_delay_s, float), (len(srcs), len(mics)))
+        h = self.early_batch(srcs, mics, extra, None)
+        if h.shape[-1] < self.n_head:
+            h = np.concatenate([h, np.zeros(h.shape[:2] + (self.n_head - h.shape[-1],), h.dtype)], -1)
+        h = h[..., : self.n_head]
+        if self.head_tail is None:
+            return h
+        real = np.zeros(len(srcs), int) if realizations is None else np.asarray(realizations) % len(
+            self.head_tail)
+        sym = np.zeros(len(srcs), int) if symmetries is None else np.asarray(symmetries) % 8
+        perm = np.array(SQUARE_SYMMETRIES)[sym] if len(mics) == 4 else np.tile(np.arange(len(mics)),
+                                                                                   (len(srcs), 1))
+        s = srcs - self.origin
+        img = self.gate_sign[None] * s[:, None] + self.gate_off[None] + self.origin  # (K, G, 3)
+        g = np.linalg.norm(img[:, None] - mics[None, :, None], axis=-1).min(-1) / self.c + extra
+        k0 = self.delay_samples + g * self.fs  # (K, M)
+        ramp = int(0.001 * self.fs) + 1
+        gate = np.clip((np.arange(self.n_head) - k0[..., None]) / ramp, 0.0, 1.0)
+        gate = (0.5 - 0.5 * np.cos(np.pi * gate)).astype(np.float32)
+        tails = self.head_tail[real[:, None], perm]  # (K, M, n_head)
+        h += gate * tails
+        return h
+
+    def head(self, src_world, mics_world, extra_delay_s=0.0, realization: int = 0, symmetry: int = 0):
+        """(M, n_head) float64: one contact's RIR head (see :meth:`heads`)."""
+        return self.heads(np.asarray(src_world, float)[None], mics_world,
+                          np.asarray(extra_delay_s, float)[None], [realization], [symmetry])[0].astype(float)
+
+    def first_late_arrival_s(self, src_world, mics_world) -> np.ndarray:
+        """(M,) s: earliest order-(N+1) image arrival at each microphone (where the tail starts)."""
+        s = np.asarray(src_world, float) - self.origin
+        img = self.gate_sign * s + self.gate_off + self.origin
+        d = np.linalg.norm(img[None] - np.asarray(mics_world)[:, None], axis=-1)
+        return d.min(1) / self.c
+
+    def rir(self, src_world, mics_world, extra_delay_s=0.0, realization: int = 0, symmetry: int = 0):
+        """(M, n) float64: the full engine RIR (head + shared late part), pyroomacoustics' time axis."""
+        h = self.head(src_world, mics_world, extra_delay_s, realization, symmetry)
+        if self.late is None:
+            return h
+        out = self.late.astype(np.float64)[: len(h)].copy()
+        out[:, : h.shape[1]] += h
+        return out
+
+
+@lru_cache(maxsize=8)
+def engine_for(spec: RoomSpec) -> RoomEngine:
+    """The (cached) :class:`RoomEngine` for a :class:`RoomSpec`."""
+    return RoomEngine(spec)

@@ -1,0 +1,172 @@
+"""Ambient noise: machinery point sources through the room, a diffuse field, and mic self-noise.
+
+All signals are pascal at the microphones, shape (4, n), sample k at k / fs seconds.
+
+Stationary noise is built on *loops*: machinery is rendered by circular convolution of a periodic source
+signal with the engine RIR folded to the loop length, which is the exact steady-state response to that
+periodic source (no edge effects). Broadband parts use two loops of co-prime lengths (``noise_loop_s`` and
+about 31/29 of it), so the sum repeats only after their least common multiple (reported as
+``repeat_period_s``); sessions shorter than the loop use a single loop of their own length. Tones sit in
+the first loop with frequencies on its grid (a resolution of 1 / loop seconds). Machinery levels drift
+slowly (a smooth random gain, ``drift_db`` std. dev., periods 5–60 s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .engine import coherent_noise
+
+
+def _slope(f_hz: np.ndarray, slope_db_per_oct: float) -> np.ndarray:
+    """Amplitude spectrum with power slope ``slope_db_per_oct`` re 1 kHz, flat below 50 Hz, 0 below 20 Hz."""
+    f = np.maximum(f_hz, 50.0)
+    a = (f / 1000.0) ** (slope_db_per_oct / (20 * math.log10(2)))
+    return np.where(f_hz < 20.0, 0.0, a)
+
+
+def loop_lengths(n_total: int, fs: int, loop_s: float) -> tuple[int, ...]:
+    """Loop lengths in samples: (n_total,) when the session fits one loop, else two co-prime-ish ones."""
+    import scipy.fft as sfft  # noqa: PLC0415
+
+    n_a = int(round(loop_s * fs))
+    if n_total <= n_a:
+        return (max(n_total, 2),)
+    n_a = sfft.next_fast_len(n_a, real=True)
+    # The second loop: a fast FFT length 5-10 % longer whose least common multiple with n_a is largest.
+    cands = sorted({sfft.next_fast_len(int(n_a * (1.05 + 0.0025 * i)), real=True) for i in range(20)})
+    n_b = max((c for c in cands if c != n_a), key=lambda c: math.lcm(n_a, c))
+    return n_a, n_b
+
+
+def repeat_period_s(loops: tuple[int, ...], fs: int) -> float:
+    return float(math.lcm(*loops) / fs)
+
+
+def draw_machines(cfg, rng: np.random.Generator) -> list[dict]:
+    """Machinery sources: position (world, near a wall or the ceiling), tones and relative levels."""
+    a, r = cfg.audio, cfg.room
+    (x0, y0, _), (x1, y1, z1) = r.bounds_m
+    out = []
+    for i in range(a.machine_count):
+        face = int(rng.integers(5))  # 0..3 walls, 4 ceiling
+        inset = 0.25
+        pos = [rng.uniform(x0 + inset, x1 - inset), rng.uniform(y0 + inset, y1 - inset),
+               rng.uniform(0.3, z1 - inset)]
+        if face == 0:
+            pos[0] = x0 + inset
+        elif face == 1:
+            pos[0] = x1 - inset
+        elif face == 2:
+            pos[1] = y0 + inset
+        elif face == 3:
+            pos[1] = y1 - inset
+        else:
+            pos[2] = z1 - inset
+        blades = int(rng.integers(3, 10))
+        rpm = float(rng.uniform(600, 1800))
+        hum_db = (np.array([-6.0, 0.0, -8.0, -12.0, -15.0, -18.0]) + rng.normal(0, 3, 6)).tolist()
+        out.append(dict(kind=("fan", "hvac", "machine")[int(rng.integers(3))],
+                        position_m=[float(v) for v in pos], mains_hz=int(a.mains_hz), hum_db=hum_db,
+                        blades=blades, rpm=rpm, blade_pass_hz=blades * rpm / 60,
+                        blade_db=(np.array([-3.0, -9.0, -15.0]) + rng.normal(0, 2, 3)).tolist(),
+                        tonal_to_broadband_db=float(rng.uniform(-10, 5)),
+                        level_db=float(rng.normal(0, 3)),
+                        drift=[(float(rng.uniform(5, 60)), float(rng.uniform(0, 2 * np.pi)), float(rng.normal()))
+                               for _ in range(4)]))
+    return out
+
+
+def _machine_loop(m: dict, loops: tuple[int, ...], fs: int, slope: float, rng) -> list[np.ndarray]:
+    """Source signal per loop (pascal at 1 m, unit total power before ``level_db``)."""
+    import scipy.fft as sfft  # noqa: PLC0415
+
+    sigs = []
+    for j, n in enumerate(loops):
+        f = np.fft.rfftfreq(n, 1 / fs)
+        spec = (rng.standard_normal(len(f)) + 1j * rng.standard_normal(len(f))) * _slope(f, slope)
+        x = sfft.irfft(spec, n)
+        x /= math.sqrt(np.mean(x * x)) * math.sqrt(len(loops))
+        sigs.append(x)
+    t = np.arange(loops[0]) / fs
+    tones = np.zeros(loops[0])
+    grid = fs / loops[0]
+    comps = [(m["mains_hz"] * (k + 1), db) for k, db in enumerate(m["hum_db"])]
+    comps += [(m["blade_pass_hz"] * (k + 1), db) for k, db in enumerate(m["blade_db"])]
+    for f0, db in comps:
+        if f0 < fs / 2:
+            fq = round(f0 / grid) * grid
+            tones += 10 ** (db / 20) * np.sin(2 * np.pi * fq * t + rng.uniform(0, 2 * np.pi))
+    tones /= math.sqrt(np.mean(tones * tones))
+    g = 10 ** (m["tonal_to_broadband_db"] / 20)
+    sigs[0] = sigs[0] + g * tones
+    norm = math.sqrt(1 + g * g)
+    return [s * (10 ** (m["level_db"] / 20) / norm) for s in sigs]
+
+
+def _add_tiled(out: np.ndarray, x: np.ndarray) -> None:
+    """out (M, n) += x (M, L) repeated periodically along the last axis (in place)."""
+    n, L = out.shape[1], x.shape[1]
+    x = x.astype(out.dtype)
+    for s in range(0, n, L):
+        e = min(n, s + L)
+        out[:, s:e] += x[:, : e - s]
+
+
+def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 480) -> np.ndarray:
+    """(n_total,) float32 slow gain 10^(drift_db z(t) / 20), z a unit-variance sum of sinusoids."""
+    tc = np.arange(0, n_total + step, step) / fs
+    z = sum(a * np.sin(2 * np.pi * tc / per + ph) for per, ph, a in drift)
+    z = z / (math.sqrt(sum(a * a / 2 for _, _, a in drift)) or 1.0)
+    gc = (10 ** (drift_db * z / 20)).astype(np.float32)
+    ramp = np.arange(step, dtype=np.float32) / step
+    g = gc[:-1, None] + (gc[1:] - gc[:-1])[:, None] * ramp[None]
+    return g.ravel()[:n_total]
+
+
+def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: int,
+                    loops: tuple[int, ...], fs: int, slope: float, drift_db: float, rng) -> np.ndarray:
+    """(4, n_total) float32 pascal: every machine through the engine's RIR, with slow drift."""
+    import scipy.fft as sfft  # noqa: PLC0415
+
+    out = np.zeros((len(mics_world), n_total), np.float32)
+    one = np.zeros_like(out) if len(machines) > 1 else out
+    for m in machines:
+        if one is not out:
+            one[:] = 0
+        srcs = _machine_loop(m, loops, fs, slope, rng)
+        h = engine.rir(np.asarray(m["position_m"]), mics_world, np.asarray(clock_s))
+        h = np.roll(h, -engine.delay_samples, axis=1)  # sample k at k / fs after emission
+        h[:, -engine.delay_samples:] = 0.0
+        for x in srcs:
+            n = len(x)
+            pad = -(-h.shape[1] // n) * n
+            hf = np.pad(h, ((0, 0), (0, pad - h.shape[1]))).reshape(len(h), -1, n).sum(1)
+            yl = sfft.irfft(sfft.rfft(hf, axis=1, workers=-1) * sfft.rfft(x)[None], n, axis=1, workers=-1)
+            _add_tiled(one, yl)
+        if drift_db > 0:
+            one *= drift_gain(m["drift"], n_total, fs, drift_db)[None]
+        if one is not out:
+            out += one
+    return out
+
+
+def render_diffuse(mics_world, n_total: int, loops: tuple[int, ...], fs: int, c: float, slope: float,
+                   rng) -> np.ndarray:
+    """(4, n_total) float32: diffuse-field noise (coherence sinc(2 pi f d / c)), unit mean power."""
+    out = np.zeros((len(mics_world), n_total), np.float32)
+    for n in loops:
+        x = coherent_noise(rng, mics_world, n, fs, c, shape=lambda f: _slope(f, slope))
+        x /= math.sqrt(np.mean(x * x) * len(loops))
+        _add_tiled(out, x)
+    return out
+
+
+def render_self_noise(n_mics: int, n_total: int, loops: tuple[int, ...], rng) -> np.ndarray:
+    """(M, n_total) float32 independent white noise, unit power (on the same loops)."""
+    out = np.zeros((n_mics, n_total), np.float32)
+    for n in loops:
+        _add_tiled(out, rng.standard_normal((n_mics, n), dtype=np.float32) / np.float32(math.sqrt(len(loops))))
+    return out
