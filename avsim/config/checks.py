@@ -31,7 +31,7 @@ def check_scene(cfg) -> None:
     # A walker must be able to circle the rig: between keep-out and the walls' margin there must be
     # a corridor on every side.
     corridor = min(-x0, x1, -y0, y1) - w.wall_margin_m - w.rig_keepout_radius_m
-    if corridor < 0.3:
+    if corridor < 0.3 - 1e-9:
         raise ConfigError(
             f"room (room.length_x_m / width_y_m / center_*): too small to walk around the rig: the "
             f"corridor between walkers.rig_keepout_radius_m ({w.rig_keepout_radius_m}) and "

@@ -30,12 +30,13 @@ class WalkerConfig:
     toe_level_offset_db: float = param(-8.0, -40.0, 0.0, doc="toe contact relative to heel")
     footwear: tuple = param(FOOTWEAR, choices=FOOTWEAR, doc="footwear an individual draws from")
     # Motion.
-    wall_margin_m: float = param(0.5, 0.2, 3.0, doc="closest approach of a walker's centre to a wall")
-    rig_keepout_radius_m: float = param(0.8, 0.3, 5.0,
+    wall_margin_m: float = param(0.55, 0.2, 3.0, doc="closest approach of a walker's centre to a wall")
+    rig_keepout_radius_m: float = param(0.9, 0.3, 5.0,
                                         doc="closest approach of a walker's centre to the rig axis")
     max_accel_mps2: float = param(1.5, 0.3, 5.0)
     pause_probability: float = param(0.3, 0.0, 1.0, doc="chance to pause at a reached goal")
-    pause_range_s: tuple = param((1.0, 4.0), 1.0, 60.0, pair=True)
+    pause_range_s: tuple = param((1.5, 5.0), 1.5, 60.0, pair=True,
+                                 doc="pause length (>= 1.5 s leaves time for the closing steps)")
     view_goal_fraction: float = param(0.45, 0.0, 1.0,
                                       doc="share of goals drawn inside the camera's view wedge")
     personal_space_m: float = param(0.7, 0.3, 2.0, doc="social-force range between walkers")

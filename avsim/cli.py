@@ -1,0 +1,93 @@
+"""The ``avsim`` command: a thin layer over the package's functions."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from .config import ConfigError, list_presets
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from .generate import generate, make_request  # noqa: PLC0415
+
+    req = make_request(args.out, args.people, args.minutes, args.seed, args.scene, args.set,
+                       args.concurrent, args.workers)
+    command = "avsim " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    data = generate(req, overwrite=args.overwrite, resume=args.resume, command=command,
+                    progress=not args.quiet)
+    total = sum(s["duration_s"] for s in data["sessions"])
+    print(f"wrote {len(data['sessions'])} sessions ({total:.0f} s simulated) to {req.out} "
+          f"(seed {req.seed})")
+    return 0
+
+
+def _preview(args: argparse.Namespace) -> int:
+    from .preview import preview  # noqa: PLC0415
+
+    for path in preview(Path(args.dir), Path(args.out) if args.out else None):
+        print(path)
+    return 0
+
+
+def _scenes(args: argparse.Namespace) -> int:
+    from .config import load_scene  # noqa: PLC0415
+
+    for name in list_presets():
+        spec = load_scene(name)
+        first = spec.description.strip().splitlines()[0] if spec.description.strip() else ""
+        print(f"{name:20s} {'(randomized) ' if spec.is_random else ''}{first}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="avsim", description=__doc__)
+    from . import __version__  # noqa: PLC0415
+
+    p.add_argument("--version", action="version", version=f"avsim {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="simulate sessions and write a dataset")
+    g.add_argument("--people", type=int, default=9, help="distinct individuals (default 9)")
+    g.add_argument("--minutes", type=float, default=6.0, help="minutes per session (default 6)")
+    g.add_argument("--out", default="out", help="output folder (default ./out)")
+    g.add_argument("--seed", type=int, default=None, help="root seed (drawn and recorded if omitted)")
+    g.add_argument("--scene", default="pedaware-lab",
+                   help="preset name (see `avsim scenes`) or a path to a .toml scene")
+    g.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override one config field (repeatable)")
+    g.add_argument("--workers", type=int, default=1, help="parallel local processes")
+    g.add_argument("--concurrent", type=int, default=1,
+                   help="people walking at once in each session (default 1, as in the paper)")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    g.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_generate)
+
+    v = sub.add_parser("preview", help="draw pictures of a generated dataset")
+    v.add_argument("dir", help="dataset folder (or one session folder)")
+    v.add_argument("--out", default=None, help="where the PNGs go (default DIR/preview)")
+    v.set_defaults(func=_preview)
+
+    s = sub.add_parser("scenes", help="list the scene presets")
+    s.set_defaults(func=_scenes)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"avsim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("avsim: interrupted; finished sessions are kept (use --resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

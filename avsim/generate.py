@@ -1,0 +1,323 @@
+"""One dataset, top to bottom: plan sessions → sample each world → sense → label → write.
+
+Each session is written into a hidden temporary folder and renamed into place only when complete, so
+an interrupted run leaves finished sessions intact and ``--resume`` redoes only the unfinished ones.
+Every session's random streams derive from (root seed, session index), so the files do not depend on
+the number of workers or the order in which sessions finish.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import shutil
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .config import ConfigError, SceneConfig, SceneSpec, load_scene
+from .geometry import camera_matrix, mic_positions, world_from_camera, world_from_lidar
+from .io.files import sha256, write_csv, write_json
+from .rng import draw_root_seed, stream
+from .world import World, build_world, draw_individual
+
+SCHEMA_VERSION = 1
+RUN_FILE = ".avsim-run.json"
+TMP_DIR = ".partial"
+# (meta.json key, module, writer) for each sensor; each writer is write_x(world, dir, rng_for) -> dict
+SENSORS = (("audio", "avsim.sensors.acoustics", "write_audio"),
+           ("camera", "avsim.sensors.camera", "write_camera"),
+           ("lidar", "avsim.sensors.lidar", "write_lidar"))
+
+
+@dataclass(frozen=True)
+class Request:
+    """What the user asked for (validated)."""
+
+    out: Path
+    people: int
+    minutes: float
+    seed: int
+    scene: SceneSpec
+    concurrent: int = 1
+    workers: int = 1
+
+    @property
+    def duration_s(self) -> float:
+        return self.minutes * 60.0
+
+    @property
+    def sessions(self) -> list[list[int]]:
+        """Person ids walking in each session."""
+        k = self.concurrent
+        return [list(range(i, min(i + k, self.people))) for i in range(0, self.people, k)]
+
+    def identity(self) -> dict:
+        """What must match for ``--resume`` to continue a run."""
+        return {"avsim_version": __version__, "schema_version": SCHEMA_VERSION, "seed": self.seed,
+                "people": self.people, "minutes": self.minutes, "concurrent": self.concurrent,
+                "scene": self.scene.name, "scene_spec": self.scene.sections}
+
+
+def session_name(i: int) -> str:
+    return f"session_{i:03d}"
+
+
+def make_request(out: str | Path, people: int, minutes: float, seed: int | None = None,
+                 scene: str = "pedaware-lab", sets: list[str] = (), concurrent: int = 1,
+                 workers: int = 1) -> Request:
+    """Validate arguments; raise :class:`ConfigError` naming the bad one."""
+    if isinstance(people, bool) or not isinstance(people, int) or people < 1:
+        raise ConfigError(f"--people: {people!r} must be a whole number >= 1")
+    if not isinstance(minutes, (int, float)) or not math.isfinite(minutes) or minutes <= 0:
+        raise ConfigError(f"--minutes: {minutes!r} must be a number > 0")
+    if minutes * 60 < 2.0:
+        raise ConfigError(f"--minutes: {minutes!r} is shorter than the 2 s minimum session")
+    if minutes > 24 * 60:
+        raise ConfigError(f"--minutes: {minutes!r} exceeds the 1440-minute maximum per session")
+    if isinstance(concurrent, bool) or not isinstance(concurrent, int) or not 1 <= concurrent <= 8:
+        raise ConfigError(f"--concurrent: {concurrent!r} must be a whole number in [1, 8]")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"--workers: {workers!r} must be a whole number >= 1")
+    if seed is None:
+        seed = draw_root_seed()
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise ConfigError(f"--seed: {seed!r} must be a whole number in [0, 2**63)")
+    spec = load_scene(scene, list(sets))
+    # every session's config must build before anything is written
+    for i in range(math.ceil(people / concurrent)):
+        session_config(spec, seed, i)
+    return Request(Path(out), people, float(minutes), seed, spec, concurrent, workers)
+
+
+def session_config(spec: SceneSpec, seed: int, session: int) -> SceneConfig:
+    return spec.draw(stream(seed, "session", session, "config"))
+
+
+def _rng_for(seed: int, session: int):
+    return lambda name: stream(seed, "session", session, name)
+
+
+def session_meta(world: World, persons: list[int]) -> dict:
+    cfg = world.cfg
+    lc = cfg.lidar
+    return {
+        "session": world.session, "seed": world.seed, "duration_s": world.duration_s,
+        "avsim_version": __version__, "schema_version": SCHEMA_VERSION,
+        "room": {"bounds_m": [list(b) for b in cfg.room.bounds_m],
+                 "materials": {"walls": cfg.room.wall_material, "floor": cfg.room.floor_material,
+                               "ceiling": cfg.room.ceiling_material},
+                 "floor_surface": cfg.room.floor_surface, "rt60_s": None},
+        "speed_of_sound_mps": cfg.audio.speed_of_sound_mps,
+        "mics": {"positions_m": mic_positions(cfg).tolist(), "fs_hz": cfg.mics.fs_hz},
+        "camera": {"K": camera_matrix(cfg).tolist(), "width": cfg.camera.width_px,
+                   "height": cfg.camera.height_px, "fps": cfg.camera.fps,
+                   "world_from_camera": world_from_camera(cfg).tolist()},
+        "lidar": {"beam_altitude_deg": np.linspace(lc.vfov_deg / 2, -lc.vfov_deg / 2, lc.beams).tolist(),
+                  "columns": lc.columns, "rate_hz": lc.rate_hz,
+                  "world_from_lidar": world_from_lidar(cfg).tolist()},
+        "walkers": [{"walker": w.index, "person": persons[w.index], **w.individual.to_dict(),
+                     "body": {k: v for k, v in vars(w.dims).items()}} for w in world.walkers],
+        "config": cfg.to_dict(),
+    }
+
+
+def trajectory_columns(world: World) -> dict[str, np.ndarray]:
+    """Boxes of every walker at ``walkers.trajectory_rate_hz`` (world frame), plus the pelvis ground
+    point (the walker's smooth position) and whether it is walking."""
+    rate = world.cfg.walkers.trajectory_rate_hz
+    t = np.arange(int(math.floor(world.duration_s * rate + 1e-9)) + 1) / rate
+    cols: dict[str, list] = {k: [] for k in ("walker", "t_s", "x", "y", "z", "l", "w", "h", "yaw",
+                                              "pelvis_x", "pelvis_y", "walking")}
+    for w in world.walkers:
+        box = w.box(t)
+        pelvis = w.pelvis(t)[0]
+        cols["pelvis_x"].append(pelvis[:, 0])
+        cols["pelvis_y"].append(pelvis[:, 1])
+        cols["walker"].append(np.full(len(t), w.index))
+        cols["t_s"].append(t)
+        for j, name in enumerate(("x", "y", "z", "l", "w", "h", "yaw")):
+            cols[name].append(box[:, j])
+        cols["walking"].append(np.interp(t, w.track.t_s, w.track.walking.astype(float)) > 0.5)
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def footstep_columns(world: World) -> dict[str, np.ndarray]:
+    """Foot contacts with their geometric direct-path arrival time at each mic."""
+    fs = world.footsteps()
+    mics = mic_positions(world.cfg)
+    c = world.cfg.audio.speed_of_sound_mps
+    cols = {"walker": fs["walker"], "foot": fs["foot"], "kind": fs["kind"], "t_s": fs["t_s"],
+            "x": fs["pos_m"][:, 0], "y": fs["pos_m"][:, 1], "z": fs["pos_m"][:, 2]}
+    for m in range(4):
+        cols[f"t_arrival_mic{m}"] = fs["t_s"] + np.linalg.norm(fs["pos_m"] - mics[m], axis=1) / c
+    cols["level_db"] = fs["level_db"]
+    return cols
+
+
+FORMATS = {name: "%.9f" for name in ("t_s", "t_arrival_mic0", "t_arrival_mic1", "t_arrival_mic2",
+                                     "t_arrival_mic3")}
+
+
+def run_session(req: Request, index: int) -> dict:
+    """Simulate and write session ``index`` (into a temporary folder, then renamed into place)."""
+    persons = req.sessions[index]
+    cfg = session_config(req.scene, req.seed, index)
+    people = [draw_individual(p, cfg.walkers, stream(req.seed, "person", p, "body")) for p in persons]
+    world = build_world(cfg, req.seed, index, people, req.duration_s)
+    name = session_name(index)
+    tmp = req.out / TMP_DIR / name
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    meta = session_meta(world, persons)
+    write_csv(tmp / "trajectory.csv", trajectory_columns(world), {"t_s": "%.4f"})
+    steps = footstep_columns(world)
+    for key, module, func in SENSORS:
+        if not getattr(cfg, key).enabled:
+            continue
+        try:
+            writer = getattr(importlib.import_module(module), func)
+        except (ImportError, AttributeError):
+            continue  # this sensor is not part of this build yet
+        result = writer(world, tmp, _rng_for(req.seed, index))
+        extra = result.pop("footstep_columns", {})
+        steps.update(extra)
+        if key == "audio" and "rt60_s" in result:
+            meta["room"]["rt60_s"] = result["rt60_s"]
+        meta[key] = {**meta.get(key, {}), **result}
+    write_csv(tmp / "footsteps.csv", steps, FORMATS)
+    write_json(tmp / "meta.json", meta)
+    final = req.out / name
+    os.replace(tmp, final)
+    return {"id": name, "dir": name, "walkers": len(persons), "persons": persons,
+            "duration_s": req.duration_s}
+
+
+def prepare_output(req: Request, overwrite: bool, resume: bool) -> None:
+    """Check the output folder (nothing is created until every check passes)."""
+    out = req.out
+    if overwrite and resume:
+        raise ConfigError("--overwrite and --resume: choose one")
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    parent = out if out.exists() else out.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(f"--out {out}: {parent} is not writable")
+    if not out.exists() or not any(out.iterdir()):
+        return
+    run_file = out / RUN_FILE
+    if resume:
+        if not run_file.is_file():
+            raise ConfigError(f"--resume: {out} holds no avsim run to resume ({RUN_FILE} missing)")
+        import json  # noqa: PLC0415
+
+        try:
+            previous = json.loads(run_file.read_text())
+        except (OSError, ValueError):
+            raise ConfigError(f"--resume: {run_file} is unreadable") from None
+        if previous != _jsonable(req.identity()):
+            diff = sorted(k for k in req.identity() if previous.get(k) != _jsonable(req.identity()[k]))
+            raise ConfigError(f"--resume: {out} was made with other settings ({', '.join(diff)}); "
+                              "use the same --seed/--people/--minutes/--scene/--set/--concurrent, "
+                              "or --overwrite")
+        return
+    if not overwrite:
+        raise ConfigError(f"--out {out}: exists and is not empty; pass --overwrite to replace it or "
+                          "--resume to continue it")
+    if not (run_file.is_file() or (out / "dataset.json").is_file()):
+        raise ConfigError(f"--overwrite: {out} does not look like an avsim output (no {RUN_FILE} or "
+                          "dataset.json); refusing to delete it")
+
+
+def _jsonable(obj):
+    import json  # noqa: PLC0415
+
+    return json.loads(json.dumps(obj))
+
+
+def manifest(req: Request, sessions: list[dict], command: str) -> dict:
+    files = {}
+    for s in sessions:
+        root = req.out / s["dir"]
+        for path in sorted(p for p in root.rglob("*") if p.is_file()):
+            files[path.relative_to(req.out).as_posix()] = sha256(path)
+    versions = {"python": sys.version.split()[0], "numpy": np.__version__}
+    for mod in ("pyroomacoustics", "mujoco", "trimesh", "embreex", "soundfile", "PIL"):
+        try:
+            versions[mod] = importlib.import_module(mod).__version__
+        except Exception:  # noqa: BLE001  (optional dependency absent or without a version)
+            pass
+    return {"schema_version": SCHEMA_VERSION, "avsim_version": __version__, "versions": versions,
+            "seed": req.seed, "command": command, "people": req.people, "minutes": req.minutes,
+            "concurrent": req.concurrent, "scene": req.scene.name,
+            "scene_spec": req.scene.sections,
+            "resolved_config": {s["id"]: session_config(req.scene, req.seed, i).to_dict()
+                                for i, s in enumerate(sessions)},
+            "sessions": sessions, "files": files}
+
+
+def generate(req: Request, overwrite: bool = False, resume: bool = False, command: str = "",
+             progress: bool = True) -> dict:
+    """Write the whole dataset; returns the manifest (also written as ``dataset.json``)."""
+    prepare_output(req, overwrite, resume)
+    out = req.out
+    if overwrite and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / RUN_FILE, req.identity())
+    shutil.rmtree(out / TMP_DIR, ignore_errors=True)
+    n = len(req.sessions)
+    todo = [i for i in range(n) if not (out / session_name(i) / "meta.json").is_file()]
+    results: dict[int, dict] = {}
+    for i in range(n):
+        if i not in todo:
+            results[i] = {"id": session_name(i), "dir": session_name(i),
+                          "walkers": len(req.sessions[i]), "persons": req.sessions[i],
+                          "duration_s": req.duration_s}
+    with _progress(progress, n, n - len(todo)) as advance:
+        if req.workers == 1 or len(todo) <= 1:
+            for i in todo:
+                results[i] = run_session(req, i)
+                advance()
+        else:
+            with ProcessPoolExecutor(max_workers=min(req.workers, len(todo))) as pool:
+                futures = {pool.submit(run_session, req, i): i for i in todo}
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    advance()
+    shutil.rmtree(out / TMP_DIR, ignore_errors=True)
+    data = manifest(req, [results[i] for i in range(n)], command)
+    write_json(out / "dataset.json", data)
+    return data
+
+
+class _progress:
+    """A rich progress bar over sessions (silent when disabled)."""
+
+    def __init__(self, enabled: bool, total: int, done: int):
+        self.enabled, self.total, self.done = enabled, total, done
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda: None
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,  # noqa: PLC0415
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        self.bar = Progress(TextColumn("sessions"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
+        self.bar.start()
+        task = self.bar.add_task("sessions", total=self.total, completed=self.done)
+        return lambda: self.bar.advance(task)
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.bar.stop()
+        return False

@@ -1,0 +1,99 @@
+"""Writing files: atomic replacement, deterministic CSV and JSON, checksums."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+@contextmanager
+def atomic_path(path: Path):
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual permissions
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_json(path: Path, data) -> None:
+    write_text(path, json.dumps(data, indent=1, sort_keys=False, default=_json_default) + "\n")
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def csv_text(columns: dict[str, np.ndarray], formats: dict[str, str] | None = None) -> str:
+    """A CSV with a header row; floats as ``%.6f`` unless ``formats`` says otherwise (deterministic)."""
+    formats = formats or {}
+    names = list(columns)
+    n = len(next(iter(columns.values()))) if columns else 0
+    cols = []
+    for name in names:
+        v = np.asarray(columns[name])
+        if v.dtype.kind == "f":
+            fmt = formats.get(name, "%.6f")
+            cols.append(np.char.mod(fmt, v))
+        elif v.dtype.kind == "b":
+            cols.append(v.astype(np.int8).astype(str))
+        else:
+            cols.append(v.astype(str))
+    lines = [",".join(names)]
+    if n:
+        table = np.stack(cols, axis=1)
+        lines.extend(",".join(row) for row in table)
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, columns: dict[str, np.ndarray], formats: dict[str, str] | None = None) -> None:
+    write_text(path, csv_text(columns, formats))
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """Read a CSV written by :func:`csv_text` into columns (numbers as float, else str)."""
+    lines = Path(path).read_text().splitlines()
+    names = lines[0].split(",")
+    rows = [line.split(",") for line in lines[1:] if line]
+    out = {}
+    for i, name in enumerate(names):
+        vals = [r[i] for r in rows]
+        try:
+            out[name] = np.array(vals, dtype=float)
+        except ValueError:
+            out[name] = np.array(vals, dtype=str)
+    return out
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

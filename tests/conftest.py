@@ -1,0 +1,46 @@
+"""Shared fixtures: small generated datasets, made once per test session."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from avsim.config import load_scene
+
+SENSORS_OFF = ["--set", "audio.enabled=false", "--set", "camera.enabled=false",
+               "--set", "lidar.enabled=false"]
+
+
+def run_cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    """Run the real ``avsim`` command line in a subprocess."""
+    proc = subprocess.run([sys.executable, "-m", "avsim", *args], capture_output=True, text=True)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"avsim {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr}")
+    return proc
+
+
+@pytest.fixture(scope="session")
+def motion_dataset(tmp_path_factory) -> Path:
+    """Two people, one per session, 6 minutes each, motion labels only."""
+    out = tmp_path_factory.mktemp("motion") / "ds"
+    run_cli("generate", "--people", "2", "--minutes", "6", "--seed", "7", "--out", str(out),
+            "--quiet", *SENSORS_OFF)
+    return out
+
+
+@pytest.fixture(scope="session")
+def crowd_dataset(tmp_path_factory) -> Path:
+    """Three people walking at once for 2 minutes."""
+    out = tmp_path_factory.mktemp("crowd") / "ds"
+    run_cli("generate", "--people", "3", "--concurrent", "3", "--minutes", "2", "--seed", "11",
+            "--out", str(out), "--quiet", *SENSORS_OFF)
+    return out
+
+
+@pytest.fixture()
+def lab_cfg():
+    return load_scene("pedaware-lab").draw(np.random.default_rng(0))

@@ -1,0 +1,145 @@
+"""The real ``avsim generate`` command: layout, determinism, workers, resume, bad input, preview."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from conftest import SENSORS_OFF, run_cli
+
+from avsim.io.files import read_csv, sha256
+
+
+def _files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _manifest_without_command(root):
+    data = json.loads((root / "dataset.json").read_text())
+    data.pop("command")
+    return data
+
+
+def gen(out, *extra, seed="5", people="3", minutes="0.5"):
+    return run_cli("generate", "--people", people, "--minutes", minutes, "--seed", seed,
+                   "--out", str(out), "--quiet", *SENSORS_OFF, *extra)
+
+
+def test_layout_and_manifest(motion_dataset):
+    data = json.loads((motion_dataset / "dataset.json").read_text())
+    assert data["seed"] == 7 and data["schema_version"] == 1
+    assert [s["id"] for s in data["sessions"]] == ["session_000", "session_001"]
+    assert all(s["duration_s"] == 360.0 and s["walkers"] == 1 for s in data["sessions"])
+    for rel, digest in data["files"].items():
+        assert sha256(motion_dataset / rel) == digest
+    meta = json.loads((motion_dataset / "session_000" / "meta.json").read_text())
+    assert meta["room"]["bounds_m"] == [[-2.25, -1.75, 0.0], [2.25, 1.75, 3.0]]
+    assert np.array(meta["mics"]["positions_m"]).shape == (4, 3)
+    assert np.array(meta["camera"]["world_from_camera"]).shape == (4, 4)
+    assert len(meta["lidar"]["beam_altitude_deg"]) == 64
+    tr = read_csv(motion_dataset / "session_000" / "trajectory.csv")
+    assert tr["t_s"][-1] == 360.0 and np.allclose(np.diff(tr["t_s"]), 0.01)
+    assert {"walker", "t_s", "x", "y", "z", "l", "w", "h", "yaw"} <= set(tr)
+    # each person is distinct
+    w0 = meta["walkers"][0]
+    w1 = json.loads((motion_dataset / "session_001" / "meta.json").read_text())["walkers"][0]
+    assert w0["person"] == 0 and w1["person"] == 1 and w0["height_m"] != w1["height_m"]
+
+
+def test_same_seed_same_bytes_whatever_the_workers(tmp_path):
+    gen(tmp_path / "a", "--workers", "1")
+    gen(tmp_path / "b", "--workers", "2")
+    fa, fb = _files(tmp_path / "a"), _files(tmp_path / "b")
+    fa.pop("dataset.json"), fb.pop("dataset.json")
+    assert fa == fb
+    assert _manifest_without_command(tmp_path / "a") == _manifest_without_command(tmp_path / "b")
+    gen(tmp_path / "c", seed="6")
+    fc = _files(tmp_path / "c")
+    assert fc["session_000/trajectory.csv"] != fa["session_000/trajectory.csv"]
+    assert fc["session_000/footsteps.csv"] != fa["session_000/footsteps.csv"]
+
+
+def test_concurrent_walkers_share_a_session(crowd_dataset):
+    data = json.loads((crowd_dataset / "dataset.json").read_text())
+    assert len(data["sessions"]) == 1 and data["sessions"][0]["walkers"] == 3
+    tr = read_csv(crowd_dataset / "session_000" / "trajectory.csv")
+    assert set(np.unique(tr["walker"])) == {0, 1, 2}
+
+
+def test_resume_redoes_only_what_is_missing(tmp_path):
+    out = tmp_path / "ds"
+    gen(out)
+    before = _files(out)
+    shutil.rmtree(out / "session_001")
+    (out / "dataset.json").unlink()
+    (out / ".partial" / "session_002").mkdir(parents=True)  # a session killed mid-write
+    (out / ".partial" / "session_002" / "junk").write_text("half")
+    mtime = (out / "session_000" / "meta.json").stat().st_mtime_ns
+    gen(out, "--resume")
+    assert (out / "session_000" / "meta.json").stat().st_mtime_ns == mtime  # not redone
+    after = _files(out)
+    assert after.keys() == before.keys()
+    for k in before:
+        if k != "dataset.json":
+            assert after[k] == before[k], k
+    proc = run_cli("generate", "--people", "3", "--minutes", "0.5", "--seed", "9", "--out", str(out),
+                   "--resume", "--quiet", *SENSORS_OFF, check=False)
+    assert proc.returncode == 2 and "other settings" in proc.stderr and "seed" in proc.stderr
+
+
+def test_overwrite_replaces(tmp_path):
+    out = tmp_path / "ds"
+    gen(out)
+    gen(out, "--overwrite", seed="8")
+    assert json.loads((out / "dataset.json").read_text())["seed"] == 8
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--minutes", "0"], ["--minutes", "> 0"]),
+    (["--minutes", "-2"], ["--minutes"]),
+    (["--people", "0"], ["--people", ">= 1"]),
+    (["--scene", "no-such-room"], ["unknown scene", "pedaware-lab"]),
+    (["--set", "room.bogus=3"], ["room.bogus", "unknown field"]),
+    (["--set", "mics.radius_m=1.9"], ["outside the room"]),
+    (["--set", "camera.x_m=2.4"], ["camera", "outside the room"]),
+    (["--set", "room.length_x_m=2.0"], ["too small to walk"]),
+    (["--concurrent", "0"], ["--concurrent"]),
+])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, words):
+    out = tmp_path / "never"
+    # argparse keeps the last of a repeated option, so the case's values override these
+    proc = run_cli("generate", "--out", str(out), "--quiet", "--people", "1", "--minutes", "0.5",
+                   *args, check=False)
+    assert proc.returncode == 2, proc.stderr
+    for w in words:
+        assert w in proc.stderr
+    assert not out.exists()
+
+
+def test_existing_output_needs_a_flag(tmp_path):
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / "mine.txt").write_text("precious")
+    proc = run_cli("generate", "--people", "1", "--minutes", "0.5", "--out", str(out), "--quiet",
+                   check=False)
+    assert proc.returncode == 2 and "--overwrite" in proc.stderr
+    proc = run_cli("generate", "--people", "1", "--minutes", "0.5", "--out", str(out), "--quiet",
+                   "--overwrite", check=False)
+    assert proc.returncode == 2 and "refusing" in proc.stderr  # not an avsim output: never deleted
+    assert sorted(p.name for p in out.iterdir()) == ["mine.txt"]
+
+
+def test_preview_writes_a_map(motion_dataset, tmp_path):
+    proc = run_cli("preview", str(motion_dataset), "--out", str(tmp_path / "pv"))
+    pngs = sorted((tmp_path / "pv").glob("*.png"))
+    assert [p.name for p in pngs] == ["session_000_map.png", "session_001_map.png"]
+    from PIL import Image
+
+    with Image.open(pngs[0]) as im:
+        assert im.size[0] > 600 and im.size[1] > 400
+        colours = np.asarray(im.convert("RGB")).reshape(-1, 3)
+    assert len(np.unique(colours, axis=0)) > 50  # a drawing, not a blank canvas
+    assert str(pngs[0]) in proc.stdout
