@@ -362,3 +362,50 @@ def test_segment_frames_and_selection(world, tmp_path):
     assert (tmp_path / rows[0]["file"]).suffix == ".png"
     with pytest.raises(ValueError, match="frames"):
         write_camera(w, tmp_path, rng_for(), frames=[10_000])
+
+
+def test_random_lighting_is_drawn_from_the_stream():
+    from avsim.sensors.camera import resolve_lighting
+    cfg = load_scene("pedaware-lab", ["camera.lighting=\"random\"", "camera.dark_probability=0.3"]).draw(
+        np.random.default_rng(0))
+    draws = [resolve_lighting(cfg, stream(1, "session", i, "camera")) for i in range(400)]
+    assert set(draws) == {"normal", "dark"}
+    assert abs(draws.count("dark") / 400 - 0.3) < 0.08
+    assert draws == [resolve_lighting(cfg, stream(1, "session", i, "camera")) for i in range(400)]
+    fixed = load_scene("pedaware-lab", ["camera.lighting=\"dark\""]).draw(np.random.default_rng(0))
+    assert resolve_lighting(fixed, np.random.default_rng(5)) == "dark"
+
+
+def test_quality_path_has_the_same_masks(world, session):
+    _, _, rows = session
+    f = next(int(r["frame"]) for r in rows if int(r["w0_pixels"]) > 200)
+    out = {}
+    for q in ("fast", "quality"):
+        with CameraRenderer(world, "normal", np.random.default_rng(0), quality=q) as r:
+            assert (r.model.vis.quality.offsamples > 0) == (q == "quality")
+            r.place(r.pose(np.array([f / 20])), 0)
+            out[q] = r.render(rects=None)
+    assert np.array_equal(out["fast"]["mask"], out["quality"]["mask"])
+    assert np.abs(out["fast"]["rgb"].astype(int) - out["quality"]["rgb"]).mean() > 0.1  # shadows, MSAA
+
+
+def test_mask_png_and_contact_sheet(session, world, tmp_path):
+    import json
+    from avsim.preview_camera import contact_sheet
+    from avsim.sensors.camera import write_png_gray8
+    m = np.random.default_rng(0).integers(0, 4, (17, 23)).astype(np.uint8)
+    write_png_gray8(tmp_path / "m.png", m)
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "m.png")), m)
+    d, meta, rows = session
+    (d / "meta.json").write_text(json.dumps({"camera": meta}))
+    t = np.arange(0, world.duration_s, 0.05)
+    box = world.walkers[0].box(t)
+    with open(d / "trajectory.csv", "w") as fh:
+        fh.write("walker,t_s,x,y,z,l,w,h,yaw\n")
+        for ti, b in zip(t, box):
+            fh.write(f"0,{ti:.4f}," + ",".join(f"{v:.5f}" for v in b) + "\n")
+    out = contact_sheet(d, tmp_path / "sheet.png", n=6, columns=3, thumb_width=160)
+    sheet = np.asarray(Image.open(out))
+    assert sheet.shape[1] == 3 * 160 + 2 * 4 and sheet.shape[0] > 2 * 90
+    # the walker's colour (outline / box) is drawn on
+    assert np.any(np.all(sheet == (255, 64, 64), axis=-1))

@@ -21,8 +21,10 @@ from __future__ import annotations
 import csv
 import math
 import os
+import struct
 import subprocess
 import sys
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
@@ -497,6 +499,20 @@ def _label_columns(n_walkers: int) -> list[str]:
     return cols
 
 
+def write_png_gray8(path: Path, image: np.ndarray) -> None:
+    """A minimal 8-bit greyscale PNG (no row filter, zlib level 1): ~2× faster than PIL's encoder for
+    masks, which are mostly zeros. Readable by any PNG decoder."""
+    h, w = image.shape
+    raw = np.zeros((h, w + 1), np.uint8)
+    raw[:, 1:] = image
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    Path(path).write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+                           + chunk(b"IDAT", zlib.compress(raw.tobytes(), 1)) + chunk(b"IEND", b""))
+
+
 def mask_boxes(mask: np.ndarray, n_walkers: int) -> np.ndarray:
     """(n, 4) int: per walker the inclusive pixel bounds x0, y0, x1, y1 of its mask; -1 where empty."""
     out = np.full((n_walkers, 4), -1, int)
@@ -552,7 +568,7 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
             Image.fromarray(image).save(path, quality=cam.jpeg_quality)
         else:
             Image.fromarray(image).save(path, compress_level=1)
-        Image.fromarray(mask).save(out_dir / f"{i:06d}_mask.png", compress_level=1)
+        write_png_gray8(out_dir / f"{i:06d}_mask.png", mask)
         if depth is not None:
             mm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 1000), 0, 65535), 0).astype(np.uint16)
             Image.fromarray(mm).save(out_dir / f"{i:06d}_depth.png", compress_level=1)

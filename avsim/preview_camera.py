@@ -1,0 +1,141 @@
+"""A contact sheet of camera frames with each walker's projected 3D box and mask outline drawn on.
+
+Reads only a written session: ``meta.json`` (camera K, world_from_camera, distortion),
+``camera.csv`` (frames, files, 2D labels), the frame and mask files, and ``trajectory.csv`` (3D boxes,
+world frame; interpolated to each frame's time).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+COLORS = ((255, 64, 64), (64, 200, 255), (255, 210, 0), (120, 255, 90), (255, 90, 255), (255, 150, 40))
+_CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
+_EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def _boxes_at(traj: list[dict], t: float) -> dict[int, np.ndarray]:
+    """Per walker, its (7,) box x, y, z, l, w, h, yaw interpolated at time ``t``."""
+    out = {}
+    by: dict[int, list] = {}
+    for r in traj:
+        by.setdefault(int(r["walker"]), []).append(r)
+    for k, rows in by.items():
+        ts = np.array([float(r["t_s"]) for r in rows])
+        vals = np.array([[float(r[c]) for c in ("x", "y", "z", "l", "w", "h", "yaw")] for r in rows])
+        i = int(np.clip(np.searchsorted(ts, t), 1, len(ts) - 1))
+        a = (t - ts[i - 1]) / max(ts[i] - ts[i - 1], 1e-12)
+        box = vals[i - 1] + np.clip(a, 0, 1) * (vals[i] - vals[i - 1])
+        box[6] = vals[i - 1, 6] if a < 0.5 else vals[i, 6]  # yaw wraps: no blending
+        out[k] = box
+    return out
+
+
+def _box_edges_2d(box: np.ndarray, K: np.ndarray, T: np.ndarray, dist: np.ndarray) -> list:
+    """Pixel segments of the box's 12 edges, clipped to the camera's near plane (z > 5 cm)."""
+    from .sensors.camera_sensor import distort  # noqa: PLC0415
+    x, y, z, l, w, h, yaw = box
+    c, s = math.cos(yaw), math.sin(yaw)
+    loc = _CORNERS * [l, w, h]
+    world = np.c_[x + c * loc[:, 0] - s * loc[:, 1], y + s * loc[:, 0] + c * loc[:, 1], z + loc[:, 2]]
+    pc = (world - T[:3, 3]) @ T[:3, :3]
+    segs = []
+    for i, j in _EDGES:
+        a, b = pc[i].copy(), pc[j].copy()
+        near = 0.05
+        if a[2] < near and b[2] < near:
+            continue
+        if a[2] < near:
+            a = a + (near - a[2]) / (b[2] - a[2]) * (b - a)
+        if b[2] < near:
+            b = b + (near - b[2]) / (a[2] - b[2]) * (a - b)
+        pts = np.linspace(a, b, 12)  # sampled, so that distortion bends the edge
+        xy = pts[:, :2] / pts[:, 2:3]
+        if np.any(dist):
+            xy = distort(xy, dist)
+        uv = xy * np.diag(K)[:2] + K[:2, 2]
+        segs.append([tuple(p) for p in uv])
+    return segs
+
+
+def _outline(mask: np.ndarray, label: int) -> np.ndarray:
+    m = mask == label
+    edge = np.zeros_like(m)
+    edge[1:, :] |= m[1:, :] != m[:-1, :]
+    edge[:, 1:] |= m[:, 1:] != m[:, :-1]
+    return edge & m
+
+
+def contact_sheet(session_dir, out_png, n: int = 12, columns: int = 4, thumb_width: int = 400) -> Path:
+    """Write a grid of ``n`` frames spread over the session (frames with a walker in view first) with
+    mask outlines and projected 3D boxes per walker (colour = walker), and a caption per frame
+    (frame, time, lighting; per walker: visible fraction, in-view flag). Dark sessions are shown with a
+    display gain, stated in the caption. Returns the PNG's path."""
+    from PIL import Image, ImageDraw  # noqa: PLC0415
+
+    session_dir, out_png = Path(session_dir), Path(out_png)
+    meta = json.loads((session_dir / "meta.json").read_text())
+    cam = meta["camera"]
+    K, T = np.array(cam["K"]), np.array(cam["world_from_camera"])
+    dist = np.array(cam.get("distortion", {}).get("coeffs", [0.0] * 5))
+    rows = _read_csv(session_dir / "camera.csv")
+    traj_path = session_dir / "trajectory.csv"
+    traj = _read_csv(traj_path) if traj_path.exists() else []
+    if not rows:
+        raise ValueError(f"{session_dir / 'camera.csv'}: no frames")
+    n_w = sum(1 for c in rows[0] if c.endswith("_in_view"))
+    seen = [i for i, r in enumerate(rows) if any(int(r[f"w{k}_pixels"]) > 0 for k in range(n_w))]
+    pool = seen if len(seen) >= n else list(range(len(rows)))
+    pick = sorted(set(np.linspace(0, len(pool) - 1, min(n, len(pool))).round().astype(int)))
+    chosen = [rows[pool[i]] for i in pick]
+    tiles = []
+    for r in chosen:
+        img = np.asarray(Image.open(session_dir / r["file"]).convert("RGB"))
+        mask = np.asarray(Image.open(session_dir / r["mask_file"]))
+        gain = 1.0
+        if img.mean() < 25:  # a dark frame: stretch for display only
+            gain = float(min(32.0, 100.0 / max(img.mean(), 0.5)))
+            img = np.clip(img.astype(float) * gain, 0, 255).astype(np.uint8)
+        scale = thumb_width / img.shape[1]
+        size = (thumb_width, max(1, round(img.shape[0] * scale)))
+        pil = Image.fromarray(img).resize(size, Image.BILINEAR)
+        small = np.asarray(Image.fromarray(mask).resize(size, Image.NEAREST))
+        arr = np.asarray(pil).copy()
+        for k in range(n_w):  # mask outlines, drawn at the thumbnail's resolution
+            arr[_outline(small, k + 1)] = COLORS[k % len(COLORS)]
+        pil = Image.fromarray(arr)
+        draw = ImageDraw.Draw(pil)
+        boxes = _boxes_at(traj, float(r["t_s"])) if traj else {}
+        for k, box in boxes.items():
+            for seg in _box_edges_2d(box, K, T, dist):
+                draw.line([(u * scale, v * scale) for u, v in seg], fill=COLORS[k % len(COLORS)], width=1)
+        caption = f"#{r['frame']} t={float(r['t_s']):.2f}s {cam.get('lighting', '')}"
+        if gain != 1.0:
+            caption += f" (display x{gain:.0f})"
+        labels = " ".join(f"w{k}:{float(r[f'w{k}_visible']):.2f}{'*' if r[f'w{k}_in_view'] == '1' else ''}"
+                          for k in range(n_w))
+        tile = Image.new("RGB", (thumb_width, pil.height + 30), (20, 20, 20))
+        tile.paste(pil, (0, 0))
+        td = ImageDraw.Draw(tile)
+        td.text((4, pil.height + 2), caption, fill=(230, 230, 230))
+        td.text((4, pil.height + 15), labels + "  (visible fraction, * = in view)", fill=(180, 180, 180))
+        tiles.append(tile)
+    cols = min(columns, len(tiles))
+    rows_n = math.ceil(len(tiles) / cols)
+    th = max(t.height for t in tiles)
+    sheet = Image.new("RGB", (cols * thumb_width + (cols - 1) * 4, rows_n * th + (rows_n - 1) * 4), (0, 0, 0))
+    for i, tile in enumerate(tiles):
+        sheet.paste(tile, ((i % cols) * (thumb_width + 4), (i // cols) * (th + 4)))
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out_png)
+    return out_png
