@@ -266,19 +266,30 @@ def brute_force_hits(o, d, bodies_at, step=5e-4, t_range=(0.6, 2.8), chunk=64):
     return out
 
 
-def test_walker_hits_match_brute_force():
-    cfg = make_cfg(*NOISE_OFF, "lidar.columns=512", "lidar.beams=32", "lidar.min_range_m=0.0")
+@pytest.mark.parametrize("tables", ["uniform", "ouster"])
+def test_walker_hits_match_brute_force(tables, ouster_json):
+    if tables == "ouster":   # 64 beams with azimuth offsets and a beam-origin offset
+        cfg = make_cfg(*NOISE_OFF, "lidar.columns=512", "lidar.min_range_m=0.0",
+                       f"lidar.metadata_json={json.dumps(ouster_json)}")
+        bi = OUSTER_JSON["beam_intrinsics"]
+        alt, az, off = (np.array(bi["beam_altitude_angles"]), np.array(bi["beam_azimuth_angles"]),
+                        bi["lidar_origin_to_beam_origin_mm"])
+    else:
+        cfg = make_cfg(*NOISE_OFF, "lidar.columns=512", "lidar.beams=32", "lidar.min_range_m=0.0")
+        alt, az, off = np.linspace(22.5, -22.5, 32), np.zeros(32), 0.0
+    nb = len(alt)
     tilted = rx(0.5) @ rz(np.array(0.7))
     w = FakeWalker(capsules=[((0, 0, 0.5), (0.2, 0.3, 1.6), 0.12)], spheres=[((0.1, -0.45, 1.3), 0.14)],
                    boxes=[((-0.05, 0.45, 1.0), (0.1, 0.15, 0.3), tilted)], pos0=(1.6, 0.4, 0), yaw0=0.3)
     caster = L.LidarCaster(cfg, fake_pose)
     t, inten, inst = caster.cast_geometry(0, [w])
     bodies = w.pose(np.zeros(1))
-    o, d = rays_world(cfg, np.linspace(22.5, -22.5, 32), np.zeros(32), 0.0)
+    o, d = rays_world(cfg, alt, az, off)
     cols = np.nonzero((inst == 1).any(0))[0]
     assert len(cols) > 20
-    cols = np.arange(max(cols.min() - 4, 0), min(cols.max() + 5, 512), 2)   # the object and a margin
-    bb, cc = np.meshgrid(np.arange(32), cols, indexing="ij")
+    step = 2 if nb == 32 else 4
+    cols = np.arange(max(cols.min() - 6, 0), min(cols.max() + 7, 512), step)   # the object and a margin
+    bb, cc = np.meshgrid(np.arange(nb), cols, indexing="ij")
     ref = brute_force_hits(np.broadcast_to(o[cc.ravel()], (bb.size, 3)), d[bb.ravel(), cc.ravel()], bodies)
     got = np.where(inst[bb, cc].ravel() == 1, t[bb, cc].ravel(), np.inf)
     both = np.isfinite(ref) & np.isfinite(got)
@@ -470,3 +481,36 @@ def test_real_world_labels_and_culling_loses_nothing():
             c, s = np.cos(box[:, 6]), np.sin(box[:, 6])
             local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
             assert np.all(np.abs(local) <= box[:, 3:6] / 2 + 6 * 0.02 + 0.003)
+
+
+def test_rig_parts_are_hit_through_embree():
+    from avsim.world.static import rig_parts
+
+    # a wide vertical field of view so that the beams reach the mast and the microphone arms
+    cfg = make_cfg(*NOISE_OFF, "lidar.columns=512", "lidar.vfov_deg=120", "lidar.min_range_m=0.0")
+    scan = L.LidarCaster(cfg, fake_pose).scan(0, [], np.random.default_rng(0))
+    alt = np.linspace(60, -60, 64)
+    o, d = rays_world(cfg, alt, np.zeros(64), 0.0)
+    room = room_distance(cfg, o[None], d)
+    near = (scan["range"] > 0) & (scan["range"] < room - 1e-3)
+    assert near.sum() > 50
+    p = transform(world_from_lidar(cfg), np.stack([scan["x"][near], scan["y"][near], scan["z"][near]], -1)
+                  .astype(float))
+    gap = np.full(len(p), np.inf)
+    for part in rig_parts(cfg):
+        if part.name == "lidar_body":
+            continue
+        rel = p - part.center_m
+        c, s = math.cos(part.yaw_rad), math.sin(part.yaw_rad)
+        loc = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
+        h = np.array(part.half_m)
+        if part.kind == "box":
+            g = np.abs(np.max(np.abs(loc) - h, axis=1))
+        else:
+            rad = np.hypot(loc[:, 0], loc[:, 1])
+            side = np.where(np.abs(loc[:, 2]) <= h[2] + 1e-3, np.abs(rad - h[0]), np.inf)
+            cap = np.where(rad <= h[0] + 1e-3, np.abs(np.abs(loc[:, 2]) - h[2]), np.inf)
+            g = np.minimum(side, cap)
+        gap = np.minimum(gap, g)
+    assert gap.max() < 1e-3
+    assert (scan["instance"][near] == 0).all()

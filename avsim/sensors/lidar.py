@@ -18,8 +18,9 @@ Geometry, cast against the same parts the camera renders (:mod:`avsim.world.stat
   housing) as trimesh meshes through embree (``trimesh.ray.ray_pyembree``).
 * The walkers' capsules, spheres and boxes are intersected **analytically** in vectorised numpy, each
   column's rays against the body posed at that column's own firing time (so a moving walker is skewed as
-  by a real rotating sensor), after culling each walker to the columns it can occupy (its posed parts'
-  bounding circle at knots every few columns, grown by the motion between knots and a margin).
+  by a real rotating sensor), after culling each walker to the columns it can occupy (the azimuth windows
+  of its posed parts at knots every KNOT_COLUMNS columns) and each (column, part) to the beams whose
+  altitude can reach the part.
 
 Intensity is a range-independent remission in 0..1: ``reflectivity · |cos(incidence)|``.
 """
@@ -47,11 +48,15 @@ from ..geometry import world_from_lidar
 SCAN_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("range", "<f4"), ("intensity", "<f4"),
                        ("ring", "<u2"), ("t_offset", "<f4"), ("instance", "<u2")])
 
-#: Columns per culling knot: a walker's bounds are evaluated every KNOT_COLUMNS columns.
-KNOT_COLUMNS = 16
-#: Extra radius (m) around a walker's posed parts when culling columns: a foot in swing (≤ 6 m/s)
-#: moves < 1 cm between knots (16 columns of a 1024 × 10 Hz scan = 1.6 ms); 3 cm is a safety factor.
-CULL_MARGIN_M = 0.03
+#: Columns per culling knot: a walker's parts are posed at knots this many columns apart (6.25 ms at
+#: 1024 × 10 Hz) and each column between two knots is tested against the union of both knots' azimuth
+#: windows. A part moving along a straight path stays inside that union, so the margin below only has to
+#: cover the path's curvature (a swinging foot at ~50 m/s² deviates < 1 mm over a knot interval).
+KNOT_COLUMNS = 64
+#: Extra radius (m) around every part when culling columns (a safety factor well above that deviation).
+CULL_MARGIN_M = 0.05
+#: Scans cast together by :func:`write_lidar` (fewer, larger numpy calls).
+BATCH_SCANS = 8
 
 PoseFn = Callable[[Any, np.ndarray], Any]
 
@@ -140,47 +145,19 @@ def scan_count(duration_s: float, rate_hz: float) -> int:
 # ---------------------------------------------------------------------------------------------------
 # Analytic ray-primitive intersection (vectorised over flat (ray, primitive) pairs)
 # ---------------------------------------------------------------------------------------------------
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of (m, 3) arrays."""
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-π, π)."""
+    return np.remainder(a + np.pi, 2 * np.pi) - np.pi
 
 
-def hit_spheres(o: np.ndarray, d: np.ndarray, center: np.ndarray,
-                radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ray-sphere first hits, one sphere per ray.
+def _capsule_hits(bard, rdoa, baba, baoa, oaoa, r2):
+    """First hits with capsules, one (ray, capsule) pair per element, from scalar products.
 
-    o, d : (m, 3) origins and unit directions; center : (m, 3); radius : (m,), metres.
-    Returns t (m,) distance along the ray (inf = miss or behind) and |cos incidence| (m,).
-    """
-    oc = o - center
-    b = _dot(d, oc)
-    h = b * b - (_dot(oc, oc) - radius * radius)
-    with np.errstate(invalid="ignore"):
-        t = -b - np.sqrt(h)
-    ok = (h >= 0) & (t > 0)
-    t = np.where(ok, t, np.inf)
-    # cos = |d·(p − c)| / r with p − c = oc + t d → d·oc + t = b + t = −sqrt(h)
-    with np.errstate(invalid="ignore"):
-        cos = np.where(ok, np.sqrt(np.maximum(h, 0)) / radius, 0.0)
-    return t, cos
-
-
-def hit_capsules(o: np.ndarray, d: np.ndarray, p0: np.ndarray, p1: np.ndarray,
-                 radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ray-capsule first hits, one capsule (segment p0–p1 swept by a sphere) per ray.
-
-    o, d : (m, 3); p0, p1 : (m, 3); radius : (m,). Returns t (m,) (inf = miss) and |cos incidence|.
+    With d the unit ray direction, o its origin, capsule segment p0 → p1 (ba = p1 − p0, oa = o − p0) and
+    radius r: bard = ba·d, rdoa = oa·d, baba = |ba|², baoa = ba·oa, oaoa = |oa|², r2 = r² (all (m,)).
     The capsule is the union of its side (the finite cylinder's mantle) and its two end spheres, so its
-    first hit is the least of those three first hits.
+    first hit is the least of those three first hits. Returns t (m,) (inf = miss) and |cos incidence|.
     """
-    ba = p1 - p0
-    oa = o - p0
-    baba = _dot(ba, ba)
-    bard = _dot(ba, d)
-    baoa = _dot(ba, oa)
-    rdoa = _dot(d, oa)
-    oaoa = _dot(oa, oa)
-    r2 = radius * radius
     a = baba - bard * bard
     b = baba * rdoa - baoa * bard
     c = baba * oaoa - baoa * baoa - r2 * baba
@@ -189,43 +166,53 @@ def hit_capsules(o: np.ndarray, d: np.ndarray, p0: np.ndarray, p1: np.ndarray,
         t_side = (-b - np.sqrt(h)) / a
         y = baoa + t_side * bard
         side = (h >= 0) & (a > 1e-12 * baba) & (t_side > 0) & (y > 0) & (y < baba)
-        # End spheres: d·(o − p0) = rdoa; d·(o − p1) = rdoa − bard; |o − p1|² = |oa|² − 2 ba·oa + |ba|².
+        # end spheres: (o − p0)·d = rdoa; (o − p1)·d = rdoa − bard; |o − p1|² = |oa|² − 2 ba·oa + |ba|²
         h0 = rdoa * rdoa - (oaoa - r2)
         t0 = -rdoa - np.sqrt(h0)
         b1 = rdoa - bard
         h1 = b1 * b1 - (oaoa - 2 * baoa + baba - r2)
         t1 = -b1 - np.sqrt(h1)
-    t0 = np.where((h0 >= 0) & (t0 > 0), t0, np.inf)
-    t1 = np.where((h1 >= 0) & (t1 > 0), t1, np.inf)
-    t = np.minimum(np.where(side, t_side, np.inf), np.minimum(t0, t1))
-    hit = np.isfinite(t)
+    t = np.where(side, t_side, np.inf)
+    np.minimum(t, np.where((h0 >= 0) & (t0 > 0), t0, np.inf), out=t)
+    np.minimum(t, np.where((h1 >= 0) & (t1 > 0), t1, np.inf), out=t)
+    hit = t < np.inf
     tt = np.where(hit, t, 0.0)
-    # normal: from the nearest point of the segment to the hit point
+    # the normal: from the segment's nearest point q = p0 + s·ba to the hit point p = o + t·d
     s = np.clip((baoa + tt * bard) / np.maximum(baba, 1e-30), 0.0, 1.0)
-    nrm = oa + tt[:, None] * d - s[:, None] * ba
-    cos = np.where(hit, np.abs(_dot(nrm, d)) / np.maximum(np.sqrt(_dot(nrm, nrm)), 1e-30), 0.0)
+    nd = rdoa + tt - s * bard                                         # (p − q)·d
+    nn = oaoa + tt * tt + s * s * baba + 2 * tt * rdoa - 2 * s * baoa - 2 * s * tt * bard   # |p − q|²
+    cos = np.where(hit, np.abs(nd) / np.sqrt(np.maximum(nn, 1e-30)), 0.0)
     return t, np.minimum(cos, 1.0)
 
 
-def hit_boxes(o: np.ndarray, d: np.ndarray, center: np.ndarray, rot: np.ndarray,
-              half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ray-box (oriented) first hits by the slab method, one box per ray.
+def _sphere_hits(b, cc, r):
+    """First hits with spheres from b = (o − c)·d, cc = |o − c|² − r², radius r, each (m,)."""
+    h = b * b - cc
+    with np.errstate(invalid="ignore"):
+        sq = np.sqrt(h)
+    t = -b - sq
+    ok = (h >= 0) & (t > 0)
+    return np.where(ok, t, np.inf), np.where(ok, np.minimum(sq / r, 1.0), 0.0)
 
-    o, d : (m, 3); center : (m, 3); rot : (m, 3, 3) (columns = box axes, world); half : (m, 3).
-    Returns t (m,) (inf = miss, or the ray starts inside) and |cos incidence| (m,).
-    """
-    ol = np.einsum("mij,mi->mj", rot, o - center)     # Rᵀ (o − c)
-    dl = np.einsum("mij,mi->mj", rot, d)              # Rᵀ d
+
+def _box_hits(ol, dl, half):
+    """First hits with oriented boxes by the slab method, from the ray in the box's frame: origins ol
+    and directions dl (3 arrays (m,) each, per box axis) and half extents (3 arrays (m,)). A ray that
+    starts inside a box does not hit it. Returns t (m,) (inf = miss) and |cos incidence|."""
+    tn = np.full(ol[0].shape, -np.inf)
+    tf = np.full(ol[0].shape, np.inf)
+    cos = np.zeros(ol[0].shape)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / dl
-        ta = (-half - ol) * inv
-        tb = (half - ol) * inv
-    near = np.minimum(ta, tb)
-    axis = np.argmax(near, axis=1)
-    tn = np.take_along_axis(near, axis[:, None], axis=1)[:, 0]
-    tf = np.maximum(ta, tb).min(axis=1)
+        for o_j, d_j, h_j in zip(ol, dl, half):
+            inv = 1.0 / d_j
+            ta = (-h_j - o_j) * inv
+            tb = (h_j - o_j) * inv
+            near = np.minimum(ta, tb)
+            np.minimum(tf, np.maximum(ta, tb), out=tf)
+            entry = near > tn
+            tn = np.where(entry, near, tn)
+            cos = np.where(entry, np.abs(d_j), cos)
     ok = (tn <= tf) & (tn > 0)
-    cos = np.abs(np.take_along_axis(dl, axis[:, None], axis=1)[:, 0])
     return np.where(ok, tn, np.inf), np.where(ok, cos, 0.0)
 
 
@@ -242,7 +229,8 @@ def _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r, box_c, box_rot
     """Conservative azimuth and elevation windows of every part, per column.
 
     o : (n, 3) beam origins; col_az : (n,); parts as in :func:`intersect_bodies`.
-    Returns az_lo, az_hi (relative to col_az, radians), el_lo, el_hi (radians), each (n, C + S + K).
+    Returns, for capsules, spheres and boxes in turn, (az_lo, az_hi, el_lo, el_hi): azimuth window
+    relative to col_az and elevation window, radians, each (n, parts of that kind).
     A part within reach of the origin's vertical axis gets the full circle. The azimuth of a segment's
     points lies between its end points' (it does not pass the axis), and any point within r of a point
     at horizontal distance ≥ d is within asin(r / d) of it in azimuth.
@@ -251,7 +239,7 @@ def _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r, box_c, box_rot
 
     def rel_az(p):  # (n, k, 3) → azimuth relative to the column, and horizontal distance
         v = p - o[:, None, :]
-        return np.angle(np.exp(1j * (np.arctan2(v[..., 1], v[..., 0]) - col_az[:, None]))), \
+        return _wrap(np.arctan2(v[..., 1], v[..., 0]) - col_az[:, None]), \
             np.hypot(v[..., 0], v[..., 1]), v[..., 2]
 
     out = []
@@ -285,25 +273,28 @@ def _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r, box_c, box_rot
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.where(dh > rh, np.arcsin(np.minimum(rh / dh, 1.0)), full)
     out.append(_windows_from(a - w, a + w, z - vz, z + vz, dh - rh, dh + rh))
-    return tuple(np.concatenate([part[i] for part in out], axis=1) for i in range(4))
+    return out
 
 
-def intersect_bodies(o: np.ndarray, d: np.ndarray, col_az: np.ndarray, alt_rad: np.ndarray, bodies: Any,
-                     reflectivity: np.ndarray, az_spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def intersect_bodies(o: np.ndarray, col_az: np.ndarray, alt_rad: np.ndarray, az_rad: np.ndarray,
+                     bodies: Any, reflectivity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rays against one walker's posed body, exactly.
 
-    o : (n, 3) world ray origin per column; d : (n, B, 3) unit world directions of the column's beams;
-    col_az : (n,) world azimuth of the column (radians; beam b points at col_az − its azimuth offset,
-    |offset| ≤ az_spread); alt_rad : (B,) beam altitudes; ``bodies`` from ``pose_bodies(walker, t)``
-    with leading dimension n (the columns' firing times); reflectivity : (C + S + K,) per part in the
-    order capsules, spheres, boxes.
+    o : (n, 3) world ray origin per column; col_az : (n,) world azimuth θ of each column (radians);
+    alt_rad, az_rad : (B,) beam altitudes φ and azimuth offsets β: beam b of a column points along
+    d = (cos φ cos(θ − β), cos φ sin(θ − β), sin φ) in the world (the LIDAR's z axis is the world's);
+    ``bodies`` from ``pose_bodies(walker, t)`` with leading dimension n (the columns' firing times);
+    reflectivity : (C + S + K,) per part in the order capsules, spheres, boxes.
     Returns (t, intensity): (n, B) distance along the ray (inf = miss) and reflectivity · |cos incidence|.
 
     Culling is conservative and costs O(n · parts): a part can only meet the column's rays if the
     column's azimuth lies in the part's azimuth window, and only the beams whose altitude lies in its
-    elevation window (:func:`_part_windows`). Those (ray, part) pairs go through the exact test.
+    elevation window (:func:`_part_windows`). Those (ray, part) pairs go through the exact test, written
+    in scalar products: for any vector v, d·v = cos φ cos β (v·h) + cos φ sin β (v·q) + sin φ v_z with
+    h = (cos θ, sin θ, 0) and q = (sin θ, −cos θ, 0), so every per-(column, part) quantity is computed
+    once and each pair costs a few multiplications.
     """
-    n, nb, _ = d.shape
+    n, nb = len(o), len(alt_rad)
     cap_p0 = np.asarray(bodies.capsule_p0, float).reshape(n, -1, 3)
     cap_p1 = np.asarray(bodies.capsule_p1, float).reshape(n, -1, 3)
     cap_r = np.asarray(bodies.capsule_radius, float).reshape(-1)
@@ -312,49 +303,67 @@ def intersect_bodies(o: np.ndarray, d: np.ndarray, col_az: np.ndarray, alt_rad: 
     box_c = np.asarray(bodies.box_center, float).reshape(n, -1, 3)
     box_rot = np.asarray(bodies.box_rot, float).reshape(n, -1, 3, 3)
     box_h = np.asarray(bodies.box_half, float).reshape(-1, 3)
-    nc, ns, nk = len(cap_r), len(sph_r), len(box_h)
+    nc, ns = len(cap_r), len(sph_r)
     t = np.full((n, nb), np.inf)
     inten = np.zeros((n, nb))
-    # Per (column, part): the azimuth interval (relative to the column's, radians) and the elevation
-    # interval the part can occupy, seen from the column's beam origin.
-    az_lo, az_hi, el_lo, el_hi = _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r,
-                                               box_c, box_rot, box_h)
-    sel_c, sel_p = np.nonzero((az_lo <= az_spread) & (az_hi >= -az_spread))
-    if not len(sel_c):
-        return t, inten
+    windows = _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r, box_c, box_rot, box_h)
     order = np.argsort(alt_rad, kind="stable")
     alt_sorted = alt_rad[order]
-    lo = np.searchsorted(alt_sorted, el_lo[sel_c, sel_p], side="left")
-    hi = np.searchsorted(alt_sorted, el_hi[sel_c, sel_p], side="right")
-    cnt = hi - lo
-    total = int(cnt.sum())
-    if not total:
+    coef = np.stack([np.cos(alt_rad) * np.cos(az_rad), np.cos(alt_rad) * np.sin(az_rad),
+                     np.sin(alt_rad)])[:, order]                                    # (3, B), sorted
+    ch, sh = np.cos(col_az)[:, None], np.sin(col_az)[:, None]
+    spread = float(np.max(np.abs(az_rad))) if len(az_rad) else 0.0   # beams point at θ − β
+
+    def proj(v):  # (n, k, 3) → (v·h, v·q, v_z), each (n, k)
+        return v[..., 0] * ch + v[..., 1] * sh, v[..., 0] * sh - v[..., 1] * ch, v[..., 2]
+
+    rays, ts, coss = [], [], []
+    for kind, (az_lo, az_hi, el_lo, el_hi) in zip(("capsule", "sphere", "box"), windows):
+        sel_c, sel_p = np.nonzero((az_lo <= spread) & (az_hi >= -spread))
+        if not len(sel_c):
+            continue
+        lo = np.searchsorted(alt_sorted, el_lo[sel_c, sel_p], side="left")
+        cnt = np.searchsorted(alt_sorted, el_hi[sel_c, sel_p], side="right") - lo
+        total = int(cnt.sum())
+        if not total:
+            continue
+        group = np.repeat(np.arange(len(cnt)), cnt)
+        idx = lo[group] + np.arange(total) - (np.cumsum(cnt) - cnt)[group]   # beam, in sorted order
+        ca, cb, cz = coef[0, idx], coef[1, idx], coef[2, idx]
+
+        def rep(x):  # per (column, part) → per pair
+            return np.repeat(np.broadcast_to(x, az_lo.shape)[sel_c, sel_p], cnt)
+
+        def dot(u):  # d·v per pair from v's projections u = proj(v)
+            return ca * rep(u[0]) + cb * rep(u[1]) + cz * rep(u[2])
+
+        if kind == "capsule":
+            ba = cap_p1 - cap_p0
+            oa = o[:, None, :] - cap_p0
+            baba, baoa, oaoa = (ba * ba).sum(-1), (ba * oa).sum(-1), (oa * oa).sum(-1)
+            tk, ck = _capsule_hits(dot(proj(ba)), dot(proj(oa)), rep(baba), rep(baoa), rep(oaoa),
+                                   rep(cap_r ** 2))
+            ck *= rep(reflectivity[:nc])
+        elif kind == "sphere":
+            oc = o[:, None, :] - sph_c
+            tk, ck = _sphere_hits(dot(proj(oc)), rep((oc * oc).sum(-1) - sph_r ** 2), rep(sph_r))
+            ck *= rep(reflectivity[nc:nc + ns])
+        else:
+            oc = o[:, None, :] - box_c
+            ol = [rep((oc * box_rot[..., :, j]).sum(-1)) for j in range(3)]
+            dl = [dot(proj(box_rot[..., :, j])) for j in range(3)]
+            tk, ck = _box_hits(ol, dl, [rep(box_h[:, j]) for j in range(3)])
+            ck *= rep(reflectivity[nc + ns:])
+        rays.append(np.repeat(sel_c, cnt) * nb + order[idx])
+        ts.append(tk)
+        coss.append(ck)
+    if not rays:
         return t, inten
-    group = np.repeat(np.arange(len(cnt)), cnt)
-    within = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    beam = order[lo[group] + within]
-    col = sel_c[group]
-    part = sel_p[group]
-    t_pair = np.full(total, np.inf)
-    cos_pair = np.zeros(total)
-    oo, dd = o[col], d[col, beam]
-    m = part < nc
-    if m.any():
-        k = part[m]
-        t_pair[m], cos_pair[m] = hit_capsules(oo[m], dd[m], cap_p0[col[m], k], cap_p1[col[m], k], cap_r[k])
-    m = (part >= nc) & (part < nc + ns)
-    if m.any():
-        k = part[m] - nc
-        t_pair[m], cos_pair[m] = hit_spheres(oo[m], dd[m], sph_c[col[m], k], sph_r[k])
-    m = part >= nc + ns
-    if m.any():
-        k = part[m] - nc - ns
-        t_pair[m], cos_pair[m] = hit_boxes(oo[m], dd[m], box_c[col[m], k], box_rot[col[m], k], box_h[k])
-    ray = col * nb + beam
+    ray, t_pair, cos_pair = np.concatenate(rays), np.concatenate(ts), np.concatenate(coss)
     tf = t.reshape(-1)
     np.minimum.at(tf, ray, t_pair)
-    win = np.isfinite(t_pair) & (t_pair == tf[ray])
-    inten.reshape(-1)[ray[win]] = cos_pair[win] * reflectivity[part[win]]
+    win = (t_pair < np.inf) & (t_pair == tf[ray])
+    inten.reshape(-1)[ray[win]] = cos_pair[win]
     return t, inten
 
 
@@ -510,7 +519,7 @@ def _angular_extent(bodies: Any, R: np.ndarray, p: np.ndarray,
     d = np.concatenate(dmin, axis=1)
     mean = xy.mean(axis=1)
     centre = np.arctan2(mean[:, 1], mean[:, 0])
-    rel = np.angle(np.exp(1j * (np.arctan2(xy[..., 1], xy[..., 0]) - centre[:, None])))
+    rel = _wrap(np.arctan2(xy[..., 1], xy[..., 0]) - centre[:, None])
     with np.errstate(invalid="ignore", divide="ignore"):
         half = np.arcsin(np.clip(r / d, 0.0, 1.0))
     near = (r >= d).any(axis=1) | (np.abs(rel) > np.pi / 2).any(axis=1)
@@ -541,10 +550,12 @@ class LidarCaster:
                                                            np.zeros_like(enc)], axis=-1)  # (W, 3)
         self.dirs_world = self.dirs_lidar @ R.T
         self.origins_world = self.origins_lidar @ R.T + p
-        self.dirs_by_column = np.ascontiguousarray(self.dirs_world.transpose(1, 0, 2))   # (W, B, 3)
         self.encoder = enc
         self.column_azimuth = enc + math.atan2(R[1, 0], R[0, 0])              # (W,) world azimuth
         self.alt_rad = np.deg2rad(m.altitude_deg)
+        self.az_rad = np.deg2rad(m.azimuth_deg)
+        if not np.allclose(R[2], [0, 0, 1]):
+            raise ValueError("world_from_lidar: the LIDAR's z axis must be the world's (yaw only)")
         self.az_spread = float(np.max(np.abs(np.deg2rad(m.azimuth_deg)))) if m.beams else 0.0
         self.t_offset = m.column_offsets_s()
         # The static scene, once: room planes in closed form, the rig through embree.
@@ -554,6 +565,13 @@ class LidarCaster:
         self.static_t = np.where(rig, t_rig, t_room)
         self.static_intensity = np.where(rig, i_rig, i_room)
         self._refl: dict[int, np.ndarray] = {}
+        # the parts of every scan that do not change: ring, t_offset; float32 beam directions
+        self._template = np.zeros((m.beams, m.columns), dtype=SCAN_DTYPE)
+        self._template["ring"] = np.arange(m.beams, dtype=np.uint16)[:, None]
+        self._template["t_offset"] = self.t_offset[None, :]
+        self._template_bytes = self._template.view(np.uint8)
+        self._dirs32 = [np.ascontiguousarray(self.dirs_lidar[..., i], dtype=np.float32) for i in range(3)]
+        self._origins32 = [self.origins_lidar[None, :, i].astype(np.float32) for i in range(3)]
 
     # -- walkers ------------------------------------------------------------------------------------
     def candidate_columns(self, walker: Any, t0) -> tuple[np.ndarray, np.ndarray]:
@@ -562,7 +580,7 @@ class LidarCaster:
 
         The body is posed at knots every KNOT_COLUMNS columns; between two knots a column is kept when
         its beams' azimuths fall inside the union of both knots' azimuth intervals, each part grown by
-        CULL_MARGIN_M (far more than a limb moves between knots) and the beam-origin offset.
+        CULL_MARGIN_M and the beam-origin offset.
         """
         m = self.model
         t0 = np.atleast_1d(np.asarray(t0, dtype=float))
@@ -573,11 +591,11 @@ class LidarCaster:
         centre, lo, hi = (a.reshape(len(t0), nk)
                           for a in _angular_extent(bodies, R, p, CULL_MARGIN_M + m.origin_offset_m))
         # interval k: knots k and k+1, both relative to knot k's centre
-        shift = np.angle(np.exp(1j * (centre[:, 1:] - centre[:, :-1])))
+        shift = _wrap(centre[:, 1:] - centre[:, :-1])
         lo_k = np.minimum(lo[:, :-1], lo[:, 1:] + shift) - self.az_spread
         hi_k = np.maximum(hi[:, :-1], hi[:, 1:] + shift) + self.az_spread
         seg = np.clip(np.searchsorted(knots, np.arange(m.columns), side="right") - 1, 0, nk - 2)
-        rel = np.angle(np.exp(1j * (self.encoder[None, :] - centre[:, seg])))
+        rel = _wrap(self.encoder[None, :] - centre[:, seg])
         keep = (hi_k - lo_k >= 2 * np.pi)[:, seg] | ((rel >= lo_k[:, seg]) & (rel <= hi_k[:, seg]))
         return np.nonzero(keep)
 
@@ -607,9 +625,8 @@ class LidarCaster:
             bodies = self._pose(walker, t0[s_idx] + self.t_offset[cols])
             if k not in self._refl:
                 self._refl[k] = part_reflectivity(self.cfg, walker, bodies)
-            tk, ik = intersect_bodies(self.origins_world[cols], self.dirs_by_column[cols],
-                                      self.column_azimuth[cols], self.alt_rad, bodies, self._refl[k],
-                                      self.az_spread)
+            tk, ik = intersect_bodies(self.origins_world[cols], self.column_azimuth[cols], self.alt_rad,
+                                      self.az_rad, bodies, self._refl[k])
             sub = t[s_idx, :, cols]                                           # (n, B)
             closer = tk < sub
             if closer.any():
@@ -630,26 +647,26 @@ class LidarCaster:
         """
         lc, m = self.cfg.lidar, self.model
         n = m.origin_offset_m
-        hit = np.isfinite(t)
-        r = np.where(hit, t, 0.0) + n
+        r = t + n                                                     # inf where nothing was hit
         if lc.range_noise_std_m > 0:
-            r = r + lc.range_noise_std_m * rng.standard_normal(t.shape, dtype=np.float32)
+            r += lc.range_noise_std_m * rng.standard_normal(t.shape, dtype=np.float32)
         if lc.range_quantum_m > 0:
-            r = np.round(r / lc.range_quantum_m) * lc.range_quantum_m
-        keep = hit & (r >= lc.min_range_m) & (r <= lc.max_range_m) & (inten >= lc.dropout_min_intensity)
+            np.round(r / lc.range_quantum_m, out=r)
+            r *= lc.range_quantum_m
+        keep = (r >= lc.min_range_m) & (r <= lc.max_range_m)          # False where r is inf
+        if lc.dropout_min_intensity > 0:
+            keep &= inten >= lc.dropout_min_intensity
         if lc.dropout_probability > 0:
             keep &= rng.random(t.shape, dtype=np.float32) >= lc.dropout_probability
-        along = np.where(keep, r - n, 0.0)
-        out = np.zeros(t.shape, dtype=SCAN_DTYPE)
-        xyz = along[..., None] * self.dirs_lidar + self.origins_lidar[None]
-        out["x"] = np.where(keep, xyz[..., 0], 0.0)
-        out["y"] = np.where(keep, xyz[..., 1], 0.0)
-        out["z"] = np.where(keep, xyz[..., 2], 0.0)
+        out = self._template_bytes.copy().view(SCAN_DTYPE)     # a plain memcpy (fast)
+        along = np.where(keep, r - n, 0.0).astype(np.float32)
+        for i, name in enumerate("xyz"):
+            np.multiply(along, self._dirs32[i], out=out[name])
+            if n:
+                out[name] += self._origins32[i] * keep
         out["range"] = np.where(keep, r, 0.0)
-        out["intensity"] = np.where(keep, inten, 0.0)
-        out["ring"] = np.arange(m.beams, dtype=np.uint16)[:, None]
-        out["t_offset"] = self.t_offset[None, :]
-        out["instance"] = np.where(keep, inst, 0)
+        np.multiply(inten, keep, out=out["intensity"], casting="unsafe")
+        np.multiply(inst, keep, out=out["instance"], casting="unsafe")
         return out
 
     def scan(self, scan: int, walkers: list, rng: np.random.Generator) -> np.ndarray:
@@ -739,15 +756,18 @@ def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.rando
     out_dir.mkdir(parents=True, exist_ok=True)
     walkers = list(world.walkers)
     rows = []
-    for i, j in enumerate(chosen):
-        scan = caster.scan(int(j), walkers, scan_rng(base, int(j)))
-        rel = f"lidar/{int(j):06d}.npy"
-        np.save(session_dir / rel, scan)
-        counts = np.bincount(scan["instance"].ravel(), minlength=len(walkers) + 1)
-        rows.append([int(j), f"{j / cfg.lidar.rate_hz:.6f}", f"{(j + 1) / cfg.lidar.rate_hz:.6f}", rel,
-                     int((scan["range"] > 0).sum())] + [int(c) for c in counts[1:len(walkers) + 1]])
-        if progress is not None:
-            progress(i + 1, len(chosen))
+    for b0 in range(0, len(chosen), BATCH_SCANS):
+        batch = chosen[b0:b0 + BATCH_SCANS]
+        t, inten, inst = caster.cast_geometry(batch, walkers)
+        for i, j in enumerate(batch):
+            scan = caster.measure(t[i], inten[i], inst[i], scan_rng(base, int(j)))
+            rel = f"lidar/{int(j):06d}.npy"
+            np.save(session_dir / rel, scan)
+            counts = np.bincount(scan["instance"].ravel(), minlength=len(walkers) + 1)
+            rows.append([int(j), f"{j / cfg.lidar.rate_hz:.6f}", f"{(j + 1) / cfg.lidar.rate_hz:.6f}", rel,
+                         int((scan["range"] > 0).sum())] + [int(c) for c in counts[1:len(walkers) + 1]])
+            if progress is not None:
+                progress(b0 + i + 1, len(chosen))
     with open(session_dir / "lidar.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["scan", "t_s", "t_end_s", "file", "points"]
