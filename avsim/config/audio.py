@@ -25,7 +25,11 @@ class MicArrayConfig:
 class AudioConfig:
     enabled: bool = param(True, doc="render audio.wav")
     speed_of_sound_mps: float = param(343.0, 300.0, 370.0)
-    footstep_source_height_m: float = param(0.03, 0.005, 0.2,
+    # A foot strike radiates at floor level: at 5 mm its floor image merges with the direct sound
+    # (< 1 sample later), as for a real impact on a rigid floor; at 3 cm the image is a separate
+    # arrival 4-6 samples later whose TDOA differs by up to ~2.6 samples (GCC-PHAT then picks the
+    # wrong cross-term) and it puts a comb notch near 4 kHz into every footstep.
+    footstep_source_height_m: float = param(0.005, 0.002, 0.2,
                                             doc="acoustic source height of a foot contact")
     # Footstep sound.
     footstep_bank_dir: str = param("", doc="folder of recorded footstep WAVs to use instead of synthesis")

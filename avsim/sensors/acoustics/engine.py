@@ -259,20 +259,33 @@ class RoomEngine:
 
     # -- late tail ---------------------------------------------------------------------------------
     def band_energy_rate(self, t_s: np.ndarray, n_dirs: int = 800, cut_order: float | None = None):
-        """(B, T) E_b(t): ISM energy arrival rate (1/(m^2 s)) of image orders > ``cut_order`` at t_s (T,)."""
+        """(B, T) E_b(t): ISM energy arrival rate (1/(m^2 s)) of image orders > ``cut_order`` at t_s (T,).
+
+        Per axis a, an image at displacement D has k_a = round(|D_a| / L_a) reflections on the two
+        walls normal to a, alternating between them: energy factor
+        ``(rho0^ceil(k/2) rho1^floor(k/2) + rho1^ceil(k/2) rho0^floor(k/2)) / 2`` (the two parities
+        equally likely). This stays right when one wall absorbs almost everything (only the layers
+        with no reflection on it survive), where a mean log-reflectance would give zero.
+        """
         u = _fibonacci_octant(n_dirs)
         L = self.size
-        lam = np.stack([(np.log(1 - self.absorption[2 * a]) + np.log(1 - self.absorption[2 * a + 1]))
-                        / (2 * L[a]) for a in range(3)])  # (3, B)
-        kappa = self.c * (u @ lam)  # (U, B)
-        rate_order = self.c * (u / L).sum(1)  # (U,) orders per second
-        N = self.spec.order if cut_order is None else cut_order
+        rho = np.clip(1 - self.absorption, 0.0, 1.0)  # (6, B)
         t = np.asarray(t_s, float)
-        out = np.empty((len(self.centers_hz), len(t)))
+        k_max = int(math.ceil(self.c * max(float(t.max()), 1e-3) / L.min())) + 2
+        kk = np.arange(k_max + 1)
+        hi_, lo_ = (kk + 1) // 2, kk // 2
+        tables = []
+        for a in range(3):
+            r0, r1 = rho[2 * a][:, None], rho[2 * a + 1][:, None]  # (B, 1)
+            tables.append(0.5 * (r0**hi_ * r1**lo_ + r1**hi_ * r0**lo_))  # (B, K)
+        N = self.spec.order if cut_order is None else cut_order
         vol = float(np.prod(L))
+        out = np.empty((len(self.centers_hz), len(t)))
+        ks = [np.minimum(np.rint(np.outer(u[:, a], t) * (self.c / L[a])).astype(int), k_max)
+              for a in range(3)]  # (U, T) each
+        keep = (ks[0] + ks[1] + ks[2]) > N
         for b in range(len(self.centers_hz)):
-            e = np.exp(np.outer(kappa[:, b], t))  # (U, T)
-            e *= (rate_order[:, None] * t[None] > N + 0.5)
+            e = tables[0][b][ks[0]] * tables[1][b][ks[1]] * tables[2][b][ks[2]] * keep
             out[b] = 4 * math.pi * self.c / vol * e.mean(0) * np.exp(-self.air[b] * self.c * t)
         return out
 

@@ -1,0 +1,184 @@
+"""Audio features for simulated *and* real recordings: GCC-PHAT TDOA and log-mel spectrograms.
+
+Both take plain arrays, so the same code runs on ``audio.wav`` from avsim and on a real rig's
+recording (e.g. decoded from a ROS bag): ``x, fs = soundfile.read(path, always_2d=True); x = x.T``.
+
+Conventions
+-----------
+* signals : (M, n) float, channel i = mic i; any unit (PHAT discards the magnitude).
+* TDOA of pair (i, j) is ``t_i - t_j`` in seconds: positive when the sound reaches mic i later.
+  The 6 pairs of a 4-mic array are ``(0,1), (0,2), (0,3), (1,2), (1,3), (2,3)`` (:data:`PAIRS`).
+  With avsim's labels, the ground truth is ``t_arrival_mic{i} - t_arrival_mic{j}`` from footsteps.csv.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+PAIRS4 = tuple(itertools.combinations(range(4), 2))
+PAIRS = PAIRS4
+
+
+def _taper(n: int, edge: int) -> np.ndarray:
+    w = np.ones(n)
+    edge = min(edge, n // 2)
+    if edge > 0:
+        r = 0.5 - 0.5 * np.cos(np.pi * (np.arange(edge) + 0.5) / edge)
+        w[:edge] = r
+        w[n - edge:] = r[::-1]
+    return w
+
+
+def gcc_phat_tdoa(signals, fs_hz: float, mic_positions_m=None, *, max_tau_s=None, c_mps: float = 343.0,
+                  pairs=None, band_hz=None, onsets_s=None, window_s=None, upsample: int = 16,
+                  taper_s: float = 0.0005, return_peak: bool = False):
+    """GCC-PHAT time differences of arrival for microphone pairs, with sub-sample peak interpolation.
+
+    Parameters
+    ----------
+    signals : (M, n) float
+        One row per microphone, sample k at k / fs_hz.
+    fs_hz : float
+        Sampling rate.
+    mic_positions_m : (M, 3) float, optional
+        Mic positions (metres, any common frame); the lag of pair (i, j) is limited to
+        ``±|p_i - p_j| / c_mps`` (physically possible delays only).
+    max_tau_s : float or (P,) float, optional
+        Explicit lag limit(s) instead of (or tighter than) the geometry. One of the two is required.
+    pairs : sequence of (i, j), optional
+        Default: every pair i < j (6 for 4 mics).
+    band_hz : (lo, hi), optional
+        Only frequencies in [lo, hi] enter the PHAT-weighted cross-spectrum (e.g. (200, 8000) to skip
+        hum and the array's spatially aliased band; footsteps carry most phase information above ~300 Hz).
+    onsets_s : (E,) float, optional
+        Analyse one short window per event: samples from ``onset - window_s[0]`` to
+        ``onset + window_s[1]``. Use the direct sound's first arrival (e.g. min over mics of
+        ``t_arrival_mic*`` in footsteps.csv, or an onset detector on real data): a window that ends
+        before the strong reflections keeps the direct path's peak on top. Without onsets the whole
+        signal is one window.
+    window_s : (pre, post), optional
+        Default ``(0.001, max_tau + 0.0045)``: 1 ms before the onset, then the largest possible TDOA
+        plus 4.5 ms after it.
+    upsample : int
+        The cross-correlation is evaluated on a grid ``upsample`` times finer than the samples (zero-
+        padded spectrum = band-limited interpolation); a parabola through the top three points gives
+        the final sub-sample peak.
+    taper_s : float
+        Raised-cosine ramps at both window ends (limits leakage).
+    return_peak : bool
+        Also return the PHAT peak heights (0..1, a confidence).
+
+    Returns
+    -------
+    tdoa : (P,) or (E, P) float, seconds, ``t_i - t_j`` per pair.
+    peak : same shape (only if ``return_peak``).
+    """
+    x = np.atleast_2d(np.asarray(signals, dtype=float))
+    n_m, n = x.shape
+    pairs = tuple(itertools.combinations(range(n_m), 2)) if pairs is None else tuple(map(tuple, pairs))
+    lim = np.full(len(pairs), np.inf)
+    if mic_positions_m is not None:
+        pos = np.asarray(mic_positions_m, float)
+        lim = np.array([np.linalg.norm(pos[i] - pos[j]) / c_mps for i, j in pairs])
+    if max_tau_s is not None:
+        lim = np.minimum(lim, np.broadcast_to(np.asarray(max_tau_s, float), lim.shape))
+    if not np.all(np.isfinite(lim)):
+        raise ValueError("gcc_phat_tdoa: give mic_positions_m or max_tau_s to limit the lag")
+    if onsets_s is None:
+        segs = x[None]
+    else:
+        pre, post = window_s if window_s is not None else (0.001, float(lim.max()) + 0.0045)
+        a = int(round(pre * fs_hz))
+        L = a + int(round(post * fs_hz))
+        on = np.round(np.atleast_1d(np.asarray(onsets_s, float)) * fs_hz).astype(int)
+        segs = np.zeros((len(on), n_m, L))
+        for e, k in enumerate(on):
+            s0, s1 = k - a, k - a + L
+            lo, hi = max(0, s0), min(n, s1)
+            if hi > lo:
+                segs[e, :, lo - s0: hi - s0] = x[:, lo:hi]
+    L = segs.shape[-1]
+    segs = segs * _taper(L, int(round(taper_s * fs_hz)))
+    n_fft = 1 << int(math.ceil(math.log2(2 * L)))
+    spec = np.fft.rfft(segs, n_fft, axis=-1)  # (E, M, F)
+    f = np.fft.rfftfreq(n_fft, 1 / fs_hz)
+    mask = np.ones(len(f))
+    if band_hz is not None:
+        mask = ((f >= band_hz[0]) & (f <= band_hz[1])).astype(float)
+    n_up = n_fft * upsample
+    out = np.zeros((len(segs), len(pairs)))
+    peak = np.zeros_like(out)
+    for p, (i, j) in enumerate(pairs):
+        r = spec[:, i] * np.conj(spec[:, j])
+        r = r / np.maximum(np.abs(r), 1e-30) * mask
+        cc = np.fft.irfft(r, n_up, axis=-1) * (n_up / max(mask.sum() * 2, 1))
+        k_max = int(math.floor(lim[p] * fs_hz * upsample))
+        lags = np.arange(-k_max, k_max + 1)
+        vals = cc[:, lags % n_up]  # (E, 2k+1)
+        best = np.argmax(vals, axis=1)
+        shift = np.zeros(len(segs))
+        inner = (best > 0) & (best < len(lags) - 1)
+        e = np.nonzero(inner)[0]
+        y0, y1, y2 = vals[e, best[e] - 1], vals[e, best[e]], vals[e, best[e] + 1]
+        den = y0 - 2 * y1 + y2
+        shift[e] = np.where(np.abs(den) > 0, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
+        out[:, p] = (lags[best] + shift) / (fs_hz * upsample)
+        peak[:, p] = vals[np.arange(len(segs)), best]
+    if onsets_s is None:
+        out, peak = out[0], peak[0]
+    return (out, peak) if return_peak else out
+
+
+def mel_filterbank(fs_hz: float, n_fft: int, n_mels: int, fmin_hz: float = 0.0,
+                   fmax_hz: float | None = None) -> np.ndarray:
+    """(n_mels, n_fft // 2 + 1) triangular filters on the Slaney mel scale, area-normalised
+    (the same as librosa's default ``htk=False, norm='slaney'``)."""
+    fmax_hz = fs_hz / 2 if fmax_hz is None else fmax_hz
+
+    def hz_to_mel(f):
+        f = np.asarray(f, float)
+        lin = f / (200.0 / 3)
+        log = 15.0 + np.log(np.maximum(f, 1e-10) / 1000.0) / (np.log(6.4) / 27.0)
+        return np.where(f >= 1000.0, log, lin)
+
+    def mel_to_hz(m):
+        m = np.asarray(m, float)
+        lin = m * (200.0 / 3)
+        log = 1000.0 * np.exp((np.log(6.4) / 27.0) * (m - 15.0))
+        return np.where(m >= 15.0, log, lin)
+
+    pts = mel_to_hz(np.linspace(hz_to_mel(fmin_hz), hz_to_mel(fmax_hz), n_mels + 2))
+    f = np.fft.rfftfreq(n_fft, 1 / fs_hz)
+    lower = (f[None] - pts[:-2, None]) / (pts[1:-1] - pts[:-2])[:, None]
+    upper = (pts[2:, None] - f[None]) / (pts[2:] - pts[1:-1])[:, None]
+    w = np.maximum(0, np.minimum(lower, upper))
+    return w * (2.0 / (pts[2:] - pts[:-2]))[:, None]
+
+
+def log_mel(signals, fs_hz: float = 48000, *, n_fft: int = 2048, hop: int = 1024, n_mels: int = 64,
+            fmin_hz: float = 0.0, fmax_hz: float | None = None, power: float = 2.0,
+            log: bool = True, floor: float = 1e-10, center: bool = True) -> np.ndarray:
+    """Log-mel spectrogram as in AV-PedAware (window 2048, hop 1024 at 48 kHz).
+
+    signals : (..., n) float — e.g. (4, n) for the four mics, or one segment of 0.4 s.
+    Returns (..., n_mels, frames) float: ``10 log10(max(mel power, floor))`` when ``log`` (dB of the
+    input's unit squared; pascal from avsim's calibration gives dB re 1 Pa^2), else the mel power.
+    Frames: Hann-windowed, centred (reflect padding by n_fft / 2, as librosa's ``center=True``),
+    ``1 + n // hop`` of them. The released code used 200 mels, no log and min-max scaling; pass
+    ``n_mels=200, log=False`` for that.
+    """
+    x = np.asarray(signals, dtype=float)
+    if center:
+        pad = [(0, 0)] * (x.ndim - 1) + [(n_fft // 2, n_fft // 2)]
+        x = np.pad(x, pad, mode="reflect" if x.shape[-1] > n_fft // 2 else "constant")
+    if x.shape[-1] < n_fft:
+        x = np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, n_fft - x.shape[-1])])
+    n_frames = 1 + (x.shape[-1] - n_fft) // hop
+    idx = np.arange(n_fft)[None] + hop * np.arange(n_frames)[:, None]
+    frames = x[..., idx] * np.hanning(n_fft + 1)[:-1]  # periodic Hann
+    spec = np.abs(np.fft.rfft(frames, axis=-1)) ** power  # (..., frames, F)
+    mel = np.einsum("mf,...tf->...mt", mel_filterbank(fs_hz, n_fft, n_mels, fmin_hz, fmax_hz), spec)
+    return 10 * np.log10(np.maximum(mel, floor)) if log else mel

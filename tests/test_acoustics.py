@@ -1,0 +1,324 @@
+"""Acoustics: exactness of the written audio, the engine against pyroomacoustics, noise, mic model."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyroomacoustics")
+sf = pytest.importorskip("soundfile")
+
+from avsim.config import load_scene  # noqa: E402
+from avsim.features import PAIRS, gcc_phat_tdoa  # noqa: E402
+from avsim.geometry import mic_positions  # noqa: E402
+from avsim.rng import stream  # noqa: E402
+from avsim.sensors.acoustics import engine_for, room_spec, write_audio, write_rir  # noqa: E402
+from avsim.sensors.acoustics.footsteps import (FLOORS, FOOTWEARS, P_REF, load_preset,  # noqa: E402
+                                               synth_contacts)
+
+QUIET = ["audio.noise_enabled=false", "mics.gain_sd_db=0", "mics.position_sd_m=0",
+         "mics.clock_offset_sd_s=0"]
+ANECHOIC = QUIET + ["audio.ism_order=0", "audio.late_tail=false"]
+
+
+@dataclass(frozen=True)
+class Ind:
+    footwear: str = "hard"
+    timbre_seed: int = 3
+
+
+@dataclass
+class Walker:
+    individual: Ind
+
+
+class FakeWorld:
+    """The part of avsim.world.World that write_audio reads."""
+
+    def __init__(self, cfg, duration_s, steps, walkers=None, seed=0):
+        self.cfg, self.duration_s, self._steps, self.seed, self.session = cfg, duration_s, steps, seed, 0
+        self.walkers = walkers or [Walker(Ind())]
+
+    def footsteps(self):
+        return self._steps
+
+
+def scene(*overrides):
+    return load_scene("pedaware-lab", list(overrides)).draw(np.random.default_rng(0))
+
+
+def contacts(cfg, pos_xy, t_s, level_db=70.0, kinds=None):
+    n = len(t_s)
+    z = cfg.audio.footstep_source_height_m
+    return {"t_s": np.asarray(t_s, float), "walker": np.zeros(n, int),
+            "foot": np.array(["L", "R"] * n)[:n], "kind": np.array(kinds or ["heel"] * n),
+            "pos_m": np.c_[np.asarray(pos_xy, float), np.full(n, z)],
+            "level_db": np.full(n, float(level_db))}
+
+
+def ring_positions(rng, n, r_lo=0.9, r_hi=1.6):
+    r = rng.uniform(r_lo, r_hi, n)
+    a = rng.uniform(-np.pi, np.pi, n)
+    return np.c_[r * np.cos(a), r * np.sin(a)]
+
+
+def rng_for(seed=1):
+    return lambda name: stream(seed, "session", 0, name)
+
+
+def render(tmp_path, cfg, steps, duration_s, seed=1, walkers=None):
+    meta = write_audio(FakeWorld(cfg, duration_s, steps, walkers), tmp_path, rng_for(seed))
+    x, fs = sf.read(tmp_path / "audio.wav", dtype="float64", always_2d=True)
+    return x.T * (meta["calibration"]["full_scale_pa"] * 32768 / 32767), fs, meta
+
+
+def truth_tdoa(cfg, steps):
+    mics = mic_positions(cfg)
+    c = cfg.audio.speed_of_sound_mps
+    arr = steps["t_s"][:, None] + np.linalg.norm(steps["pos_m"][:, None] - mics[None], axis=-1) / c
+    return arr, np.stack([arr[:, i] - arr[:, j] for i, j in PAIRS], 1)
+
+
+def test_anechoic_tdoa_within_005_samples(tmp_path):
+    cfg = scene(*ANECHOIC)
+    rng = np.random.default_rng(5)
+    n = 10
+    steps = contacts(cfg, ring_positions(rng, n), 0.1 + 0.25 * np.arange(n) + rng.uniform(0, 1e-3, n))
+    x, fs, _ = render(tmp_path, cfg, steps, 0.1 + 0.25 * n + 0.2)
+    arr, truth = truth_tdoa(cfg, steps)
+    est = gcc_phat_tdoa(x, fs, mic_positions(cfg), onsets_s=arr.min(1), window_s=(0.002, 0.02))
+    err = np.abs(est - truth) * fs
+    assert err.max() <= 0.05, err.max()
+
+
+def test_default_room_tdoa_with_onset_window(tmp_path):
+    cfg = scene(*QUIET)
+    rng = np.random.default_rng(6)
+    n = 24
+    steps = contacts(cfg, ring_positions(rng, n), 0.1 + 0.3 * np.arange(n) + rng.uniform(0, 1e-3, n),
+                     kinds=["heel", "toe"] * (n // 2))
+    x, fs, meta = render(tmp_path, cfg, steps, 0.1 + 0.3 * n + 0.3)
+    arr, truth = truth_tdoa(cfg, steps)
+    est = gcc_phat_tdoa(x, fs, mic_positions(cfg), onsets_s=arr.min(1), band_hz=(200, 12000))
+    err = np.abs(est - truth) * fs
+    assert np.median(err) <= 0.25, np.median(err)
+    assert np.mean(err <= 1.0) >= 0.9, np.mean(err <= 1.0)
+    # The room really is reverberant (the test is not anechoic in disguise).
+    assert meta["rt60_s"]["t30_s"][3] > 0.3
+
+
+def _delay_by_phase(y, ref, fs, band=(300.0, 8000.0)):
+    """Delay (samples) of y relative to ref: the integer peak, then the slope of the residual phase."""
+    k = int(np.argmax(np.abs(y)))
+    n = 1 << int(np.ceil(np.log2(len(y) + len(ref))))
+    y = np.roll(np.pad(y, (0, n - len(y))), -k)  # peak to 0, its leading half wraps to the end
+    Y, R = np.fft.rfft(y, n), np.fft.rfft(ref, n)
+    f = np.fft.rfftfreq(n, 1 / fs)
+    sel = (f > band[0]) & (f < band[1])
+    ph = np.unwrap(np.angle(Y[sel] * np.conj(R[sel])))
+    w = np.abs(R[sel]) ** 2
+    slope = np.sum(w * f[sel] * ph) / np.sum(w * f[sel] ** 2)  # phase = -2 pi f tau, through 0
+    return k - slope / (2 * np.pi) * fs
+
+
+def test_direct_sound_arrives_at_emission_plus_distance(tmp_path):
+    """A unit impulse as the footstep clip: its arrival in the WAV is t_s + d / c within 0.1 sample."""
+    fs = 48000
+    clip = np.zeros(int(0.1 * fs))
+    clip[0] = 1.0
+    (tmp_path / "bank").mkdir()
+    sf.write(tmp_path / "bank" / "impulse.wav", clip, fs, subtype="DOUBLE")
+    cfg = scene(*ANECHOIC, f"audio.footstep_bank_dir='{tmp_path / 'bank'}'")
+    t = [0.2003217, 0.5000049]
+    steps = contacts(cfg, [[1.2, 0.4], [-0.7, -1.1]], t, level_db=70.0)
+    x, fs, meta = render(tmp_path, cfg, steps, 0.9)
+    assert meta["clipped_samples"] == [0, 0, 0, 0]
+    arr, _ = truth_tdoa(cfg, steps)
+    for e in range(2):
+        for m in range(4):
+            k0 = int(arr[e, m] * fs) - 200
+            seg = x[m, k0: k0 + 400]
+            ref = np.zeros(400)
+            ref[0] = 1.0
+            measured = k0 + _delay_by_phase(seg, ref, fs)
+            assert abs(measured - arr[e, m] * fs) <= 0.1, (e, m, measured - arr[e, m] * fs)
+
+
+def test_level_at_one_metre(tmp_path):
+    cfg = scene(*ANECHOIC)
+    mics = mic_positions(cfg)
+    # 1 m from mic 0, straight out along +x at the mic's height minus the source height.
+    z = cfg.audio.footstep_source_height_m
+    dz = mics[0, 2] - z
+    dx = np.sqrt(1.0 - dz**2)
+    steps = contacts(cfg, [[mics[0, 0] + dx, 0.0]], [0.1], level_db=72.0)
+    x, fs, _ = render(tmp_path, cfg, steps, 0.5)
+    arr, _ = truth_tdoa(cfg, steps)
+    assert abs(np.linalg.norm(steps["pos_m"][0] - mics[0]) - 1.0) < 1e-9
+    k = int(round(arr[0, 0] * fs))
+    w = int(round(cfg.audio.level_window_s * fs))
+    spl = 10 * np.log10(np.mean(x[0, k: k + w] ** 2) / P_REF**2)
+    assert abs(spl - 72.0) <= 1.0, spl
+
+
+def test_diffuse_noise_coherence_is_sinc(tmp_path):
+    from scipy.signal import csd, welch
+
+    cfg = scene("mics.fs_hz=16000", "audio.noise_mode='level'", "audio.machine_count=0",
+                "audio.ambient_level_db=60", "mics.self_noise_db_spl=0", "mics.gain_sd_db=0",
+                "mics.position_sd_m=0", "audio.noise_loop_s=40")
+    x, fs, _ = render(tmp_path, cfg, contacts(cfg, np.zeros((0, 2)), []), 30.0)
+    pos = mic_positions(cfg)
+    c = cfg.audio.speed_of_sound_mps
+    for i, j in PAIRS:
+        f, pij = csd(x[i], x[j], fs=fs, nperseg=512)
+        _, pii = welch(x[i], fs=fs, nperseg=512)
+        _, pjj = welch(x[j], fs=fs, nperseg=512)
+        coh = pij.real / np.sqrt(pii * pjj)
+        sel = (f >= 100) & (f <= 2000)
+        d = np.linalg.norm(pos[i] - pos[j])
+        dev = np.abs(coh[sel] - np.sinc(2 * f[sel] * d / c))
+        assert dev.max() <= 0.1, (i, j, dev.max())
+
+
+def test_same_seed_same_bytes(tmp_path):
+    cfg = scene("mics.fs_hz=16000", "mics.clock_offset_sd_s=2e-5")
+    rng = np.random.default_rng(8)
+    steps = contacts(cfg, ring_positions(rng, 4), [0.1, 0.4, 0.7, 1.0])
+    digests = []
+    for k, seed in enumerate((3, 3, 4)):
+        d = tmp_path / str(k)
+        d.mkdir()
+        write_audio(FakeWorld(cfg, 1.5, steps), d, rng_for(seed))
+        digests.append(hashlib.sha256((d / "audio.wav").read_bytes()).hexdigest())
+    assert digests[0] == digests[1]
+    assert digests[0] != digests[2]
+
+
+def test_snr_target_and_columns(tmp_path):
+    cfg = scene("mics.fs_hz=16000", "audio.snr_db=10")
+    rng = np.random.default_rng(9)
+    n = 8
+    steps = contacts(cfg, ring_positions(rng, n), 0.1 + 0.3 * np.arange(n))
+    x, fs, meta = render(tmp_path, cfg, steps, 2.8)
+    cols = meta["footstep_columns"]
+    assert sorted(cols) == [f"snr_db_mic{m}" for m in range(4)]
+    snr = np.stack([cols[f"snr_db_mic{m}"] for m in range(4)], 1)
+    assert snr.shape == (n, 4)
+    assert abs(np.median(snr) - 10.0) < 0.05
+    for key in ("rt60_s", "materials", "calibration", "clipped_samples", "noise", "mic_errors",
+                "filter_delay_samples"):
+        assert key in meta
+    assert x.shape == (4, int(np.ceil(2.8 * fs)))
+
+
+def test_anechoic_snr_follows_spherical_spreading(tmp_path):
+    """Direct sound only, spatially uniform noise: SNR_i - SNR_j = 20 log10(d_j / d_i)."""
+    cfg = scene("mics.fs_hz=16000", "audio.ism_order=0", "audio.late_tail=false", "audio.machine_count=0",
+                "mics.gain_sd_db=0", "mics.position_sd_m=0", "audio.snr_db=15",
+                "audio.diffuse_slope_db_per_oct=0")  # white noise: 50 ms windows vary < 0.3 dB
+    rng = np.random.default_rng(10)
+    n = 8
+    steps = contacts(cfg, ring_positions(rng, n, 0.6, 1.6), 0.1 + 0.3 * np.arange(n))
+    _, _, meta = render(tmp_path, cfg, steps, 2.8)
+    snr = np.stack([meta["footstep_columns"][f"snr_db_mic{m}"] for m in range(4)], 1)
+    d = np.linalg.norm(steps["pos_m"][:, None] - mic_positions(cfg)[None], axis=-1)
+    pred = -20 * np.log10(d)
+    dev = (snr - snr.mean(1, keepdims=True)) - (pred - pred.mean(1, keepdims=True))
+    assert np.abs(dev).max() < 1.0, np.abs(dev).max()
+
+
+def test_engine_early_part_equals_pyroomacoustics_order3():
+    import pyroomacoustics as pra
+
+    cfg = scene("mics.fs_hz=16000")
+    eng = engine_for(room_spec(cfg, late_tail=False))
+    (x0, y0, _), _ = cfg.room.bounds_m
+    origin = np.array([x0, y0, 0.0])
+    mats = dict(zip(("west", "east", "south", "north", "floor", "ceiling"), eng.spec.materials))
+    old = pra.constants.get("rir_hpf_enable")
+    pra.constants.set("rir_hpf_enable", False)
+    try:
+        src = np.array([1.1, -0.6, 0.03])
+        room = pra.ShoeBox(list(eng.size), fs=16000, materials=pra.make_materials(**mats), max_order=3,
+                           air_absorption=True)
+        room.add_source(src - origin)
+        room.add_microphone_array((mic_positions(cfg) - origin).T)
+        room.compute_rir()
+    finally:
+        pra.constants.set("rir_hpf_enable", old)
+    ours = eng.early(src, mic_positions(cfg))
+    for m in range(4):
+        ref = np.asarray(room.rir[m][0])
+        diff = np.sum((ours[m, : len(ref)] - ref) ** 2) + np.sum(ours[m, len(ref):] ** 2)
+        assert diff <= 1e-4 * np.sum(ref**2)
+
+
+@pytest.mark.parametrize("materials", [
+    ("plasterboard", "concrete_floor", "ceiling_plasterboard"),
+    ("brickwork", "carpet_thin", "ceiling_fibre_absorber"),  # one nearly anechoic surface
+])
+def test_late_tail_matches_exact_image_energy(materials):
+    """The closed-form tail envelope against a brute-force sum over every image to order 40."""
+    cfg = scene("mics.fs_hz=16000", f"room.wall_material='{materials[0]}'",
+                f"room.floor_material='{materials[1]}'", f"room.ceiling_material='{materials[2]}'")
+    eng = engine_for(room_spec(cfg))
+    src = np.array([0.9, 1.1, 0.03]) - eng.origin
+    mic = mic_positions(cfg)[0] - eng.origin
+    L = eng.size
+    order = 40
+    n = np.arange(-order // 2 - 1, order // 2 + 2)
+    per_axis = []
+    for a in range(3):
+        rows = [(2 * k * L[a] + (1 - 2 * q) * src[a], abs(k - q), abs(k)) for k in n for q in (0, 1)]
+        per_axis.append(np.array(rows))
+    X, Y, Z = (p[:, None, None] if i == 0 else p[None, :, None] if i == 1 else p[None, None, :]
+               for i, p in enumerate([per_axis[0][:, 0], per_axis[1][:, 0], per_axis[2][:, 0]]))
+    d = np.sqrt((X - mic[0]) ** 2 + (Y - mic[1]) ** 2 + (Z - mic[2]) ** 2).ravel()
+    cnt = [per_axis[a][:, 1:] for a in range(3)]
+    tot = (cnt[0].sum(1)[:, None, None] + cnt[1].sum(1)[None, :, None] + cnt[2].sum(1)[None, None, :]).ravel()
+    t = d / eng.c
+    t_lo, t_hi = 0.05, 0.12  # every image arriving in this window has order <= 40
+    sel = (t >= t_lo) & (t < t_hi) & (tot > eng.spec.order)
+    lb = np.log(np.clip(1 - eng.absorption, 1e-12, None))
+    for b in (2, 4, 5):  # 500 Hz, 2 kHz, 4 kHz
+        la = [cnt[a][:, 0:1] * lb[2 * a, b] + cnt[a][:, 1:2] * lb[2 * a + 1, b] for a in range(3)]
+        le = (la[0][:, 0][:, None, None] + la[1][:, 0][None, :, None] + la[2][:, 0][None, None, :]).ravel()
+        exact = np.sum(np.exp(le[sel] - eng.air[b] * d[sel]) / d[sel] ** 2)
+        tt = np.linspace(t_lo, t_hi, 400)
+        model = np.trapezoid(eng.band_energy_rate(tt)[b], tt)
+        assert abs(model / exact - 1) < 0.1, (b, model / exact)
+
+
+def test_write_rir(tmp_path):
+    cfg = scene("mics.fs_hz=16000")
+    src = [1.13, 0.41, cfg.audio.footstep_source_height_m]  # generic: no coincident images
+    meta = write_rir(cfg, src, tmp_path / "rir.wav")
+    h, fs = sf.read(tmp_path / "rir.wav", always_2d=True)
+    assert h.shape[1] == 4 and fs == 16000
+    for m in range(4):
+        k = int(np.argmax(np.abs(h[:, m])))
+        assert abs(k - meta["direct_arrival_s"][m] * fs) <= 1.0
+    with pytest.raises(ValueError, match="outside the room"):
+        write_rir(cfg, [10.0, 0.0, 0.03], tmp_path / "bad.wav")
+
+
+@pytest.mark.parametrize("floor", FLOORS)
+def test_footstep_presets_level_and_brightness(floor):
+    fs = 48000
+    rng = np.random.default_rng(0)
+    centroid = {}
+    for fw in FOOTWEARS:
+        p = load_preset(fw, floor)
+        x = synth_contacts(p, ["heel"] * 6 + ["toe"] * 6, [60.0] * 12, fs, rng)
+        w = int(0.05 * fs)
+        spl = 10 * np.log10(np.mean(x[:, :w] ** 2, axis=1) / P_REF**2)
+        assert np.allclose(spl, 60.0, atol=1e-6)
+        spec = np.abs(np.fft.rfft(x[:6], axis=1)) ** 2
+        f = np.fft.rfftfreq(x.shape[1], 1 / fs)
+        centroid[fw] = float(np.mean(spec @ f / spec.sum(1)))
+        assert np.all(np.abs(x[:, :1]) < np.max(np.abs(x)) * 0.05)  # starts from rest
+    assert centroid["hard"] > centroid["sneaker"] > centroid["soft"]
