@@ -32,6 +32,35 @@ def _preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def _verify(args: argparse.Namespace) -> int:
+    from .io.verify import verify  # noqa: PLC0415
+
+    problems = verify(Path(args.dir))
+    for p in problems:
+        print(f"FAIL {p}", file=sys.stderr)
+    if problems:
+        print(f"avsim verify: {len(problems)} problem(s) in {args.dir}", file=sys.stderr)
+        return 1
+    print(f"avsim verify: {args.dir} is intact")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    import importlib  # noqa: PLC0415
+
+    module, func = EXPORTERS[args.format]
+    exporter = getattr(importlib.import_module(module), func)
+    kwargs = {"fmt": args.bag_format} if args.format == "rosbag" else {}
+    result = exporter(Path(args.dir), Path(args.out), **kwargs)
+    print(f"exported {args.dir} as {args.format} to {args.out}"
+          + (f": {result}" if isinstance(result, (int, str)) else ""))
+    return 0
+
+
+EXPORTERS = {"kitti": ("avsim.io.kitti", "export_kitti"),
+             "openpcdet": ("avsim.io.kitti", "export_openpcdet")}
+
+
 def _scenes(args: argparse.Namespace) -> int:
     from .config import load_scene  # noqa: PLC0415
 
@@ -70,6 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("dir", help="dataset folder (or one session folder)")
     v.add_argument("--out", default=None, help="where the PNGs go (default DIR/preview)")
     v.set_defaults(func=_preview)
+
+    c = sub.add_parser("verify", help="check a dataset's files, checksums, shapes and cross-references")
+    c.add_argument("dir")
+    c.set_defaults(func=_verify)
+
+    e = sub.add_parser("export", help="write a dataset in another layout")
+    e.add_argument("format", choices=sorted(EXPORTERS))
+    e.add_argument("dir", help="avsim dataset folder")
+    e.add_argument("out", help="output folder")
+    e.add_argument("--format", dest="bag_format", choices=("ros1", "ros2"), default="ros2",
+                   help="rosbag only: ROS 1 .bag or ROS 2 MCAP (default ros2)")
+    e.set_defaults(func=_export)
 
     s = sub.add_parser("scenes", help="list the scene presets")
     s.set_defaults(func=_scenes)

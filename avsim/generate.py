@@ -24,6 +24,8 @@ from .config import ConfigError, SceneConfig, SceneSpec, load_scene
 from .geometry import camera_matrix, mic_positions, world_from_camera, world_from_lidar
 from .io.files import sha256, write_csv, write_json
 from .rng import draw_root_seed, stream
+from .samples import FORMATS as SAMPLE_FORMATS
+from .samples import covering_scans, nearest_frames, sample_columns, sample_times
 from .world import World, build_world, draw_individual
 
 SCHEMA_VERSION = 1
@@ -178,20 +180,32 @@ def run_session(req: Request, index: int) -> dict:
     meta = session_meta(world, persons)
     write_csv(tmp / "trajectory.csv", trajectory_columns(world), {"t_s": "%.4f"})
     steps = footstep_columns(world)
+    _, centres = sample_times(cfg, world.duration_s)
+    only_samples = cfg.samples.sensors == "samples"
+    selection = {"audio": {},
+                 "camera": {"frames": np.unique(nearest_frames(centres, cfg.camera.fps,
+                                                               world.duration_s))} if only_samples else {},
+                 "lidar": {"scans": np.unique(covering_scans(centres, cfg.lidar.rate_hz,
+                                                             world.duration_s))} if only_samples else {}}
     for key, module, func in SENSORS:
         if not getattr(cfg, key).enabled:
             continue
-        try:
-            writer = getattr(importlib.import_module(module), func)
-        except (ImportError, AttributeError):
-            continue  # this sensor is not part of this build yet
-        result = writer(world, tmp, _rng_for(req.seed, index))
+        writer = getattr(importlib.import_module(module), func)
+        result = writer(world, tmp, _rng_for(req.seed, index), **selection[key])
         extra = result.pop("footstep_columns", {})
         steps.update(extra)
         if key == "audio" and "rt60_s" in result:
             meta["room"]["rt60_s"] = result["rt60_s"]
         meta[key] = {**meta.get(key, {}), **result}
     write_csv(tmp / "footsteps.csv", steps, FORMATS)
+    audio = None
+    if (tmp / "audio.wav").is_file():
+        import soundfile  # noqa: PLC0415
+
+        audio, _ = soundfile.read(tmp / "audio.wav", dtype="int16", always_2d=True)
+    write_csv(tmp / "samples.csv", sample_columns(world, audio, cfg.mics.fs_hz,
+                                                  stream(req.seed, "session", index, "split")),
+              SAMPLE_FORMATS)
     write_json(tmp / "meta.json", meta)
     final = req.out / name
     os.replace(tmp, final)

@@ -24,10 +24,11 @@ from .camera import CameraConfig
 from .core import ConfigError, build, check_value, to_dict
 from .lidar import LidarConfig
 from .room import RoomConfig
+from .samples import SamplesConfig
 from .walkers import WalkerConfig
 
 __all__ = ["AudioConfig", "CameraConfig", "ConfigError", "LidarConfig", "MicArrayConfig",
-           "RoomConfig", "SceneConfig", "SceneSpec", "WalkerConfig", "list_presets", "load_scene"]
+           "RoomConfig", "SamplesConfig", "SceneConfig", "SceneSpec", "WalkerConfig", "list_presets", "load_scene"]
 
 DEFAULT_SCENE = "pedaware-lab"
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "choice", "randint")
@@ -43,6 +44,7 @@ class SceneConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     walkers: WalkerConfig = field(default_factory=WalkerConfig)
+    samples: SamplesConfig = field(default_factory=SamplesConfig)
 
     def to_dict(self) -> dict:
         return to_dict(self)

@@ -1,0 +1,165 @@
+"""Reading a dataset: ``avsim.open(DIR)`` → sessions, samples and arrays (numpy only; no torch).
+
+Works on generated datasets and on ingested real recordings (whose label columns may be absent).
+Paths read from the dataset's own files are resolved inside the session folder and refused otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError
+from .io.files import read_csv
+
+
+def _inside(root: Path, rel: str) -> Path:
+    path = (root / rel).resolve()
+    if root.resolve() not in path.parents:
+        raise ConfigError(f"{root}: path {rel!r} leaves the dataset folder")
+    return path
+
+
+class Session:
+    """One session folder: its metadata, tables and sensor files."""
+
+    def __init__(self, root: Path, info: dict):
+        self.id = str(info.get("id", root.name))
+        self.dir = root
+        self.info = info
+
+    def __repr__(self) -> str:
+        return f"Session({self.id!r}, {self.duration_s:.1f} s, {len(self.samples.get('sample', []))} samples)"
+
+    @cached_property
+    def meta(self) -> dict:
+        return json.loads((self.dir / "meta.json").read_text())
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.meta["duration_s"])
+
+    def _table(self, name: str) -> dict[str, np.ndarray]:
+        path = self.dir / name
+        return read_csv(path) if path.is_file() else {}
+
+    @cached_property
+    def samples(self) -> dict[str, np.ndarray]:
+        return self._table("samples.csv")
+
+    @cached_property
+    def trajectory(self) -> dict[str, np.ndarray]:
+        return self._table("trajectory.csv")
+
+    @cached_property
+    def footsteps(self) -> dict[str, np.ndarray]:
+        return self._table("footsteps.csv")
+
+    @cached_property
+    def frames(self) -> dict[str, np.ndarray]:
+        return self._table("camera.csv")
+
+    @cached_property
+    def scans(self) -> dict[str, np.ndarray]:
+        return self._table("lidar.csv")
+
+    @cached_property
+    def _audio(self) -> tuple[np.ndarray, int]:
+        import soundfile  # noqa: PLC0415
+
+        data, fs = soundfile.read(self.dir / "audio.wav", dtype="int16", always_2d=True)
+        return data, int(fs)
+
+    def audio(self) -> tuple[np.ndarray, int]:
+        """(n, 4) int16 samples (channel i = mic i) and the sample rate."""
+        return self._audio
+
+    def audio_segment(self, row: int, dtype=np.float32) -> np.ndarray:
+        """(n_seg, 4) audio of samples.csv row ``row``, scaled to [-1, 1) for float dtypes."""
+        data, fs = self._audio
+        s = self.samples
+        i0 = int(round(s["t_start_s"][row] * fs))
+        seg_s = float(self.meta["config"]["samples"]["segment_s"])
+        out = data[i0:i0 + int(round(seg_s * fs))]
+        return out.astype(dtype) / 32768.0 if np.issubdtype(dtype, np.floating) else out
+
+    def _frame_row(self, frame: int) -> int:
+        idx = np.flatnonzero(self.frames.get("frame", np.zeros(0)) == frame)
+        if not len(idx):
+            raise KeyError(f"{self.id}: camera frame {frame} was not rendered")
+        return int(idx[0])
+
+    def image(self, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of camera frame ``frame``."""
+        from PIL import Image  # noqa: PLC0415
+
+        path = _inside(self.dir, str(self.frames["file"][self._frame_row(frame)]))
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"))
+
+    def mask(self, frame: int) -> np.ndarray:
+        """(H, W) uint8 instance mask: 0 background, walker index + 1."""
+        from PIL import Image  # noqa: PLC0415
+
+        path = _inside(self.dir, str(self.frames["mask_file"][self._frame_row(frame)]))
+        with Image.open(path) as im:
+            return np.asarray(im)
+
+    def scan(self, scan: int) -> np.ndarray:
+        """(beams, columns) structured array of LIDAR scan ``scan`` (see DATASET.md)."""
+        idx = np.flatnonzero(self.scans.get("scan", np.zeros(0)) == scan)
+        if not len(idx):
+            raise KeyError(f"{self.id}: LIDAR scan {scan} was not cast")
+        return np.load(_inside(self.dir, str(self.scans["file"][int(idx[0])])), allow_pickle=False)
+
+
+class Dataset:
+    """A dataset folder (``dataset.json`` + session folders)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        path = self.root / "dataset.json"
+        if not path.is_file():
+            raise ConfigError(f"{self.root}: not an avsim dataset (dataset.json missing)")
+        try:
+            self.manifest = json.loads(path.read_text())
+        except ValueError as exc:
+            raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+        self.sessions = [Session(_inside(self.root, str(s["dir"])), s)
+                         for s in self.manifest.get("sessions", [])]
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.root)!r}, {len(self.sessions)} sessions)"
+
+    def __len__(self) -> int:
+        return len(self.sessions)
+
+    def __getitem__(self, i: int) -> Session:
+        return self.sessions[i]
+
+    def samples(self, kept_only: bool = False, split: str | None = None) -> dict[str, np.ndarray]:
+        """All sessions' samples.csv rows, with a ``session`` column (index into ``sessions``)."""
+        parts = []
+        for i, s in enumerate(self.sessions):
+            t = dict(s.samples)
+            if not t:
+                continue
+            t["session"] = np.full(len(t["sample"]), i)
+            parts.append(t)
+        if not parts:
+            return {}
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        keep = np.ones(len(out["sample"]), bool)
+        if kept_only and "kept" in out:
+            keep &= out["kept"] > 0.5
+        if split is not None and "split" in out:
+            keep &= out["split"] == split
+        return {k: v[keep] for k, v in out.items()}
+
+
+def open(path: str | Path) -> Dataset:  # noqa: A001  (avsim.open, like io.open)
+    """Open a dataset folder written by ``avsim generate`` or ``avsim ingest``."""
+    return Dataset(path)

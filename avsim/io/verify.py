@@ -1,0 +1,113 @@
+"""``avsim verify DIR``: presence, checksums, shapes and cross-references of a dataset."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..io.files import read_csv, sha256
+
+
+def verify(root: str | Path, progress=None) -> list[str]:
+    """Every problem found, as a message naming the file (empty when the dataset is intact)."""
+    root = Path(root)
+    problems: list[str] = []
+    path = root / "dataset.json"
+    if not path.is_file():
+        return [f"{path}: missing (not an avsim dataset)"]
+    try:
+        manifest = json.loads(path.read_text())
+    except ValueError as exc:
+        return [f"{path}: not valid JSON ({exc})"]
+    files = manifest.get("files", {})
+    for i, (rel, digest) in enumerate(sorted(files.items())):
+        target = (root / rel).resolve()
+        if root.resolve() not in target.parents:
+            problems.append(f"dataset.json: path {rel!r} leaves the dataset folder")
+        elif not target.is_file():
+            problems.append(f"{rel}: missing")
+        elif sha256(target) != digest:
+            problems.append(f"{rel}: checksum mismatch (the file changed since it was written)")
+        if progress:
+            progress(i + 1, len(files))
+    for s in manifest.get("sessions", []):
+        d = root / str(s.get("dir", ""))
+        listed = {r for r in files if r.startswith(f"{s.get('dir')}/")}
+        if d.is_dir():
+            for p in sorted(d.rglob("*")):
+                rel = p.relative_to(root).as_posix()
+                if p.is_file() and rel not in listed:
+                    problems.append(f"{rel}: not in the manifest")
+        problems += _check_session(root, d)
+    return problems
+
+
+def _table(d: Path, file: str, name: str, out: list[str]):
+    """The CSV's columns, or None (with the problem noted) when it is absent or unreadable."""
+    if not (d / file).is_file():
+        return None
+    try:
+        return read_csv(d / file)
+    except Exception as exc:  # noqa: BLE001  (any parse failure is a finding)
+        out.append(f"{name}/{file}: unreadable ({type(exc).__name__})")
+        return None
+
+
+def _check_session(root: Path, d: Path) -> list[str]:
+    out: list[str] = []
+    name = d.relative_to(root).as_posix()
+    try:
+        meta = json.loads((d / "meta.json").read_text())
+    except (OSError, ValueError) as exc:
+        return [f"{name}/meta.json: unreadable ({exc})"]
+    if (d / "audio.wav").is_file():
+        try:
+            import soundfile  # noqa: PLC0415
+
+            info = soundfile.info(str(d / "audio.wav"))
+            if info.channels != 4 or info.samplerate != meta["mics"]["fs_hz"] or info.subtype != "PCM_16":
+                out.append(f"{name}/audio.wav: {info.channels} ch, {info.samplerate} Hz, {info.subtype}; "
+                           f"expected 4 ch, {meta['mics']['fs_hz']} Hz, PCM_16")
+            expect = round(meta["duration_s"] * meta["mics"]["fs_hz"])
+            if abs(info.frames - expect) > 1:
+                out.append(f"{name}/audio.wav: {info.frames} frames; expected {expect}")
+        except Exception as exc:  # noqa: BLE001  (any decoding failure is a finding)
+            out.append(f"{name}/audio.wav: unreadable ({exc})")
+    frames = _table(d, "camera.csv", name, out)
+    if frames is not None:
+        from PIL import Image  # noqa: PLC0415
+
+        w, h = meta["camera"]["width"], meta["camera"]["height"]
+        for col in ("file", "mask_file"):
+            for rel in frames.get(col, []):
+                p = d / str(rel)
+                try:
+                    with Image.open(p) as im:
+                        if im.size != (w, h):
+                            out.append(f"{name}/{rel}: {im.size[0]}x{im.size[1]}; expected {w}x{h}")
+                except Exception:  # noqa: BLE001
+                    out.append(f"{name}/{rel}: missing or not an image")
+    scans = _table(d, "lidar.csv", name, out)
+    if scans is not None:
+        shape = (len(meta["lidar"]["beam_altitude_deg"]), meta["lidar"]["columns"])
+        for rel in scans.get("file", []):
+            try:
+                arr = np.load(d / str(rel), mmap_mode="r", allow_pickle=False)
+                if arr.shape != shape or arr.dtype.names is None or "instance" not in arr.dtype.names:
+                    out.append(f"{name}/{rel}: shape {arr.shape}, fields {arr.dtype.names}; "
+                               f"expected {shape} with x y z range intensity ring t_offset instance")
+            except Exception:  # noqa: BLE001
+                out.append(f"{name}/{rel}: missing or not a .npy array")
+    smp = _table(d, "samples.csv", name, out)
+    if smp is not None:
+        if frames is not None and len(smp.get("frame", [])):
+            missing = np.setdiff1d(smp["frame"], frames["frame"])
+            if len(missing):
+                out.append(f"{name}/samples.csv: frames {missing[:5].astype(int).tolist()} are not in camera.csv")
+        if scans is not None and len(smp.get("scan", [])):
+            missing = np.setdiff1d(smp["scan"], scans["scan"])
+            if len(missing):
+                out.append(f"{name}/samples.csv: scans {missing[:5].astype(int).tolist()} are not in lidar.csv")
+    return out

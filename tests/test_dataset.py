@@ -1,0 +1,145 @@
+"""Samples, the reader, verify, and generation that survives SIGKILL — with every sensor on (tiny rig)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import run_cli
+
+import avsim
+from avsim.geometry import invert, transform
+
+TINY = ["--set", "camera.width_px=96", "--set", "camera.height_px=54", "--set", "camera.fps=10",
+        "--set", "lidar.columns=512", "--set", "mics.fs_hz=16000"]
+
+
+def tiny(out, *extra, people="2", minutes="0.1", seed="3"):
+    return run_cli("generate", "--people", people, "--minutes", minutes, "--seed", seed,
+                   "--out", str(out), "--quiet", *TINY, *extra)
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "ds"
+    tiny(out)
+    return out
+
+
+def _files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != "dataset.json"}
+
+
+def test_every_sensor_written_and_verified(full):
+    s = avsim.open(full)[0]
+    assert (s.dir / "audio.wav").is_file() and (s.dir / "camera.csv").is_file()
+    assert (s.dir / "lidar.csv").is_file() and (s.dir / "samples.csv").is_file()
+    proc = run_cli("verify", str(full))
+    assert "intact" in proc.stdout
+
+
+def test_samples_are_segments_with_labels_at_their_centre(full):
+    ds = avsim.open(full)
+    s = ds[0]
+    smp = s.samples
+    seg = s.meta["config"]["samples"]["segment_s"]
+    n = int(math.floor(s.duration_s / seg + 1e-9))
+    assert np.array_equal(smp["sample"], np.arange(n))
+    assert np.allclose(smp["t_center_s"] - smp["t_start_s"], seg / 2)
+    fps, rate = s.meta["camera"]["fps"], s.meta["lidar"]["rate_hz"]
+    assert (np.abs(smp["frame"] / fps - smp["t_center_s"]) <= 0.5 / fps + 1e-9).all()
+    assert ((smp["scan"] / rate <= smp["t_center_s"] + 1e-9)
+            & (smp["t_center_s"] < (smp["scan"] + 1) / rate)).all()
+    # the label is the trajectory's box at the centre time, moved into the LIDAR frame
+    tr = s.trajectory
+    T = np.array(s.meta["lidar"]["world_from_lidar"])
+    for row in (0, n // 2, n - 1):
+        k = np.flatnonzero((tr["walker"] == 0) & np.isclose(tr["t_s"], smp["t_center_s"][row]))[0]
+        world = np.array([tr["x"][k], tr["y"][k], tr["z"][k]])
+        assert np.allclose(transform(invert(T), world), [smp["x"][row], smp["y"][row], smp["z"][row]],
+                           atol=2e-6)
+        assert np.isclose(smp["l"][row], tr["l"][k], atol=2e-6)
+    # the energy mark: kept = energy at or above the session's mean
+    assert np.array_equal(smp["kept"] > 0.5, smp["energy"] >= smp["energy"].mean())
+    # in_fov agrees with the camera's own in-view flag for that frame
+    fr = s.frames
+    for row in range(n):
+        j = np.flatnonzero(fr["frame"] == smp["frame"][row])[0]
+        if abs(smp["t_center_s"][row] - fr["t_s"][j]) < 1e-9:
+            assert bool(smp["in_fov"][row]) == bool(fr["w0_in_view"][j])
+
+
+def test_reader_gives_arrays(full):
+    ds = avsim.open(full)
+    s = ds[0]
+    row = 1
+    assert s.audio_segment(row).shape == (int(0.4 * 16000), 4)
+    assert s.image(int(s.samples["frame"][row])).shape == (54, 96, 3)
+    assert s.mask(int(s.samples["frame"][row])).shape == (54, 96)
+    scan = s.scan(int(s.samples["scan"][row]))
+    assert scan.shape == (64, 512) and "instance" in scan.dtype.names
+    both = ds.samples(split="train")
+    assert set(np.unique(both["session"])) <= {0, 1} and (both["split"] == "train").all()
+
+
+def test_split_blocks_are_contiguous():
+    from avsim.config import load_scene
+    from avsim.samples import segment_starts, split_labels
+
+    cfg = load_scene("pedaware-lab").draw(np.random.default_rng(0))
+    starts = segment_starts(360.0, 0.4)
+    split = split_labels(cfg, starts, np.random.default_rng(0))
+    assert abs((split == "val").mean() - 0.2) < 0.01
+    changes = np.count_nonzero(split[1:] != split[:-1])
+    assert changes == 2 * 12 - 1  # 12 blocks of 30 s: train then val in each
+
+
+def test_flipped_byte_fails_verify_naming_the_file(full, tmp_path):
+    import shutil
+
+    copy = tmp_path / "ds"
+    shutil.copytree(full, copy)
+    data = json.loads((copy / "dataset.json").read_text())
+    for rel in ("session_000/audio.wav", "session_001/camera/000001.jpg", "session_000/samples.csv",
+                "session_001/lidar/000000.npy"):
+        assert rel in data["files"]
+        p = copy / rel
+        b = bytearray(p.read_bytes())
+        b[len(b) // 2] ^= 0xFF
+        p.write_bytes(bytes(b))
+        proc = run_cli("verify", str(copy), check=False)
+        assert proc.returncode != 0 and rel in proc.stderr
+        b[len(b) // 2] ^= 0xFF
+        p.write_bytes(bytes(b))
+    assert run_cli("verify", str(copy)).returncode == 0
+
+
+def test_sigkill_then_resume_equals_an_uninterrupted_run(full, tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.1", "--seed",
+           "3", "--out", str(out), "--quiet", *TINY]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "session_000" / "meta.json").is_file():
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (out / "session_000").is_dir() and not (out / "session_001").exists()
+    assert not (out / "dataset.json").exists()
+    run_cli(*cmd[3:], "--resume")
+    assert run_cli("verify", str(out)).returncode == 0
+    assert _files(out) == _files(full)
+
+
+def test_workers_do_not_change_the_files(full, tmp_path):
+    tiny(tmp_path / "w2", "--workers", "2")
+    assert _files(tmp_path / "w2") == _files(full)
