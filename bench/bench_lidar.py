@@ -123,14 +123,14 @@ def trimesh_scene(cfg, bodies):
         for a, c, r in zip(b.capsule_p0[0], b.capsule_p1[0], b.capsule_radius):
             axis = c - a
             length = float(np.linalg.norm(axis))
-            m = trimesh.creation.capsule(height=length, radius=float(r), count=[24, 24])
+            m = trimesh.creation.capsule(height=length, radius=float(r), count=[16, 16])
             m.apply_translation(-m.bounds.mean(axis=0))            # centre it
             T = trimesh.geometry.align_vectors([0, 0, 1], axis / max(length, 1e-12))
             T[:3, 3] = (a + c) / 2
             m.apply_transform(T)
             parts.append(m)
         for c, r in zip(b.sphere_center[0], b.sphere_radius):
-            m = trimesh.creation.icosphere(subdivisions=3, radius=float(r))
+            m = trimesh.creation.icosphere(subdivisions=2, radius=float(r))
             m.apply_translation(c)
             parts.append(m)
         for c, R, h in zip(b.box_center[0], b.box_rot[0], b.box_half):
@@ -237,7 +237,14 @@ def main() -> None:
     origins = np.broadcast_to(origin, dirs.shape).copy()
     d_em = embree_cast(mesh, origins, dirs)
     w_em, c_em = timed(lambda: embree_cast(mesh, origins, dirs), reps=3)
-    rows.append((f"trimesh + embree ({len(mesh.faces)} triangles, prebuilt scene)", w_em, c_em, d_em))
+    rows.append((f"trimesh + embree, with hit points ({len(mesh.faces)} triangles, prebuilt)", w_em, c_em,
+                 d_em))
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    rmi = RayMeshIntersector(mesh)
+    rmi.intersects_first(origins, dirs)
+    w_f, c_f = timed(lambda: rmi.intersects_first(origins, dirs), reps=3)
+    rows.append(("trimesh + embree, intersects_first (triangle ids only, no distances)", w_f, c_f, None))
 
     sub = np.random.default_rng(0).choice(len(dirs), size=min(args.python_rays, len(dirs)), replace=False)
     w0, c0 = time.perf_counter(), time.process_time()
@@ -263,9 +270,9 @@ def main() -> None:
     print("\nratios (backend / ours, full sensor, wall): " + ", ".join(
         f"{name.split(' (')[0]}: {w / ours_wall:.2f}" for name, w, _, _ in rows[1:]))
     walker_rays = (inst_ours.reshape(-1) > 0).sum()
-    print(f"walker rays in the frozen scan: {walker_rays}; goal ≤ 10 ms per scan: "
-          f"{'met' if ours_wall <= 0.010 else 'not met'} on this machine (wall {ours_wall * 1e3:.2f} ms, "
-          f"CPU {ours_cpu * 1e3:.2f} ms; load average {os.getloadavg()[0]:.1f})")
+    print(f"walker rays in the frozen scan: {walker_rays}; goal ≤ 10 ms per scan on one core: "
+          f"{'met' if ours_cpu <= 0.010 else 'not met'} in CPU time ({ours_cpu * 1e3:.2f} ms; wall "
+          f"{ours_wall * 1e3:.2f} ms with load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 def _take(b, n):

@@ -47,8 +47,5 @@ class LidarConfig:
     walker_reflectivity_range: tuple = param((0.2, 0.6), 0.01, 1.0, pair=True,
                                              doc="a body part's reflectance: low + (high - low) "
                                              "× mean of its colour (dark cloth → low)")
-    # Which scans to cast.
-    scan_selection: str = param("all", choices=("all", "samples"),
-                                doc="all scans of a session, or only those the samples use "
-                                "(generate.py passes them as scans=...)")
-    scan_stride: int = param(1, 1, 1000, doc="with scan_selection 'all': cast every n-th scan")
+    # Which scans to cast (generate.py passes only the samples' scans when samples.sensors = "samples").
+    scan_stride: int = param(1, 1, 1000, doc="when all scans are cast: every n-th scan")

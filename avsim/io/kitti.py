@@ -415,9 +415,19 @@ def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float 
 
 
 def openpcdet_yaml(frames: list[Frame], voxel_xy: float = 0.05, voxel_z: float = 0.1) -> str:
-    """OpenPCDet custom-dataset settings for these scans: a point-cloud range that holds every point
-    around the LIDAR (x, y symmetric, 2·X / voxel_xy a multiple of 16; z spanning 40 voxels)."""
-    pts = np.concatenate([f.points[:, :3] for f in frames] + [np.zeros((1, 3))])
+    """OpenPCDet custom-dataset settings for these scans: a point-cloud range that holds every point,
+    label box and (when meta.json gives room.bounds_m) the whole room around the LIDAR (x, y symmetric,
+    2·X / voxel_xy a multiple of 16; z spanning 40 voxels from just under the floor)."""
+    pts = [f.points[:, :3] for f in frames] + [np.zeros((1, 3))]
+    for f in frames:   # the label boxes and, when meta.json has them, the room's corners (floor included)
+        pts += [box_corners(b) for _, _, _, b in f.boxes]
+        bounds = (f.meta.get("room") or {}).get("bounds_m")
+        if bounds is not None:
+            T = np.asarray(f.meta["lidar"]["world_from_lidar"], float)
+            c = np.array([[x, y, z] for x in (bounds[0][0], bounds[1][0]) for y in (bounds[0][1], bounds[1][1])
+                          for z in (bounds[0][2], bounds[1][2])], float)
+            pts.append((c - T[:3, 3]) @ T[:3, :3])
+    pts = np.concatenate(pts)
     # x, y: symmetric (360°), 2·X / voxel_xy a multiple of 16 → X a multiple of 8 voxels
     unit = 8 * voxel_xy
     half = max(math.ceil(float(np.max(np.abs(pts[:, :2]))) / unit), 1) * unit
