@@ -216,6 +216,17 @@ def _box_hits(ol, dl, half):
     return np.where(ok, tn, np.inf), np.where(ok, cos, 0.0)
 
 
+def _box_horizontal_radius(rot: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Radius of a circle about an oriented box's centre holding its horizontal projection.
+
+    rot : (..., K, 3, 3) (columns = box axes), half : (K, 3). The projection lies in the x-y bounds
+    ±Σ_j |R[i, j]|·h_j; their half diagonal bounds every corner's distance. Returns (..., K).
+    """
+    ex = (np.abs(rot[..., 0, :]) * half).sum(-1)
+    ey = (np.abs(rot[..., 1, :]) * half).sum(-1)
+    return np.hypot(ex, ey)
+
+
 def _windows_from(az_rel_lo, az_rel_hi, zmin, zmax, dmin, dmax):
     """Elevation window from the part's height range [zmin, zmax] (relative to the origin) and its
     horizontal distance range [dmin, dmax]; passes the azimuth window through."""
@@ -264,11 +275,9 @@ def _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r, box_c, box_rot
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.where(dh > r, np.arcsin(np.minimum(r / dh, 1.0)), full)
     out.append(_windows_from(a - w, a + w, z - r, z + r, dh - r, dh + r))
-    # boxes: horizontal radius (farthest corner, projected) and vertical half extent
+    # boxes: horizontal radius (half diagonal of the box's projected x-y bounds) and vertical half extent
     a, dh, z = rel_az(box_c)
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-    corner = np.einsum("nkij,ckj->nkci", box_rot[..., :2, :], signs[:, None, :] * box_h[None])
-    rh = np.linalg.norm(corner, axis=-1).max(axis=-1)                      # (n, K)
+    rh = _box_horizontal_radius(box_rot, box_h)                            # (n, K)
     vz = np.einsum("nkj,kj->nk", np.abs(box_rot[..., 2, :]), box_h)         # (n, K)
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.where(dh > rh, np.arcsin(np.minimum(rh / dh, 1.0)), full)
@@ -505,12 +514,7 @@ def _angular_extent(bodies: Any, R: np.ndarray, p: np.ndarray,
         dmin.append(np.linalg.norm(c, axis=-1))
     if len(bodies.box_half):
         c = local(bodies.box_center)
-        # horizontal radius of the box: its farthest corner from the centre, projected
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        rot = np.asarray(bodies.box_rot, float)                         # (T, K, 3, 3)
-        corner = np.einsum("tkij,ckj->tkci", rot[..., :2, :],
-                           signs[:, None, :] * np.asarray(bodies.box_half, float)[None])
-        r = np.linalg.norm(corner, axis=-1).max(axis=-1)                # (T, K)
+        r = _box_horizontal_radius(np.asarray(bodies.box_rot, float), np.asarray(bodies.box_half, float))
         pts.append(c)
         rad.append(r)
         dmin.append(np.linalg.norm(c, axis=-1))
@@ -647,24 +651,28 @@ class LidarCaster:
         """
         lc, m = self.cfg.lidar, self.model
         n = m.origin_offset_m
-        r = t + n                                                     # inf where nothing was hit
+        # float32 throughout (the output's precision: 0.2 µm at 3 m); inf where nothing was hit
+        r = t.astype(np.float32)
+        if n:
+            r += np.float32(n)
         if lc.range_noise_std_m > 0:
-            r += lc.range_noise_std_m * rng.standard_normal(t.shape, dtype=np.float32)
+            r += np.float32(lc.range_noise_std_m) * rng.standard_normal(t.shape, dtype=np.float32)
         if lc.range_quantum_m > 0:
-            np.round(r / lc.range_quantum_m, out=r)
-            r *= lc.range_quantum_m
+            r *= np.float32(1.0 / lc.range_quantum_m)
+            np.round(r, out=r)
+            r *= np.float32(lc.range_quantum_m)
         keep = (r >= lc.min_range_m) & (r <= lc.max_range_m)          # False where r is inf
         if lc.dropout_min_intensity > 0:
             keep &= inten >= lc.dropout_min_intensity
         if lc.dropout_probability > 0:
             keep &= rng.random(t.shape, dtype=np.float32) >= lc.dropout_probability
         out = self._template_bytes.copy().view(SCAN_DTYPE)     # a plain memcpy (fast)
-        along = np.where(keep, r - n, 0.0).astype(np.float32)
+        along = np.where(keep, r - np.float32(n), np.float32(0.0))
         for i, name in enumerate("xyz"):
             np.multiply(along, self._dirs32[i], out=out[name])
             if n:
                 out[name] += self._origins32[i] * keep
-        out["range"] = np.where(keep, r, 0.0)
+        np.multiply(r, keep, out=out["range"], where=keep)
         np.multiply(inten, keep, out=out["intensity"], casting="unsafe")
         np.multiply(inst, keep, out=out["instance"], casting="unsafe")
         return out
