@@ -16,7 +16,7 @@ import numpy as np
 
 COLORS = ((255, 64, 64), (64, 200, 255), (255, 210, 0), (120, 255, 90), (255, 90, 255), (255, 150, 40))
 _CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
-_EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+_EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if (i ^ j).bit_count() == 1]
 
 
 def _read_csv(path: Path) -> list[dict]:
@@ -43,7 +43,7 @@ def _boxes_at(traj: list[dict], t: float) -> dict[int, np.ndarray]:
 
 def _box_edges_2d(box: np.ndarray, K: np.ndarray, T: np.ndarray, dist: np.ndarray) -> list:
     """Pixel segments of the box's 12 edges, clipped to the camera's near plane (z > 5 cm)."""
-    from .sensors.camera_sensor import distort  # noqa: PLC0415
+    from .sensors.camera_sensor import distort
     x, y, z, l, w, h, yaw = box
     c, s = math.cos(yaw), math.sin(yaw)
     loc = _CORNERS * [l, w, h]
@@ -81,7 +81,7 @@ def contact_sheet(session_dir, out_png, n: int = 12, columns: int = 4, thumb_wid
     mask outlines and projected 3D boxes per walker (colour = walker), and a caption per frame
     (frame, time, lighting; per walker: visible fraction, in-view flag). Dark sessions are shown with a
     display gain, stated in the caption. Returns the PNG's path."""
-    from PIL import Image, ImageDraw  # noqa: PLC0415
+    from PIL import Image, ImageDraw
 
     session_dir, out_png = Path(session_dir), Path(out_png)
     meta = json.loads((session_dir / "meta.json").read_text())

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-import avsim.sensors.camera as camera  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from avsim.config import load_scene
 from avsim.rng import stream
+from avsim.sensors import camera  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from avsim.sensors.camera import CameraRenderer, write_camera
 from avsim.world import build_world, draw_individual
 
@@ -46,7 +46,7 @@ def main() -> None:
     world = build_world(cfg, args.seed, 0, people, duration)
     n_all = int(np.floor(duration * cfg.camera.fps + 1e-9))
     frames = np.arange(0, n_all, args.every)
-    rng_for = lambda name: stream(args.seed, "session", 0, name)  # noqa: E731
+    rng_for = lambda name: stream(args.seed, "session", 0, name)
     print(f"session {args.minutes:g} min, {args.walkers} walker(s), {cfg.camera.width_px}x{cfg.camera.height_px}"
           f" @ {cfg.camera.fps:g} fps: {n_all} frames; rendering {len(frames)} (every {args.every}th)")
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
@@ -57,7 +57,7 @@ def main() -> None:
         meta = write_camera(world, Path(tmp), rng_for, frames=frames,
                             progress=lambda i, n: stamps.append(time.perf_counter()))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        import csv  # noqa: PLC0415
+        import csv
         with open(Path(tmp) / "camera.csv") as fh:
             rows = list(csv.DictReader(fh))
         seen = np.array([any(int(r[f"w{k}_pixels"]) > 0 for k in range(args.walkers)) for r in rows])
@@ -72,9 +72,11 @@ def main() -> None:
     print(f"  extrapolated: {n_all} frames in {n_all / fps / 60:.1f} min wall "
           f"({n_all / cpu_fps / 60:.1f} min of CPU) for the {args.minutes:g}-min session")
 
+    if args.default_frames <= 0:
+        return
     # MuJoCo's default Renderer settings, same scene, same frames, same writes.
-    import mujoco  # noqa: PLC0415
-    from PIL import Image  # noqa: PLC0415
+    import mujoco
+    from PIL import Image
     sub = frames[np.linspace(0, len(frames) - 1, min(args.default_frames, len(frames))).astype(int)]
     with CameraRenderer(world, meta["lighting"], np.random.default_rng(0), quality="quality") as r:
         model = r.model

@@ -12,18 +12,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import avsim.sensors.camera  # noqa: E402, F401  (chooses MUJOCO_GL before mujoco loads)
+import avsim.sensors.camera  # noqa: F401  (chooses MUJOCO_GL before mujoco loads)
 
 pytest.importorskip("mujoco")
-from PIL import Image  # noqa: E402
+from PIL import Image
 
-from avsim.config import load_scene  # noqa: E402
-from avsim.geometry import camera_matrix, invert, project, transform, vfov_deg, world_from_camera  # noqa: E402
-from avsim.rng import stream  # noqa: E402
-from avsim.sensors.camera import (CameraRenderer, segment_frames, write_camera)  # noqa: E402
-from avsim.sensors.camera_sensor import distort, project_distorted, undistort  # noqa: E402
-from avsim.world import build_world, draw_individual  # noqa: E402
-from avsim.world.bodies import BOXES, pose_bodies  # noqa: E402
+from avsim.config import load_scene
+from avsim.geometry import camera_matrix, invert, project, transform, vfov_deg, world_from_camera
+from avsim.rng import stream
+from avsim.sensors.camera import CameraRenderer, segment_frames, write_camera
+from avsim.sensors.camera_sensor import distort, project_distorted, undistort
+from avsim.world import build_world, draw_individual
+from avsim.world.bodies import BOXES, pose_bodies
 
 SEED = 3
 SMALL = ["camera.width_px=160", "camera.height_px=90"]
@@ -169,7 +169,7 @@ def test_projected_box_centre_inside_the_mask_box(session, world):
 
 def test_walker_out_of_view_has_an_empty_mask(session, world):
     d, meta, rows = session
-    K, T = np.array(meta["K"]), np.array(meta["world_from_camera"])
+    T = np.array(meta["world_from_camera"])
     t = np.array([float(r["t_s"]) for r in rows])
     zc = transform(invert(T), world.walkers[0].box(t)[:, :3])[:, 2]
     behind = np.flatnonzero(zc < -0.6)
@@ -391,19 +391,19 @@ def test_quality_path_has_the_same_masks(world, session):
 
 def test_mask_png_and_contact_sheet(session, world, tmp_path):
     import json
+
     from avsim.preview_camera import contact_sheet
     from avsim.sensors.camera import write_png_gray8
     m = np.random.default_rng(0).integers(0, 4, (17, 23)).astype(np.uint8)
     write_png_gray8(tmp_path / "m.png", m)
     assert np.array_equal(np.asarray(Image.open(tmp_path / "m.png")), m)
-    d, meta, rows = session
+    d, meta, _ = session
     (d / "meta.json").write_text(json.dumps({"camera": meta}))
     t = np.arange(0, world.duration_s, 0.05)
     box = world.walkers[0].box(t)
     with open(d / "trajectory.csv", "w") as fh:
         fh.write("walker,t_s,x,y,z,l,w,h,yaw\n")
-        for ti, b in zip(t, box):
-            fh.write(f"0,{ti:.4f}," + ",".join(f"{v:.5f}" for v in b) + "\n")
+        fh.writelines(f"0,{ti:.4f}," + ",".join(f"{v:.5f}" for v in b) + "\n" for ti, b in zip(t, box))
     out = contact_sheet(d, tmp_path / "sheet.png", n=6, columns=3, thumb_width=160)
     sheet = np.asarray(Image.open(out))
     assert sheet.shape[1] == 3 * 160 + 2 * 4 and sheet.shape[0] > 2 * 90

@@ -25,16 +25,23 @@ import struct
 import subprocess
 import sys
 import zlib
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from ..config import SceneConfig
 from ..geometry import camera_matrix, world_from_camera
-from .camera_sensor import (Exposure, Sensor, distortion_coeffs, has_distortion, lens_map,
-                            project_distorted, remap_bilinear, remap_nearest)
+from .camera_sensor import (
+    Exposure,
+    Sensor,
+    distortion_coeffs,
+    lens_map,
+    project_distorted,
+    remap_bilinear,
+    remap_nearest,
+)
 
 _GL_BACKEND: str | None = None
 
@@ -49,7 +56,7 @@ def gl_backend() -> str:
             env = dict(os.environ, MUJOCO_GL="egl")
             try:
                 ok = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
-                                    timeout=60).returncode == 0
+                                    timeout=60, check=False).returncode == 0
             except (OSError, subprocess.TimeoutExpired):
                 ok = False
             os.environ["MUJOCO_GL"] = "egl" if ok else "osmesa"
@@ -66,21 +73,21 @@ gl_backend()  # before anything imports mujoco: it picks its GL platform on impo
 
 def segment_frames(duration_s: float, fps: float, segment_s: float) -> np.ndarray:
     """(n,) int: for each whole segment [j·L, (j+1)·L) of the session, the frame nearest its centre."""
-    n_frames = int(math.floor(duration_s * fps + 1e-9))
-    n_seg = int(math.floor(duration_s / segment_s + 1e-9))
+    n_frames = math.floor(duration_s * fps + 1e-9)
+    n_seg = math.floor(duration_s / segment_s + 1e-9)
     centres = (np.arange(n_seg) + 0.5) * segment_s
     frames = np.clip(np.rint(centres * fps).astype(int), 0, max(n_frames - 1, 0))
     return np.unique(frames)
 
 
 def _bodies_api():
-    from ..world.bodies import PART_COLOR, pose_bodies  # noqa: PLC0415
+    from ..world.bodies import PART_COLOR, pose_bodies
     return pose_bodies, PART_COLOR
 
 
 def walker_shapes(world, poser: Callable, part_color: dict):
     """Per walker, the part sizes (from a pose at t = 0) and their colours."""
-    from .camera_scene import WalkerShape  # noqa: PLC0415
+    from .camera_scene import WalkerShape
     shapes = []
     for w in world.walkers:
         p = poser(w, np.zeros(1))
@@ -117,9 +124,9 @@ class CameraRenderer:
     def __init__(self, world, lighting: str, sensor_rng: np.random.Generator, poser: Callable | None = None,
                  part_color: dict | None = None, quality: str | None = None):
         gl_backend()
-        import mujoco  # noqa: PLC0415
+        import mujoco
 
-        from .camera_scene import build_model  # noqa: PLC0415
+        from .camera_scene import build_model
         self.mj = mujoco
         self.world = world
         cfg: SceneConfig = world.cfg
@@ -146,8 +153,13 @@ class CameraRenderer:
         self.sensor = Sensor(self.exposure, (self.height, self.width, 3), sensor_rng)
         self.ds = int(cam.visibility_downsample)
 
-        self.gl = mujoco.GLContext(self.rw, self.rh)
-        self.gl.make_current()
+        try:
+            self.gl = mujoco.GLContext(self.rw, self.rh)
+            self.gl.make_current()
+        except Exception as exc:
+            raise RuntimeError(f"camera: cannot make a headless OpenGL context with MUJOCO_GL="
+                               f"{os.environ.get('MUJOCO_GL')!r} ({exc}); install EGL (libegl1) or OSMesa "
+                               "(libosmesa6), or set camera.enabled = false") from exc
         self.con = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_50)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
         self.scn = mujoco.MjvScene(self.model, maxgeom=self.model.ngeom + 16)
@@ -174,25 +186,29 @@ class CameraRenderer:
         self._parked = {}
         self.n_walkers = len(world.walkers)
         self.renderer_name = gl_backend()
-        self.rig_rect = self._rig_rect()
+        self.rig_touch = self._rig_touch()
         self._static = None
 
-    def _rig_rect(self) -> np.ndarray | None:
-        """x0, y0, x1, y1 (render pixels, 2 px margin) of the rig parts in view — the only static
-        geometry that can stand between the camera and a walker; None when no rig part is seen."""
+    def _rig_touch(self) -> np.ndarray:
+        """Flat render-pixel indices of the rig's silhouette grown by one pixel. The rig is the only
+        static geometry that can stand between the camera and a walker, and a walker partly hidden by it
+        shows visible pixels right next to it (its silhouette is connected), so a walker whose mask
+        misses these pixels is not occluded by the rig."""
         mj = self.mj
-        rig = {i for i, nm in enumerate(self.index.geom_part) if nm in self.index.rig_parts}
+        rig = sorted(i for i, nm in enumerate(self.index.geom_part) if nm in self.index.rig_parts)
         self._park_others([])
         mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
         self._seg_pass(self.rect, self._seg)
         lut_geom, _ = self._lut("rig")
-        g = np.take(lut_geom, self._decode(self._seg[::-1], self.scn.ngeom))
+        hit = np.isin(np.take(lut_geom, self._decode(self._seg[::-1], self.scn.ngeom)), rig)
         self._unpark()
-        hit = np.isin(g, sorted(rig))
-        if not hit.any():
-            return None
-        cols, rows = np.flatnonzero(hit.any(axis=0)), np.flatnonzero(hit.any(axis=1))
-        return np.array([cols[0] - 2, rows[0] - 2, cols[-1] + 2, rows[-1] + 2])
+        grown = hit.copy()
+        grown[1:] |= hit[:-1]
+        grown[:-1] |= hit[1:]
+        g2 = grown.copy()
+        g2[:, 1:] |= grown[:, :-1]
+        g2[:, :-1] |= grown[:, 1:]
+        return np.flatnonzero(g2)
 
     # --- lifecycle --------------------------------------------------------------------------------
     def close(self) -> None:
@@ -307,7 +323,7 @@ class CameraRenderer:
         sil = counts.astype(float)
         seen = np.flatnonzero(counts > 0)
         if visibility and len(seen):
-            alone, shared = self._occlusion_groups(seen, rects)
+            alone, shared = self._occlusion_groups(seen, rects, mask)
             for grp in [[k] for k in alone] + ([shared] if shared else []):
                 self._park_others(grp)
                 mj.mjv_updateScene(self.model, self.data, self.opt_sil, self.pert, self.cam,
@@ -326,8 +342,9 @@ class CameraRenderer:
         mj = self.mj
         mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
         mj.mjr_render(self.rect, self.scn, self.con)
-        mj.mjr_readPixels(self._rgb, self._depth if depth else None, self.rect, self.con)
-        out = {"rgb": self._rgb[::-1].copy()}
+        rgb = np.empty((self.rh, self.rw, 3), np.uint8)  # fresh: a writer thread may still hold the last
+        mj.mjr_readPixels(rgb, self._depth if depth else None, self.rect, self.con)
+        out = {"rgb": rgb[::-1]}
         if depth:
             out["depth"] = self._metric_depth(self._depth[::-1])
         return out
@@ -345,9 +362,11 @@ class CameraRenderer:
         return (int(max(0, np.floor(r[:, 0].min()))), int(max(0, np.floor(r[:, 1].min()))),
                 int(min(self.rw - 1, np.ceil(r[:, 2].max()))), int(min(self.rh - 1, np.ceil(r[:, 3].max()))))
 
-    def _occlusion_groups(self, seen: np.ndarray, rects: np.ndarray | None) -> tuple[list, list]:
-        """Which seen walkers need an unoccluded pass: alone (another walker may hide them) or together
-        with the others that only the rig may hide. Walkers that nothing can hide need none."""
+    def _occlusion_groups(self, seen: np.ndarray, rects: np.ndarray | None,
+                          mask: np.ndarray) -> tuple[list, list]:
+        """Which seen walkers need an unoccluded pass: alone (another walker's projected box overlaps
+        theirs) or together with the others that only the rig may hide (their mask touches the rig).
+        Walkers that nothing can hide need none."""
         if rects is None:
             return ([] if len(seen) == 1 else list(seen)), (list(seen) if len(seen) == 1 else [])
 
@@ -355,8 +374,8 @@ class CameraRenderer:
             return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
 
         alone = [k for k in seen if any(overlap(rects[k], rects[j]) for j in seen if j != k)]
-        shared = [k for k in seen if k not in alone and self.rig_rect is not None
-                  and overlap(rects[k], self.rig_rect)]
+        near_rig = mask.ravel()[self.rig_touch] if len(self.rig_touch) else np.zeros(0, np.uint8)
+        shared = [k for k in seen if k not in alone and np.any(near_rig == k + 1)]
         return alone, shared
 
     def _park_others(self, keep) -> None:
@@ -388,14 +407,20 @@ class CameraRenderer:
     def finish(self, r: dict, frame: int) -> dict:
         """Sensor model and lens on a :meth:`render` result → output-space ``image``, ``mask``
         (and ``depth``) of the final (distorted) image size."""
-        rgb = r["rgb"]
-        if not self.lens.identity:
-            rgb = remap_bilinear(rgb, self.lens) if self.quality else remap_nearest(rgb, self.lens)
-        out = {"image": self.sensor.apply(np.ascontiguousarray(rgb), frame),
-               "mask": np.ascontiguousarray(remap_nearest(r["mask"], self.lens))}
+        out = {"image": self.finish_image(r["rgb"], frame), "mask": self.finish_mask(r["mask"])}
         if "depth" in r:
             out["depth"] = remap_nearest(r["depth"], self.lens)
         return out
+
+    def finish_image(self, rgb: np.ndarray, frame: int) -> np.ndarray:
+        """Lens remap and sensor model: render (Hr, Wr, 3) → image (H, W, 3) uint8. Thread-safe."""
+        if not self.lens.identity:
+            rgb = remap_bilinear(rgb, self.lens) if self.quality else remap_nearest(rgb, self.lens)
+        return self.sensor.apply(rgb, frame)
+
+    def finish_mask(self, mask: np.ndarray) -> np.ndarray:
+        """Render-space mask (Hr, Wr) → output mask (H, W) uint8 (nearest pixel through the lens)."""
+        return np.ascontiguousarray(remap_nearest(mask, self.lens))
 
     # --- labels -----------------------------------------------------------------------------------
     def geometry_labels(self, t: np.ndarray) -> dict:
@@ -462,7 +487,7 @@ class CameraRenderer:
 
     def meta(self) -> dict:
         cam = self.cfg.camera
-        import mujoco  # noqa: PLC0415
+        import mujoco
         return {
             "K": self.K.tolist(), "width": self.width, "height": self.height, "fps": cam.fps,
             "world_from_camera": self.world_from_camera.tolist(),
@@ -480,7 +505,7 @@ class CameraRenderer:
 
 
 _BOX_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
-                       if bin(i ^ j).count("1") == 1])  # corner index bits = (x, y, z) signs
+                       if (i ^ j).bit_count() == 1])  # corner index bits = (x, y, z) signs
 
 
 def resolve_lighting(cfg: SceneConfig, rng: np.random.Generator) -> str:
@@ -513,10 +538,13 @@ def write_png_gray8(path: Path, image: np.ndarray) -> None:
                            + chunk(b"IDAT", zlib.compress(raw.tobytes(), 1)) + chunk(b"IEND", b""))
 
 
-def mask_boxes(mask: np.ndarray, n_walkers: int) -> np.ndarray:
-    """(n, 4) int: per walker the inclusive pixel bounds x0, y0, x1, y1 of its mask; -1 where empty."""
+def mask_boxes(mask: np.ndarray, n_walkers: int, pixels: np.ndarray | None = None) -> np.ndarray:
+    """(n, 4) int: per walker the inclusive pixel bounds x0, y0, x1, y1 of its mask; -1 where empty
+    (``pixels``, the walkers' mask counts when known, skips the empty ones)."""
     out = np.full((n_walkers, 4), -1, int)
     for k in range(n_walkers):
+        if pixels is not None and pixels[k] == 0:
+            continue
         hit = mask == k + 1
         cols = np.flatnonzero(hit.any(axis=0))
         if len(cols):
@@ -531,20 +559,21 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
     """Render and write one session's camera into ``session_dir``; returns its meta.json dict.
 
     ``frames``: frame indices to render (None: ``camera.frame_selection`` — every frame
-    ``0 .. floor(duration·fps) - 1``, or the frame nearest each ``segment_s`` segment centre); frame i is
+    ``0 .. floor(duration·fps) - 1``, or the frame nearest each ``samples.segment_s`` segment's centre);
+    frame i is
     exposed at t = i / fps. Writes ``camera/NNNNNN.jpg`` (or .png), ``camera/NNNNNN_mask.png``,
     optionally ``camera/NNNNNN_depth.png`` and ``camera.csv``. Draws from ``rng_for("camera")``
     (random lighting) and ``rng_for("camera_noise")`` (sensor noise).
     """
-    from PIL import Image  # noqa: PLC0415
+    from PIL import Image
 
     cfg: SceneConfig = world.cfg
     cam = cfg.camera
     session_dir = Path(session_dir)
-    n_all = int(math.floor(world.duration_s * cam.fps + 1e-9))
+    n_all = math.floor(world.duration_s * cam.fps + 1e-9)
     selection_given = frames is not None
     if frames is None:
-        frames = (segment_frames(world.duration_s, cam.fps, cam.segment_s)
+        frames = (segment_frames(world.duration_s, cam.fps, cfg.samples.segment_s)
                   if cam.frame_selection == "segments" else np.arange(n_all))
     selection = "given" if selection_given else cam.frame_selection
     frames = np.asarray(frames, dtype=int)
@@ -562,7 +591,8 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
     pool = ThreadPoolExecutor(max_workers=2)
     pending: list = []
 
-    def save(image, mask, depth, i):
+    def save(rgb, mask, depth, i):  # on a worker thread: the sensor model, then the encoders
+        image = r.finish_image(rgb, i)
         path = out_dir / f"{i:06d}.{ext}"
         if ext == "jpg":
             Image.fromarray(image).save(path, quality=cam.jpeg_quality)
@@ -583,9 +613,13 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
             for j, i in enumerate(fr):
                 r.place(posed, j)
                 res = r.render(depth=cam.depth, rects=geo["rect"][j])
-                fin = r.finish(res, int(i))
-                boxes = mask_boxes(fin["mask"], n_w)
-                px = np.bincount(fin["mask"].ravel(), minlength=n_w + 1)[1:n_w + 1]
+                mask = r.finish_mask(res["mask"])
+                if r.lens.identity:
+                    px = res["pixels"]
+                else:
+                    px = np.array([np.count_nonzero(mask == k + 1) if res["pixels"][k] else 0
+                                   for k in range(n_w)])
+                boxes = mask_boxes(mask, n_w, px)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     vis = np.where(res["pixels"] > 0, np.minimum(1.0, res["pixels"] / res["silhouette"]), 0.0)
                 row = [int(i), f"{i / cam.fps:.6f}", f"camera/{i:06d}.{ext}", f"camera/{i:06d}_mask.png"]
@@ -593,7 +627,8 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
                     row += [f"{vis[k]:.4f}", int(px[k]), *[int(v) for v in boxes[k]],
                             f"{geo['truncation'][j, k]:.4f}", int(geo["in_view"][j, k])]
                 rows.append(row)
-                pending.append(pool.submit(save, fin["image"], fin["mask"], fin.get("depth"), int(i)))
+                depth = remap_nearest(res["depth"], r.lens) if cam.depth else None
+                pending.append(pool.submit(save, res["rgb"], mask, depth, int(i)))
                 if len(pending) > 4:
                     pending.pop(0).result()
                 if progress is not None:
@@ -606,7 +641,7 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
         wr = csv.writer(fh)
         wr.writerow(_label_columns(n_w))
         wr.writerows(rows)
-    meta.update({"n_frames": int(len(frames)), "frame_selection": selection,
+    meta.update({"n_frames": len(frames), "frame_selection": selection,
                  "image_format": ext, "jpeg_quality": cam.jpeg_quality if ext == "jpg" else None,
                  "files": {"image": f"camera/NNNNNN.{ext}", "mask": "camera/NNNNNN_mask.png",
                            "depth": "camera/NNNNNN_depth.png" if cam.depth else None, "labels": "camera.csv"},

@@ -65,7 +65,7 @@ def color_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
 
 
 def _quat_from_mat(R: np.ndarray) -> list:
-    import mujoco  # noqa: PLC0415
+    import mujoco
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
     return q.tolist()
@@ -73,7 +73,7 @@ def _quat_from_mat(R: np.ndarray) -> list:
 
 def _texture(spec, name: str, kind: str, rgb: tuple, contrast: float, tile_m: float):
     """A material for a room surface; ``None`` for flat colour (the geom's rgba is used)."""
-    import mujoco  # noqa: PLC0415
+    import mujoco
     if kind == "flat":
         return None
     rgb1 = np.clip(np.asarray(rgb) * (1 + contrast / 2), 0, 1).tolist()
@@ -131,7 +131,7 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
     ``render_width`` × ``render_height`` is the pinhole render (the output image plus any lens padding)
     with vertical field of view ``fovy_deg``; the camera sits at ``world_from_camera(cfg)``.
     """
-    import mujoco  # noqa: PLC0415
+    import mujoco
 
     cam = cfg.camera
     spec = mujoco.MjSpec()
@@ -202,7 +202,7 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
             continue
         # Panels: vertical strips of alternating shade and a dark skirting board, all untextured
         # geometry (texture sampling costs ~9 ms a frame on a software rasteriser).
-        n = max(1, int(round(2 * half / cam.wall_tile_m)))
+        n = max(1, round(2 * half / cam.wall_tile_m))
         w = 2 * half / n
         for j in range(n):
             c0 = -half + (j + 0.5) * w

@@ -16,7 +16,6 @@ import numpy as np
 
 from ..config import CameraConfig
 
-
 # --- lens -------------------------------------------------------------------------------------------
 
 def distortion_coeffs(cam: CameraConfig) -> np.ndarray:
@@ -97,8 +96,8 @@ def lens_map(K: np.ndarray, width: int, height: int, dist: np.ndarray) -> LensMa
                          "(too strong for this field of view)")
     u = xy[..., 0] * K[0, 0] + K[0, 2]
     v = xy[..., 1] * K[1, 1] + K[1, 2]
-    pad_x = int(math.ceil(max(0.0, -u.min(), u.max() - (width - 1)))) + 2
-    pad_y = int(math.ceil(max(0.0, -v.min(), v.max() - (height - 1)))) + 2
+    pad_x = math.ceil(max(0.0, -u.min(), u.max() - (width - 1))) + 2
+    pad_y = math.ceil(max(0.0, -v.min(), v.max() - (height - 1))) + 2
     return LensMap(pad_x, pad_y, (u + pad_x).astype(np.float32), (v + pad_y).astype(np.float32))
 
 
@@ -191,7 +190,7 @@ class Sensor:
     """
 
     def __init__(self, exposure: Exposure, shape: tuple[int, int, int], rng: np.random.Generator):
-        from statistics import NormalDist  # noqa: PLC0415
+        from statistics import NormalDist
         self.exposure = exposure
         self.mean_lut, self.sigma_lut = exposure.luts()
         self.size = int(np.prod(shape))
@@ -208,12 +207,24 @@ class Sensor:
         return int(g.integers(self.size))
 
     def apply(self, render: np.ndarray, frame: int) -> np.ndarray:
-        """``render`` (H, W, 3) uint8 → sensor image (H, W, 3) uint8 for frame index ``frame``."""
-        idx = render.astype(np.intp)
-        idx <<= 8
+        """``render`` (H, W, 3) uint8 (any strides) → sensor image (H, W, 3) uint8 for frame ``frame``.
+
+        Worked in blocks of rows so that the table indices stay in cache."""
+        if render.shape != self.shape:
+            raise ValueError(f"sensor: render shape {render.shape} != {self.shape}")
+        out = np.empty(self.shape, np.uint8)
         if self.noisy:
             o = self.offset(frame)
-            idx |= self.bank[o:o + self.size].reshape(self.shape)
-        else:
-            idx |= 128
-        return np.take(self.table, idx)
+            z = self.bank[o:o + self.size].reshape(self.shape)
+        rows = max(1, 200_000 // (self.shape[1] * self.shape[2]))
+        buf = np.empty((rows,) + self.shape[1:], np.intp)
+        for r0 in range(0, self.shape[0], rows):
+            r1 = min(r0 + rows, self.shape[0])
+            b = buf[:r1 - r0]
+            np.left_shift(render[r0:r1], 8, out=b, dtype=np.intp)
+            if self.noisy:
+                b |= z[r0:r1]
+            else:
+                b |= 128
+            np.take(self.table, b, out=out[r0:r1])
+        return out
