@@ -1,0 +1,340 @@
+"""ROS bag export and ingest: read back with rosbags, round trips, bad input."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+sf = pytest.importorskip("soundfile")
+from conftest import run_cli
+from PIL import Image
+from rosbags.highlevel import AnyReader
+
+from avsim.config import ConfigError
+from avsim.io.files import read_csv
+from avsim.io.rosbag import EPOCH_NS, TOPICS, export_rosbag, ingest
+from avsim.io.verify import verify
+
+SMALL = ["--set", "camera.width_px=160", "--set", "camera.height_px=90", "--set", "lidar.columns=512"]
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory) -> Path:
+    """One person, 3 s, every sensor at its native rate (tiny image, 512 columns)."""
+    out = tmp_path_factory.mktemp("rig") / "ds"
+    run_cli("generate", "--people", "1", "--minutes", "0.05", "--seed", "3", "--out", str(out), "--quiet",
+            *SMALL)
+    return out
+
+
+@pytest.fixture(scope="module")
+def bags(rig, tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("bags")
+    out = {}
+    for fmt in ("ros1", "ros2"):
+        summary = export_rosbag(rig, root / fmt, fmt)
+        assert [b["session"] for b in summary["bags"]] == ["session_000"]
+        out[fmt] = root / fmt / ("session_000.bag" if fmt == "ros1" else "session_000")
+    return out
+
+
+def _read(bag: Path) -> dict[str, list]:
+    """topic → [(bag time ns, message)] read back with rosbags' AnyReader."""
+    out: dict[str, list] = {}
+    with AnyReader([bag]) as r:
+        for conn, t, raw in r.messages():
+            out.setdefault(conn.topic, []).append((t, r.deserialize(raw, conn.msgtype), conn.msgtype))
+    return out
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def _rotate(q, v):
+    """Rotate v by the unit quaternion q = (x, y, z, w): v + 2w (u × v) + 2 u × (u × v)."""
+    u, w = np.array(q[:3]), q[3]
+    return v + 2 * w * np.cross(u, v) + 2 * np.cross(u, np.cross(u, v))
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_export_reads_back(rig, bags, fmt):
+    s = rig / "session_000"
+    meta = json.loads((s / "meta.json").read_text())
+    msgs = _read(bags[fmt])
+    assert set(msgs) == set(TOPICS.values())
+    # every message's bag time is its header stamp
+    for topic, rows in msgs.items():
+        for t, m, _ in rows:
+            if hasattr(m, "header"):
+                assert t == _stamp(m), topic
+
+    # audio: chunks of 0.1 s whose bytes concatenate to the wav's int16 samples, stamped k·0.1 s
+    pcm, fs = sf.read(s / "audio.wav", dtype="int16", always_2d=True)
+    audio = msgs[TOPICS["audio"]]
+    assert len(audio) == math.ceil(len(pcm) / (fs // 10))
+    assert [_stamp(m) for _, m, _ in audio] == [EPOCH_NS + k * 10**8 for k in range(len(audio))]
+    got = b"".join(np.asarray(m.audio.data, np.uint8).tobytes() for _, m, _ in audio)
+    assert got == pcm.astype("<i2").tobytes()
+    (_, info, itype), = msgs[TOPICS["audio_info"]]
+    assert itype == "audio_common_msgs/msg/AudioInfo"
+    assert (info.channels, info.sample_rate, info.sample_format) == (4, fs, "S16LE")
+    assert info.bitrate == fs * 4 * 16
+
+    # camera: one Image, CompressedImage and CameraInfo per camera.csv row, at t = frame / fps
+    cam = read_csv(s / "camera.csv")
+    n = len(cam["frame"])
+    for key in ("image", "compressed", "camera_info"):
+        rows = msgs[TOPICS[key]]
+        assert len(rows) == n
+        assert [_stamp(m) for _, m, _ in rows] == [EPOCH_NS + round(f / meta["camera"]["fps"] * 1e9)
+                                                   for f in cam["frame"]]
+    for i in (0, n - 1):
+        jpeg = (s / cam["file"][i]).read_bytes()
+        comp = msgs[TOPICS["compressed"]][i][1]
+        assert np.asarray(comp.data, np.uint8).tobytes() == jpeg
+        assert "jpeg" in comp.format
+        raw = msgs[TOPICS["image"]][i][1]
+        assert (raw.encoding, raw.height, raw.width, raw.step) == ("rgb8", 90, 160, 480)
+        with Image.open(io.BytesIO(jpeg)) as im:
+            decoded = np.asarray(im.convert("RGB"))
+        assert np.array_equal(np.asarray(raw.data, np.uint8).reshape(90, 160, 3), decoded)
+    ci = msgs[TOPICS["camera_info"]][0][1]
+    K = np.asarray(ci.K if fmt == "ros1" else ci.k).reshape(3, 3)
+    P = np.asarray(ci.P if fmt == "ros1" else ci.p).reshape(3, 4)
+    assert np.allclose(K, meta["camera"]["K"]) and np.allclose(P[:, :3], K) and not P[:, 3].any()
+    assert ci.distortion_model == "plumb_bob" and len(ci.D if fmt == "ros1" else ci.d) == 5
+
+    # LIDAR: organised Ouster clouds with the driver's 48-byte point layout
+    lid = read_csv(s / "lidar.csv")
+    pts = msgs[TOPICS["points"]]
+    assert len(pts) == len(lid["scan"])
+    assert [_stamp(m) for _, m, _ in pts] == [EPOCH_NS + round(j / meta["lidar"]["rate_hz"] * 1e9)
+                                              for j in lid["scan"]]
+    cloud = pts[3][1]
+    assert (cloud.height, cloud.width, cloud.point_step) == (64, 512, 48)
+    layout = {f.name: (f.offset, f.datatype) for f in cloud.fields}
+    assert layout == {"x": (0, 7), "y": (4, 7), "z": (8, 7), "intensity": (16, 7), "t": (20, 6),
+                      "reflectivity": (24, 4), "ring": (26, 4), "ambient": (28, 4), "range": (32, 6)}
+    scan = np.load(s / lid["file"][3])
+    data = np.asarray(cloud.data, np.uint8).reshape(64, 512, 48)
+
+    def field(off, dt):
+        return np.ascontiguousarray(data[..., off:off + np.dtype(dt).itemsize]).view(dt)[..., 0]
+
+    for name, off in (("x", 0), ("y", 4), ("z", 8), ("intensity", 16)):
+        assert np.array_equal(field(off, "<f4"), scan[name]), name
+    assert np.array_equal(field(20, "<u4"), np.rint(scan["t_offset"].astype(float) * 1e9))
+    assert np.array_equal(field(26, "<u2"), scan["ring"])
+    assert np.array_equal(field(32, "<u4"), np.rint(scan["range"].astype(float) * 1000))
+    assert np.array_equal(field(24, "<u2"), np.rint(scan["intensity"].astype(float) * 100))
+
+    # tf_static: world → lidar, camera and each mic, as in meta.json
+    (_, tfm, _), = msgs[TOPICS["tf_static"]]
+    poses = {t.child_frame_id: t for t in tfm.transforms}
+    assert {t.header.frame_id for t in tfm.transforms} == {"world"}
+    for child, T in (("lidar", meta["lidar"]["world_from_lidar"]),
+                     ("camera_color_optical_frame", meta["camera"]["world_from_camera"])):
+        T = np.asarray(T)
+        tr, q = poses[child].transform.translation, poses[child].transform.rotation
+        assert np.allclose([tr.x, tr.y, tr.z], T[:3, 3])
+        for axis in range(3):
+            assert np.allclose(_rotate((q.x, q.y, q.z, q.w), np.eye(3)[axis]), T[:3, axis], atol=1e-12)
+    for i, p in enumerate(meta["mics"]["positions_m"]):
+        tr = poses[f"mic_{i}"].transform.translation
+        assert np.allclose([tr.x, tr.y, tr.z], p)
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_ingest_reproduces_the_source(rig, bags, fmt, tmp_path):
+    out = tmp_path / "ingested"
+    manifest = ingest(bags[fmt], out)
+    assert verify(out) == []
+    src, dst = rig / "session_000", out / "session_000"
+    assert manifest["sessions"][0]["dir"] == "session_000" and manifest["labels"] is False
+    a, fa = sf.read(src / "audio.wav", dtype="int16")
+    b, fb = sf.read(dst / "audio.wav", dtype="int16")
+    assert fa == fb and np.array_equal(a, b)
+    cs, cd = read_csv(src / "camera.csv"), read_csv(dst / "camera.csv")
+    assert np.array_equal(cs["frame"], cd["frame"]) and np.allclose(cs["t_s"], cd["t_s"], atol=1e-9)
+    for f_src, f_dst in zip(cs["file"], cd["file"]):
+        assert (src / f_src).read_bytes() == (dst / f_dst).read_bytes()   # the JPEG bytes carried through
+    ls, ld = read_csv(src / "lidar.csv"), read_csv(dst / "lidar.csv")
+    assert np.array_equal(ls["scan"], ld["scan"]) and np.array_equal(ls["points"], ld["points"])
+    for f_src, f_dst in zip(ls["file"], ld["file"]):
+        p, q = np.load(src / f_src), np.load(dst / f_dst)
+        assert p.dtype == q.dtype and p.shape == q.shape
+        for name in ("x", "y", "z", "intensity", "ring"):
+            assert np.array_equal(p[name], q[name]), name
+        assert np.max(np.abs(p["range"] - q["range"])) <= 5e-7          # mm in the cloud, 3 mm quantised
+        assert np.max(np.abs(p["t_offset"] - q["t_offset"])) <= 1e-9    # ns in the cloud
+        assert not q["instance"].any()                                  # a bag carries no labels
+    ms, md = (json.loads((d / "meta.json").read_text()) for d in (src, dst))
+    assert md["duration_s"] == ms["duration_s"] and md["mics"]["fs_hz"] == ms["mics"]["fs_hz"]
+    assert np.allclose(md["mics"]["positions_m"], ms["mics"]["positions_m"], atol=1e-12)
+    assert np.allclose(md["camera"]["K"], ms["camera"]["K"])
+    for key, pose in (("camera", "world_from_camera"), ("lidar", "world_from_lidar")):
+        assert np.allclose(md[key][pose], ms[key][pose], atol=1e-12)
+    assert md["lidar"]["beam_altitude_deg"] == ms["lidar"]["beam_altitude_deg"]
+    assert md["walkers"] == []
+    ss, sd = read_csv(src / "samples.csv"), read_csv(dst / "samples.csv")
+    for col in ("sample", "t_start_s", "t_center_s", "energy", "kept", "frame", "scan"):
+        assert np.array_equal(ss[col], sd[col]), col
+    assert list(ss["split"]) == list(sd["split"])
+    assert not any(c in sd for c in ("x", "yaw", "in_fov"))
+
+
+def test_ingest_raw_images_and_a_bag_without_avsim_meta(rig, tmp_path):
+    """A bag that looks like a real rig's (no /avsim/session_meta, raw images only): PNG frames equal
+    the source's decoded JPEG pixels; fps, scan rate and beam altitudes are estimated from the data;
+    intensity comes from the Ouster reflectivity (1/100 steps)."""
+    export_rosbag(rig, tmp_path / "bags", "ros2", images="raw", avsim_meta=False)
+    out = tmp_path / "ing"
+    ingest(tmp_path / "bags" / "session_000", out)
+    assert verify(out) == []
+    src, dst = rig / "session_000", out / "session_000"
+    ms, md = (json.loads((d / "meta.json").read_text()) for d in (src, dst))
+    assert md["camera"]["fps"] == pytest.approx(ms["camera"]["fps"], rel=1e-6)
+    assert md["lidar"]["rate_hz"] == pytest.approx(ms["lidar"]["rate_hz"], rel=1e-6)
+    assert md["source"]["avsim_session"] is None and md["room"] is None
+    cs, cd = read_csv(src / "camera.csv"), read_csv(dst / "camera.csv")
+    assert np.array_equal(cs["frame"], cd["frame"])
+    for i in (0, len(cd["file"]) - 1):
+        assert cd["file"][i].endswith(".png")
+        with Image.open(src / cs["file"][i]) as a, Image.open(dst / cd["file"][i]) as b:
+            assert np.array_equal(np.asarray(a.convert("RGB")), np.asarray(b))
+    scan_s, scan_d = np.load(src / "lidar" / "000004.npy"), np.load(dst / "lidar" / "000004.npy")
+    assert np.max(np.abs(scan_s["intensity"] - scan_d["intensity"])) <= 0.005 + 1e-7
+    # the beam table recovered from the points' elevations (beam origins off the axis shift it a little)
+    est = np.array([np.nan if a is None else a for a in md["lidar"]["beam_altitude_deg"]])
+    seen = np.isfinite(est)
+    assert seen.sum() >= 48
+    assert np.max(np.abs(est[seen] - np.asarray(ms["lidar"]["beam_altitude_deg"])[seen])) < 0.5
+
+
+def _write_bag(path: Path, fmt: str, topics: list[tuple[str, str, object]]) -> None:
+    from avsim.io.rosbag import typestore
+
+    ts = typestore(fmt)
+    if fmt == "ros1":
+        from rosbags.rosbag1 import Writer
+        w = Writer(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    ser = ts.serialize_ros1 if fmt == "ros1" else ts.serialize_cdr
+    with w:
+        for topic, msgtype, msg in topics:
+            c = w.add_connection(topic, msgtype, typestore=ts)
+            w.write(c, EPOCH_NS, ser(msg, msgtype))
+
+
+def _nothing_left(parent: Path, out: Path) -> None:
+    assert not out.exists()
+    assert not [p for p in parent.iterdir() if p.name.startswith(f".{out.name}")]
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_truncated_bag(bags, fmt, tmp_path):
+    if fmt == "ros1":
+        bag = tmp_path / "cut.bag"
+        data = bags[fmt].read_bytes()
+        bag.write_bytes(data[:len(data) // 2])
+    else:
+        bag = tmp_path / "cut"
+        shutil.copytree(bags[fmt], bag)
+        mcap = next(bag.glob("*.mcap"))
+        data = mcap.read_bytes()
+        mcap.write_bytes(data[:len(data) // 2])
+    with pytest.raises(ConfigError, match="truncated"):
+        ingest(bag, tmp_path / "out")
+    _nothing_left(tmp_path, tmp_path / "out")
+
+
+def test_foreign_files(tmp_path):
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 8)
+    text = tmp_path / "notes.bag"
+    text.write_text("hello\n")
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    (folder / "data.db3").write_bytes(b"\0" * 100)
+    for bag in (junk, text, folder, tmp_path / "absent.bag"):
+        with pytest.raises(ConfigError, match=str(bag.name)):
+            ingest(bag, tmp_path / "out")
+        _nothing_left(tmp_path, tmp_path / "out")
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_missing_topic(fmt, tmp_path):
+    from avsim.io.rosbag import typestore
+
+    String = typestore(fmt).types["std_msgs/msg/String"]
+    bag = tmp_path / ("chatter.bag" if fmt == "ros1" else "chatter")
+    _write_bag(bag, fmt, [("/chatter", "std_msgs/msg/String", String(data="hi"))])
+    with pytest.raises(ConfigError, match="missing topic for audio.*/audio/audio_stamped.*/chatter"):
+        ingest(bag, tmp_path / "out")
+    _nothing_left(tmp_path, tmp_path / "out")
+
+
+def test_missing_camera_topic_and_require(rig, tmp_path):
+    """A bag without the camera fails by default; require=("audio", "lidar") ingests the rest."""
+    export_rosbag(rig, tmp_path / "bags", "ros1")
+    # rewrite the bag without the camera topics
+    src = tmp_path / "bags" / "session_000.bag"
+    from rosbags.rosbag1 import Reader, Writer
+    dst = tmp_path / "nocam.bag"
+    with Reader(src) as r, Writer(dst) as w:
+        conns = {}
+        for c in r.connections:
+            if not c.topic.startswith("/camera"):
+                conns[c.id] = w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+        for c, t, raw in r.messages():
+            if c.id in conns:
+                w.write(conns[c.id], t, raw)
+    with pytest.raises(ConfigError, match="missing topic for camera"):
+        ingest(dst, tmp_path / "out")
+    _nothing_left(tmp_path, tmp_path / "out")
+    ingest(dst, tmp_path / "out", require=("audio", "lidar"))
+    assert verify(tmp_path / "out") == []
+    assert not (tmp_path / "out" / "session_000" / "camera.csv").exists()
+    assert (tmp_path / "out" / "session_000" / "lidar.csv").is_file()
+
+
+def test_export_bad_input(rig, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match="no dataset.json or meta.json"):
+        export_rosbag(empty, tmp_path / "o1", "ros2")
+    with pytest.raises(ConfigError, match="format"):
+        export_rosbag(rig, tmp_path / "o1", "ros3")
+    broken = tmp_path / "broken"
+    shutil.copytree(rig, broken)
+    (broken / "session_000" / "lidar" / "000005.npy").unlink()
+    with pytest.raises(ConfigError, match="000005.npy"):
+        export_rosbag(broken, tmp_path / "o2", "ros1")
+    assert not (tmp_path / "o2").exists() or not any((tmp_path / "o2").iterdir())
+    # an existing bag is not replaced without overwrite
+    export_rosbag(rig / "session_000", tmp_path / "o3", "ros1")
+    with pytest.raises(ConfigError, match="exists"):
+        export_rosbag(rig / "session_000", tmp_path / "o3", "ros1")
+    export_rosbag(rig / "session_000", tmp_path / "o3", "ros1", overwrite=True)
+    assert sorted(p.name for p in (tmp_path / "o3").iterdir()) == ["export.json", "session_000.bag"]
+
+
+def test_ingest_refuses_a_non_empty_output(bags, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine\n")
+    with pytest.raises(ConfigError, match="not empty"):
+        ingest(bags["ros2"], out)
+    with pytest.raises(ConfigError, match="refusing"):
+        ingest(bags["ros2"], out, overwrite=True)
+    assert (out / "keep.txt").read_text() == "mine\n"
