@@ -19,7 +19,7 @@ BACKGROUND = (0.62, 0.62, 0.62)
 
 
 def _color(k: int):
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     return matplotlib.colormaps["tab10"](k % 10)
 
@@ -31,10 +31,10 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
     colour per walker (instance − 1). Boxes: the label boxes with a line from the centre along the
     heading; the room outline when meta.json has room.bounds_m. Returns the path written.
     """
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     sdir = Path(session_dir)
     rows = [r for r in _read_csv(sdir / "lidar.csv") if r.get("scan", "").strip() == str(int(scan_index))]

@@ -22,18 +22,18 @@ import os
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import time  # noqa: E402
+import argparse
+import math
+import time
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from avsim.config import load_scene  # noqa: E402
-from avsim.rng import stream  # noqa: E402
-from avsim.sensors.lidar import LidarCaster, scan_count, scan_rng  # noqa: E402
-from avsim.world import build_world, draw_individual  # noqa: E402
-from avsim.world.bodies import pose_bodies  # noqa: E402
-from avsim.world.static import rig_parts  # noqa: E402
+from avsim.config import load_scene
+from avsim.rng import stream
+from avsim.sensors.lidar import LidarCaster, scan_count, scan_rng
+from avsim.world import build_world, draw_individual
+from avsim.world.bodies import pose_bodies
+from avsim.world.static import rig_parts
 
 
 def timed(fn, reps: int = 1):
@@ -169,7 +169,7 @@ def python_cast(mesh, origins, dirs):
         tree, which = mesh.triangles_tree, "rtree"
     except Exception:  # noqa: BLE001  (rtree missing: ImportError or trimesh's wrapped error)
         tree, which = NumpyTree(mesh), "numpy stand-in for rtree"
-    tri, ray, loc = ray_triangle.ray_triangle_id(mesh.triangles, origins, dirs,
+    _, ray, loc = ray_triangle.ray_triangle_id(mesh.triangles, origins, dirs,
                                                  triangles_normal=mesh.face_normals, tree=tree,
                                                  multiple_hits=False)
     out = np.full(len(dirs), np.inf)
@@ -196,7 +196,7 @@ def main() -> None:
     lc = cfg.lidar
     print(f"LIDAR {lc.beams}×{lc.columns} at {lc.rate_hz:g} Hz: {n_scans} scans")
 
-    wall, cpu = timed(lambda: LidarCaster(cfg))
+    wall, _ = timed(lambda: LidarCaster(cfg))
     caster = LidarCaster(cfg)
     print(f"static scene (room closed form + rig through embree), once per session: {wall * 1e3:.0f} ms")
 
@@ -219,8 +219,8 @@ def main() -> None:
     j = n_scans // 2
     t_mid = (j + 0.5) / lc.rate_hz
     bodies = frozen_bodies(world, t_mid)
-    frozen = LidarCaster(cfg, pose_fn=lambda w, t, _b={id(w): b for w, b in zip(world.walkers, bodies)}:
-                         _take(_b[id(w)], len(np.atleast_1d(t))))
+    posed = {id(w): b for w, b in zip(world.walkers, bodies)}
+    frozen = LidarCaster(cfg, pose_fn=lambda w, t: _take(posed[id(w)], len(np.atleast_1d(t))))
     t_ours, _, inst_ours = frozen.cast_geometry(j, world.walkers)
     wall_f, cpu_f = timed(lambda: frozen.cast_geometry(j, world.walkers), reps=5)
     origin = caster.origins_world[0]
@@ -279,7 +279,7 @@ def _take(b, n):
     """A one-instant pose repeated n times (for the frozen-scene comparison)."""
     from dataclasses import replace
 
-    rep = lambda a: np.repeat(a, n, axis=0)  # noqa: E731
+    rep = lambda a: np.repeat(a, n, axis=0)
     return replace(b, capsule_p0=rep(b.capsule_p0), capsule_p1=rep(b.capsule_p1),
                    sphere_center=rep(b.sphere_center), box_center=rep(b.box_center), box_rot=rep(b.box_rot))
 

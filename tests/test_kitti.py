@@ -29,9 +29,9 @@ def _write_session(sdir, cfg, walkers, duration_s):
                 w.writerow([k, f"{ti:.6f}"] + [f"{v:.9f}" for v in b])
 
 
-WALKERS = [dict(pos0=(1.5, 0.3, 0), vel=(0.2, 1.2, 0), yaw0=1.4, yaw_rate=0.5),
-           dict(pos0=(-1.2, -0.8, 0), vel=(1.3, 0.0, 0), yaw0=0.0),
-           dict(pos0=(0.2, 1.3, 0), vel=(-0.9, -0.4, 0), yaw0=3.5, yaw_rate=-1.0)]
+WALKERS = [{"pos0": (1.5, 0.3, 0), "vel": (0.2, 1.2, 0), "yaw0": 1.4, "yaw_rate": 0.5},
+           {"pos0": (-1.2, -0.8, 0), "vel": (1.3, 0.0, 0), "yaw0": 0.0},
+           {"pos0": (0.2, 1.3, 0), "vel": (-0.9, -0.4, 0), "yaw0": 3.5, "yaw_rate": -1.0}]
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,8 @@ def test_kitti_files_parse_and_boxes_round_trip(dataset, tmp_path):
     out = tmp_path / "kitti"
     summary = K.export_kitti(root, out)
     assert summary["frames"] == 10 and summary["calib_camera"] == {"session_000": "rig", "session_001": "rig"}
-    frames = list(csv.DictReader(open(out / "frames.csv")))
+    with open(out / "frames.csv") as fh:
+        frames = list(csv.DictReader(fh))
     assert len(frames) == 10
     n_labels = 0
     for fr in frames:
@@ -118,7 +119,7 @@ def test_kitti_files_parse_and_boxes_round_trip(dataset, tmp_path):
 
 
 def test_labels_in_front_of_the_camera_get_a_projected_2d_box(dataset, tmp_path):
-    root, cfg, _ = dataset
+    root, _, _ = dataset
     out = tmp_path / "kitti"
     K.export_kitti(root, out)
     seen = 0
@@ -142,7 +143,8 @@ def test_openpcdet_custom_format(dataset, tmp_path):
     root, cfg, walkers = dataset
     out = tmp_path / "pcdet"
     summary = K.export_openpcdet(root, out)
-    frames = list(csv.DictReader(open(out / "frames.csv")))
+    with open(out / "frames.csv") as fh:
+        frames = list(csv.DictReader(fh))
     assert summary["frames"] == len(frames) == 10
     for fr in frames:
         name, session, scan = fr["frame"], int(fr["session"][-3:]), int(fr["scan"])

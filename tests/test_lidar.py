@@ -466,7 +466,7 @@ def test_real_world_labels_and_culling_loses_nothing():
     # the same with no culling at all (every column of every scan for every walker)
     full = L.LidarCaster(cfg)
     full.candidate_columns = lambda w, t0: np.nonzero(np.ones((len(np.atleast_1d(t0)), 512), bool))
-    t2, inten2, inst2 = full.cast_geometry(scans, world.walkers)
+    t2, _, inst2 = full.cast_geometry(scans, world.walkers)
     np.testing.assert_array_equal(inst, inst2)
     np.testing.assert_array_equal(t, t2)
     T = world_from_lidar(cfg)

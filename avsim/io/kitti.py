@@ -40,9 +40,9 @@ import csv
 import json
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -98,7 +98,7 @@ class Trajectories:
     box: dict[int, np.ndarray]
 
     @classmethod
-    def read(cls, path: Path) -> "Trajectories":
+    def read(cls, path: Path) -> Trajectories:
         rows = _read_csv(path)
         cols = ("walker", "t_s", "x", "y", "z", "l", "w", "h", "yaw")
         if rows and not all(c in rows[0] for c in cols):
@@ -189,7 +189,7 @@ def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_
 
 def iter_frames(dataset_dir: Path, min_points: int = 1) -> Iterator[Frame]:
     """Every scan of every session, with its points and labels."""
-    from ..sensors.lidar import flat_points  # noqa: PLC0415
+    from ..sensors.lidar import flat_points
 
     for sid, sdir in session_dirs(dataset_dir):
         meta = _read_json(sdir / "meta.json")
@@ -242,7 +242,7 @@ def _splits(dataset_dir: Path, frames: list[tuple[str, int]], val_fraction: floa
                 out[i] = "val" if v.count("val") > v.count("train") else "train"
         else:
             order = np.argsort(scans, kind="stable")
-            n_val = int(round(val_fraction * len(idx)))
+            n_val = round(val_fraction * len(idx))
             for j in order[len(idx) - n_val:]:
                 out[idx[j]] = "val"
     return out
@@ -348,9 +348,9 @@ def kitti_label_to_lidar(fields: list[str], calib: dict[str, np.ndarray]) -> np.
 
 
 def _png_placeholder(width: int, height: int) -> bytes:
-    import io  # noqa: PLC0415
+    import io
 
-    from PIL import Image  # noqa: PLC0415
+    from PIL import Image
 
     buf = io.BytesIO()
     Image.new("L", (int(width), int(height))).save(buf, format="PNG", optimize=True)
@@ -484,7 +484,7 @@ def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: fl
     out = Path(out_dir)
     frames, splits = _collect(dataset_dir, min_points, val_fraction)
     n_labels = 0
-    import io  # noqa: PLC0415
+    import io
 
     for i, f in enumerate(frames):
         name = f"{i:06d}"

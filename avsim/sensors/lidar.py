@@ -31,9 +31,10 @@ import csv
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -139,7 +140,7 @@ def beam_model(cfg: SceneConfig) -> BeamModel:
 
 def scan_count(duration_s: float, rate_hz: float) -> int:
     """Number of complete scans in a session: floor(duration · rate)."""
-    return int(math.floor(duration_s * rate_hz + 1e-9))
+    return math.floor(duration_s * rate_hz + 1e-9)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -340,10 +341,10 @@ def intersect_bodies(o: np.ndarray, col_az: np.ndarray, alt_rad: np.ndarray, az_
         idx = lo[group] + np.arange(total) - (np.cumsum(cnt) - cnt)[group]   # beam, in sorted order
         ca, cb, cz = coef[0, idx], coef[1, idx], coef[2, idx]
 
-        def rep(x):  # per (column, part) → per pair
-            return np.repeat(np.broadcast_to(x, az_lo.shape)[sel_c, sel_p], cnt)
+        def rep(x, shape=az_lo.shape, sel_c=sel_c, sel_p=sel_p, cnt=cnt):  # per (column, part) → per pair
+            return np.repeat(np.broadcast_to(x, shape)[sel_c, sel_p], cnt)
 
-        def dot(u):  # d·v per pair from v's projections u = proj(v)
+        def dot(u, ca=ca, cb=cb, cz=cz, rep=rep):  # d·v per pair from v's projections u = proj(v)
             return ca * rep(u[0]) + cb * rep(u[1]) + cz * rep(u[2])
 
         if kind == "capsule":
@@ -382,7 +383,7 @@ def intersect_bodies(o: np.ndarray, col_az: np.ndarray, alt_rad: np.ndarray, az_
 def _room_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closed-form first hit with the room's six planes. o (W, 3), d (B, W, 3) world.
     Returns (t (B, W), intensity (B, W))."""
-    from ..world.static import room_planes  # noqa: PLC0415
+    from ..world.static import room_planes
 
     lc = cfg.lidar
     refl = {"floor": lc.floor_reflectivity, "ceiling": lc.ceiling_reflectivity}
@@ -403,9 +404,9 @@ def _room_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarr
 def _rig_meshes(cfg: SceneConfig):
     """The rig's parts (less the LIDAR's own housing, which the beams leave from) as one trimesh mesh,
     with a per-face reflectivity. None when there is nothing to hit."""
-    import trimesh  # noqa: PLC0415
+    import trimesh
 
-    from ..world.static import rig_parts  # noqa: PLC0415
+    from ..world.static import rig_parts
 
     meshes, refl = [], []
     for part in rig_parts(cfg):
@@ -437,7 +438,7 @@ def _rig_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarra
     if mesh is None:
         return t.reshape(nb, nw), inten.reshape(nb, nw)
     try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector  # noqa: PLC0415
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
     except ImportError as exc:  # pragma: no cover - the lidar extra installs it
         raise ImportError("the LIDAR needs embree: pip install 'avsim[lidar]' (trimesh, embreex)") from exc
     origins = np.broadcast_to(o[None], d.shape).reshape(-1, 3)
@@ -456,7 +457,7 @@ def _rig_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarra
 # The caster
 # ---------------------------------------------------------------------------------------------------
 def _default_pose_fn() -> PoseFn:
-    from ..world.bodies import pose_bodies  # noqa: PLC0415
+    from ..world.bodies import pose_bodies
 
     return pose_bodies
 
@@ -467,16 +468,15 @@ def part_reflectivity(cfg: SceneConfig, walker: Any, bodies: Any) -> np.ndarray:
     walker has no colour for the part."""
     lo, hi = cfg.lidar.walker_reflectivity_range
     try:
-        from ..world.bodies import PART_COLOR  # noqa: PLC0415
+        from ..world.bodies import PART_COLOR
     except ImportError:
-        PART_COLOR = {}  # noqa: N806
+        PART_COLOR = {}
     colors = getattr(getattr(walker, "individual", None), "colors", None) or {}
     out = []
     for kind, count in (("capsule", len(bodies.capsule_radius)), ("sphere", len(bodies.sphere_radius)),
                         ("box", len(bodies.box_half))):
         names = list(getattr(bodies, f"{kind}_names", ()) or ())
-        for name in names[:count] + [""] * (count - len(names)):
-            out.append(name)
+        out += names[:count] + [""] * (count - len(names))
     names, out = out, []
     for name in names:
         rgb = colors.get(PART_COLOR.get(name, ""))
