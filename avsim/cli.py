@@ -27,8 +27,13 @@ def _generate(args: argparse.Namespace) -> int:
 def _preview(args: argparse.Namespace) -> int:
     from .preview import preview  # noqa: PLC0415
 
-    for path in preview(Path(args.dir), Path(args.out) if args.out else None):
+    out = Path(args.out) if args.out else None
+    for path in preview(Path(args.dir), out):
         print(path)
+    if args.html:
+        from .report import html_report  # noqa: PLC0415
+
+        print(html_report(Path(args.dir), out / "report.html" if out else None))
     return 0
 
 
@@ -98,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("preview", help="draw pictures of a generated dataset")
     v.add_argument("dir", help="dataset folder (or one session folder)")
     v.add_argument("--out", default=None, help="where the PNGs go (default DIR/preview)")
+    v.add_argument("--html", action="store_true",
+                   help="also write one self-contained HTML page (maps, frames, scans, audio, TDOA)")
     v.set_defaults(func=_preview)
 
     c = sub.add_parser("verify", help="check a dataset's files, checksums, shapes and cross-references")
