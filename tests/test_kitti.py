@@ -50,9 +50,10 @@ def dataset(tmp_path_factory):
     return root, cfg, {0: [person_like(**w) for w in WALKERS], 1: [person_like(**WALKERS[0])]}
 
 
-def _expected_boxes(root, cfg, walkers, session, scan):
+def _expected_boxes(root, cfg, walkers, session, scan, sdir=None):
     """Independently: the walker's box at the median firing time of its points, in the LIDAR frame."""
-    s = np.load(root / f"session_{session:03d}" / "lidar" / f"{scan:06d}.npy")
+    sdir = sdir or root / f"session_{session:03d}"
+    s = np.load(sdir / "lidar" / f"{scan:06d}.npy")
     T = world_from_lidar(cfg)
     out = {}
     for k, w in enumerate(walkers):
@@ -200,3 +201,25 @@ def test_bev_preview_draws_the_scan(dataset, tmp_path):
     assert blue > 50
     with pytest.raises(ValueError, match="scan_index"):
         bev_png(root / "session_000", 99, tmp_path / "x.png")
+
+
+def test_turned_camera_gets_a_virtual_kitti_camera_and_boxes_still_round_trip(tmp_path):
+    cfg = make_cfg("lidar.columns=512", "lidar.beams=32", "lidar.yaw_deg=30", "camera.yaw_deg=-20")
+    walkers = [person_like(**w) for w in WALKERS]
+    sdir = tmp_path / "ds" / "s0"
+    sdir.mkdir(parents=True)
+    _write_session(sdir, cfg, walkers, 0.25)
+    (tmp_path / "ds" / "dataset.json").write_text(json.dumps({"sessions": [{"id": "s0", "dir": "s0"}]}))
+    summary = K.export_kitti(tmp_path / "ds", tmp_path / "k")
+    assert summary["calib_camera"] == {"s0": "virtual"}
+    for name in ("000000", "000001"):
+        calib = K.read_kitti_calib(tmp_path / "k" / "training" / "calib" / f"{name}.txt")
+        np.testing.assert_allclose(calib["Tr_velo_to_cam"][:, :3], K.KITTI_CAM_FROM_LIDAR)
+        expect, _ = _expected_boxes(tmp_path / "ds", cfg, walkers, None, int(name), sdir)
+        lines = (tmp_path / "k" / "training" / "label_2" / f"{name}.txt").read_text().splitlines()
+        assert len(lines) == len(expect) == 3
+        for line in lines:
+            f = line.split()
+            box = K.kitti_label_to_lidar(f, calib)
+            assert min(_box_err(e, box) for e in expect.values()) < 2e-3
+            assert abs(math.remainder(box[6] + math.pi / 2 + float(f[14]), 2 * math.pi)) < 1e-3

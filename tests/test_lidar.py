@@ -461,7 +461,7 @@ def test_real_world_labels_and_culling_loses_nothing():
     people = [draw_individual(i, cfg.walkers, stream(7, "person", i, "individual")) for i in range(2)]
     world = build_world(cfg, 7, 0, people, 1.5)
     caster = L.LidarCaster(cfg)
-    scans = np.array([3, 11])
+    scans = np.array([0, 3, 7, 11, 14])
     t, inten, inst = caster.cast_geometry(scans, world.walkers)
     # the same with no culling at all (every column of every scan for every walker)
     full = L.LidarCaster(cfg)
