@@ -1,0 +1,205 @@
+"""Export in the released AV-PedAware code's layout, so its loaders and training scripts read avsim data.
+
+The released code (``AVpedLoader``, ``train_final.py``) reads, for each annotation line ``seq/idx.npy``
+— read with ``readlines()``, so every line must end with a newline: it strips the last four characters
+(``npy\\n``) and appends each modality's extension:
+
+=============================  ==========================================================================
+file                           content
+=============================  ==========================================================================
+``npy_data/seq/idx.npy``       the sample's 0.4 s audio clip: float32 (n, 4) = int16 / 32768, channel i =
+                               mic i. The loader stacks clips idx, idx−2, …, idx−8 (``make_seq_audio``,
+                               with *unpadded* integer names), so every sample's clip is written
+``image/seq/idx.png``          the camera frame nearest the sample's centre, RGB PNG (H, W, 3)
+``gt/seq/idx.npy``             float32 (walkers, 7): row r = walker r's box x, y, z, l, w, h, yaw in the
+                               LIDAR frame (m, rad) at the centre time — row 0 is what the loader uses
+``image_detection/seq/idx.npy`` int64 (walkers,): 1 when the walker's box centre is in the camera's view
+                               (samples.csv ``in_fov``) — element 0 is what the loader uses
+``image_semantic/seq/idx.npy`` uint8 (H, W): the frame's segmentation target, 1 = any walker, 0 = else
+``lidar/seq/idx.bin``          float32 (N, 4) x, y, z (LIDAR frame, m), intensity (0..1) of the scan
+                               covering the centre, returns only (``np.fromfile(...).reshape(-1, 4)``)
+``annotation/anotation_train_all/trainval.txt``  the train samples, one ``seq/idx.npy`` per line
+``annotation/anotation_test_all/trainval.txt``   the validation samples (the released defaults' names)
+``index.csv``                  seq, idx, session, sample, t_center_s, frame, scan, split, kept, listed
+``export.json``                a summary
+=============================  ==========================================================================
+
+``seq`` is the session's folder name, ``idx`` the sample index in the session. Annotation lines list the
+samples that are kept (energy at least the session mean, as the paper does; ``kept_only``), whose
+history clips idx−2 … idx−2·``history`` exist (idx ≥ 2·``history``), with a rendered frame (and scan,
+when the session has LIDAR). Everything is written into a hidden folder beside ``out_dir`` and renamed
+onto it when complete. Errors raise :class:`avsim.config.ConfigError` naming the file or field.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError
+from .files import write_csv, write_json
+
+TRAIN_LIST = "annotation/anotation_train_all/trainval.txt"
+VAL_LIST = "annotation/anotation_test_all/trainval.txt"
+BOX = ("x", "y", "z", "l", "w", "h", "yaw")
+
+
+def _save_npy(path: Path, arr: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.save(path, arr, allow_pickle=False)
+
+
+def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only: bool = True,
+                      history: int = 4, overwrite: bool = False) -> dict:
+    """Write ``dataset_dir`` (an avsim dataset with audio, camera and samples.csv) in the released
+    AV-PedAware code's layout into ``out_dir`` (see the module docstring).
+
+    kept_only : list only samples marked ``kept`` in the annotation files (all clips are written);
+    history : the loader's audio history (clips idx − 2k, k = 1..history); earlier samples are unlisted;
+    overwrite : replace an existing ``out_dir`` that holds a previous export (export.json).
+    Returns the summary also written to ``out_dir/export.json``.
+    """
+    from PIL import Image
+
+    from ..dataset import open as open_dataset
+    from ..sensors.lidar import flat_points
+
+    if isinstance(history, bool) or not isinstance(history, int) or not 0 <= history <= 100:
+        raise ConfigError(f"history: {history!r} must be a whole number in [0, 100]")
+    src = Path(dataset_dir)
+    if not src.is_dir():
+        raise ConfigError(f"{src}: not a folder")
+    out = Path(out_dir)
+    if out.exists():
+        if not out.is_dir():
+            raise ConfigError(f"{out}: exists and is not a folder")
+        if any(out.iterdir()):
+            if not overwrite:
+                raise ConfigError(f"{out}: exists and is not empty; pass overwrite=True (--overwrite)")
+            if not (out / "export.json").is_file():
+                raise ConfigError(f"{out}: does not look like an AV-PedAware export (no export.json); "
+                                  "refusing to replace it")
+    ds = open_dataset(src)
+    if not ds.sessions:
+        raise ConfigError(f"{src / 'dataset.json'}: sessions: the dataset has no sessions")
+    # check every session before writing anything
+    for s in ds.sessions:
+        where = s.dir
+        if not (where / "meta.json").is_file():
+            raise ConfigError(f"{where}: meta.json missing")
+        for name, why in (("samples.csv", "the samples"), ("audio.wav", "the audio clips"),
+                          ("camera.csv", "the images (camera disabled?)")):
+            if not (where / name).is_file():
+                raise ConfigError(f"{where / name}: missing; AV-PedAware needs {why}")
+        smp = s.samples
+        missing = [c for c in ("sample", "t_start_s", "t_center_s", "kept", "split", "frame", "in_fov", *BOX)
+                   if c not in smp]
+        if missing:
+            raise ConfigError(f"{where / 'samples.csv'}: missing column(s) {', '.join(missing)}")
+        if "file" not in s.frames or "mask_file" not in s.frames:
+            raise ConfigError(f"{where / 'camera.csv'}: needs the file and mask_file columns")
+        seg = (s.meta.get("config") or {}).get("samples", {}).get("segment_s")
+        if not isinstance(seg, (int, float)):
+            raise ConfigError(f"{where / 'meta.json'}: config.samples.segment_s: missing")
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        summary = _write(ds, tmp, kept_only, history, Image, flat_points)
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except (OSError, KeyError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{src}: cannot be exported ({type(exc).__name__}: {exc})") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return summary
+
+
+def _write(ds, tmp: Path, kept_only: bool, history: int, Image, flat_points) -> dict:
+    train, val = [], []
+    index = {k: [] for k in ("seq", "idx", "session", "sample", "t_center_s", "frame", "scan", "split",
+                             "kept", "listed")}
+    n_clips = 0
+    for s in ds.sessions:
+        seq = s.dir.name
+        smp = s.samples
+        audio, fs = s.audio()
+        if audio.shape[1] != 4:
+            raise ConfigError(f"{s.dir / 'audio.wav'}: {audio.shape[1]} channels; expected 4")
+        seg_n = round(float(s.meta["config"]["samples"]["segment_s"]) * fs)
+        has_lidar = "file" in s.scans and len(s.scans["file"]) > 0
+        frames_ok = set(s.frames["frame"].astype(int).tolist())
+        scans_ok = set(s.scans["scan"].astype(int).tolist()) if has_lidar else set()
+        walker = smp["walker"].astype(int) if "walker" in smp else np.zeros(len(smp["sample"]), int)
+        ids = smp["sample"].astype(int)
+        image_cache: dict[int, tuple] = {}
+        scan_cache: dict[int, np.ndarray] = {}
+        for k in np.unique(ids):
+            rows = np.flatnonzero(ids == k)
+            rows = rows[np.argsort(walker[rows], kind="stable")]
+            r0 = int(rows[0])
+            i0 = round(float(smp["t_start_s"][r0]) * fs)
+            clip = audio[i0:i0 + seg_n]
+            if len(clip) < seg_n:
+                raise ConfigError(f"{s.dir / 'samples.csv'}: sample {k} runs past the end of audio.wav")
+            name = f"{seq}/{int(k)}"
+            _save_npy(tmp / "npy_data" / f"{name}.npy", clip.astype(np.float32) / 32768.0)
+            n_clips += 1
+            frame = int(smp["frame"][r0])
+            scan = int(smp["scan"][r0]) if "scan" in smp else -1
+            kept = bool(smp["kept"][r0] > 0.5)
+            split = str(smp["split"][r0])
+            listed = (kept or not kept_only) and k >= 2 * history and frame in frames_ok \
+                and (not has_lidar or scan in scans_ok)
+            if frame in frames_ok:
+                if frame not in image_cache:
+                    image_cache.clear()
+                    image_cache[frame] = (s.image(frame), s.mask(frame))
+                rgb, mask = image_cache[frame]
+                path = tmp / "image" / f"{name}.png"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(rgb).save(path, compress_level=1)
+                _save_npy(tmp / "image_semantic" / f"{name}.npy", (mask > 0).astype(np.uint8))
+            gt = np.array([[float(smp[c][r]) for c in BOX] for r in rows], np.float32)
+            _save_npy(tmp / "gt" / f"{name}.npy", gt)
+            _save_npy(tmp / "image_detection" / f"{name}.npy",
+                      np.array([int(smp["in_fov"][r] > 0.5) for r in rows], np.int64))
+            if has_lidar and scan in scans_ok:
+                if scan not in scan_cache:
+                    scan_cache.clear()
+                    scan_cache[scan] = flat_points(s.scan(scan))
+                path = tmp / "lidar" / f"{name}.bin"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(np.ascontiguousarray(scan_cache[scan], "<f4").tobytes())
+            if listed:
+                (val if split == "val" else train).append(f"{name}.npy")
+            for key, v in (("seq", seq), ("idx", int(k)), ("session", s.id), ("sample", int(k)),
+                           ("t_center_s", float(smp["t_center_s"][r0])), ("frame", frame), ("scan", scan),
+                           ("split", split), ("kept", int(kept)), ("listed", int(listed))):
+                index[key].append(v)
+    for rel, lines in ((TRAIN_LIST, train), (VAL_LIST, val)):
+        path = tmp / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(f"{line}\n" for line in lines))
+    write_csv(tmp / "index.csv", {k: np.asarray(v) for k, v in index.items()}, {"t_center_s": "%.4f"})
+    summary = {"format": "avpedaware", "sessions": len(ds.sessions), "clips": n_clips,
+               "train": len(train), "val": len(val), "kept_only": kept_only, "history": history,
+               "lists": {"train": TRAIN_LIST, "val": VAL_LIST},
+               "audio": "float32 (n, 4) = int16 / 32768 per 0.4 s sample",
+               "gt": "float32 (walkers, 7) x y z l w h yaw, LIDAR frame; row 0 = walker 0",
+               "image_detection": "int64 (walkers,), 1 = box centre in the camera's view",
+               "image_semantic": "uint8 (H, W), 1 = any walker",
+               "lidar": "float32 (N, 4) x y z intensity, LIDAR frame, returns only"}
+    write_json(tmp / "export.json", summary)
+    return summary
