@@ -15,6 +15,23 @@ SENSORS_OFF = ["--set", "audio.enabled=false", "--set", "camera.enabled=false",
                "--set", "lidar.enabled=false"]
 
 
+TINY = ["--set", "camera.width_px=96", "--set", "camera.height_px=54", "--set", "camera.fps=10",
+        "--set", "lidar.columns=512", "--set", "mics.fs_hz=16000"]
+
+
+def tiny(out, *extra, people="2", minutes="0.1", seed="3"):
+    """A tiny dataset with every sensor on: 96x54 camera at 10 fps, 512-column LIDAR, 16 kHz audio."""
+    return run_cli("generate", "--people", people, "--minutes", minutes, "--seed", seed,
+                   "--out", str(out), "--quiet", *TINY, *extra)
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny") / "ds"
+    tiny(out)
+    return out
+
+
 def run_cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     """Run the real ``avsim`` command line in a subprocess."""
     proc = subprocess.run([sys.executable, "-m", "avsim", *args], capture_output=True, text=True)

@@ -12,25 +12,14 @@ import time
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import TINY, run_cli, tiny
 
 import avsim
 from avsim.geometry import invert, transform
 
-TINY = ["--set", "camera.width_px=96", "--set", "camera.height_px=54", "--set", "camera.fps=10",
-        "--set", "lidar.columns=512", "--set", "mics.fs_hz=16000"]
-
-
-def tiny(out, *extra, people="2", minutes="0.1", seed="3"):
-    return run_cli("generate", "--people", people, "--minutes", minutes, "--seed", seed,
-                   "--out", str(out), "--quiet", *TINY, *extra)
-
-
-@pytest.fixture(scope="module")
-def full(tmp_path_factory):
-    out = tmp_path_factory.mktemp("full") / "ds"
-    tiny(out)
-    return out
+@pytest.fixture()
+def full(tiny_dataset):
+    return tiny_dataset
 
 
 def _files(root):
