@@ -51,8 +51,9 @@ SCAN_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("range", "<f4"
 
 #: Columns per culling knot: a walker's parts are posed at knots this many columns apart (6.25 ms at
 #: 1024 × 10 Hz) and each column between two knots is tested against the union of both knots' azimuth
-#: windows. A part moving along a straight path stays inside that union, so the margin below only has to
-#: cover the path's curvature (a swinging foot at ~50 m/s² deviates < 1 mm over a knot interval).
+#: windows. A part moving along a straight path stays inside that union (to within the change of
+#: asin(r / distance) over the path, < 1 mm here), so the margin below only has to cover the path's
+#: curvature (a swinging foot at ~50 m/s² deviates < 1 mm over a knot interval).
 KNOT_COLUMNS = 64
 #: Extra radius (m) around every part when culling columns (a safety factor well above that deviation).
 CULL_MARGIN_M = 0.05
