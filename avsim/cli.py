@@ -14,7 +14,7 @@ def _generate(args: argparse.Namespace) -> int:
     from .generate import generate, make_request  # noqa: PLC0415
 
     req = make_request(args.out, args.people, args.minutes, args.seed, args.scene, args.set,
-                       args.concurrent, args.workers)
+                       args.concurrent, args.workers, args.ray)
     command = "avsim " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     data = generate(req, overwrite=args.overwrite, resume=args.resume, command=command,
                     progress=not args.quiet)
@@ -93,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override one config field (repeatable)")
     g.add_argument("--workers", type=int, default=1, help="parallel local processes")
+    g.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run sessions on a Ray cluster (or 'local'); the output folder must be shared")
     g.add_argument("--concurrent", type=int, default=1,
                    help="people walking at once in each session (default 1, as in the paper)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing output")

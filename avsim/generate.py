@@ -48,6 +48,7 @@ class Request:
     scene: SceneSpec
     concurrent: int = 1
     workers: int = 1
+    ray: str | None = None  # a Ray cluster address, or "local" for a Ray instance on this machine
 
     @property
     def duration_s(self) -> float:
@@ -72,7 +73,7 @@ def session_name(i: int) -> str:
 
 def make_request(out: str | Path, people: int, minutes: float, seed: int | None = None,
                  scene: str = "pedaware-lab", sets: list[str] = (), concurrent: int = 1,
-                 workers: int = 1) -> Request:
+                 workers: int = 1, ray: str | None = None) -> Request:
     """Validate arguments; raise :class:`ConfigError` naming the bad one."""
     if isinstance(people, bool) or not isinstance(people, int) or people < 1:
         raise ConfigError(f"--people: {people!r} must be a whole number >= 1")
@@ -94,7 +95,12 @@ def make_request(out: str | Path, people: int, minutes: float, seed: int | None 
     # every session's config must build before anything is written
     for i in range(math.ceil(people / concurrent)):
         session_config(spec, seed, i)
-    return Request(Path(out), people, float(minutes), seed, spec, concurrent, workers)
+    if ray is not None:
+        try:
+            import ray as _ray  # noqa: F401, PLC0415
+        except ImportError:
+            raise ConfigError("--ray: Ray is not installed; pip install 'avsim[ray]'") from None
+    return Request(Path(out), people, float(minutes), seed, spec, concurrent, workers, ray)
 
 
 def session_config(spec: SceneSpec, seed: int, session: int) -> SceneConfig:
@@ -297,7 +303,9 @@ def generate(req: Request, overwrite: bool = False, resume: bool = False, comman
                           "walkers": len(req.sessions[i]), "persons": req.sessions[i],
                           "duration_s": req.duration_s}
     with _progress(progress, n, n - len(todo)) as advance:
-        if req.workers == 1 or len(todo) <= 1:
+        if req.ray is not None:
+            results.update(_run_on_ray(req, todo, advance))
+        elif req.workers == 1 or len(todo) <= 1:
             for i in todo:
                 results[i] = run_session(req, i)
                 advance()
@@ -311,6 +319,35 @@ def generate(req: Request, overwrite: bool = False, resume: bool = False, comman
     data = manifest(req, [results[i] for i in range(n)], command)
     write_json(out / "dataset.json", data)
     return data
+
+
+def _run_on_ray(req: Request, todo: list[int], advance) -> dict[int, dict]:
+    """Run sessions as Ray tasks (one CPU each). Workers write into ``req.out`` directly, so on a
+    cluster it must be storage that every node mounts at the same path."""
+    import ray  # noqa: PLC0415
+
+    started = not ray.is_initialized()
+    if started:
+        if req.ray == "local":
+            ray.init(num_cpus=req.workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=req.ray, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1)(run_session)
+        pending = {task.remote(req, i): i for i in todo}
+        out = {}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(done[0])
+            out[i] = ray.get(done[0])
+            if not (req.out / session_name(i) / "meta.json").is_file():
+                raise ConfigError(f"--ray: session {i} finished on a node whose {req.out} is not this "
+                                  "machine's; the output must be on storage shared by every node")
+            advance()
+        return out
+    finally:
+        if started:
+            ray.shutdown()
 
 
 class _progress:

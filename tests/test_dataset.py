@@ -132,3 +132,8 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(full, tmp_path):
 def test_workers_do_not_change_the_files(full, tmp_path):
     tiny(tmp_path / "w2", "--workers", "2")
     assert _files(tmp_path / "w2") == _files(full)
+
+
+def test_ray_local_mode_gives_the_same_files(full, tmp_path):
+    tiny(tmp_path / "ray", "--ray", "local", "--workers", "2")
+    assert _files(tmp_path / "ray") == _files(full)
