@@ -219,7 +219,8 @@ def test_ingest_raw_images_and_a_bag_without_avsim_meta(rig, tmp_path):
     assert np.max(np.abs(est[seen] - np.asarray(ms["lidar"]["beam_altitude_deg"])[seen])) < 0.5
 
 
-def _write_bag(path: Path, fmt: str, topics: list[tuple[str, str, object]]) -> None:
+def _write_bag(path: Path, fmt: str, messages: list[tuple[str, str, int, object]]) -> None:
+    """Write (topic, msgtype, bag time ns, message) records with rosbags."""
     from avsim.io.rosbag import typestore
 
     ts = typestore(fmt)
@@ -230,10 +231,12 @@ def _write_bag(path: Path, fmt: str, topics: list[tuple[str, str, object]]) -> N
         from rosbags.rosbag2 import StoragePlugin, Writer
         w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     ser = ts.serialize_ros1 if fmt == "ros1" else ts.serialize_cdr
+    conns = {}
     with w:
-        for topic, msgtype, msg in topics:
-            c = w.add_connection(topic, msgtype, typestore=ts)
-            w.write(c, EPOCH_NS, ser(msg, msgtype))
+        for topic, msgtype, t, msg in messages:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
+            w.write(conns[topic], t, ser(msg, msgtype))
 
 
 def _nothing_left(parent: Path, out: Path) -> None:
@@ -278,7 +281,7 @@ def test_missing_topic(fmt, tmp_path):
 
     String = typestore(fmt).types["std_msgs/msg/String"]
     bag = tmp_path / ("chatter.bag" if fmt == "ros1" else "chatter")
-    _write_bag(bag, fmt, [("/chatter", "std_msgs/msg/String", String(data="hi"))])
+    _write_bag(bag, fmt, [("/chatter", "std_msgs/msg/String", EPOCH_NS, String(data="hi"))])
     with pytest.raises(ConfigError, match="missing topic for audio.*/audio/audio_stamped.*/chatter"):
         ingest(bag, tmp_path / "out")
     _nothing_left(tmp_path, tmp_path / "out")
@@ -338,3 +341,95 @@ def test_ingest_refuses_a_non_empty_output(bags, tmp_path):
     with pytest.raises(ConfigError, match="refusing"):
         ingest(bags["ros2"], out, overwrite=True)
     assert (out / "keep.txt").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_ingest_a_rig_style_bag(fmt, tmp_path):
+    """A bag as a real rig records it: unstamped AudioData, bgr8 raw images, an Ouster cloud, tf from the
+    sensor frame (no 'world'), and frame names that try to climb out of the output folder."""
+    from avsim.io.rosbag import _Msgs, ouster_cloud
+    from avsim.sensors.lidar import SCAN_DTYPE
+
+    m = _Msgs(fmt)
+    T = m.T
+    rng = np.random.default_rng(0)
+    fs, ch, chunk = 16000, 4, 1600
+    pcm = rng.integers(-3000, 3000, size=(8 * chunk, ch)).astype(np.int16)
+    t0 = 1_750_000_000 * 10**9 + 123_456_789
+    msgs = [("/audio/audio_info", "audio_common_msgs/msg/AudioInfo", t0,
+             T["audio_common_msgs/msg/AudioInfo"](channels=ch, sample_rate=fs, sample_format="S16LE",
+                                                  bitrate=fs * ch * 16, coding_format="wave"))]
+    for k in range(8):   # audio arrives 40 ms after the first camera frame, with a jittered clock
+        t = t0 + 40_000_000 + k * 100_000_000 + (int(rng.integers(-2_000_000, 2_000_000)) if k else 0)
+        data = T["audio_common_msgs/msg/AudioData"](data=np.frombuffer(pcm[k * chunk:(k + 1) * chunk].tobytes(), np.uint8))
+        msgs.append(("/audio/audio", "audio_common_msgs/msg/AudioData", t, data))
+    frames = rng.integers(0, 256, size=(4, 6, 8, 3)).astype(np.uint8)   # RGB
+    evil = "../../escape"
+    for i, rgb in enumerate(frames):
+        t = t0 + i * 200_000_000
+        img = m.image(t, rgb[..., ::-1])
+        img.encoding, img.header.frame_id = "bgr8", evil
+        msgs.append(("/camera/color/image_raw", "sensor_msgs/msg/Image", t, img))
+        info = m.camera_info(t, 8, 6, np.array([[5.0, 0, 3.5], [0, 5.0, 2.5], [0, 0, 1]]), np.zeros(5))
+        info.header.frame_id = evil
+        msgs.append(("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", t, info))
+    scan = np.zeros((4, 16), SCAN_DTYPE)
+    az = -2 * np.pi * np.arange(16) / 16
+    alt = np.radians([10.0, 3.0, -3.0, -10.0])
+    scan["range"] = 2.0
+    scan["x"] = (2.0 * np.cos(alt)[:, None] * np.cos(az)).astype(np.float32)
+    scan["y"] = (2.0 * np.cos(alt)[:, None] * np.sin(az)).astype(np.float32)
+    scan["z"] = (2.0 * np.sin(alt)[:, None] * np.ones(16)).astype(np.float32)
+    scan["intensity"] = 0.37
+    scan["ring"] = np.arange(4)[:, None]
+    scan["t_offset"] = np.arange(16) / 16 * 0.1
+    cloud = ouster_cloud(scan)
+    cloud["intensity"] = 900.0          # a real driver's signal photon count, not a 0..1 remission
+    for j in range(3):
+        t = t0 + j * 100_000_000
+        msgs.append(("/ouster/points", "sensor_msgs/msg/PointCloud2", t, m.points(t, cloud, "os_sensor")))
+    cam_pose = np.eye(4)
+    cam_pose[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    cam_pose[:3, 3] = (0.1, 0.0, -0.3)
+    tf = m.tf(t0, {evil: cam_pose}, "tf_static")
+    tf.transforms[0].header.frame_id = "os_sensor"
+    msgs.append(("/tf_static", "tf2_msgs/msg/TFMessage", t0, tf))
+    msgs.sort(key=lambda r: r[2])
+    bag = tmp_path / "bags" / ("rig.bag" if fmt == "ros1" else "rig")
+    bag.parent.mkdir()
+    _write_bag(bag, fmt, msgs)
+
+    out = tmp_path / "work" / "out"
+    ingest(bag, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bags", "work"]
+    assert sorted(p.name for p in (tmp_path / "work").iterdir()) == ["out"]
+    assert verify(out) == []
+    d = out / "session_000"
+    meta = json.loads((d / "meta.json").read_text())
+    # audio: the chunks in order, after 40 ms of leading zeros (session time 0 = the first frame)
+    a, rate = sf.read(d / "audio.wav", dtype="int16", always_2d=True)
+    pad = round(0.040 * fs)
+    assert rate == fs and meta["audio"]["leading_pad_samples"] == pad
+    assert not a[:pad].any() and np.array_equal(a[pad:], pcm)
+    assert meta["duration_s"] == pytest.approx(len(a) / fs)
+    assert 0 < meta["audio"]["stamp_minus_sample_clock_max_s"] <= 0.004
+    # camera: bgr8 → RGB PNG, frames at 5 fps
+    cam = read_csv(d / "camera.csv")
+    assert list(cam["frame"]) == [0, 1, 2, 3] and np.allclose(cam["t_s"], [0, 0.2, 0.4, 0.6])
+    for i, rel in enumerate(cam["file"]):
+        with Image.open(d / rel) as im:
+            assert np.array_equal(np.asarray(im), frames[i])
+    assert meta["camera"]["fps"] == pytest.approx(5.0)
+    assert meta["camera"]["frame_id"] == evil        # kept as text, never used as a path
+    # no 'world' frame: the LIDAR frame is the world; the camera's pose comes through tf
+    assert meta["source"]["world_frame"] == "os_sensor"
+    assert np.allclose(meta["lidar"]["world_from_lidar"], np.eye(4))
+    assert np.allclose(meta["camera"]["world_from_camera"], cam_pose)
+    # LIDAR: organised 4 × 16, intensity from the reflectivity (0.37 → 37 / 100), beam table estimated
+    got = np.load(d / "lidar" / "000002.npy")
+    assert got.shape == (4, 16) and np.allclose(got["intensity"], 0.37)
+    assert np.allclose(got["range"], 2.0) and np.allclose(got["t_offset"], scan["t_offset"], atol=1e-9)
+    assert np.allclose(meta["lidar"]["beam_altitude_deg"], [10, 3, -3, -10], atol=1e-4)
+    assert meta["lidar"]["rate_hz"] == pytest.approx(10.0)
+    smp = read_csv(d / "samples.csv")
+    assert len(smp["sample"]) == int(len(a) / fs / 0.4)
