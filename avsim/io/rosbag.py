@@ -605,7 +605,7 @@ def _choose_topics(reader, bag: Path, topics: dict | None) -> dict[str, list]:
         if role in ("tf", "tf_static", "meta"):
             continue
         cands = sorted(t for t, cs in by_topic.items() if cs[0].msgtype in types)
-        if role == "image":
+        if role in ("image", "compressed", "camera_info"):   # the colour camera, not depth / infrared
             cands = [t for t in cands if "depth" not in t and "infra" not in t]
         if len(cands) == 1:
             out[role] = by_topic[cands[0]]
