@@ -5,9 +5,15 @@ part's world pose into ``MjData.geom_xpos`` / ``geom_xmat`` and renders through 
 ``mjr_readPixels`` on an offscreen buffer (EGL, or OSMesa where EGL is missing):
 
 1. the RGB pass (with depth when asked) — lit, textured; no shadows or MSAA on the fast path;
-2. the segmentation pass — every geom in a flat id colour, mapped to walker index + 1;
-3. for walkers seen in 2, an unoccluded-silhouette pass (static scene hidden, other walkers moved
-   away), at ``1 / visibility_downsample`` resolution, for the visible fraction.
+2. the segmentation pass — walkers and rig in flat id colours (room surfaces, which can hide no one,
+   left out), mapped to walker index + 1;
+3. only for walkers that something may hide (their mask touches the rig, or another walker's
+   projected box overlaps theirs), an unoccluded-silhouette pass (static scene hidden, other walkers
+   moved away) at ``1 / visibility_downsample`` resolution, for the visible fraction.
+
+Frames in which no walker's projected 3D box meets the image skip 2 and 3 and reuse one render of the
+empty room (the renderer is deterministic, so the pixels are those a fresh render would give); the
+sensor noise is still drawn per frame. The sensor model and the encoders run on two writer threads.
 
 The render is a pinhole image with the focal length of ``camera_matrix(cfg)`` (padded when the lens
 distorts, then remapped), treated as relative radiance by the sensor model (``camera_sensor``).
@@ -494,7 +500,9 @@ class CameraRenderer:
             "distortion": {"model": "brown_conrady_opencv", "k1": cam.k1, "k2": cam.k2, "p1": cam.p1,
                            "p2": cam.p2, "k3": cam.k3, "coeffs": self.dist.tolist()},
             "lighting": self.lighting, "lights": self.index.lights,
-            "sensor": self.exposure.to_meta(),
+            "sensor": {**self.exposure.to_meta(), "signal_vs_normal": (
+                self.exposure.electrons_at_white * self.exposure.gain
+                / (Exposure.from_config(cam, "normal").electrons_at_white * cam.normal_gain))},
             "renderer": self.renderer_name, "mujoco_version": mujoco.__version__,
             "quality": "quality" if self.quality else "fast",
             "render": {"width": self.rw, "height": self.rh, "pad_x": self.lens.pad_x,
@@ -560,10 +568,11 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
 
     ``frames``: frame indices to render (None: ``camera.frame_selection`` — every frame
     ``0 .. floor(duration·fps) - 1``, or the frame nearest each ``samples.segment_s`` segment's centre);
-    frame i is
-    exposed at t = i / fps. Writes ``camera/NNNNNN.jpg`` (or .png), ``camera/NNNNNN_mask.png``,
-    optionally ``camera/NNNNNN_depth.png`` and ``camera.csv``. Draws from ``rng_for("camera")``
-    (random lighting) and ``rng_for("camera_noise")`` (sensor noise).
+    frame i is exposed at t = i / fps (global shutter). Writes ``camera/NNNNNN.jpg`` (or .png),
+    ``camera/NNNNNN_mask.png``, optionally ``camera/NNNNNN_depth.png``, and ``camera.csv`` (one row per
+    rendered frame; see DATASET.md). Draws from ``rng_for("camera")`` (random lighting) and
+    ``rng_for("camera_noise")`` (sensor noise) only. ``progress(n_done, n_total)`` after each frame.
+    ``poser`` / ``part_color`` replace ``avsim.world.bodies.pose_bodies`` / ``PART_COLOR`` (tests).
     """
     from PIL import Image
 
