@@ -40,6 +40,8 @@ def _preview(args: argparse.Namespace) -> int:
 def _verify(args: argparse.Namespace) -> int:
     from .io.verify import verify  # noqa: PLC0415
 
+    if not (Path(args.dir) / "dataset.json").is_file():
+        raise ConfigError(f"{args.dir}: not an avsim dataset (no dataset.json)")
     problems = verify(Path(args.dir))
     for p in problems:
         print(f"FAIL {p}", file=sys.stderr)
@@ -55,15 +57,37 @@ def _export(args: argparse.Namespace) -> int:
 
     module, func = EXPORTERS[args.format]
     exporter = getattr(importlib.import_module(module), func)
-    kwargs = {"fmt": args.bag_format} if args.format == "rosbag" else {}
-    result = exporter(Path(args.dir), Path(args.out), **kwargs)
-    print(f"exported {args.dir} as {args.format} to {args.out}"
-          + (f": {result}" if isinstance(result, (int, str)) else ""))
+    kwargs = {}
+    if args.format == "rosbag":
+        kwargs = {"fmt": args.bag_format, "images": args.images, "overwrite": args.overwrite}
+    elif args.format == "avpedaware":
+        kwargs = {"overwrite": args.overwrite}
+    exporter(Path(args.dir), Path(args.out), **kwargs)
+    print(f"exported {args.dir} as {args.format} to {args.out}")
     return 0
 
 
 EXPORTERS = {"kitti": ("avsim.io.kitti", "export_kitti"),
-             "openpcdet": ("avsim.io.kitti", "export_openpcdet")}
+             "openpcdet": ("avsim.io.kitti", "export_openpcdet"),
+             "rosbag": ("avsim.io.rosbag", "export_rosbag"),
+             "avpedaware": ("avsim.io.avpedaware", "export_avpedaware")}
+
+
+def _ingest(args: argparse.Namespace) -> int:
+    from .io.rosbag import ingest  # noqa: PLC0415
+
+    topics = {}
+    for text in args.topic:
+        role, sep, name = text.partition("=")
+        if not sep:
+            raise ConfigError(f"--topic {text!r}: expected ROLE=NAME (roles: audio, audio_info, image, "
+                              "compressed, camera_info, points, tf_static, tf, meta)")
+        topics[role] = name
+    require = tuple(r for r in args.require.split(",") if r)
+    data = ingest(Path(args.bag), Path(args.out), topics=topics or None, require=require,
+                  images=args.images, overwrite=args.overwrite)
+    print(f"ingested {args.bag} into {args.out} ({len(data.get('sessions', []))} session)")
+    return 0
 
 
 def _scenes(args: argparse.Namespace) -> int:
@@ -119,7 +143,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("out", help="output folder")
     e.add_argument("--format", dest="bag_format", choices=("ros1", "ros2"), default="ros2",
                    help="rosbag only: ROS 1 .bag or ROS 2 MCAP (default ros2)")
+    e.add_argument("--images", choices=("both", "raw", "compressed"), default="both",
+                   help="rosbag only: sensor_msgs/Image, CompressedImage (the JPEG bytes), or both")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing output")
     e.set_defaults(func=_export)
+
+    i = sub.add_parser("ingest", help="turn a rig bag (real or exported) into an avsim dataset")
+    i.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder")
+    i.add_argument("out", help="output dataset folder")
+    i.add_argument("--require", default="audio,camera,lidar",
+                   help="streams that must be present (comma-separated; default all three)")
+    i.add_argument("--topic", action="append", default=[], metavar="ROLE=NAME",
+                   help="topic for a role when it differs from the rig's (repeatable)")
+    i.add_argument("--images", choices=("auto", "raw", "compressed"), default="auto")
+    i.add_argument("--overwrite", action="store_true")
+    i.set_defaults(func=_ingest)
 
     s = sub.add_parser("scenes", help="list the scene presets")
     s.set_defaults(func=_scenes)
