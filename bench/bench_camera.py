@@ -64,7 +64,8 @@ def main() -> None:
         dt = np.diff(np.r_[t0, stamps])
         size = sum(p.stat().st_size for p in (Path(tmp) / "camera").iterdir()) / len(frames)
     fps, cpu_fps = len(frames) / wall, len(frames) / cpu
-    print(f"\navsim fast path ({meta['renderer']}, no shadows, no MSAA, lighting {meta['lighting']}):")
+    path = "fast path, no shadows, no MSAA" if meta["quality"] == "fast" else "quality path, shadows, 4x MSAA"
+    print(f"\navsim {path} ({meta['renderer']}, lighting {meta['lighting']}):")
     print(f"  {fps:6.1f} frames/s wall, {cpu_fps:6.1f} frames/s per CPU-second "
           f"({1000 * cpu / len(frames):.1f} ms CPU a frame), {size / 1e3:.0f} kB written a frame")
     print(f"  walker in the picture in {seen.mean():.0%} of frames: median {1000 * np.median(dt[seen]):.1f} ms"
@@ -105,7 +106,7 @@ def main() -> None:
     print(f"\nMuJoCo Renderer defaults (4x MSAA, 4096 shadow map), RGB + segmentation + same writes, "
           f"{len(sub)} frames:")
     print(f"  {fps_d:6.1f} frames/s wall, {cpu_fps_d:6.1f} frames/s per CPU-second")
-    print(f"\nspeed-up of the fast path: {fps / fps_d:.1f}x wall, {cpu_fps / cpu_fps_d:.1f}x CPU")
+    print(f"\nspeed-up of the avsim path: {fps / fps_d:.1f}x wall, {cpu_fps / cpu_fps_d:.1f}x CPU")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
