@@ -409,3 +409,28 @@ def test_mask_png_and_contact_sheet(session, world, tmp_path):
     assert sheet.shape[1] == 3 * 160 + 2 * 4 and sheet.shape[0] > 2 * 90
     # the walker's colour (outline / box) is drawn on
     assert np.any(np.all(sheet == (255, 64, 64), axis=-1))
+
+
+def test_many_walkers_use_the_24_bit_segment_ids():
+    """Past 254 scene geoms the segment id spans the green byte too: walkers must still be told apart."""
+    cfg = load_scene("pedaware-lab", SMALL).draw(np.random.default_rng(0))
+    T = world_from_camera(cfg)
+    g = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 25), np.linspace(-0.5, 0.5, 10)), -1).reshape(-1, 2)
+    centres = transform(T, np.c_[g, np.full(len(g), 2.5)])
+    world_, poser, colors = sphere_world(cfg, centres, np.full(len(g), 0.03))
+    with CameraRenderer(world_, "normal", np.random.default_rng(0), poser, colors) as r:
+        r.place(r.pose(np.zeros(1)), 0)
+        res = r.render(rects=None, visibility=False)
+        assert r.scn.ngeom > 255
+    uv, _ = project(camera_matrix(cfg), T, centres)
+    px = np.rint(uv).astype(int)
+    assert np.array_equal(res["mask"][px[:, 1], px[:, 0]], np.arange(1, len(g) + 1))
+
+
+def test_no_walkers_renders_an_empty_room(tmp_path):
+    cfg = load_scene("pedaware-lab", SMALL).draw(np.random.default_rng(0))
+    world_, poser, colors = sphere_world(cfg, np.zeros((0, 3)), [])
+    meta = write_camera(world_, tmp_path, rng_for(), frames=[0, 5], poser=poser, part_color=colors)
+    rows = read_csv(tmp_path / "camera.csv")
+    assert len(rows) == 2 and meta["n_frames"] == 2 and list(rows[0]) == ["frame", "t_s", "file", "mask_file"]
+    assert not load_mask(tmp_path, rows[1]).any()
