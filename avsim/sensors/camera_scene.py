@@ -140,8 +140,10 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
     spec.visual.global_.offheight = int(render_height)
     spec.visual.quality.offsamples = 4 if quality else 0
     spec.visual.quality.shadowsize = 2048 if quality else 0
-    spec.visual.quality.numslices = 20
-    spec.visual.quality.numstacks = 12
+    # Capsule / sphere tessellation: 16 slices put a 5 cm limb within 0.6 px of the true circle at 1 m;
+    # MuJoCo's defaults (28 × 16) cost ~15 % more frame time on a software rasteriser.
+    spec.visual.quality.numslices = 28 if quality else 16
+    spec.visual.quality.numstacks = 16 if quality else 8
     (x0, y0, z0), (x1, y1, z1) = cfg.room.bounds_m
     extent = float(math.dist((x0, y0, z0), (x1, y1, z1)))
     spec.stat.extent = extent
