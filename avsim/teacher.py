@@ -1,0 +1,748 @@
+"""A geometric LIDAR teacher for recordings from a static rig: every label the student needs, no annotation.
+
+The rig does not move, so the empty room is a fixed range image. From a session's scans:
+
+1. :func:`background_model` — a high percentile of the range per (ring, column) over many scans (a
+   walker covers any one pixel only in a small share of them);
+2. :func:`foreground` — returns clearly nearer than the background;
+3. :func:`cluster_points` — connected components of the foreground points in bird's eye view
+   (scipy ``cKDTree`` pairs + ``csgraph.connected_components``);
+4. :func:`fit_box` — the pedestrian's 7-value box ``(x, y, z, l, w, h, yaw)`` in the LIDAR frame. The LIDAR
+   sees one side of a person only, so the box comes from a size prior (l from the walking speed, w fixed)
+   and observed extents, its centre pushed away from the sensor by the box's half-depth along the ray,
+   its bottom on the floor (the calibration), its top at the highest return, its yaw the walking
+   direction from a track over the session's samples;
+5. the in-view label D (:func:`box_in_view`: the box centre projects into the image, as the exact label)
+   and a coarse person mask S (:func:`person_mask`: the projected box silhouette, kept where the image
+   columns hold projected foreground points, from the highest such point down to the box's floor edge).
+
+:func:`label_dataset` writes ``teacher.csv`` and ``teacher_masks/`` into every session of a dataset (an
+image ``detector`` — e.g. YOLOv4 + PSPNet with the user's weights — may supply D and S instead) and
+refreshes ``dataset.json``'s checksums (:func:`refresh_checksums`); :func:`evaluate_teacher` measures
+the labels against the exact simulated ones (AP at 3D IoU, Dx/Dy, mask IoU, D accuracy) with
+``avsim.train.metrics``.
+
+Frames: LIDAR (x forward, y left, z up, metres), world and OpenCV camera as in ``DATASET.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError
+
+#: Columns of ``teacher.csv`` (one row per detection per sample; a sample without one gets det = -1).
+TEACHER_COLUMNS = ("sample", "det", "scan", "frame", "t_center_s", "x", "y", "z", "l", "w", "h", "yaw",
+                   "score", "points", "in_fov", "mask_file")
+TEACHER_FORMATS = {"t_center_s": "%.4f", "score": "%.4f"}
+Detector = Callable[[np.ndarray], tuple[bool, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class TeacherParams:
+    """The teacher's knobs (defaults tuned on simulated ``pedaware-lab`` sessions, seed 1; see tests).
+
+    Lengths in metres, speeds in m/s.
+    """
+
+    percentile: float = 90.0          # background: this percentile of the valid ranges per pixel
+    margin_m: float = 0.25            # foreground: at least this much nearer than the background
+    cluster_radius_m: float = 0.2     # BEV link distance of the connected components
+    min_points: int = 8               # smaller clusters are dropped
+    min_top_m: float = 0.9            # a person's highest return is at least this far above the floor
+    max_extent_m: float = 1.6         # a person's BEV extent is at most this
+    width_m: float = 0.66             # size prior: box width across the heading (arms included)
+    length_stand_m: float = 0.30      # size prior: box length along the heading when standing ...
+    length_per_speed_s: float = 0.38  # ... growing with the walking speed (the stride)
+    length_max_m: float = 0.9
+    head_margin_m: float = 0.02       # box top above the highest return (beam spacing on the skull)
+    push: float = 0.6                 # centre = nearest visible depth + push · box half-depth along the ray
+    track_gate_m: float = 1.0         # link detections of consecutive samples closer than this
+    scan_gate_m: float = 0.4          # link detections of neighbouring scans closer than this
+    moving_mps: float = 0.25          # slower: the heading is held from the track's moving times
+    track_push_m: float = 0.1         # tracking: the centroid of the visible side pushed this far back
+    smooth: int = 3                   # velocity: moving average over this many samples (1 = none)
+
+
+# --- background and foreground ------------------------------------------------------------------------
+
+def background_model(ranges: np.ndarray, percentile: float = 90.0) -> np.ndarray:
+    """The empty room's range image.
+
+    ranges : (n_scans, beams, columns) float, metres, Ouster range (0 = no return), from a static rig.
+    Returns (beams, columns) float32: the ``percentile`` of each pixel's valid ranges (0 where a pixel
+    never returned). A walker shortens a pixel's range in the few scans it covers it, so a high
+    percentile is the wall / floor / rig behind (biased up by about 1.3 σ of the range noise).
+    """
+    r = np.asarray(ranges, dtype=np.float32)
+    if r.ndim != 3 or len(r) == 0:
+        raise ValueError(f"background_model: expected (n_scans, beams, columns) ranges, got {r.shape}")
+    r = np.sort(np.where(r > 0, r, np.inf), axis=0)  # no-returns sort last
+    n = np.sum(np.isfinite(r), axis=0)
+    # linear interpolation between order statistics (numpy's default percentile) over the valid ones
+    pos = np.clip(percentile / 100.0, 0.0, 1.0) * np.maximum(n - 1, 0)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, np.maximum(n - 1, 0))
+    a = np.take_along_axis(r, lo[None], axis=0)[0]
+    b = np.take_along_axis(r, hi[None], axis=0)[0]
+    with np.errstate(invalid="ignore"):  # inf - inf where a pixel never returned
+        bg = a + (pos - lo) * np.where(hi > lo, b - a, 0.0)
+    return np.where(n > 0, bg, 0.0).astype(np.float32)
+
+
+def foreground(scan: np.ndarray, background: np.ndarray, margin_m: float = 0.25) -> np.ndarray:
+    """(beams, columns) bool: returns at least ``margin_m`` nearer than the background (or where the
+    background never returned). ``scan``: an organised scan (structured, with ``range``) or its ranges."""
+    r = scan["range"] if scan.dtype.names else scan
+    if r.shape != background.shape:
+        raise ValueError(f"foreground: scan {r.shape} and background {background.shape} differ")
+    return (r > 0) & ((background <= 0) | (r < background - margin_m))
+
+
+def cluster_points(xy: np.ndarray, radius_m: float = 0.2, min_points: int = 8) -> np.ndarray:
+    """Connected components of points closer than ``radius_m`` (single linkage).
+
+    xy : (n, d) float, metres (the BEV x, y of foreground points). Returns (n,) int labels 0..k-1 by
+    decreasing size, -1 for points in components smaller than ``min_points``.
+    """
+    from scipy.sparse import coo_matrix  # noqa: PLC0415
+    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    xy = np.asarray(xy, dtype=float)
+    n = len(xy)
+    if n == 0:
+        return np.zeros(0, int)
+    # link the occupied cells of a fine grid (a person's ~1000 returns fill ~100 cells of 5 cm): the
+    # same components to within one cell size, without the millions of point pairs
+    cell = radius_m / 4
+    keys, inverse = np.unique(np.floor(xy / cell).astype(np.int64), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    centres = (keys + 0.5) * cell
+    m = len(keys)
+    pairs = cKDTree(centres).query_pairs(radius_m, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    _, comp_cell = connected_components(graph, directed=False)
+    comp = comp_cell[inverse]
+    counts = np.bincount(comp)
+    order = np.argsort(-counts, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    labels = rank[comp]
+    labels[counts[comp] < min_points] = -1
+    return labels
+
+
+# --- the box ------------------------------------------------------------------------------------------
+
+def prior_length(speed_mps: float | None, p: TeacherParams = TeacherParams()) -> float:
+    """Box length (m) along the heading for a walking speed (the stride opens the legs and arms)."""
+    v = 0.0 if speed_mps is None or not np.isfinite(speed_mps) else float(speed_mps)
+    return float(min(p.length_stand_m + p.length_per_speed_s * v, p.length_max_m))
+
+
+def pca_heading(xy: np.ndarray, centre: np.ndarray) -> float:
+    """Heading guess (rad) of a standing person: normal to the main axis of the visible BEV points (the
+    shoulder line when seen from the front or back), the sign facing the sensor."""
+    d = xy - xy.mean(axis=0)
+    if len(d) < 3:
+        return float(math.atan2(-centre[1], -centre[0]))
+    _, vecs = np.linalg.eigh(d.T @ d)
+    major = vecs[:, 1]
+    normal = np.array([-major[1], major[0]])
+    if normal @ centre > 0:
+        normal = -normal
+    return float(math.atan2(normal[1], normal[0]))
+
+
+def fit_box(points: np.ndarray, floor_z: float, yaw: float | None = None, speed_mps: float | None = None,
+            params: TeacherParams = TeacherParams()) -> np.ndarray:
+    """The pedestrian box of one cluster.
+
+    points : (n, 3) float, metres, LIDAR frame — the cluster's returns (one side of the body);
+    floor_z : the floor's height in the LIDAR frame (−mount height for a level rig);
+    yaw : heading (rad, LIDAR frame) when known (the track's walking direction), else a PCA guess;
+    speed_mps : walking speed, for the length prior.
+    Returns (7,) float: x, y, z, l, w, h, yaw — the box in the LIDAR frame (bottom on the floor).
+    """
+    p = params
+    pts = np.asarray(points, dtype=float)
+    xy = pts[:, :2]
+    c0 = xy.mean(axis=0)
+    theta = math.atan2(c0[1], c0[0])
+    ray = np.array([math.cos(theta), math.sin(theta)])
+    lat = np.array([-ray[1], ray[0]])
+    if yaw is None:
+        yaw = pca_heading(xy, c0)
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    v = np.array([-u[1], u[0]])
+    ext_u = float(np.ptp(xy @ u)) if len(xy) > 1 else 0.0
+    ext_v = float(np.ptp(xy @ v)) if len(xy) > 1 else 0.0
+    length = max(prior_length(speed_mps, p), min(ext_u, p.length_max_m))
+    width = max(p.width_m, min(ext_v, 1.0))
+    # half-depth of the box along the viewing ray: its support function in that direction
+    half_depth = 0.5 * (length * abs(u @ ray) + width * abs(v @ ray))
+    depth = xy @ ray
+    lateral = xy @ lat
+    d_c = float(np.percentile(depth, 5)) + p.push * half_depth
+    s_lo, s_hi = np.percentile(lateral, [2, 98])
+    centre = d_c * ray + 0.5 * (s_lo + s_hi) * lat
+    top = float(np.max(pts[:, 2])) + p.head_margin_m
+    h = max(top - floor_z, 0.3)
+    return np.array([centre[0], centre[1], floor_z + h / 2, length, width, h,
+                     math.atan2(math.sin(yaw), math.cos(yaw))])
+
+
+def box_corners(box: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of a 7-value box (same frame as the box)."""
+    x, y, z, l, w, h, yaw = (float(b) for b in box)
+    c, s = math.cos(yaw), math.sin(yaw)
+    sx = np.array([1, 1, -1, -1, 1, 1, -1, -1]) * l / 2
+    sy = np.array([1, -1, -1, 1, 1, -1, -1, 1]) * w / 2
+    sz = np.array([-1, -1, -1, -1, 1, 1, 1, 1]) * h / 2
+    return np.stack([x + c * sx - s * sy, y + s * sx + c * sy, z + sz], axis=1)
+
+
+# --- detections in one scan ---------------------------------------------------------------------------
+
+@dataclass
+class Cluster:
+    """Foreground points of one candidate person in one scan (LIDAR frame, metres)."""
+
+    points: np.ndarray      # (n, 3)
+    t_offset_s: float       # mean firing time of its columns after the scan start
+    score: float            # confidence 0..1 (more points, a person's height → higher)
+    box: np.ndarray | None = None
+
+
+def detect_clusters(scan: np.ndarray, background: np.ndarray, floor_z: float,
+                    params: TeacherParams = TeacherParams(), period_s: float = 0.1) -> list[Cluster]:
+    """Person-like foreground clusters of one organised scan (structured (beams, columns) array);
+    ``period_s``: the scan period (1 / rate_hz), for the clusters' mean firing time across the seam."""
+    p = params
+    fg = foreground(scan, background, p.margin_m)
+    s = scan[fg]
+    if len(s) == 0:
+        return []
+    pts = np.stack([s["x"], s["y"], s["z"]], axis=1).astype(float)
+    keep = pts[:, 2] > floor_z + 0.05  # floor returns are never a person
+    pts, t_off = pts[keep], s["t_offset"][keep].astype(float)
+    labels = cluster_points(pts[:, :2], p.cluster_radius_m, p.min_points)
+    out = []
+    for k in range(labels.max() + 1 if len(labels) else 0):
+        sel = labels == k
+        q = pts[sel]
+        top = float(q[:, 2].max()) - floor_z
+        extent = float(np.hypot(*np.ptp(q[:, :2], axis=0)))
+        if top < p.min_top_m or extent > p.max_extent_m:
+            continue
+        # t_offset wraps at the scan seam (column 0 at +x): take the circular mean over the scan period
+        score = (1 - math.exp(-len(q) / 40.0)) * (1.0 if 1.2 <= top <= 2.3 else 0.5)
+        out.append(Cluster(q, _circular_mean(t_off[sel], period_s), score))
+    return out
+
+
+def _circular_mean(t: np.ndarray, period: float | None = None) -> float:
+    if len(t) == 0:
+        return 0.0
+    lo, hi = float(t.min()), float(t.max())
+    if period is None or hi - lo < period / 2:
+        return float(t.mean())
+    a = 2 * np.pi * t / period
+    m = math.atan2(np.sin(a).mean(), np.cos(a).mean()) % (2 * np.pi)
+    return float(m * period / (2 * np.pi))
+
+
+# --- camera labels -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Calibration:
+    """The rig's calibration as in meta.json: LIDAR → world, camera → world (OpenCV), K, image size."""
+
+    world_from_lidar: np.ndarray
+    world_from_camera: np.ndarray
+    K: np.ndarray
+    width: int
+    height: int
+    dist: np.ndarray
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> Calibration:
+        try:
+            cam, lid = meta["camera"], meta["lidar"]
+            dist = np.asarray((cam.get("distortion") or {}).get("coeffs", [0.0] * 5), float)
+            return cls(np.asarray(lid["world_from_lidar"], float), np.asarray(cam["world_from_camera"], float),
+                       np.asarray(cam["K"], float), int(cam["width"]), int(cam["height"]), dist)
+        except (KeyError, TypeError) as exc:
+            raise ConfigError(f"meta.json: calibration field {exc} missing (camera.K, camera.width, "
+                              "camera.height, camera.world_from_camera, lidar.world_from_lidar)") from None
+
+    @property
+    def floor_z(self) -> float:
+        """The floor (world z = 0) in the LIDAR frame, below the sensor (level rig)."""
+        T = self.world_from_lidar
+        return float(-T[2, 3] / T[2, 2])
+
+    def project_lidar(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (n, 2) and camera depth (n,) of LIDAR-frame points (n, 3), through the lens."""
+        from .sensors.camera_sensor import project_distorted  # noqa: PLC0415  (numpy only)
+
+        world = np.asarray(pts, float) @ self.world_from_lidar[:3, :3].T + self.world_from_lidar[:3, 3]
+        return project_distorted(self.K, self.world_from_camera, self.dist, world)
+
+
+def box_in_view(box: np.ndarray, calib: Calibration) -> bool:
+    """D: the box centre lies in front of the camera and projects inside the image (the exact label's
+    rule, ``avsim.geometry.in_view`` of the centre)."""
+    uv, z = calib.project_lidar(np.asarray(box, float)[None, :3])
+    u, v = uv[0]
+    return bool(z[0] > 0 and -0.5 <= u <= calib.width - 0.5 and -0.5 <= v <= calib.height - 0.5)
+
+
+def box_silhouette(box: np.ndarray, calib: Calibration, near_m: float = 0.05) -> np.ndarray:
+    """(H, W) bool: the image region of the box (its part at least ``near_m`` in front of the camera)."""
+    from PIL import Image, ImageDraw  # noqa: PLC0415
+    from scipy.spatial import ConvexHull, QhullError  # noqa: PLC0415
+
+    corners = box_corners(box)
+    world = corners @ calib.world_from_lidar[:3, :3].T + calib.world_from_lidar[:3, 3]
+    cam = (world - calib.world_from_camera[:3, 3]) @ calib.world_from_camera[:3, :3]
+    z = cam[:, 2]
+    verts = list(cam[z >= near_m])
+    edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+    for a, b in edges:  # clip the box by the near plane: add the edges' crossings
+        if (z[a] - near_m) * (z[b] - near_m) < 0:
+            t = (near_m - z[a]) / (z[b] - z[a])
+            verts.append(cam[a] + t * (cam[b] - cam[a]))
+    mask = np.zeros((calib.height, calib.width), bool)
+    if len(verts) < 3:
+        return mask
+    verts = np.array(verts)
+    world_v = verts @ calib.world_from_camera[:3, :3].T + calib.world_from_camera[:3, 3]
+    lidar_v = (world_v - calib.world_from_lidar[:3, 3]) @ calib.world_from_lidar[:3, :3]
+    uv, _ = calib.project_lidar(lidar_v)
+    lim = 4.0 * max(calib.width, calib.height)
+    uv = np.clip(uv, -lim, lim)
+    try:
+        hull = uv[ConvexHull(uv).vertices]
+    except QhullError:
+        return mask
+    img = Image.new("1", (calib.width, calib.height), 0)
+    ImageDraw.Draw(img).polygon([tuple(q) for q in hull], fill=1)
+    return np.asarray(img, dtype=bool)
+
+
+def person_mask(box: np.ndarray, points: np.ndarray, calib: Calibration) -> np.ndarray:
+    """S, coarse: (H, W) bool. The box silhouette, kept in the image columns that hold the cluster's
+    projected foreground points (widened by the LIDAR's horizontal spacing), from the highest such point
+    in each column down to the silhouette's bottom (legs below the lowest beam are not scanned)."""
+    sil = box_silhouette(box, calib)
+    if not sil.any() or len(points) == 0:
+        return sil if len(points) == 0 else np.zeros_like(sil)
+    uv, z = calib.project_lidar(points)
+    ok = (z > 0.05) & np.all(np.isfinite(uv), axis=1)
+    uv = uv[ok]
+    if len(uv) == 0:
+        return np.zeros_like(sil)
+    H, W = sil.shape
+    u = np.rint(uv[:, 0]).astype(int)
+    v = np.rint(uv[:, 1]).astype(int)
+    inside = (u >= 0) & (u < W)
+    u, v = u[inside], v[inside]
+    if len(u) == 0:
+        return np.zeros_like(sil)
+    # the columns' spacing in pixels: f · (2π / columns) at the cluster's distance ~ 1-5 px; widen by the
+    # median gap between distinct occupied columns so the splat is contiguous
+    cols = np.unique(u)
+    gap = int(np.clip(np.median(np.diff(cols)) if len(cols) > 1 else 1, 1, 8))
+    top = np.full(W, H, int)
+    np.minimum.at(top, u, np.clip(v, 0, H - 1))
+    # widen: each column takes the highest top among its neighbours within the gap
+    from scipy.ndimage import minimum_filter1d  # noqa: PLC0415
+
+    top = minimum_filter1d(top, size=2 * gap + 1, mode="nearest")
+    rows = np.arange(H)[:, None]
+    return sil & (rows >= top[None, :] - gap)
+
+
+# --- a session ---------------------------------------------------------------------------------------
+
+def _session_background(session, params: TeacherParams, max_scans: int = 400) -> np.ndarray:
+    scans = session.scans
+    ids = np.asarray(scans.get("scan", []), int)
+    if len(ids) == 0:
+        raise ConfigError(f"{session.dir}: lidar.csv lists no scans; the teacher needs the LIDAR")
+    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(max_scans, len(ids))).round().astype(int))]
+    ranges = np.stack([session.scan(int(j))["range"] for j in pick])
+    return background_model(ranges, params.percentile)
+
+
+def _provisional_centre(points: np.ndarray, p: TeacherParams) -> np.ndarray:
+    """BEV centre guess (for tracking): the points' centroid pushed a torso's half depth away."""
+    c = points[:, :2].mean(axis=0)
+    return c + p.track_push_m * c / max(float(np.linalg.norm(c)), 1e-6)
+
+
+def _link_tracks(centres: list[np.ndarray], times: np.ndarray, gate_m: float) -> list[np.ndarray]:
+    """Greedy nearest-neighbour track ids per detection, sample after sample."""
+    ids, next_id, prev = [], 0, np.zeros((0, 2))
+    prev_ids = np.zeros(0, int)
+    prev_t = -np.inf
+    for t, c in zip(times, centres):
+        cur = np.full(len(c), -1)
+        if len(c) and len(prev) and t - prev_t < 1.5:
+            d = np.linalg.norm(c[:, None, :] - prev[None, :, :], axis=2)
+            for _ in range(min(d.shape)):
+                i, j = np.unravel_index(np.argmin(d), d.shape)
+                if d[i, j] > gate_m * max(1.0, (t - prev_t) / 0.4):
+                    break
+                cur[i] = prev_ids[j]
+                d[i, :] = np.inf
+                d[:, j] = np.inf
+        for i in range(len(c)):
+            if cur[i] < 0:
+                cur[i] = next_id
+                next_id += 1
+        ids.append(cur)
+        if len(c):
+            prev, prev_ids, prev_t = c, cur, t
+    return ids
+
+
+def label_session(session, detector: Detector | None = None, params: TeacherParams = TeacherParams(),
+                  progress: Callable[[int, int], None] | None = None) -> tuple[dict, dict[int, np.ndarray]]:
+    """Teacher labels of one session (an ``avsim.dataset.Session``).
+
+    Returns (columns of teacher.csv, {sample: (H, W) uint8 mask}); the mask holds det + 1 per pixel of
+    each detection's S (or 1 = person, from ``detector``).
+    """
+    p = params
+    S = session.samples
+    if not S or "scan" not in S:
+        raise ConfigError(f"{session.dir}: samples.csv (with a scan column) is needed to label a session")
+    calib = Calibration.from_meta(session.meta)
+    floor_z = calib.floor_z
+    rate = float(session.meta["lidar"].get("rate_hz", 10.0))
+    scan_t0 = dict(zip(np.asarray(session.scans.get("scan", []), int),
+                       np.asarray(session.scans.get("t_s", []), float)))
+    background = _session_background(session, p)
+    sample_ids, first = np.unique(np.asarray(S["sample"], int), return_index=True)
+    t_c = np.asarray(S["t_center_s"], float)[first]
+    scan_of = np.asarray(S["scan"], int)[first]
+    frame_of = np.asarray(S.get("frame", np.full(len(S["sample"]), -1)), int)[first]
+    cache: dict[int, list[Cluster]] = {}
+
+    def clusters_of(j: int) -> list[Cluster]:
+        if j not in cache:
+            cache[j] = detect_clusters(session.scan(int(j)), background, floor_z, p, period_s=1.0 / rate) \
+                if j in scan_t0 else []
+        return cache[j]
+
+    def centres_times(j: int) -> tuple[np.ndarray, np.ndarray]:
+        cl = clusters_of(j)
+        return (np.array([_provisional_centre(c.points, p) for c in cl]).reshape(-1, 2),
+                np.array([scan_t0.get(j, j / rate) + c.t_offset_s for c in cl]))
+
+    per_sample: list[list[Cluster]] = []
+    prov, pt_time, v_near = [], [], []
+    for k, j in enumerate(scan_of):
+        j = int(j)
+        cl = clusters_of(j) if j >= 0 else []
+        per_sample.append(cl)
+        c, t = centres_times(j) if j >= 0 else (np.zeros((0, 2)), np.zeros(0))
+        prov.append(c)
+        pt_time.append(t)
+        # velocity from the neighbouring scans when the recording has them (a real rig's 10 Hz stream)
+        vn = np.full((len(cl), 2), np.nan)
+        if len(cl) and (j - 1 in scan_t0 or j + 1 in scan_t0):
+            ends = []
+            for jj in (j - 1, j + 1):
+                cc, tt = centres_times(jj) if jj in scan_t0 else (np.zeros((0, 2)), np.zeros(0))
+                ends.append((cc, tt))
+            for i in range(len(cl)):
+                got = []
+                for cc, tt in ends:
+                    if len(cc):
+                        d = np.linalg.norm(cc - c[i], axis=1)
+                        n = int(np.argmin(d))
+                        if d[n] < p.scan_gate_m:
+                            got.append((cc[n], tt[n]))
+                            continue
+                    got.append((c[i], t[i]))
+                (a, ta), (b, tb) = got
+                if tb - ta > 1e-3:
+                    vn[i] = (b - a) / (tb - ta)
+        v_near.append(vn)
+        if progress:
+            progress(k + 1, 2 * len(scan_of))
+    # sample-to-sample tracks: the velocity where the neighbouring scans are missing, and the heading
+    # held through pauses
+    tracks = _link_tracks(prov, t_c, p.track_gate_m)
+    vel = [np.full((len(c), 2), np.nan) for c in prov]
+    for tid in np.unique(np.concatenate(tracks)) if tracks and len(np.concatenate(tracks)) else []:
+        idx = [(k, int(np.flatnonzero(tr == tid)[0])) for k, tr in enumerate(tracks) if np.any(tr == tid)]
+        vn = np.array([v_near[k][i] for k, i in idx])
+        if len(idx) >= 2:
+            tt = np.array([pt_time[k][i] for k, i in idx])
+            cc = np.array([prov[k][i] for k, i in idx])
+            v = np.stack([np.gradient(cc[:, 0], tt), np.gradient(cc[:, 1], tt)], axis=1)
+            if p.smooth > 1 and len(v) >= p.smooth:
+                h = p.smooth // 2
+                v = np.stack([np.convolve(np.pad(v[:, a], h, mode="edge"), np.ones(2 * h + 1) / (2 * h + 1),
+                                          "valid") for a in range(2)], axis=1)
+            v = np.where(np.isfinite(vn), vn, v)
+        else:
+            v = vn
+        speed = np.linalg.norm(v, axis=1)
+        heading = np.arctan2(v[:, 1], v[:, 0])
+        moving = speed >= p.moving_mps
+        if moving.any():  # hold the heading of the nearest moving time while standing
+            mi = np.flatnonzero(moving)
+            near = mi[np.abs(np.arange(len(v))[:, None] - mi[None, :]).argmin(axis=1)]
+            heading = np.where(moving, heading, heading[near])
+        else:
+            heading[:] = np.nan
+        for n, (k, i) in enumerate(idx):
+            vel[k][i] = (speed[n] * math.cos(heading[n]), speed[n] * math.sin(heading[n])) \
+                if np.isfinite(heading[n]) else (np.nan, np.nan)
+    cols: dict[str, list] = {c: [] for c in TEACHER_COLUMNS}
+    masks: dict[int, np.ndarray] = {}
+    for k, cl in enumerate(per_sample):
+        sid = int(sample_ids[k])
+        image_d, image_s = None, None
+        if detector is not None and frame_of[k] >= 0:
+            image_d, image_s = detector(session.image(int(frame_of[k])))
+            image_s = np.asarray(image_s, bool)
+        mask = np.zeros((calib.height, calib.width), np.uint8)
+        rows = []
+        for i, c in enumerate(cl):
+            vx, vy = vel[k][i]
+            speed = math.hypot(vx, vy) if np.isfinite(vx) else None
+            yaw = math.atan2(vy, vx) if np.isfinite(vx) else None
+            box = fit_box(c.points, floor_z, yaw, speed, p)
+            if np.isfinite(vx):  # the points were fired before / after the sample's centre time
+                dt = t_c[k] - pt_time[k][i]
+                box[0] += vx * dt
+                box[1] += vy * dt
+            c.box = box
+            if image_d is None:
+                d = box_in_view(box, calib)
+                m = person_mask(box, c.points, calib)
+                mask[m & (mask == 0)] = i + 1
+            else:
+                d = bool(image_d)
+            rows.append((i, box, c.score, len(c.points), d))
+        if image_s is not None:
+            if image_s.shape != mask.shape:
+                raise ValueError(f"detector: mask shape {image_s.shape}, expected {mask.shape}")
+            mask = image_s.astype(np.uint8)
+        if not rows:
+            rows.append((-1, np.full(7, np.nan), 0.0, 0, bool(image_d) if image_d is not None else False))
+        masks[sid] = mask
+        for i, box, score, npts, d in rows:
+            for name, val in (("sample", sid), ("det", i), ("scan", int(scan_of[k])), ("frame", int(frame_of[k])),
+                              ("t_center_s", float(t_c[k])), ("score", float(score)), ("points", npts),
+                              ("in_fov", int(d)), ("mask_file", f"teacher_masks/{sid:06d}.png")):
+                cols[name].append(val)
+            for a, name in enumerate("xyzlwh"):
+                cols[name].append(float(box[a]))
+            cols["yaw"].append(float(box[6]))
+        if progress:
+            progress(len(scan_of) + k + 1, 2 * len(scan_of))
+    out = {c: np.asarray(v) for c, v in cols.items()}
+    for c in ("sample", "det", "scan", "frame", "points", "in_fov"):
+        out[c] = out[c].astype(int)
+    return out, masks
+
+
+# --- a dataset ---------------------------------------------------------------------------------------
+
+def _write_png(path: Path, mask: np.ndarray) -> None:
+    from PIL import Image  # noqa: PLC0415
+
+    from .io.files import atomic_path  # noqa: PLC0415
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(mask, np.uint8)).save(tmp, format="PNG", compress_level=1)
+
+
+def refresh_checksums(dataset_dir: str | Path, paths: list[str] | None = None) -> dict:
+    """Bring ``dataset.json``'s ``files`` up to date after files were added, changed or removed.
+
+    paths : dataset-relative paths (files or folders) to re-hash; a listed path that no longer exists
+    is dropped from the manifest. None: every session folder. Writes the manifest atomically and
+    returns its new ``files`` mapping.
+    """
+    from .io.files import sha256, write_json  # noqa: PLC0415
+
+    root = Path(dataset_dir)
+    manifest_path = root / "dataset.json"
+    manifest = json.loads(manifest_path.read_text())
+    files = dict(manifest.get("files", {}))
+    if paths is None:
+        paths = [str(s["dir"]) for s in manifest.get("sessions", [])]
+    for rel in paths:
+        rel = Path(rel).as_posix().rstrip("/")
+        target = root / rel
+        stale = [k for k in files if k == rel or k.startswith(rel + "/")]
+        for k in stale:
+            if not (root / k).is_file():
+                del files[k]
+        if target.is_file():
+            files[rel] = sha256(target)
+        elif target.is_dir():
+            for f in sorted(q for q in target.rglob("*") if q.is_file() and not q.name.startswith(".")):
+                files[f.relative_to(root).as_posix()] = sha256(f)
+    manifest["files"] = dict(sorted(files.items()))
+    write_json(manifest_path, manifest)
+    return manifest["files"]
+
+
+def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
+                  params: TeacherParams = TeacherParams(),
+                  progress: Callable[[int, int], None] | None = None) -> dict:
+    """Write teacher labels into every session of a dataset (generated or ingested).
+
+    Per session: ``teacher.csv`` (:data:`TEACHER_COLUMNS`) and ``teacher_masks/NNNNNN.png`` (NNNNNN =
+    sample id; uint8, 0 = background, det + 1 = that teacher row's person; 1 = person when a detector
+    supplied S), written atomically; old masks not rewritten are removed; then ``dataset.json``'s
+    checksums are refreshed. ``detector(image (H, W, 3) uint8 RGB) -> (in_view, mask (H, W) bool)``
+    replaces the LIDAR teacher's D and S (the boxes stay the LIDAR's).
+    Returns {session id: {"samples": n, "detections": n}}.
+    """
+    from . import dataset as ds  # noqa: PLC0415
+    from .io.files import write_csv  # noqa: PLC0415
+
+    data = ds.open(dataset_dir)
+    summary, touched = {}, []
+    for n, session in enumerate(data.sessions):
+        cols, masks = label_session(session, detector, params)
+        mdir = session.dir / "teacher_masks"
+        mdir.mkdir(exist_ok=True)
+        for sid, m in masks.items():
+            _write_png(mdir / f"{sid:06d}.png", m)
+        wanted = {f"{sid:06d}.png" for sid in masks}
+        for old in mdir.glob("*.png"):
+            if old.name not in wanted:
+                old.unlink()
+        write_csv(session.dir / "teacher.csv", cols, TEACHER_FORMATS)
+        rel = session.dir.relative_to(data.root).as_posix()
+        touched += [f"{rel}/teacher.csv", f"{rel}/teacher_masks"]
+        summary[session.id] = {"samples": len(masks), "detections": int(np.sum(cols["det"] >= 0))}
+        if progress:
+            progress(n + 1, len(data.sessions))
+    refresh_checksums(data.root, touched)
+    return summary
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    from PIL import Image  # noqa: PLC0415
+
+    with Image.open(path) as im:
+        return np.asarray(im)
+
+
+def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
+    """The teacher's labels (``teacher.csv``, from :func:`label_dataset`) against the exact ones.
+
+    Boxes: every (sample, walker) row of samples.csv is a ground truth; teacher rows are matched per
+    sample greedily by score at each IoU threshold; AP is the precision–recall AP over all teacher
+    detections (``avsim.train.metrics.average_precision``, misses and false alarms counted). Dx, Dy,
+    mean IoU: over ground truths matched to a detection (BEV centre within 1 m). D accuracy: per ground
+    truth, its matched detection's in_fov (0 if none) against the exact in_fov. Mask IoU: per sample
+    frame, the union of teacher masks against the union of exact walker masks (frames where either is
+    non-empty). Returns a flat dict of numbers.
+    """
+    from . import dataset as ds  # noqa: PLC0415
+    from .train import metrics  # noqa: PLC0415
+
+    thresholds = metrics.IOU_THRESHOLDS if thresholds is None else tuple(thresholds)
+    data = ds.open(dataset_dir)
+    scores, n_gt = [], 0
+    tp = {t: [] for t in thresholds}
+    pairs_pred, pairs_gt, d_true, d_pred, mask_iou = [], [], [], [], []
+    for session in data.sessions:
+        path = session.dir / "teacher.csv"
+        if not path.is_file():
+            raise ConfigError(f"{path}: missing; run label_dataset (avsim label) first")
+        from .io.files import read_csv  # noqa: PLC0415
+
+        T = read_csv(path)
+        S = session.samples
+        if "x" not in S:
+            raise ConfigError(f"{session.dir}/samples.csv: no exact labels (x..yaw) to evaluate against")
+        for sid in np.unique(np.asarray(S["sample"], int)):
+            g = np.flatnonzero(np.asarray(S["sample"], int) == sid)
+            gt = np.stack([S[c][g] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1).astype(float)
+            r = np.flatnonzero((np.asarray(T["sample"], int) == sid) & (np.asarray(T["det"], int) >= 0))
+            pred = np.stack([T[c][r] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1).astype(float)
+            sc = np.asarray(T["score"][r], float)
+            n_gt += len(g)
+            iou = np.array([[metrics.iou_3d(pb, gb) for gb in gt] for pb in pred]).reshape(len(r), len(g))
+            order = np.argsort(-sc, kind="stable")
+            scores.extend(sc[order])
+            for t in thresholds:
+                free = np.ones(len(g), bool)
+                for i in order:
+                    cand = np.where(free, iou[i], -1.0)
+                    j = int(np.argmax(cand)) if len(g) else -1
+                    hit = j >= 0 and cand[j] >= t
+                    if hit:
+                        free[j] = False
+                    tp[t].append(hit)
+            # centre matching (for Dx / Dy and D)
+            dist = np.linalg.norm(pred[:, None, :2] - gt[None, :, :2], axis=2) if len(r) else np.zeros((0, len(g)))
+            matched = np.full(len(g), -1)
+            dd = dist.copy()
+            for _ in range(min(dd.shape)):
+                i, j = np.unravel_index(np.argmin(dd), dd.shape)
+                if dd[i, j] > 1.0:
+                    break
+                matched[j] = i
+                dd[i, :] = np.inf
+                dd[:, j] = np.inf
+            for j in range(len(g)):
+                d_true.append(int(S["in_fov"][g[j]]))
+                if matched[j] >= 0:
+                    pairs_pred.append(pred[matched[j]])
+                    pairs_gt.append(gt[j])
+                    d_pred.append(int(T["in_fov"][r[matched[j]]]))
+                else:
+                    rows_s = np.flatnonzero(np.asarray(T["sample"], int) == sid)
+                    d_pred.append(int(T["in_fov"][rows_s[0]]) if len(rows_s) and T["det"][rows_s[0]] < 0 else 0)
+            frame = int(S["frame"][g[0]]) if "frame" in S else -1
+            mrow = np.flatnonzero(np.asarray(T["sample"], int) == sid)
+            if frame >= 0 and len(mrow):
+                try:
+                    exact = session.mask(frame) > 0
+                except (KeyError, OSError):
+                    continue
+                mine = _read_mask(session.dir / str(T["mask_file"][mrow[0]])) > 0
+                union = np.count_nonzero(exact | mine)
+                if union:
+                    mask_iou.append(np.count_nonzero(exact & mine) / union)
+    out: dict = {"n_gt": int(n_gt), "n_det": int(len(scores))}
+    aps = []
+    for t in thresholds:
+        ap = metrics.average_precision(np.asarray(scores), np.asarray(tp[t], bool), n_gt) if n_gt else float("nan")
+        out[f"AP@{t:.2f}"] = ap
+        aps.append(ap)
+    out["AP@0.3"] = out.get("AP@0.30", float("nan"))
+    out["AP@avg"] = float(np.mean(aps)) if aps else float("nan")
+    out["recall@1m"] = len(pairs_gt) / n_gt if n_gt else float("nan")
+    if pairs_gt:
+        m = metrics.detection_metrics(np.array(pairs_pred), np.array(pairs_gt), thresholds=thresholds)
+        out["Dx"], out["Dy"], out["mean_iou_matched"] = m["Dx"], m["Dy"], m["mean_iou"]
+        pp, gg = np.array(pairs_pred), np.array(pairs_gt)
+        out["centre_err_median_m"] = float(np.median(np.hypot(*(pp[:, :2] - gg[:, :2]).T)))
+        out["height_err_mean_m"] = float(np.mean(np.abs(pp[:, 5] - gg[:, 5])))
+    out["D_accuracy"] = float(np.mean(np.array(d_true) == np.array(d_pred))) if d_true else float("nan")
+    out["mask_iou"] = float(np.mean(mask_iou)) if mask_iou else float("nan")
+    out["mask_frames"] = len(mask_iou)
+    return out

@@ -1,0 +1,194 @@
+"""The geometric LIDAR teacher against exact simulated labels (and on synthetic primitives)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from avsim import dataset, teacher
+from avsim.io.files import read_csv
+from avsim.io.verify import verify
+from avsim.train import metrics
+
+from conftest import run_cli
+
+# One walker for 30 s in the lab, every sample with its scan and frame; a 160x90 camera (masks) and the
+# full 64 x 1024 LIDAR (the teacher's defaults were tuned on the default rig, seed 1 — these are seed 5).
+GEN = ["--people", "1", "--minutes", "0.5", "--seed", "5", "--quiet",
+       "--set", "samples.sensors=samples", "--set", "camera.width_px=160", "--set", "camera.height_px=90",
+       "--set", "mics.fs_hz=16000"]
+
+
+@pytest.fixture(scope="module")
+def labelled(tmp_path_factory):
+    out = tmp_path_factory.mktemp("teacher") / "ds"
+    run_cli("generate", "--out", str(out), *GEN)
+    summary = teacher.label_dataset(out)
+    return out, summary
+
+
+def _pairs(root):
+    """(teacher box, exact box) per sample with a detection nearest the exact centre."""
+    pred, gt = [], []
+    for s in dataset.open(root):
+        T, S = read_csv(s.dir / "teacher.csv"), s.samples
+        for k in range(len(S["sample"])):
+            r = np.flatnonzero((T["sample"] == S["sample"][k]) & (T["det"] >= 0))
+            if not len(r):
+                continue
+            g = np.array([S[c][k] for c in ("x", "y", "z", "l", "w", "h", "yaw")])
+            p = np.stack([T[c][r] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1)
+            pred.append(p[np.argmin(np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]))])
+            gt.append(g)
+    return np.array(pred), np.array(gt)
+
+
+# --- unit tests on synthetic data ----------------------------------------------------------------
+
+def test_background_model_ignores_a_walker_in_a_minority_of_scans():
+    rng = np.random.default_rng(0)
+    room = rng.uniform(1.5, 4.0, (8, 32)).astype(np.float32)
+    ranges = room + rng.normal(0, 0.02, (60, 8, 32)).astype(np.float32)
+    walker = rng.uniform(size=(60, 8, 32)) < 0.3           # 30 % of scans occluded per pixel
+    ranges[walker] = rng.uniform(0.6, 1.2, walker.sum())
+    ranges[rng.uniform(size=ranges.shape) < 0.05] = 0.0    # dropouts
+    ranges[:, 0, 0] = 0.0                                   # a pixel that never returns
+    bg = background_model = teacher.background_model(ranges, 90.0)
+    assert bg.shape == (8, 32) and bg[0, 0] == 0.0
+    err = np.abs(background_model - room)[1:]
+    # the 90th percentile of N(room, 2 cm) sits 1.28 sigma up; allow for sampling scatter
+    assert np.all(err < 0.08) and abs(np.median(bg[1:] - room[1:]) - 1.28 * 0.02) < 0.01
+    fg = teacher.foreground(ranges[0], bg, 0.25)
+    np.testing.assert_array_equal(fg[1:], walker[0][1:] & (ranges[0][1:] > 0))
+
+
+def test_clusters_split_two_people_and_keep_one_body_whole():
+    rng = np.random.default_rng(1)
+    a = rng.normal((2.0, 0.0), 0.08, (300, 2))
+    b = rng.normal((2.0, 1.2), 0.08, (200, 2))
+    speck = np.array([[0.0, -2.0], [0.05, -2.0]])
+    labels = teacher.cluster_points(np.vstack([a, b, speck]), 0.2, 8)
+    assert set(labels[:300]) == {0} and set(labels[300:500]) == {1} and set(labels[500:]) == {-1}
+
+
+def test_box_fit_pushes_the_centre_behind_the_visible_side():
+    # the sensor-facing half of a 0.2 m-radius cylinder (a torso) 2 m away at 30°, 0.4-1.7 m tall
+    rng = np.random.default_rng(2)
+    c = 2.0 * np.array([math.cos(0.5236), math.sin(0.5236)])
+    phi = 0.5236 + math.pi + rng.uniform(-1.4, 1.4, 800)
+    z = rng.uniform(0.4, 1.7, 800) - 1.4
+    pts = np.stack([c[0] + 0.2 * np.cos(phi), c[1] + 0.2 * np.sin(phi), z], axis=1)
+    box = teacher.fit_box(pts, floor_z=-1.4, yaw=0.3, speed_mps=1.0)
+    centroid_err = np.linalg.norm(pts[:, :2].mean(axis=0) - c)
+    assert np.linalg.norm(box[:2] - c) < 0.6 * centroid_err          # the push moves it toward the truth
+    assert np.linalg.norm(box[:2]) > np.linalg.norm(pts[:, :2].mean(axis=0))
+    assert abs(box[5] - (1.7 + 0.02)) < 0.01 and abs(box[2] - (-1.4 + box[5] / 2)) < 1e-9   # on the floor
+    assert box[6] == pytest.approx(0.3)
+
+
+def test_refresh_checksums_adds_updates_and_drops(tmp_path):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "a.txt").write_text("a")
+    (tmp_path / "dataset.json").write_text(json.dumps({"sessions": [{"dir": "s"}],
+                                                        "files": {"s/a.txt": "0", "s/gone.txt": "0"}}))
+    (tmp_path / "s" / "new").mkdir()
+    (tmp_path / "s" / "new" / "b.png").write_bytes(b"b")
+    files = teacher.refresh_checksums(tmp_path, ["s/a.txt", "s/gone.txt", "s/new"])
+    import hashlib
+    assert files == {"s/a.txt": hashlib.sha256(b"a").hexdigest(),
+                     "s/new/b.png": hashlib.sha256(b"b").hexdigest()}
+
+
+# --- against the simulator's exact labels -----------------------------------------------------------
+
+def test_background_model_recovers_the_room_from_scans_with_a_walker(labelled):
+    root, _ = labelled
+    s = dataset.open(root)[0]
+    scans = np.stack([s.scan(int(j)) for j in s.scans["scan"]])
+    bg = teacher.background_model(scans["range"])
+    room = np.where((scans["instance"] == 0) & (scans["range"] > 0), scans["range"], np.nan)
+    truth = np.nanmedian(room, axis=0)                       # exact labels: the room's own returns
+    ok = np.isfinite(truth)
+    crossed = ok & np.any(scans["instance"] > 0, axis=0)     # pixels the walker covered at least once
+    assert crossed.sum() > 1000
+    err = np.abs(bg - truth)
+    # range noise 2 cm: the 90th percentile is ~2.6 cm above the median; a walker pixel leaking in would
+    # be off by metres
+    assert np.mean(err[ok] < 0.06) > 0.995 and np.mean(err[crossed] < 0.06) > 0.99
+
+
+def test_boxes_are_recovered_within_tolerance(labelled):
+    root, _ = labelled
+    pred, gt = _pairs(root)
+    n = len(dataset.open(root)[0].samples["sample"])
+    assert len(pred) >= 0.97 * n                              # a detection for nearly every sample
+    centre = np.hypot(pred[:, 0] - gt[:, 0], pred[:, 1] - gt[:, 1])
+    # tolerances: one side seen, the length (stride) a prior — median centre error < 12 cm, 90 % < 25 cm;
+    # height from the top return and the floor within 4 cm; width (prior) within 10 cm
+    assert np.median(centre) < 0.12 and np.percentile(centre, 90) < 0.25
+    assert np.mean(np.abs(pred[:, 5] - gt[:, 5])) < 0.04
+    assert np.abs(pred[:, 2] - pred[:, 5] / 2 - (gt[:, 2] - gt[:, 5] / 2)).max() < 0.02   # floor
+    assert np.median(np.abs(pred[:, 4] - gt[:, 4])) < 0.10
+
+
+def test_d_and_s_agree_with_the_exact_labels(labelled):
+    root, _ = labelled
+    m = teacher.evaluate_teacher(root)
+    # D is the exact rule applied to the teacher's centre: only walkers at the view's edge can differ
+    assert m["D_accuracy"] >= 0.95
+    # S is coarse (a box silhouette cut by LIDAR columns); measured 0.62-0.70 on the development sets
+    assert m["mask_frames"] >= 10 and m["mask_iou"] >= 0.5
+
+
+def test_teacher_ap_at_0_3(labelled):
+    root, _ = labelled
+    m = teacher.evaluate_teacher(root)
+    # Same-sized boxes reach IoU 0.3 up to ~0.24 m apart along the length (0.45 m) and ~0.36 m along the
+    # width (0.67 m); with a median centre error near 7 cm nearly every box passes. 0.8 leaves room for
+    # the heading errors of 0.4 s-spaced samples (measured 0.95-1.0 on other seeds).
+    assert m["AP@0.3"] >= 0.8 and m["AP@avg"] >= 0.6
+    assert m["Dx"] < 0.12 and m["Dy"] < 0.12
+    # the AP really is the colleague's: recompute it from teacher.csv for the one-walker case
+    pred, gt = _pairs(root)
+    ref = metrics.detection_metrics(pred, gt)
+    assert ref["Dx"] == pytest.approx(m["Dx"], abs=0.02)
+
+
+def test_label_dataset_keeps_the_manifest_intact_and_columns(labelled):
+    root, summary = labelled
+    assert verify(root) == []
+    s = dataset.open(root)[0]
+    T = read_csv(s.dir / "teacher.csv")
+    assert list(T) == list(teacher.TEACHER_COLUMNS)
+    assert set(np.unique(T["sample"]).astype(int)) == set(np.unique(s.samples["sample"]).astype(int))
+    assert summary[s.id]["samples"] == len(np.unique(T["sample"]))
+    mask = np.asarray(__import__("PIL.Image", fromlist=["Image"]).open(s.dir / str(T["mask_file"][0])))
+    assert mask.shape == (s.meta["camera"]["height"], s.meta["camera"]["width"]) and mask.dtype == np.uint8
+
+
+def test_a_detector_replaces_d_and_s(labelled, tmp_path):
+    root, _ = labelled
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    calls = []
+
+    def detector(image):
+        calls.append(image.shape)
+        m = np.zeros(image.shape[:2], bool)
+        m[10:20, 30:40] = True
+        return True, m
+
+    teacher.label_dataset(copy, detector=detector)
+    s = dataset.open(copy)[0]
+    T = read_csv(s.dir / "teacher.csv")
+    assert len(calls) == len(np.unique(T["sample"])) and calls[0] == (90, 160, 3)
+    assert np.all(T["in_fov"] == 1)
+    from PIL import Image
+    mask = np.asarray(Image.open(s.dir / str(T["mask_file"][0])))
+    assert mask.sum() == 100 and mask[10:20, 30:40].all()
+    assert np.isfinite(T["x"][T["det"] >= 0]).all()          # the boxes stay the LIDAR's
+    assert verify(copy) == []
