@@ -1,0 +1,308 @@
+"""The student: metrics against hand computations, model shapes, overfitting, offline weights, CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import urllib.error
+from pathlib import Path
+
+import numpy as np
+import pytest
+from avsim.train.metrics import average_precision, detection_metrics, iou_3d, rate_above
+
+torch = pytest.importorskip("torch")
+# one thread: on a shared 2-core machine a second OpenMP thread mostly spin-waits (≈30× slower)
+torch.set_num_threads(1)
+
+TINY_GEN = ["--set", "camera.width_px=96", "--set", "camera.height_px=54", "--set", "camera.fps=10",
+            "--set", "mics.fs_hz=16000", "--set", "lidar.enabled=false", "--set", "samples.sensors=samples"]
+TINY_MODEL = ["--spec-size", "32", "--image-size", "64", "--seg-size", "32", "--backbone", "resnet18",
+              "--backbone-weights", "none", "--kernels", "4", "--feature-dim", "64", "--threads", "1"]
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "avsim.train.cli", *args], check=False, capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def student_data(tmp_path_factory) -> Path:
+    """One person walking 30 s: ~29 kept samples (24 train, 5 val), 96x54 camera, 16 kHz audio."""
+    out = tmp_path_factory.mktemp("student") / "ds"
+    proc = subprocess.run([sys.executable, "-m", "avsim", "generate", "--people", "1", "--minutes", "0.5",
+                           "--seed", "5", "--out", str(out), "--quiet", *TINY_GEN],
+                          check=False, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+# --- IoU ---------------------------------------------------------------------------------------
+
+def test_iou_identical_is_one_and_disjoint_zero():
+    a = [1.0, -0.5, 0.2, 0.8, 0.6, 1.7, 0.7]
+    assert iou_3d(a, a) == pytest.approx(1.0, abs=1e-12)
+    far = [4.0, -0.5, 0.2, 0.8, 0.6, 1.7, 0.7]
+    assert iou_3d(a, far) == 0.0
+    above = [1.0, -0.5, 2.0, 0.8, 0.6, 1.7, 0.7]  # same footprint, no vertical overlap
+    assert iou_3d(a, above) == 0.0
+
+
+def test_rotated_overlap_matches_hand_computation():
+    # Two 2x2 squares about the same centre, one turned 45°: the overlap is a regular octagon of
+    # inradius 1, area 8 tan(pi/8) = 8(sqrt2 - 1); with equal heights IoU = A / (8 - A) = sqrt2 / 2.
+    a = [0, 0, 0, 2, 2, 1, 0]
+    b = [0, 0, 0, 2, 2, 1, math.pi / 4]
+    area = 8 * (math.sqrt(2) - 1)
+    assert iou_3d(a, b) == pytest.approx(area / (8 - area), rel=1e-9)
+    assert iou_3d(a, b) == pytest.approx(math.sqrt(2) / 2, rel=1e-9)
+    # half the height overlapping: intersection A·0.5, union 2·(4·1) - A·0.5
+    c = [0, 0, 0.5, 2, 2, 1, math.pi / 4]
+    assert iou_3d(a, c) == pytest.approx(0.5 * area / (8 - 0.5 * area), rel=1e-9)
+    # a box turned by 90° about a corner-offset centre: a 1x1 overlap of two 2x2 footprints
+    d = [1, 1, 0, 2, 2, 1, math.pi / 2]
+    assert iou_3d(a, d) == pytest.approx(1 / 7, rel=1e-9)
+
+
+def test_iou_matches_monte_carlo_on_random_boxes():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-2, 2, size=(200_000, 3))
+
+    def inside(box):
+        x, y, z, l, w, h, yaw = box
+        dx, dy = pts[:, 0] - x, pts[:, 1] - y
+        u = dx * math.cos(yaw) + dy * math.sin(yaw)
+        v = -dx * math.sin(yaw) + dy * math.cos(yaw)
+        return (abs(u) <= l / 2) & (abs(v) <= w / 2) & (abs(pts[:, 2] - z) <= h / 2)
+
+    for _ in range(4):
+        a = np.concatenate([rng.uniform(-0.3, 0.3, 3), rng.uniform(0.6, 1.4, 3), rng.uniform(-3, 3, 1)])
+        b = np.concatenate([a[:3] + rng.uniform(-0.4, 0.4, 3), rng.uniform(0.6, 1.4, 3), rng.uniform(-3, 3, 1)])
+        ia, ib = inside(a), inside(b)
+        mc = (ia & ib).sum() / (ia | ib).sum()
+        assert iou_3d(a, b) == pytest.approx(mc, abs=0.01)
+
+
+# --- AP ----------------------------------------------------------------------------------------
+
+def test_ap_perfect_is_one_and_reversed_confidences_lower():
+    scores = np.linspace(1, 0, 6)
+    assert average_precision(scores, np.ones(6, bool)) == pytest.approx(1.0)
+    tp = np.array([1, 1, 1, 0, 0, 0], bool)
+    # hits first: recall 0.5 at precision 1 → AP 0.5; hits last: precision 1/4, 2/5, 1/2 → envelope
+    # 0.5 over recall 0 … 0.5 → AP 0.25
+    assert average_precision(scores, tp) == pytest.approx(0.5)
+    assert average_precision(scores[::-1].copy(), tp) == pytest.approx(0.25)
+    assert rate_above(np.array([0.1, 0.31, 0.5, 0.3]), 0.3) == pytest.approx(0.5)
+
+
+def test_detection_metrics_centre_errors_and_ap():
+    gt = np.array([[1.0, 2.0, 0, 0.7, 0.6, 1.7, 0.0]] * 4)
+    pred = gt.copy()
+    pred[:, 0] += [0.0, 0.1, 0.2, 2.0]
+    pred[:, 1] -= [0.0, 0.3, 0.0, 0.0]
+    m = detection_metrics(pred, gt, scores=np.array([0.9, 0.8, 0.7, 0.6]))
+    assert m["Dx"] == pytest.approx(np.mean([0, 0.1, 0.2, 2.0]))
+    assert m["Dy"] == pytest.approx(0.3 / 4)
+    assert m["AP@0.20"] == pytest.approx(0.75)  # the far box is the only miss and ranks last
+    assert 0 < m["AP@avg"] <= m["AP@0.20"]
+
+
+# --- models --------------------------------------------------------------------------------------
+
+def _tiny_cfg(name, **kw):
+    from avsim.train.models import paper_defaults
+
+    base = {"spec_size": (32, 24), "image_size": (64, 64), "seg_size": 32, "backbone": "resnet18",
+                "backbone_weights": "none", "kernels": 4, "feature_dim": 32}
+    base.update(kw)
+    return paper_defaults(name, **base)
+
+
+@pytest.mark.parametrize("name", ["avpedaware", "visualnet", "audionet", "spectrogramnet", "vssdl"])
+def test_every_model_output_shapes(name):
+    from avsim.train.models import build_model
+
+    cfg = _tiny_cfg(name)
+    model = build_model(cfg).eval()
+    batch = {"spec": torch.randn(3, len(cfg.mics), 32, 24), "image": torch.randn(3, 3, 64, 64)}
+    out = model(batch)
+    assert out["box"].shape == (3, 7)
+    assert out["score_logit"].shape == (3,)
+    assert (out["d_logit"] is not None) == (name in ("avpedaware", "visualnet"))
+    if out["d_logit"] is not None:
+        assert out["d_logit"].shape == (3,)
+    assert (out["seg"] is not None) == (name in ("avpedaware", "vssdl"))
+    if out["seg"] is not None:
+        assert out["seg"].shape == (3, 2, 32, 32)
+    assert cfg.mics == ((0,) if name == "spectrogramnet" else (0, 1, 2, 3))
+
+
+def test_ablation_flags_and_seg_resolution():
+    from avsim.train.models import build_model
+
+    m = build_model(_tiny_cfg("avpedaware", attention=False, seg=False, seg_size=48, seg_upsample="bilinear"))
+    out = m.eval()({"spec": torch.randn(2, 4, 32, 24), "feat": torch.randn(2, 512, 2, 2)})
+    assert out["seg"] is None and out["box"].shape == (2, 7)
+    m = build_model(_tiny_cfg("avpedaware", seg_size=48, seg_upsample="bilinear")).eval()
+    assert m({"spec": torch.randn(2, 4, 32, 24), "feat": torch.randn(2, 512, 2, 2)})["seg"].shape == (2, 2, 48, 48)
+    # attention: D̂ = 1 makes the fused feature the visual one, so the audio input stops mattering
+    m = build_model(_tiny_cfg("avpedaware", dropout=0.0)).eval()
+    with torch.no_grad():
+        m.detect[-1].weight.zero_()
+        m.detect[-1].bias.fill_(60.0)
+        feat = torch.randn(2, 512, 2, 2)
+        b1 = m({"spec": torch.randn(2, 4, 32, 24), "feat": feat})["box"]
+        b2 = m({"spec": torch.randn(2, 4, 32, 24), "feat": feat})["box"]
+    assert torch.allclose(b1, b2, atol=1e-5)
+
+
+def test_frozen_backbone_has_no_trainable_parameters():
+    from avsim.train.models import build_model, trainable_parameters
+
+    frozen = build_model(_tiny_cfg("avpedaware"))
+    tuned = build_model(_tiny_cfg("avpedaware", finetune_backbone=True))
+    n_back = sum(p.numel() for p in tuned.visual.backbone.parameters())
+    assert sum(p.numel() for p in trainable_parameters(tuned)) - \
+        sum(p.numel() for p in trainable_parameters(frozen)) == n_back
+
+
+def test_pretrained_weights_offline_give_a_clear_error(monkeypatch, tmp_path):
+    from avsim.train.models import Backbone
+
+    from avsim.config import ConfigError
+
+    def offline(*a, **k):
+        raise urllib.error.URLError("Temporary failure in name resolution")
+
+    monkeypatch.setattr(torch.hub, "load_state_dict_from_url", offline)
+    with pytest.raises(ConfigError) as err:
+        Backbone("resnet50", "imagenet")
+    msg = str(err.value)
+    assert "offline" in msg and "--backbone-weights none" in msg and "--backbone resnet18" in msg
+    assert "--weights PATH" in msg
+    # a file given by path is read with weights_only
+    import torchvision
+
+    path = tmp_path / "r18.pt"
+    net = torchvision.models.resnet18(weights=None)
+    torch.save(net.state_dict(), path)
+    b = Backbone("resnet18", str(path))
+    assert torch.equal(b.body[0].weight, net.conv1.weight)
+    with pytest.raises(ConfigError, match="not a file"):
+        Backbone("resnet18", str(tmp_path / "missing.pt"))
+
+
+# --- data and training ------------------------------------------------------------------------------
+
+def test_dataset_items_and_darkening(student_data):
+    from avsim.train.data import AVSamples, DataConfig
+
+    cfg = DataConfig(spec_size=(32, 24), image_size=(64, 64), seg_size=32, dark_prob=1.0, dark_min=0.05)
+    ds = AVSamples(student_data, "train", cfg, augment=True, seed=1)
+    plain = AVSamples(ds.ds, "train", cfg)
+    it, ref = ds[0], plain[0]
+    assert it["spec"].shape == (4, 32, 24) and it["image"].shape == (3, 64, 64)
+    assert it["box"].shape == (7,) and it["mask"].shape == (32, 32)
+    f = ds.factor(0)
+    assert 0.05 <= f < 1
+    # darkening scales the [0, 1] image before ImageNet normalisation
+    from avsim.train.data import IMAGENET_MEAN, IMAGENET_STD
+
+    m, s = torch.tensor(IMAGENET_MEAN)[:, None, None], torch.tensor(IMAGENET_STD)[:, None, None]
+    assert torch.allclose(it["image"] * s + m, (ref["image"] * s + m) * f, atol=1e-5)
+    for i in range(len(ds)):
+        item = plain[i]
+        if not item["in_fov"]:
+            assert item["mask"].sum() == 0
+    assert any(plain[i]["mask"].sum() > 0 for i in range(len(ds)) if plain[i]["in_fov"])
+    ds.set_epoch(1)
+    assert ds.factor(0) != f  # a new draw each epoch
+
+
+def test_tiny_model_overfits_eight_samples(student_data):
+    from avsim.train.data import AVSamples, DataConfig
+    from avsim.train.losses import student_loss
+    from avsim.train.models import build_model
+
+    torch.manual_seed(0)
+    cfg = _tiny_cfg("avpedaware", dropout=0.0, seg_size=32, seg_channels=(8, 16, 16))
+    dcfg = DataConfig(spec_size=(32, 24), image_size=(64, 64), seg_size=32)
+    ds = AVSamples(student_data, "train", dcfg, max_samples=8)
+    m, s = ds.spec_stats()
+    ds.cfg.spec_mean_db, ds.cfg.spec_std_db = m, s
+    batch = {k: torch.stack([ds[i][k] for i in range(8)]) for k in ("spec", "image", "box", "d", "mask")}
+    model = build_model(cfg)
+    with torch.no_grad():
+        batch["feat"] = model.visual.backbone.eval()(batch.pop("image"))
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=2e-3)
+
+    def paper_loss():
+        model.eval()
+        with torch.no_grad():
+            return float(student_loss(model(batch), batch)["paper"])
+
+    before = paper_loss()
+    for _ in range(200):
+        model.train()
+        loss = student_loss(model(batch), batch)
+        opt.zero_grad()
+        loss["total"].backward()
+        opt.step()
+    after = paper_loss()
+    assert after <= 0.1 * before, (before, after)
+
+
+def test_cli_train_resume_eval_smoke(student_data, tmp_path):
+    run = tmp_path / "run"
+    cache = tmp_path / "cache"
+    common = ["--data", str(student_data), "--out", str(run), "--cache-dir", str(cache), "--quiet",
+              "--batch-size", "8", *TINY_MODEL]
+    p = _cli("train", "--model", "avpedaware", "--epochs", "1", *common)
+    assert p.returncode == 0, p.stderr
+    hist = [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
+    assert hist[0]["epoch"] == 1 and hist[0]["samples_per_s"] > 0
+    assert any(cache.rglob("*.npy"))  # the frozen backbone's features were cached
+    p = _cli("train", "--model", "avpedaware", "--epochs", "2", "--resume", *common)
+    assert p.returncode == 0, p.stderr
+    ck = torch.load(run / "last.pt", weights_only=True)
+    assert ck["epoch"] == 2 and ck["model_config"]["name"] == "avpedaware"
+    assert ck["model_config"]["seg_size"] == 32 and ck["data_config"]["spec_mean_db"] is not None
+    p = _cli("eval", "--checkpoint", str(run / "last.pt"), "--data", str(student_data), "--json",
+             "--cache-dir", str(cache), "--threads", "1")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    light = res["conditions"]["light"]
+    assert light["n"] == res["conditions"]["light in view"]["n"] + res["conditions"]["light out of view"]["n"]
+    for key in ("AP@0.3", "AP@avg", "rate@0.3", "Dx", "Dy"):
+        assert key in light
+    assert "synthetic" in res["dark_source"]
+    p = _cli("eval", "--checkpoint", str(run / "last.pt"), "--data", str(student_data),
+             "--cache-dir", str(cache), "--threads", "1")
+    assert "AP@0.3" in p.stdout and "rate" in p.stdout
+    # fine-tuning from the checkpoint: an audio-only baseline takes the audio weights it shares
+    p = _cli("train", "--model", "audionet", "--epochs", "1", "--init", str(run / "last.pt"),
+             "--data", str(student_data), "--out", str(tmp_path / "ft"), "--quiet", *TINY_MODEL)
+    assert p.returncode == 0, p.stderr
+    assert "--init:" in p.stdout
+
+
+def test_cli_bad_input_exits_2(student_data, tmp_path):
+    p = _cli("train", "--data", str(tmp_path / "nope"), "--epochs", "1")
+    assert p.returncode == 2 and "--data" in p.stderr
+    p = _cli("eval", "--checkpoint", str(tmp_path / "none.pt"), "--data", str(student_data))
+    assert p.returncode == 2 and "checkpoint" in p.stderr
+
+
+def test_add_parsers_registers_train_and_eval():
+    from avsim.train.cli import add_parsers
+
+    parser = argparse.ArgumentParser()
+    add_parsers(parser.add_subparsers(dest="command"))
+    a = parser.parse_args(["train", "--data", "x", "--no-seg", "--no-attention", "--seg-size", "64"])
+    assert a.no_seg and a.no_attention and a.seg_size == 64 and callable(a.func)
+    assert a.epochs == 50 and a.batch_size == 16 and a.lr == 1e-4 and a.lambda_det == a.lambda_seg == 0.3
+    e = parser.parse_args(["eval", "--checkpoint", "c.pt", "--data", "x", "--json"])
+    assert e.json == "-" and callable(e.func)

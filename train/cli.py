@@ -1,0 +1,204 @@
+"""``avsim train`` and ``avsim eval``: a thin layer over :func:`avsim.train.loop.train` and
+:func:`avsim.train.evaluate.evaluate`. The lead's ``avsim/cli.py`` calls :func:`add_parsers`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from avsim.config import ConfigError
+
+MODEL_NAMES = ("avpedaware", "visualnet", "audionet", "spectrogramnet", "vssdl")
+
+
+def _size(text: str) -> tuple[int, int]:
+    parts = text.lower().replace("x", ",").split(",")
+    try:
+        vals = tuple(int(p) for p in parts if p.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size like 256 or 64x32") from None
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or min(vals) < 8 or max(vals) > 2048:
+        raise argparse.ArgumentTypeError(f"{text!r}: a size needs 1 or 2 values in 8 … 2048")
+    return vals
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+
+
+def add_train_arguments(t: argparse.ArgumentParser) -> None:
+    t.add_argument("--data", required=True, help="avsim dataset folder")
+    t.add_argument("--model", default="avpedaware", choices=MODEL_NAMES)
+    t.add_argument("--out", default=None, help="run folder for checkpoints (default runs/MODEL)")
+    t.add_argument("--epochs", type=int, default=50)
+    t.add_argument("--batch-size", type=int, default=16)
+    t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--lambda-det", type=float, default=0.3, help="λ1, weight of the in-view loss Ld")
+    t.add_argument("--lambda-seg", type=float, default=0.3, help="λ2, weight of the segmentation loss Ls")
+    t.add_argument("--box-loss", choices=("mse", "l1"), default="mse", help="mse (paper) or l1 (released code)")
+    t.add_argument("--seg-class-weights", type=_floats, default=None, metavar="W0,W1",
+                   help="segmentation CE class weights (released code: 1,3; default unweighted)")
+    t.add_argument("--no-attention", action="store_true", help="fuse by concatenation + FC (ablation)")
+    t.add_argument("--no-seg", action="store_true", help="drop the auxiliary segmentation head (ablation)")
+    t.add_argument("--mics", type=_ints, default=None,
+                   help="microphones used, e.g. 0,1,2,3 (default: 0 for spectrogramnet, else all four)")
+    t.add_argument("--n-mels", type=int, default=64)
+    t.add_argument("--spec-size", type=_size, default=(256, 256), help="spectrogram input size (default 256)")
+    t.add_argument("--image-size", type=_size, default=(256, 256), help="image input size (default 256)")
+    t.add_argument("--seg-size", type=int, default=256, help="segmentation output resolution px (default 256)")
+    t.add_argument("--seg-upsample", choices=("nearest", "bilinear"), default="nearest")
+    t.add_argument("--kernels", type=int, default=16, help="filters per time/frequency kernel scale")
+    t.add_argument("--scales", type=_ints, default=(3, 5), help="time/frequency kernel extents (default 3,5)")
+    t.add_argument("--feature-dim", type=int, default=512)
+    t.add_argument("--backbone", choices=("resnet50", "resnet18"), default="resnet50")
+    t.add_argument("--backbone-weights", default="imagenet", choices=("imagenet", "none"),
+                   help="imagenet: torchvision's ImageNet weights; none: random init (train from scratch)")
+    t.add_argument("--weights", default=None, metavar="PATH", help="backbone state dict file instead")
+    t.add_argument("--finetune-backbone", action="store_true", help="train the backbone (default: frozen)")
+    t.add_argument("--no-cache", action="store_true", help="do not cache frozen-backbone features")
+    t.add_argument("--cache-dir", default=None, help="feature cache (default DATA/.cache/train-features)")
+    t.add_argument("--dark-prob", type=float, default=0.5, help="probability of darkening a training image")
+    t.add_argument("--dark-min", type=float, default=0.02, help="darkest factor (uncached: log-uniform to 1)")
+    t.add_argument("--dark-levels", type=_floats, default=(0.5, 0.2, 0.05, 0.02),
+                   help="darkening factors cached for a frozen backbone")
+    t.add_argument("--eval-dark-factor", type=float, default=0.02)
+    t.add_argument("--max-samples", type=int, default=None, help="use at most N samples per split")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    t.add_argument("--device", default="auto", help="auto (GPU when present), cpu, cuda, cuda:1 …")
+    t.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
+    t.add_argument("--init", default=None, metavar="CHECKPOINT", help="start from these weights (fine-tune)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar (one JSON line per epoch)")
+
+
+def config_from_args(args: argparse.Namespace):
+    from .data import DataConfig
+    from .loop import TrainConfig
+    from .models import paper_defaults
+
+    for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536), ("n_mels", 8, 512),
+                         ("seg_size", 8, 1024), ("kernels", 1, 1024), ("feature_dim", 8, 8192)):
+        v = getattr(args, name)
+        if not lo <= v <= hi:
+            raise ConfigError(f"--{name.replace('_', '-')}: {v} is outside {lo} … {hi}")
+    if not args.lr > 0:
+        raise ConfigError(f"--lr: {args.lr} must be positive")
+    if not 0 <= args.dark_prob <= 1:
+        raise ConfigError(f"--dark-prob: {args.dark_prob} is outside 0 … 1")
+    if not all(0 < v <= 1 for v in (*args.dark_levels, args.dark_min, args.eval_dark_factor)):
+        raise ConfigError("--dark-levels / --dark-min / --eval-dark-factor: factors must be in (0, 1]")
+    if args.data and not Path(args.data).is_dir():
+        raise ConfigError(f"--data: {args.data} is not a folder")
+    over = {"spec_size": args.spec_size, "image_size": args.image_size, "seg_size": args.seg_size,
+                "seg_upsample": args.seg_upsample, "kernels": args.kernels, "scales": args.scales,
+                "feature_dim": args.feature_dim, "backbone": args.backbone,
+                "backbone_weights": args.weights or args.backbone_weights,
+                "finetune_backbone": args.finetune_backbone, "attention": not args.no_attention}
+    if args.no_seg:
+        over["seg"] = False
+    if args.mics is not None:
+        over["mics"] = args.mics
+    mcfg = paper_defaults(args.model, **over)
+    dcfg = DataConfig(n_mels=args.n_mels, dark_prob=args.dark_prob, dark_min=args.dark_min,
+                      dark_levels=args.dark_levels)
+    return TrainConfig(data=args.data, out=args.out or f"runs/{args.model}", epochs=args.epochs,
+                       batch_size=args.batch_size, lr=args.lr, lambda_det=args.lambda_det,
+                       lambda_seg=args.lambda_seg, box_loss=args.box_loss,
+                       seg_class_weights=args.seg_class_weights, seed=args.seed, cache=not args.no_cache,
+                       cache_dir=args.cache_dir, eval_dark_factor=args.eval_dark_factor,
+                       max_samples=args.max_samples, workers=args.workers, device=args.device,
+                       resume=args.resume, init=args.init, threads=args.threads, model=mcfg, data_cfg=dcfg)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .loop import train
+
+    tc = config_from_args(args)
+    res = train(tc, progress=not args.quiet)
+    last = res["history"][-1] if res["history"] else {}
+    msg = f"checkpoint {res['checkpoint']}"
+    if "val_centre_err_m" in last:
+        msg += f"  (epoch {last['epoch']}: val loss {last['val_paper']:.4f}, centre error {last['val_centre_err_m']:.3f} m)"
+    print(msg)
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate, format_table, to_json
+
+    if args.split not in ("train", "val", "all"):
+        raise ConfigError(f"--split: {args.split!r} is not train, val or all")
+    if not 0 < args.dark_factor <= 1:
+        raise ConfigError(f"--dark-factor: {args.dark_factor} is outside (0, 1]")
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    res = evaluate(args.checkpoint, args.data, split=None if args.split == "all" else args.split,
+                   dark_factor=args.dark_factor, batch_size=args.batch_size, cache=not args.no_cache,
+                   cache_dir=args.cache_dir, max_samples=args.max_samples, device=args.device)
+    if res["split"] is None:
+        res["split"] = "all"
+    if args.json:
+        text = to_json(res)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+            print(format_table(res))
+    else:
+        print(format_table(res))
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    """Register ``train`` and ``eval`` on an argparse subparsers object (each sets ``func``)."""
+    t = subparsers.add_parser("train", help="train the audio-visual student (or a baseline)")
+    add_train_arguments(t)
+    t.set_defaults(func=_train)
+
+    e = subparsers.add_parser("eval", help="evaluate a checkpoint: AP, Dx, Dy in light/dark, in/out of view")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--data", required=True)
+    e.add_argument("--split", default="val", help="val (default), train or all")
+    e.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
+                   help="print JSON (or write it to PATH and print the table)")
+    e.add_argument("--dark-factor", type=float, default=0.02,
+                   help="synthetic darkness when the dataset has no dark sessions")
+    e.add_argument("--batch-size", type=int, default=32)
+    e.add_argument("--no-cache", action="store_true")
+    e.add_argument("--cache-dir", default=None)
+    e.add_argument("--max-samples", type=int, default=None)
+    e.add_argument("--threads", type=int, default=None)
+    e.add_argument("--device", default="auto")
+    e.set_defaults(func=_eval)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Standalone entry (``python -m avsim.train.cli train …``) until the lead wires ``avsim``."""
+    p = argparse.ArgumentParser(prog="avsim")
+    add_parsers(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"avsim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

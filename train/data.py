@@ -1,0 +1,256 @@
+"""A torch ``Dataset`` over avsim samples (generated or ingested), with optional cached backbone features.
+
+One item per ``samples.csv`` row (by default only ``kept`` rows of one split):
+
+* ``spec``  : (M, F, T) float32 — the selected mics' log-mel spectrograms (:func:`avsim.features.log_mel`,
+  window 2048, hop 1024, ``n_mels`` rows, dB), standardised with one dataset-wide (mean, std) so that
+  level differences between mics and samples survive, then bilinearly resized to ``spec_size``.
+* ``image`` : (3, H, W) float32 — RGB resized to ``image_size``, scaled by the darkening factor,
+  ImageNet-normalised; or ``feat`` : (C, h, w) float32 — the frozen backbone's output for that image at
+  that darkening level, read from a :class:`FeatureCache`.
+* ``box``   : (7,) float32 — x, y, z (m, LIDAR frame), l, w, h (m), yaw (rad): the walker's box at the
+  segment centre.
+* ``d``     : () float32 — the in-view label D (1 when the walker's centre is in the camera's view).
+* ``mask``  : (S, S) int64 — the person mask S (1 where the instance mask shows this walker), nearest-
+  resized; zeros when out of view.
+* ``dark``  : () bool — the image is dark (a dark session, or darkened below ``dark_threshold``).
+* ``in_fov``: () bool, ``index`` : () int64 (position in this dataset).
+
+Random darkening (paper §IV-B): with probability ``dark_prob`` an image is scaled by a factor drawn
+log-uniformly in [``dark_min``, 1] (with a feature cache: one of the cached ``dark_levels``). Every draw
+comes from a numpy Generator seeded by ``seed``, the epoch and the item index (:meth:`set_epoch`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+import avsim
+from avsim.config import ConfigError
+from avsim.features import log_mel
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+
+@dataclass
+class DataConfig:
+    """How samples become tensors (stored in checkpoints)."""
+
+    mics: tuple[int, ...] = (0, 1, 2, 3)
+    n_mels: int = 64
+    spec_size: tuple[int, int] = (256, 256)
+    image_size: tuple[int, int] = (256, 256)
+    seg_size: int = 256
+    spec_mean_db: float | None = None     # dataset-wide standardisation (computed on the training set)
+    spec_std_db: float | None = None
+    dark_prob: float = 0.5
+    dark_min: float = 0.02
+    dark_levels: tuple[float, ...] = (0.5, 0.2, 0.05, 0.02)   # darkening factors stored in the cache
+    dark_threshold: float = 0.25          # a darkened image counts as "dark" below this factor
+
+
+def _rows(ds, split: str | None, kept_only: bool) -> list[tuple[int, int]]:
+    out = []
+    for si, s in enumerate(ds.sessions):
+        t = s.samples
+        if not t:
+            continue
+        keep = np.ones(len(t["sample"]), bool)
+        if kept_only and "kept" in t:
+            keep &= t["kept"] > 0.5
+        if split is not None and "split" in t:
+            keep &= t["split"] == split
+        out += [(si, int(r)) for r in np.flatnonzero(keep)]
+    return out
+
+
+def file_key(session, rel: str) -> str:
+    """sha256 of a session file: from the manifest's checksum list when present, else hashed."""
+    ds_files = getattr(session, "_manifest_files", None) or {}
+    key = ds_files.get(f"{session.dir.name}/{rel}")
+    if key:
+        return key
+    h = hashlib.sha256()
+    with open(session.dir / rel, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class FeatureCache:
+    """Frozen-backbone outputs, one ``.npy`` (float16, (C, h, w)) per image file hash and darkening level.
+
+    Stored under ``root/<backbone>-<weights tag>-<H>x<W>/<sha256[:40]>-<level>.npy``; a file is written
+    atomically, so an interrupted fill is simply continued.
+    """
+
+    def __init__(self, root: str | Path, backbone: str, weights_tag: str, image_size):
+        self.dir = Path(root) / f"{backbone}-{weights_tag}-{image_size[0]}x{image_size[1]}"
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def path(self, key: str, level: float) -> Path:
+        return self.dir / f"{key[:40]}-{level:.4f}.npy"
+
+    def has(self, key: str, level: float) -> bool:
+        return self.path(key, level).is_file()
+
+    def load(self, key: str, level: float) -> np.ndarray:
+        return np.load(self.path(key, level)).astype(np.float32)
+
+    def save(self, key: str, level: float, feat: np.ndarray) -> None:
+        p = self.path(key, level)
+        tmp = p.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.tmp")
+        with open(tmp, "wb") as fh:
+            np.save(fh, feat.astype(np.float16))
+        tmp.replace(p)
+
+
+def image_tensor(img: np.ndarray, size, factor: float = 1.0) -> torch.Tensor:
+    """(H0, W0, 3) uint8 → (3, H, W) float32: bilinear resize, × factor (darkening), ImageNet-normalised."""
+    from PIL import Image
+
+    h, w = size
+    im = Image.fromarray(img).resize((w, h), Image.BILINEAR)
+    x = np.asarray(im, np.float32) / 255.0 * float(factor)
+    x = (x - IMAGENET_MEAN) / IMAGENET_STD
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
+
+
+class AVSamples(torch.utils.data.Dataset):
+    """Samples of an avsim dataset as tensors (see the module docstring for the item layout).
+
+    data : a dataset folder or an opened :class:`avsim.dataset.Dataset`.
+    split : "train" / "val" / None (all); kept_only : drop the low-energy segments (the paper does).
+    cfg : :class:`DataConfig`. need_image / need_mask : skip reading images / masks a model does not use.
+    augment : random darkening on (training). fixed_factor : every image darkened by this factor
+        (evaluation in synthetic darkness). cache : a :class:`FeatureCache` (then items carry ``feat``).
+    max_samples : keep an evenly spaced subset of at most this many rows (small experiments, tests).
+    """
+
+    def __init__(self, data, split: str | None = "train", cfg: DataConfig | None = None, *,
+                 kept_only: bool = True, need_image: bool = True, need_mask: bool = True,
+                 augment: bool = False, fixed_factor: float | None = None, cache: FeatureCache | None = None,
+                 seed: int = 0, max_samples: int | None = None):
+        self.ds = avsim.open(data) if isinstance(data, (str, Path)) else data
+        for s in self.ds.sessions:
+            s._manifest_files = self.ds.manifest.get("files", {})
+        self.cfg = cfg or DataConfig()
+        self.rows = _rows(self.ds, split, kept_only)
+        if max_samples is not None and len(self.rows) > max_samples:
+            pick = np.linspace(0, len(self.rows) - 1, int(max_samples)).round().astype(int)
+            self.rows = [self.rows[i] for i in pick]
+        if not self.rows:
+            raise ConfigError(f"{self.ds.root}: no {'kept ' if kept_only else ''}samples in split {split!r}")
+        self.split = split
+        self.need_image, self.need_mask = need_image, need_mask
+        self.augment, self.fixed_factor = augment, fixed_factor
+        self.cache = cache
+        self.seed, self.epoch = int(seed), 0
+        self._spec: dict[int, np.ndarray] = {}
+        for s in self.ds.sessions:
+            if s.samples and not {"x", "y", "z", "l", "w", "h", "yaw"} <= set(s.samples):
+                raise ConfigError(f"{s.dir}: samples.csv has no box columns (x … yaw); label it first")
+        bad = [m for m in self.cfg.mics if m > 3 or m < 0]
+        if bad:
+            raise ConfigError(f"mics: {bad} are not microphone indices 0 … 3")
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def set_epoch(self, epoch: int) -> None:
+        """New darkening draws each epoch (reproducible from seed, epoch and index)."""
+        self.epoch = int(epoch)
+
+    # --- per-row pieces ---------------------------------------------------------------------------
+    def session_dark(self, si: int) -> bool:
+        cam = self.ds.sessions[si].meta.get("camera", {})
+        return isinstance(cam, dict) and cam.get("lighting") == "dark"
+
+    def raw_spec(self, i: int) -> np.ndarray:
+        """(M, n_mels, frames) float32 log-mel (dB) of item i, before standardisation and resizing."""
+        if i not in self._spec:
+            si, r = self.rows[i]
+            s = self.ds.sessions[si]
+            seg = s.audio_segment(r)  # (n, 4) in [-1, 1)
+            fs = float(s.meta["mics"]["fs_hz"])
+            spec = log_mel(seg.T[list(self.cfg.mics)], fs, n_fft=2048, hop=1024, n_mels=self.cfg.n_mels)
+            self._spec[i] = spec.astype(np.float32)
+        return self._spec[i]
+
+    def spec_stats(self, limit: int = 2000) -> tuple[float, float]:
+        """(mean, std) in dB over (up to ``limit`` evenly spaced) items' raw spectrograms."""
+        idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
+        vals = np.concatenate([self.raw_spec(int(i)).ravel() for i in idx])
+        return float(vals.mean()), float(max(vals.std(), 1e-3))
+
+    def image_key(self, i: int) -> tuple[int, str]:
+        si, r = self.rows[i]
+        s = self.ds.sessions[si]
+        frame = int(s.samples["frame"][r])
+        return si, str(s.frames["file"][s._frame_row(frame)])
+
+    def factor(self, i: int) -> float:
+        """This item's darkening factor (1 = unchanged) for the current epoch."""
+        if self.fixed_factor is not None:
+            return float(self.fixed_factor)
+        if not self.augment:
+            return 1.0
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        if rng.uniform() >= self.cfg.dark_prob:
+            return 1.0
+        if self.cache is not None:
+            return float(rng.choice(np.asarray(self.cfg.dark_levels, float)))
+        return float(math.exp(rng.uniform(math.log(self.cfg.dark_min), 0.0)))
+
+    def __getitem__(self, i: int) -> dict:
+        si, r = self.rows[i]
+        s = self.ds.sessions[si]
+        t = s.samples
+        c = self.cfg
+        spec = torch.from_numpy(self.raw_spec(i))
+        if c.spec_mean_db is not None:
+            spec = (spec - c.spec_mean_db) / (c.spec_std_db or 1.0)
+        spec = F.interpolate(spec[None], size=tuple(c.spec_size), mode="bilinear", align_corners=False)[0]
+        in_fov = bool(t["in_fov"][r] > 0.5) if "in_fov" in t else False
+        box = np.array([t[k][r] for k in ("x", "y", "z", "l", "w", "h", "yaw")], np.float32)
+        factor = self.factor(i)
+        item = {"spec": spec, "box": torch.from_numpy(box), "d": torch.tensor(float(in_fov)),
+                "in_fov": torch.tensor(in_fov), "index": torch.tensor(i),
+                "dark": torch.tensor(self.session_dark(si) or factor < c.dark_threshold)}
+        if self.need_image:
+            if self.cache is not None:
+                _, rel = self.image_key(i)
+                key = file_key(s, rel)
+                level = 1.0 if factor == 1.0 else factor
+                if not self.cache.has(key, level):
+                    raise ConfigError(f"feature cache: {rel} at level {level} is not cached; "
+                                      f"fill the cache first (avsim.train.features.fill_cache)")
+                item["feat"] = torch.from_numpy(self.cache.load(key, level))
+            else:
+                item["image"] = image_tensor(s.image(int(t["frame"][r])), c.image_size, factor)
+        if self.need_mask:
+            item["mask"] = self.mask(i)
+        return item
+
+    def mask(self, i: int) -> torch.Tensor:
+        """(S, S) int64 person mask of item i (zeros when the walker is out of view)."""
+        from PIL import Image
+
+        si, r = self.rows[i]
+        s = self.ds.sessions[si]
+        t = s.samples
+        S = int(self.cfg.seg_size)
+        in_fov = "in_fov" in t and t["in_fov"][r] > 0.5
+        if not in_fov or "mask_file" not in s.frames:
+            return torch.zeros((S, S), dtype=torch.int64)
+        m = s.mask(int(t["frame"][r])) == int(t["walker"][r]) + 1
+        m = np.asarray(Image.fromarray(m.astype(np.uint8)).resize((S, S), Image.NEAREST))
+        return torch.from_numpy(m.astype(np.int64))

@@ -1,0 +1,337 @@
+"""Training: config → data → model → loop → checkpoints that carry their configs.
+
+``train(TrainConfig(...))`` reads top to bottom: devices and seeds, configs (from a checkpoint when
+resuming), datasets and the spectrogram standardisation, model (``init`` weights), the frozen-backbone
+feature cache, Adam, the epoch loop with a progress bar, a checkpoint after every epoch.
+Multi-GPU: run under ``torchrun --nproc-per-node N -m avsim train …``; each rank trains a shard
+(DistributedSampler) of the data with DistributedDataParallel, rank 0 writes checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from avsim.config import ConfigError
+
+from .data import AVSamples, DataConfig, FeatureCache
+from .losses import student_loss
+from .models import ModelConfig, build_model, trainable_parameters
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class TrainConfig:
+    """A training run (paper defaults: Adam 1e-4, batch 16, 50 epochs, λ1 = λ2 = 0.3)."""
+
+    data: str = ""
+    out: str = "runs/avpedaware"
+    epochs: int = 50
+    batch_size: int = 16
+    lr: float = 1e-4
+    lambda_det: float = 0.3
+    lambda_seg: float = 0.3
+    box_loss: str = "mse"
+    seg_class_weights: tuple[float, float] | None = None
+    seed: int = 0
+    cache: bool = True                   # cache frozen-backbone features (when the backbone is frozen)
+    cache_dir: str | None = None         # default: <data>/.cache/train-features
+    eval_dark_factor: float = 0.02       # synthetic darkness for evaluation (also cached)
+    max_samples: int | None = None
+    val: bool = True                     # validation loss after each epoch
+    workers: int = 0
+    device: str = "auto"
+    resume: bool = False
+    init: str | None = None              # checkpoint whose weights start this run (fine-tuning)
+    threads: int | None = None
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data_cfg: DataConfig = field(default_factory=DataConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _tuplify(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def data_config_from(d: dict) -> DataConfig:
+    names = {f.name for f in dataclasses.fields(DataConfig)}
+    return DataConfig(**{k: v for k, v in _tuplify(d).items() if k in names})
+
+
+def pick_device(name: str = "auto") -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        return torch.device(name)
+    except RuntimeError as exc:
+        raise ConfigError(f"--device: {exc}") from None
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint dict (weights_only: nothing but tensors and plain data is unpickled)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"checkpoint: {path} is not a file")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"checkpoint: cannot read {path} ({first})") from None
+    if not isinstance(ck, dict) or "model_config" not in ck or "state_dict" not in ck:
+        raise ConfigError(f"checkpoint: {path} is not an avsim.train checkpoint")
+    return ck
+
+
+def model_from_checkpoint(ck: dict):
+    """(model with the checkpoint's weights, ModelConfig, DataConfig). No weights are downloaded."""
+    mcfg = ModelConfig.from_dict(dict(ck["model_config"], backbone_weights="none"))
+    model = build_model(mcfg)
+    model.load_state_dict(ck["state_dict"])
+    return model, mcfg, data_config_from(ck["data_config"])
+
+
+def data_config_for(mcfg: ModelConfig, base: DataConfig) -> DataConfig:
+    return dataclasses.replace(base, mics=mcfg.mics, spec_size=mcfg.spec_size, image_size=mcfg.image_size,
+                               seg_size=mcfg.seg_size)
+
+
+def make_cache(tc: TrainConfig, mcfg: ModelConfig, root: Path) -> FeatureCache | None:
+    if not (tc.cache and mcfg.uses_image and not mcfg.finetune_backbone):
+        return None
+    tag = mcfg.backbone_weights if mcfg.backbone_weights in ("imagenet", "none") else \
+        "file-" + Path(mcfg.backbone_weights).stem
+    if mcfg.backbone_weights == "none":
+        tag = f"none-seed{tc.seed}"  # a random backbone depends on the seed
+    return FeatureCache(Path(tc.cache_dir) if tc.cache_dir else root / ".cache" / "train-features",
+                        mcfg.backbone, tag, mcfg.image_size)
+
+
+def _progress_bar(enabled: bool):
+    if not enabled:
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[info]}"), TimeRemainingColumn(), transient=False)
+
+
+def to_device(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
+    """Train one student; returns {"checkpoint": path, "history": [per-epoch dicts]}."""
+    # --- devices, processes, seeds -------------------------------------------------------------
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    ddp = world > 1
+    if tc.threads:
+        torch.set_num_threads(int(tc.threads))
+    device = pick_device(tc.device)
+    if ddp:
+        import torch.distributed as dist
+
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        dist.init_process_group(backend)
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+    torch.manual_seed(tc.seed + rank)
+    out = Path(tc.out)
+    root = Path(tc.data)
+
+    # --- configs (a resumed run continues with its own) -----------------------------------------
+    start_epoch, history, ck = 0, [], None
+    last = out / "last.pt"
+    if tc.resume:
+        if not last.is_file():
+            raise ConfigError(f"--resume: {last} does not exist")
+        ck = load_checkpoint(last)
+        mcfg = ModelConfig.from_dict(ck["model_config"])
+        dcfg = data_config_from(ck["data_config"])
+        start_epoch, history = int(ck["epoch"]), list(ck.get("history", []))
+    else:
+        mcfg = tc.model
+        dcfg = data_config_for(mcfg, tc.data_cfg)
+    init_ck = load_checkpoint(tc.init) if (tc.init and not tc.resume) else None
+    if init_ck is not None and dcfg.spec_mean_db is None:
+        src = data_config_from(init_ck["data_config"])
+        dcfg = dataclasses.replace(dcfg, spec_mean_db=src.spec_mean_db, spec_std_db=src.spec_std_db)
+
+    # --- data ------------------------------------------------------------------------------------
+    need_img, need_mask = mcfg.uses_image, mcfg.uses_seg
+    train_ds = AVSamples(root, "train", dcfg, need_image=need_img, need_mask=need_mask, augment=True,
+                         seed=tc.seed, max_samples=tc.max_samples)
+    if dcfg.spec_mean_db is None:
+        m, s = train_ds.spec_stats()
+        dcfg = dataclasses.replace(dcfg, spec_mean_db=m, spec_std_db=s)
+        train_ds.cfg = dcfg
+    val_ds = None
+    if tc.val:
+        try:
+            val_ds = AVSamples(train_ds.ds, "val", dcfg, need_image=need_img, need_mask=need_mask,
+                               max_samples=tc.max_samples)
+        except ConfigError:
+            val_ds = None
+
+    # --- model -----------------------------------------------------------------------------------
+    build_cfg = dataclasses.replace(mcfg, backbone_weights="none") if ck is not None or init_ck is not None \
+        else mcfg
+    model = build_model(build_cfg)
+    if ck is not None:
+        model.load_state_dict(ck["state_dict"])
+    elif init_ck is not None:
+        own = model.state_dict()
+        src = {k: v for k, v in init_ck["state_dict"].items() if k in own and own[k].shape == v.shape}
+        model.load_state_dict(src, strict=False)
+        log(f"--init: {len(src)}/{len(own)} tensors from {tc.init}")
+    model.to(device)
+
+    # --- the frozen backbone's feature cache -------------------------------------------------------
+    cache = make_cache(tc, mcfg, root)
+    if cache is not None:
+        from .features import fill_cache
+
+        train_ds.cache = cache
+        levels = sorted({1.0, *map(float, dcfg.dark_levels)}, reverse=True)
+        bar = _progress_bar(progress and rank == 0)
+        task = None
+        if bar:
+            bar.start()
+            task = bar.add_task("backbone features", total=None, info="")
+        cb = (lambda d, n: bar.update(task, completed=d, total=n)) if bar else None
+        if rank == 0:
+            fill_cache([train_ds], model.visual.backbone, cache, levels, device=device, progress=cb)
+            if val_ds is not None:
+                fill_cache([val_ds], model.visual.backbone, cache, [1.0, tc.eval_dark_factor],
+                           device=device, progress=cb)
+        if bar:
+            bar.stop()
+        if ddp:
+            torch.distributed.barrier()
+        if val_ds is not None:
+            val_ds.cache = cache
+
+    # --- optimiser ---------------------------------------------------------------------------------
+    params = trainable_parameters(model)
+    opt = torch.optim.Adam(params, lr=tc.lr)
+    if ck is not None and "optimizer" in ck:
+        opt.load_state_dict(ck["optimizer"])
+    net = model
+    if ddp:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    g = torch.Generator().manual_seed(tc.seed)
+    sampler = torch.utils.data.distributed.DistributedSampler(train_ds, seed=tc.seed) if ddp else None
+    loader = torch.utils.data.DataLoader(train_ds, batch_size=tc.batch_size, shuffle=sampler is None,
+                                         sampler=sampler, generator=g, num_workers=tc.workers,
+                                         drop_last=len(train_ds) > tc.batch_size,
+                                         pin_memory=device.type == "cuda")
+    loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "box_loss": tc.box_loss,
+                   "seg_class_weights": tc.seg_class_weights}
+
+    # --- loop --------------------------------------------------------------------------------------
+    bar = _progress_bar(progress and rank == 0)
+    if bar:
+        bar.start()
+    try:
+        for epoch in range(start_epoch, tc.epochs):
+            train_ds.set_epoch(epoch)
+            if sampler is not None:
+                sampler.set_epoch(epoch)
+            net.train()
+            sums: dict[str, float] = {}
+            n_seen, t0 = 0, time.perf_counter()
+            task = bar.add_task(f"epoch {epoch + 1}/{tc.epochs}", total=len(loader), info="") if bar else None
+            for batch in loader:
+                batch = to_device(batch, device)
+                outd = net(batch)
+                losses = student_loss(outd, batch, **loss_kw)
+                opt.zero_grad(set_to_none=True)
+                losses["total"].backward()
+                opt.step()
+                b = len(batch["box"])
+                n_seen += b
+                for k, v in losses.items():
+                    sums[k] = sums.get(k, 0.0) + float(v.detach()) * b
+                if bar:
+                    bar.update(task, advance=1, info=f"loss {sums['paper'] / n_seen:.4f}")
+            dt = time.perf_counter() - t0
+            rec = {"epoch": epoch + 1, "samples_per_s": n_seen / max(dt, 1e-9),
+                   **{f"train_{k}": v / max(n_seen, 1) for k, v in sums.items()}}
+            if val_ds is not None and rank == 0:
+                rec.update(validate(model, val_ds, device, tc.batch_size, loss_kw))
+            history.append(rec)
+            if rank == 0:
+                save_checkpoint(out, model, opt, mcfg, dcfg, tc, epoch + 1, history)
+            if not bar and rank == 0:
+                log(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in rec.items()}))
+    finally:
+        if bar:
+            bar.stop()
+        if ddp:
+            torch.distributed.destroy_process_group()
+    if rank == 0 and not last.is_file():
+        save_checkpoint(out, model, opt, mcfg, dcfg, tc, start_epoch, history)
+    return {"checkpoint": str(last), "history": history, "model": model, "data_config": dcfg}
+
+
+@torch.no_grad()
+def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> dict:
+    """Validation losses and the mean horizontal centre error (m)."""
+    model.eval()
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False)
+    sums, n, err = {}, 0, 0.0
+    for batch in loader:
+        batch = to_device(batch, device)
+        outd = model(batch)
+        losses = student_loss(outd, batch, **loss_kw)
+        b = len(batch["box"])
+        n += b
+        for k in ("paper", "box", "det", "seg"):
+            sums[k] = sums.get(k, 0.0) + float(losses[k]) * b
+        err += float((outd["box"][:, :2] - batch["box"][:, :2]).norm(dim=1).sum())
+    return {**{f"val_{k}": v / n for k, v in sums.items()}, "val_centre_err_m": err / n}
+
+
+def save_checkpoint(out: Path, model, opt, mcfg: ModelConfig, dcfg: DataConfig, tc: TrainConfig,
+                    epoch: int, history: list) -> Path:
+    """``out/last.pt`` (atomically replaced): weights, optimiser, the three configs, epoch, history."""
+    from avsim import __version__
+
+    out.mkdir(parents=True, exist_ok=True)
+    tcd = tc.to_dict()
+    tcd.pop("model")
+    tcd.pop("data_cfg")
+    ck = {"version": CHECKPOINT_VERSION, "avsim_version": __version__, "torch_version": str(torch.__version__),
+          "model_config": mcfg.to_dict(), "data_config": dataclasses.asdict(dcfg), "train_config": tcd,
+          "epoch": int(epoch), "history": _plain(history), "state_dict": model.state_dict(),
+          "optimizer": opt.state_dict()}
+    path = out / "last.pt"
+    tmp = out / f".last.pt.{os.getpid()}.tmp"
+    torch.save(ck, tmp)
+    tmp.replace(path)
+    return path
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

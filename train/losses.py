@@ -1,0 +1,40 @@
+"""The paper's loss L = Lr + λ1·Ld + λ2·Ls (eqs. 1–4), plus the ranking-score head's own loss.
+
+* Lr — box regression, mean squared error over the 7 values (paper eq. 1; ``box_loss="l1"`` for the
+  released code's L1), raw metres / radians.
+* Ld — binary cross-entropy of D̂ against the in-view label D (models with a visual branch).
+* Ls — pixel cross-entropy of the 2-class segmentation against the person mask S (optional class
+  weights; the released code used [1, 3]).
+* score — BCE of the score head against ``exp(-d²/(2σ²))`` with d the detached horizontal centre error
+  (m), σ = ``score_sigma_m``. The head sees a detached feature, so this term trains only the head and
+  leaves the paper's network unchanged; it gives AP a per-prediction confidence to rank by.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def student_loss(out: dict, batch: dict, *, lambda_det: float = 0.3, lambda_seg: float = 0.3,
+                 box_loss: str = "mse", seg_class_weights=None, score_sigma_m: float = 0.3) -> dict:
+    """Returns {"total": the tensor to back-propagate, "paper": Lt, "box", "det", "seg", "score"}."""
+    box = batch["box"]
+    if box_loss == "mse":
+        lr = F.mse_loss(out["box"], box)
+    else:
+        lr = F.l1_loss(out["box"], box)
+    zero = lr.new_zeros(())
+    ld = (F.binary_cross_entropy_with_logits(out["d_logit"], batch["d"].float())
+          if out.get("d_logit") is not None else zero)
+    ls = zero
+    if out.get("seg") is not None and "mask" in batch:
+        w = (torch.as_tensor(seg_class_weights, dtype=out["seg"].dtype, device=out["seg"].device)
+             if seg_class_weights is not None else None)
+        ls = F.cross_entropy(out["seg"], batch["mask"], weight=w)
+    paper = lr + lambda_det * ld + lambda_seg * ls
+    with torch.no_grad():
+        err2 = ((out["box"][:, :2] - box[:, :2]) ** 2).sum(1)
+        target = torch.exp(-err2 / (2 * score_sigma_m ** 2))
+    lsc = F.binary_cross_entropy_with_logits(out["score_logit"], target)
+    return {"total": paper + lsc, "paper": paper, "box": lr, "det": ld, "seg": ls, "score": lsc}
