@@ -101,7 +101,7 @@ def _scenes(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="avsim", description=__doc__)
+    p = argparse.ArgumentParser(prog="avsim", description="Simulate the AV-PedAware rig (4-mic array, RGB camera, 64-beam LIDAR) watching people walk; write exact labels; train and evaluate the audio-visual student.")
     from . import __version__  # noqa: PLC0415
 
     p.add_argument("--version", action="version", version=f"avsim {__version__}")
@@ -158,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--images", choices=("auto", "raw", "compressed"), default="auto")
     i.add_argument("--overwrite", action="store_true")
     i.set_defaults(func=_ingest)
+
+    from .train.cli import add_parsers as add_train_parsers  # noqa: PLC0415  (torch is imported on use)
+
+    add_train_parsers(sub)
 
     s = sub.add_parser("scenes", help="list the scene presets")
     s.set_defaults(func=_scenes)
