@@ -20,7 +20,8 @@ from PIL import Image
 from avsim.config import load_scene
 from avsim.geometry import camera_matrix, invert, project, transform, vfov_deg, world_from_camera
 from avsim.rng import stream
-from avsim.sensors.camera import CameraRenderer, segment_frames, write_camera
+from avsim.samples import nearest_frames, sample_times
+from avsim.sensors.camera import CameraRenderer, write_camera
 from avsim.sensors.camera_sensor import distort, project_distorted, undistort
 from avsim.world import build_world, draw_individual
 from avsim.world.bodies import BOXES, pose_bodies
@@ -348,12 +349,11 @@ def test_same_seed_same_masks_and_rgb(world, session, tmp_path):
 
 
 def test_segment_frames_and_selection(world, tmp_path):
-    f = segment_frames(2.0, 20.0, 0.4)
-    np.testing.assert_array_equal(f, [4, 12, 20, 28, 36])  # centres 0.2, 0.6, ... s
     w = dataclasses.replace(world, duration_s=2.0, cfg=dataclasses.replace(
-        world.cfg, camera=dataclasses.replace(world.cfg.camera, frame_selection="segments", depth=True,
-                                              image_format="png")))
-    meta = write_camera(w, tmp_path, rng_for())
+        world.cfg, camera=dataclasses.replace(world.cfg.camera, depth=True, image_format="png")))
+    f = np.unique(nearest_frames(sample_times(w.cfg, 2.0)[1], 20.0, 2.0))
+    np.testing.assert_array_equal(f, [4, 12, 20, 28, 36])  # centres 0.2, 0.6, ... s
+    meta = write_camera(w, tmp_path, rng_for(), frames=f)
     rows = read_csv(tmp_path / "camera.csv")
     assert [int(r["frame"]) for r in rows] == list(f) and meta["n_frames"] == 5
     depth = np.asarray(Image.open(tmp_path / "camera" / "000004_depth.png"))

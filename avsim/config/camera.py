@@ -45,9 +45,6 @@ class CameraConfig:
     image_format: str = param("jpg", choices=("jpg", "png"), doc="RGB frame file format")
     jpeg_quality: int = param(90, 10, 100)
     depth: bool = param(False, doc="also write depth (uint16 PNG, millimetres along the optical axis)")
-    frame_selection: str = param("all", choices=("all", "segments"),
-                                 doc="every frame, or only the frame nearest each samples.segment_s "
-                                     "segment's centre (when write_camera is given no frames)")
     quality: str = param("fast", choices=("fast", "quality"),
                          doc="fast: no shadows, no MSAA; quality: shadow map and 4x MSAA")
     visibility_downsample: int = param(2, 1, 8,

@@ -77,15 +77,6 @@ def gl_backend() -> str:
 gl_backend()  # before anything imports mujoco: it picks its GL platform on import
 
 
-def segment_frames(duration_s: float, fps: float, segment_s: float) -> np.ndarray:
-    """(n,) int: for each whole segment [j·L, (j+1)·L) of the session, the frame nearest its centre."""
-    n_frames = math.floor(duration_s * fps + 1e-9)
-    n_seg = math.floor(duration_s / segment_s + 1e-9)
-    centres = (np.arange(n_seg) + 0.5) * segment_s
-    frames = np.clip(np.rint(centres * fps).astype(int), 0, max(n_frames - 1, 0))
-    return np.unique(frames)
-
-
 def _bodies_api():
     from ..world.bodies import PART_COLOR, pose_bodies
     return pose_bodies, PART_COLOR
@@ -566,9 +557,8 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
                  part_color: dict | None = None) -> dict:
     """Render and write one session's camera into ``session_dir``; returns its meta.json dict.
 
-    ``frames``: frame indices to render (None: ``camera.frame_selection`` — every frame
-    ``0 .. floor(duration·fps) - 1``, or the frame nearest each ``samples.segment_s`` segment's centre);
-    frame i is exposed at t = i / fps (global shutter). Writes ``camera/NNNNNN.jpg`` (or .png),
+    ``frames``: frame indices to render (None: every frame ``0 .. floor(duration·fps) - 1``; the
+    generator passes the samples' frames when ``samples.sensors = "samples"``); frame i is exposed at t = i / fps (global shutter). Writes ``camera/NNNNNN.jpg`` (or .png),
     ``camera/NNNNNN_mask.png``, optionally ``camera/NNNNNN_depth.png``, and ``camera.csv`` (one row per
     rendered frame; see DATASET.md). Draws from ``rng_for("camera")`` (random lighting) and
     ``rng_for("camera_noise")`` (sensor noise) only. ``progress(n_done, n_total)`` after each frame.
@@ -580,11 +570,9 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
     cam = cfg.camera
     session_dir = Path(session_dir)
     n_all = math.floor(world.duration_s * cam.fps + 1e-9)
-    selection_given = frames is not None
+    selection = "all" if frames is None else "given"
     if frames is None:
-        frames = (segment_frames(world.duration_s, cam.fps, cfg.samples.segment_s)
-                  if cam.frame_selection == "segments" else np.arange(n_all))
-    selection = "given" if selection_given else cam.frame_selection
+        frames = np.arange(n_all)
     frames = np.asarray(frames, dtype=int)
     if len(frames) and (frames.min() < 0 or frames.max() >= max(n_all, 1)):
         raise ValueError(f"write_camera frames: indices must lie in [0, {n_all - 1}] "
