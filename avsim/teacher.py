@@ -56,6 +56,8 @@ class TeacherParams:
     cluster_radius_m: float = 0.2     # BEV link distance of the connected components
     min_points: int = 8               # smaller clusters are dropped
     min_top_m: float = 0.9            # a person's highest return is at least this far above the floor
+    limb_top_m: float = 1.3           # lower clusters within limb_gate_m of a taller one are its limbs
+    limb_gate_m: float = 0.6
     max_extent_m: float = 1.6         # a person's BEV extent is at most this
     width_m: float = 0.66             # size prior: box width across the heading (arms included)
     length_stand_m: float = 0.30      # size prior: box length along the heading when standing ...
@@ -234,17 +236,35 @@ def detect_clusters(scan: np.ndarray, background: np.ndarray, floor_z: float,
     keep = pts[:, 2] > floor_z + 0.05  # floor returns are never a person
     pts, t_off = pts[keep], s["t_offset"][keep].astype(float)
     labels = cluster_points(pts[:, :2], p.cluster_radius_m, p.min_points)
+    groups = [np.flatnonzero(labels == k) for k in range(labels.max() + 1 if len(labels) else 0)]
+    tops = [float(pts[g, 2].max()) - floor_z for g in groups]
+    # a limb seen apart from its body (a trailing leg, the far arm through a gap) is a low cluster right
+    # next to a tall one: merge it into that body
+    tall = [k for k, t in enumerate(tops) if t >= p.limb_top_m]
+    if tall:
+        from scipy.spatial import cKDTree  # noqa: PLC0415
+
+        trees = {k: cKDTree(pts[groups[k], :2]) for k in tall}
+        for k, t in enumerate(tops):
+            if t >= p.limb_top_m or len(groups[k]) == 0:
+                continue
+            gaps = {m: float(trees[m].query(pts[groups[k], :2])[0].min()) for m in tall}
+            best = min(gaps, key=gaps.get)
+            if gaps[best] < p.limb_gate_m:
+                groups[best] = np.concatenate([groups[best], groups[k]])
+                groups[k] = groups[k][:0]
     out = []
-    for k in range(labels.max() + 1 if len(labels) else 0):
-        sel = labels == k
-        q = pts[sel]
+    for g in groups:
+        if len(g) == 0:
+            continue
+        q = pts[g]
         top = float(q[:, 2].max()) - floor_z
         extent = float(np.hypot(*np.ptp(q[:, :2], axis=0)))
         if top < p.min_top_m or extent > p.max_extent_m:
             continue
-        # t_offset wraps at the scan seam (column 0 at +x): take the circular mean over the scan period
         score = (1 - math.exp(-len(q) / 40.0)) * (1.0 if 1.2 <= top <= 2.3 else 0.5)
-        out.append(Cluster(q, _circular_mean(t_off[sel], period_s), score))
+        # t_offset wraps at the scan seam (column 0 at +x): a circular mean over the scan period
+        out.append(Cluster(q, _circular_mean(t_off[g], period_s), score))
     return out
 
 
