@@ -358,10 +358,11 @@ def box_silhouette(box: np.ndarray, calib: Calibration, near_m: float = 0.05) ->
     return np.asarray(img, dtype=bool)
 
 
-def person_mask(box: np.ndarray, points: np.ndarray, calib: Calibration) -> np.ndarray:
+def person_mask(box: np.ndarray, points: np.ndarray, calib: Calibration, columns: int = 1024) -> np.ndarray:
     """S, coarse: (H, W) bool. The box silhouette, kept in the image columns that hold the cluster's
     projected foreground points (widened by the LIDAR's horizontal spacing), from the highest such point
-    in each column down to the silhouette's bottom (legs below the lowest beam are not scanned)."""
+    in each column down to the silhouette's bottom (legs below the lowest beam are not scanned).
+    points : (n, 3) LIDAR frame, at the box's time; columns : the LIDAR's columns per scan."""
     sil = box_silhouette(box, calib)
     if not sil.any() or len(points) == 0:
         return sil if len(points) == 0 else np.zeros_like(sil)
@@ -377,18 +378,18 @@ def person_mask(box: np.ndarray, points: np.ndarray, calib: Calibration) -> np.n
     u, v = u[inside], v[inside]
     if len(u) == 0:
         return np.zeros_like(sil)
-    # the columns' spacing in pixels: f · (2π / columns) at the cluster's distance ~ 1-5 px; widen by the
-    # median gap between distinct occupied columns so the splat is contiguous
-    cols = np.unique(u)
-    gap = int(np.clip(np.median(np.diff(cols)) if len(cols) > 1 else 1, 1, 8))
+    # neighbouring LIDAR columns land this many pixels apart at most (f · 2π / columns, 1-5 px): fill the
+    # gaps between them, then smooth the top profile (a one-column spike of a beam is not the head)
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d  # noqa: PLC0415
+
+    gap = int(np.clip(math.ceil(calib.K[0, 0] * 2 * math.pi / max(columns, 1)), 1, 16))
     top = np.full(W, H, int)
     np.minimum.at(top, u, np.clip(v, 0, H - 1))
-    # widen: each column takes the highest top among its neighbours within the gap
-    from scipy.ndimage import minimum_filter1d  # noqa: PLC0415
-
+    top = minimum_filter1d(top, size=2 * gap + 1, mode="nearest")
+    top = maximum_filter1d(top, size=2 * gap + 1, mode="nearest")
     top = minimum_filter1d(top, size=2 * gap + 1, mode="nearest")
     rows = np.arange(H)[:, None]
-    return sil & (rows >= top[None, :] - gap)
+    return sil & (rows >= top[None, :])
 
 
 # --- a session ---------------------------------------------------------------------------------------
@@ -449,6 +450,7 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
     calib = Calibration.from_meta(session.meta)
     floor_z = calib.floor_z
     rate = float(session.meta["lidar"].get("rate_hz", 10.0))
+    columns = int(session.meta["lidar"].get("columns", 1024))
     scan_t0 = dict(zip(np.asarray(session.scans.get("scan", []), int),
                        np.asarray(session.scans.get("t_s", []), float)))
     background = _session_background(session, p)
@@ -546,14 +548,16 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
             speed = math.hypot(vx, vy) if np.isfinite(vx) else None
             yaw = math.atan2(vy, vx) if np.isfinite(vx) else None
             box = fit_box(c.points, floor_z, yaw, speed, p)
+            pts = c.points
             if np.isfinite(vx):  # the points were fired before / after the sample's centre time
                 dt = t_c[k] - pt_time[k][i]
                 box[0] += vx * dt
                 box[1] += vy * dt
+                pts = pts + np.array([vx * dt, vy * dt, 0.0])
             c.box = box
             if image_d is None:
                 d = box_in_view(box, calib)
-                m = person_mask(box, c.points, calib)
+                m = person_mask(box, pts, calib, columns)
                 mask[m & (mask == 0)] = i + 1
             else:
                 d = bool(image_d)
@@ -747,7 +751,7 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
                 union = np.count_nonzero(exact | mine)
                 if union:
                     mask_iou.append(np.count_nonzero(exact & mine) / union)
-    out: dict = {"n_gt": int(n_gt), "n_det": int(len(scores))}
+    out: dict = {"n_gt": int(n_gt), "n_det": len(scores)}
     aps = []
     for t in thresholds:
         ap = metrics.average_precision(np.asarray(scores), np.asarray(tp[t], bool), n_gt) if n_gt else float("nan")

@@ -5,18 +5,16 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY
 
 from avsim.config import SceneSpec, load_scene
-from avsim.generate import session_config
+from avsim.generate import generate, make_request, session_config
 from avsim.io.verify import verify
-
-from conftest import TINY
 
 STRESS = ["stress-dark", "stress-occluded", "stress-noisy", "stress-crowd", "stress-out-of-view"]
 N = 1000
@@ -92,26 +90,23 @@ def test_stress_presets_validate_alone_and_under_randomisation(name):
         assert all(getattr(getattr(c, s), k) == stress.sections[s][k] for c in cfgs), (name, s, k)
 
 
-def _launch(out: Path, scene: str, seed: int, people: int = 1, concurrent: int = 1) -> subprocess.Popen:
-    args = [sys.executable, "-m", "avsim", "generate", "--people", str(people), "--concurrent", str(concurrent),
-            "--minutes", str(2.0 / 60), "--seed", str(seed), "--scene", scene, "--out", str(out), "--quiet",
-            *TINY]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+TINY_SETS = TINY[1::2]  # 96x54 camera at 10 fps, 512 LIDAR columns, 16 kHz audio
 
 
-def _finish(procs: dict) -> None:
-    for key, (proc, out) in procs.items():
-        _, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, f"{key}: avsim generate failed:\n{err}"
-        assert verify(out) == [], key
+def _generate(out: Path, scene: str, seed: int, people: int = 1, concurrent: int = 1) -> None:
+    """One 2 s session per ``concurrent`` walkers, in this process (the CLI's own code path)."""
+    req = make_request(out, people, 2.0 / 60, seed, scene, TINY_SETS, concurrent)
+    generate(req, progress=False)
+    assert verify(out) == [], f"{scene} seed {seed}: avsim verify found problems"
 
 
 def test_fuzz_random_valid_configs_generate(tmp_path):
     """Three sessions from random seeds of the randomized preset (2 s, 96x54 camera, 512 columns, 16 kHz)."""
-    seeds = [int(s) for s in np.random.default_rng(20261214).integers(0, 2**62, 3)]
-    procs = {f"seed {s}": (_launch(tmp_path / f"fz{s}", "randomized", s), tmp_path / f"fz{s}") for s in seeds}
-    _finish(procs)
-    spec = load_scene("randomized", TINY[1::2])
+    base = int(os.environ.get("AVSIM_FUZZ_SEED", "20261214"))  # set it to fuzz other draws
+    seeds = [int(s) for s in np.random.default_rng(base).integers(0, 2**62, 3)]
+    for s in seeds:
+        _generate(tmp_path / f"fz{s}", "randomized", s)
+    spec = load_scene("randomized", TINY_SETS)
     lengths = set()
     for s in seeds:
         meta = json.loads((tmp_path / f"fz{s}" / "session_000" / "meta.json").read_text())
@@ -124,11 +119,9 @@ def test_fuzz_random_valid_configs_generate(tmp_path):
 
 
 def test_stress_presets_generate_end_to_end(tmp_path):
-    procs = {}
     for name in STRESS:
         people, conc = (3, 3) if name == "stress-crowd" else (1, 1)
-        procs[name] = (_launch(tmp_path / name, name, 4, people, conc), tmp_path / name)
-    _finish(procs)
+        _generate(tmp_path / name, name, 4, people, conc)
     crowd = json.loads((tmp_path / "stress-crowd" / "dataset.json").read_text())
     assert crowd["sessions"][0]["walkers"] == 3
     dark = json.loads((tmp_path / "stress-dark" / "session_000" / "meta.json").read_text())
