@@ -306,3 +306,29 @@ def test_add_parsers_registers_train_and_eval():
     assert a.epochs == 50 and a.batch_size == 16 and a.lr == 1e-4 and a.lambda_det == a.lambda_seg == 0.3
     e = parser.parse_args(["eval", "--checkpoint", "c.pt", "--data", "x", "--json"])
     assert e.json == "-" and callable(e.func)
+
+
+def test_random_backbone_depends_on_its_seed_only_and_keys_the_cache():
+    from avsim.train.models import Backbone, build_model
+
+    a = Backbone("resnet18", "none", seed=0)
+    torch.manual_seed(123)  # the global RNG does not matter
+    assert Backbone("resnet18", "none", seed=0).fingerprint() == a.fingerprint()
+    assert Backbone("resnet18", "none", seed=1).fingerprint() != a.fingerprint()
+    # different models with the same backbone settings share the backbone (and so the cache)
+    v = build_model(_tiny_cfg("visualnet")).visual.backbone
+    f = build_model(_tiny_cfg("avpedaware")).visual.backbone
+    assert v.fingerprint() == f.fingerprint() == a.fingerprint()
+
+
+def test_paper_tables_script_runs_at_tiny_settings(student_data, tmp_path):
+    from avsim.train.experiments.paper_tables import main
+
+    out = tmp_path / "tables"
+    assert main(["--data", str(student_data), "--out", str(out), "--settings", "tiny", "--threads", "1",
+                 "--quiet", "--only", "visualnet,audionet,avpedaware"]) == 0
+    text = (out / "report.md").read_text()
+    assert "Table I" in text and "Table II" in text and "Table III" in text
+    assert "| AV-PedAware |" in text and "49.8%" in text  # ours beside the paper's
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["runs"]) == {"visualnet", "audionet", "avpedaware"}

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -129,6 +130,8 @@ def _train(args: argparse.Namespace) -> int:
 
     tc = config_from_args(args)
     res = train(tc, progress=not args.quiet)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 reports
+        return 0
     last = res["history"][-1] if res["history"] else {}
     msg = f"checkpoint {res['checkpoint']}"
     if "val_centre_err_m" in last:

@@ -60,7 +60,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "val", da
     base = AVSamples(data, split, dcfg, need_image=need_img, need_mask=need_mask, max_samples=max_samples)
     tc = TrainConfig(data=str(data), cache=cache, cache_dir=cache_dir,
                      seed=int(ck.get("train_config", {}).get("seed", 0)))
-    fc = make_cache(tc, mcfg, Path(data))
+    fc = make_cache(tc, mcfg, Path(data), model.visual.backbone if mcfg.uses_image else None)
     dark_sessions = np.array([base.session_dark(si) for si, _ in base.rows])
     synthetic = not dark_sessions.any()
     if fc is not None:

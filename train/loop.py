@@ -106,13 +106,16 @@ def data_config_for(mcfg: ModelConfig, base: DataConfig) -> DataConfig:
                                seg_size=mcfg.seg_size)
 
 
-def make_cache(tc: TrainConfig, mcfg: ModelConfig, root: Path) -> FeatureCache | None:
+def make_cache(tc: TrainConfig, mcfg: ModelConfig, root: Path, backbone=None) -> FeatureCache | None:
+    """The feature cache for a frozen backbone (None when the backbone trains or caching is off).
+
+    Keyed by backbone, weights and a fingerprint of the backbone's actual tensors, so different
+    weights never share features."""
     if not (tc.cache and mcfg.uses_image and not mcfg.finetune_backbone):
         return None
-    tag = mcfg.backbone_weights if mcfg.backbone_weights in ("imagenet", "none") else \
-        "file-" + Path(mcfg.backbone_weights).stem
-    if mcfg.backbone_weights == "none":
-        tag = f"none-seed{tc.seed}"  # a random backbone depends on the seed
+    tag = mcfg.backbone_weights if mcfg.backbone_weights in ("imagenet", "none") else "file"
+    if backbone is not None:
+        tag += "-" + backbone.fingerprint()
     return FeatureCache(Path(tc.cache_dir) if tc.cache_dir else root / ".cache" / "train-features",
                         mcfg.backbone, tag, mcfg.image_size)
 
@@ -199,7 +202,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     model.to(device)
 
     # --- the frozen backbone's feature cache -------------------------------------------------------
-    cache = make_cache(tc, mcfg, root)
+    cache = make_cache(tc, mcfg, root, model.visual.backbone if mcfg.uses_image else None)
     if cache is not None:
         from .features import fill_cache
 

@@ -46,6 +46,7 @@ class ModelConfig:
     backbone: str = "resnet50"
     backbone_weights: str = "imagenet"           # "imagenet" | "none" | a path to a state dict
     finetune_backbone: bool = False
+    backbone_seed: int = 0                       # initialisation of a random ("none") backbone
     visual_channels: int = 32                    # the extra conv after the backbone
     attention: bool = True                       # D̂-weighted fusion (False: concatenate + FC)
     seg: bool = True                             # auxiliary audio segmentation head
@@ -150,10 +151,13 @@ def load_backbone_state(name: str, weights: str) -> dict | None:
 class Backbone(nn.Module):
     """A ResNet truncated before its average pool: (B, 3, H, W) → (B, C, H/32, W/32)."""
 
-    def __init__(self, name: str = "resnet50", weights: str = "imagenet", trainable: bool = False):
+    def __init__(self, name: str = "resnet50", weights: str = "imagenet", trainable: bool = False,
+                 seed: int = 0):
         super().__init__()
         ctor, _ = _torchvision_backbone(name)
-        net = ctor(weights=None)
+        with torch.random.fork_rng(devices=[]):  # a random backbone depends on ``seed`` only
+            torch.manual_seed(seed)
+            net = ctor(weights=None)
         state = load_backbone_state(name, weights)
         if state is not None:
             missing, _unexpected = net.load_state_dict(state, strict=False)
@@ -171,6 +175,16 @@ class Backbone(nn.Module):
         if not self.trainable:  # a frozen backbone keeps its BatchNorm statistics
             self.body.eval()
         return self
+
+    def fingerprint(self) -> str:
+        """sha256 (first 16 hex digits) of the weights and buffers: keys the feature cache."""
+        import hashlib  # noqa: PLC0415
+
+        h = hashlib.sha256()
+        for k, v in self.body.state_dict().items():
+            h.update(k.encode())
+            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+        return h.hexdigest()[:16]
 
     def forward(self, x):
         if self.trainable:
@@ -208,7 +222,7 @@ class VisualBranch(nn.Module):
     def __init__(self, cfg: ModelConfig, backbone: Backbone | None = None):
         super().__init__()
         self.backbone = backbone if backbone is not None else Backbone(
-            cfg.backbone, cfg.backbone_weights, cfg.finetune_backbone)
+            cfg.backbone, cfg.backbone_weights, cfg.finetune_backbone, cfg.backbone_seed)
         h, w = math.ceil(cfg.image_size[0] / 32), math.ceil(cfg.image_size[1] / 32)
         self.conv = nn.Conv2d(BACKBONES[cfg.backbone], cfg.visual_channels, 3, padding=1)
         self.fc = nn.Linear(cfg.visual_channels * h * w, cfg.feature_dim)
