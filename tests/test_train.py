@@ -220,6 +220,13 @@ def test_dataset_items_and_darkening(student_data):
     assert any(plain[i]["mask"].sum() > 0 for i in range(len(ds)) if plain[i]["in_fov"])
     ds.set_epoch(1)
     assert ds.factor(0) != f  # a new draw each epoch
+    # the cache key of an image is its sha256: the manifest's checksum equals hashing the file
+    from avsim.train.data import file_key
+
+    si, rel = ds.image_key(0)
+    sess = ds.ds.sessions[si]
+    assert file_key(sess, rel, ds.files) == file_key(sess, rel, None)
+    assert f"{sess.dir.name}/{rel}" in ds.files
 
 
 def test_tiny_model_overfits_eight_samples(student_data):

@@ -72,10 +72,10 @@ def _rows(ds, split: str | None, kept_only: bool) -> list[tuple[int, int]]:
     return out
 
 
-def file_key(session, rel: str) -> str:
-    """sha256 of a session file: from the manifest's checksum list when present, else hashed."""
-    ds_files = getattr(session, "_manifest_files", None) or {}
-    key = ds_files.get(f"{session.dir.name}/{rel}")
+def file_key(session, rel: str, manifest_files: dict | None = None) -> str:
+    """sha256 of a session file: from the manifest's checksum list (``dataset.json`` ``files``) when
+    present, else hashed."""
+    key = (manifest_files or {}).get(f"{session.dir.name}/{rel}")
     if key:
         return key
     h = hashlib.sha256()
@@ -140,8 +140,7 @@ class AVSamples(torch.utils.data.Dataset):
                  augment: bool = False, fixed_factor: float | None = None, cache: FeatureCache | None = None,
                  seed: int = 0, max_samples: int | None = None):
         self.ds = avsim.open(data) if isinstance(data, (str, Path)) else data
-        for s in self.ds.sessions:
-            s._manifest_files = self.ds.manifest.get("files", {})
+        self.files = self.ds.manifest.get("files", {})  # relative path → sha256
         self.cfg = cfg or DataConfig()
         self.rows = _rows(self.ds, split, kept_only)
         if max_samples is not None and len(self.rows) > max_samples:
@@ -228,7 +227,7 @@ class AVSamples(torch.utils.data.Dataset):
         if self.need_image:
             if self.cache is not None:
                 _, rel = self.image_key(i)
-                key = file_key(s, rel)
+                key = file_key(s, rel, self.files)
                 level = 1.0 if factor == 1.0 else factor
                 if not self.cache.has(key, level):
                     raise ConfigError(f"feature cache: {rel} at level {level} is not cached; "

@@ -24,7 +24,7 @@ def fill_cache(datasets: Iterable[AVSamples], backbone: torch.nn.Module, cache: 
         for i in range(len(ds)):
             si, rel = ds.image_key(i)
             s = ds.ds.sessions[si]
-            key = file_key(s, rel)
+            key = file_key(s, rel, ds.files)
             frame = int(s.samples["frame"][ds.rows[i][1]])
             for lv in levels:
                 if not cache.has(key, float(lv)) and (key, float(lv)) not in todo:

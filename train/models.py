@@ -178,7 +178,7 @@ class Backbone(nn.Module):
 
     def fingerprint(self) -> str:
         """sha256 (first 16 hex digits) of the weights and buffers: keys the feature cache."""
-        import hashlib  # noqa: PLC0415
+        import hashlib
 
         h = hashlib.sha256()
         for k, v in self.body.state_dict().items():
