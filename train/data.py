@@ -36,6 +36,11 @@ import avsim
 from avsim.config import ConfigError
 from avsim.features import log_mel
 
+# Raw log-mels shared by every AVSamples of this process (several runs over one dataset compute each
+# segment's spectrogram once): (session folder, row, mics, n_mels) → (M, n_mels, frames) float32.
+_SPEC_MEMO: dict[tuple, np.ndarray] = {}
+_SPEC_MEMO_MAX = 200_000
+
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
@@ -178,10 +183,16 @@ class AVSamples(torch.utils.data.Dataset):
         if i not in self._spec:
             si, r = self.rows[i]
             s = self.ds.sessions[si]
-            seg = s.audio_segment(r)  # (n, 4) in [-1, 1)
-            fs = float(s.meta["mics"]["fs_hz"])
-            spec = log_mel(seg.T[list(self.cfg.mics)], fs, n_fft=2048, hop=1024, n_mels=self.cfg.n_mels)
-            self._spec[i] = spec.astype(np.float32)
+            key = (str(s.dir.resolve()), r, tuple(self.cfg.mics), int(self.cfg.n_mels))
+            spec = _SPEC_MEMO.get(key)
+            if spec is None:
+                seg = s.audio_segment(r)  # (n, 4) in [-1, 1)
+                fs = float(s.meta["mics"]["fs_hz"])
+                spec = log_mel(seg.T[list(self.cfg.mics)], fs, n_fft=2048, hop=1024,
+                               n_mels=self.cfg.n_mels).astype(np.float32)
+                if len(_SPEC_MEMO) < _SPEC_MEMO_MAX:
+                    _SPEC_MEMO[key] = spec
+            self._spec[i] = spec
         return self._spec[i]
 
     def spec_stats(self, limit: int = 2000) -> tuple[float, float]:

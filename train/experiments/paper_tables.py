@@ -56,11 +56,13 @@ SETTINGS = {
 
 
 def runs() -> list[tuple[str, str, dict]]:
-    """(run id, model name, overrides): the five methods, then the three other ablation rows."""
-    out = [(m, m, {}) for m in ("visualnet", "audionet", "spectrogramnet", "vssdl", "avpedaware")]
+    """(run id, model name, overrides): the five methods and the three other ablation rows, the
+    slowest (VSSDL's deep conv stack) last so that a time-limited run has the rest first."""
+    out = [(m, m, {}) for m in ("avpedaware", "visualnet", "audionet", "spectrogramnet")]
     out += [("avpedaware-noattn-noseg", "avpedaware", {"attention": False, "seg": False}),
             ("avpedaware-noattn", "avpedaware", {"attention": False}),
-            ("avpedaware-noseg", "avpedaware", {"seg": False})]
+            ("avpedaware-noseg", "avpedaware", {"seg": False}),
+            ("vssdl", "vssdl", {})]
     return out
 
 
@@ -77,6 +79,7 @@ def _weights_available(backbone: str) -> bool:
 def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None = None,
             backbone_weights: str | None = None, max_samples: int | None = None, threads: int | None = None,
             finetune_visualnet: bool = False, only: list[str] | None = None, seed: int = 0,
+            lr: float = 1e-4,
             progress: bool = True, log=print) -> dict:
     """Train and evaluate every run; write ``out/report.md`` and ``out/results.json``."""
     import torch
@@ -98,7 +101,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
         notes.append(f"torchvision's ImageNet {s['backbone']} weights could not be had (offline): the frozen "
                      f"backbone is randomly initialised (seed {seed}); visual features are random projections.")
     out.mkdir(parents=True, exist_ok=True)
-    results: dict = {"settings": settings, "epochs": n_epochs, "model_settings": s, "notes": notes,
+    results: dict = {"settings": settings, "epochs": n_epochs, "lr": lr, "model_settings": s, "notes": notes,
                      "data": str(data), "max_samples": max_samples, "runs": {}}
     cache_dir = out / "feature-cache"
     for run_id, name, over in runs():
@@ -109,7 +112,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
         if name == "visualnet" and finetune_visualnet:
             mover["finetune_backbone"] = True
         mcfg = paper_defaults(name, **mover)
-        tc = TrainConfig(data=str(data), out=str(out / "runs" / run_id), epochs=n_epochs, seed=seed,
+        tc = TrainConfig(data=str(data), out=str(out / "runs" / run_id), epochs=n_epochs, seed=seed, lr=lr,
                          cache_dir=str(cache_dir), max_samples=max_samples, threads=threads, model=mcfg,
                          data_cfg=DataConfig())
         last = Path(tc.out) / "last.pt"
@@ -149,7 +152,7 @@ def report(res: dict) -> str:
     runs_ = res["runs"]
     lines = ["# AV-PedAware's tables on simulated data", "",
              f"Settings: **{res['settings']}** — {json.dumps(res['model_settings'])}, {res['epochs']} epochs, "
-             f"Adam 1e-4, batch 16, λ1 = λ2 = 0.3; data `{res['data']}`"
+             f"Adam {res.get('lr', 1e-4):g}, batch 16, λ1 = λ2 = 0.3; data `{res['data']}`"
              + (f", at most {res['max_samples']} samples per split" if res.get("max_samples") else "") + ".",
              ("AP: precision–recall AP over predictions ranked by each model's score head (3D rotated-box IoU),"
              " AP@avg over IoU 0.20 … 0.50 step 0.05; rate: the released code's share of samples above IoU;"
@@ -247,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="report folder (runs, feature cache, report.md)")
     ap.add_argument("--settings", choices=sorted(SETTINGS), default="cpu")
     ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper 1e-4)")
     ap.add_argument("--backbone-weights", default=None, help="imagenet | none | PATH (default per settings)")
     ap.add_argument("--max-samples", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None)
@@ -272,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         res = run_all(data, out, args.settings, epochs=args.epochs, backbone_weights=args.backbone_weights,
                       max_samples=args.max_samples, threads=args.threads,
                       finetune_visualnet=args.finetune_visualnet,
-                      only=args.only.split(",") if args.only else None, seed=args.seed,
+                      only=args.only.split(",") if args.only else None, seed=args.seed, lr=args.lr,
                       progress=not args.quiet)
     except ConfigError as exc:
         print(f"paper_tables: error: {exc}", file=sys.stderr)
