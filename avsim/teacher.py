@@ -41,7 +41,11 @@ from .config import ConfigError
 TEACHER_COLUMNS = ("sample", "det", "scan", "frame", "t_center_s", "x", "y", "z", "l", "w", "h", "yaw",
                    "score", "points", "in_fov", "mask_file")
 TEACHER_FORMATS = {"t_center_s": "%.4f", "score": "%.4f"}
+#: image (H, W, 3) uint8 RGB -> (in_view, person mask (H, W) bool), e.g. YOLOv4 + PSPNet
 Detector = Callable[[np.ndarray], tuple[bool, np.ndarray]]
+#: scan points (N, 4) float32 x, y, z (LIDAR frame, m), intensity -> (boxes (n, 7), scores (n,)), e.g.
+#: OpenPCDet's PointRCNN trained on avsim's KITTI / OpenPCDet export
+BoxDetector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -199,6 +203,16 @@ def fit_box(points: np.ndarray, floor_z: float, yaw: float | None = None, speed_
     h = max(top - floor_z, 0.3)
     return np.array([centre[0], centre[1], floor_z + h / 2, length, width, h,
                      math.atan2(math.sin(yaw), math.cos(yaw))])
+
+
+def points_in_box(points: np.ndarray, box: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+    """(n,) bool: points (n, 3) inside the box (same frame), grown by ``margin_m`` on every side."""
+    x, y, z, l, w, h, yaw = (float(b) for b in box)
+    d = np.asarray(points, float) - (x, y, z)
+    c, s = math.cos(yaw), math.sin(yaw)
+    a = d[:, 0] * c + d[:, 1] * s
+    b = -d[:, 0] * s + d[:, 1] * c
+    return (np.abs(a) <= l / 2 + margin_m) & (np.abs(b) <= w / 2 + margin_m) & (np.abs(d[:, 2]) <= h / 2 + margin_m)
 
 
 def box_corners(box: np.ndarray) -> np.ndarray:
@@ -437,8 +451,9 @@ def _link_tracks(centres: list[np.ndarray], times: np.ndarray, gate_m: float) ->
 
 
 def label_session(session, detector: Detector | None = None, params: TeacherParams = TeacherParams(),
-                  progress: Callable[[int, int], None] | None = None) -> tuple[dict, dict[int, np.ndarray]]:
-    """Teacher labels of one session (an ``avsim.dataset.Session``).
+                  progress: Callable[[int, int], None] | None = None,
+                  box_detector: BoxDetector | None = None) -> tuple[dict, dict[int, np.ndarray]]:
+    """Teacher labels of one session (an ``avsim.dataset.Session``); see :func:`label_dataset`.
 
     Returns (columns of teacher.csv, {sample: (H, W) uint8 mask}); the mask holds det + 1 per pixel of
     each detection's S (or 1 = person, from ``detector``).
@@ -542,26 +557,43 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
             image_d, image_s = detector(session.image(int(frame_of[k])))
             image_s = np.asarray(image_s, bool)
         mask = np.zeros((calib.height, calib.width), np.uint8)
+        items = []  # (box, score, n points, points at the box's time)
+        if box_detector is not None:
+            j = int(scan_of[k])
+            if j >= 0 and j in scan_t0:
+                scan = session.scan(j)
+                flat = scan.reshape(-1)
+                flat = flat[flat["range"] > 0]
+                boxes, scores = box_detector(np.stack([flat["x"], flat["y"], flat["z"], flat["intensity"]],
+                                                      axis=1).astype(np.float32))
+                fg = scan[foreground(scan, background, p.margin_m)]
+                fg_pts = np.stack([fg["x"], fg["y"], fg["z"]], axis=1).astype(float)
+                for box, score in zip(np.asarray(boxes, float).reshape(-1, 7), np.asarray(scores, float).ravel()):
+                    inside = points_in_box(fg_pts, box, margin_m=0.1)
+                    items.append((box, float(score), int(inside.sum()), fg_pts[inside]))
+        else:
+            for i, c in enumerate(cl):
+                vx, vy = vel[k][i]
+                speed = math.hypot(vx, vy) if np.isfinite(vx) else None
+                yaw = math.atan2(vy, vx) if np.isfinite(vx) else None
+                box = fit_box(c.points, floor_z, yaw, speed, p)
+                pts = c.points
+                if np.isfinite(vx):  # the points were fired before / after the sample's centre time
+                    dt = t_c[k] - pt_time[k][i]
+                    box[0] += vx * dt
+                    box[1] += vy * dt
+                    pts = pts + np.array([vx * dt, vy * dt, 0.0])
+                c.box = box
+                items.append((box, c.score, len(c.points), pts))
         rows = []
-        for i, c in enumerate(cl):
-            vx, vy = vel[k][i]
-            speed = math.hypot(vx, vy) if np.isfinite(vx) else None
-            yaw = math.atan2(vy, vx) if np.isfinite(vx) else None
-            box = fit_box(c.points, floor_z, yaw, speed, p)
-            pts = c.points
-            if np.isfinite(vx):  # the points were fired before / after the sample's centre time
-                dt = t_c[k] - pt_time[k][i]
-                box[0] += vx * dt
-                box[1] += vy * dt
-                pts = pts + np.array([vx * dt, vy * dt, 0.0])
-            c.box = box
+        for i, (box, score, npts, pts) in enumerate(items):
             if image_d is None:
                 d = box_in_view(box, calib)
                 m = person_mask(box, pts, calib, columns)
                 mask[m & (mask == 0)] = i + 1
             else:
                 d = bool(image_d)
-            rows.append((i, box, c.score, len(c.points), d))
+            rows.append((i, box, score, npts, d))
         if image_s is not None:
             if image_s.shape != mask.shape:
                 raise ValueError(f"detector: mask shape {image_s.shape}, expected {mask.shape}")
@@ -630,7 +662,8 @@ def refresh_checksums(dataset_dir: str | Path, paths: list[str] | None = None) -
 
 def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
                   params: TeacherParams = TeacherParams(),
-                  progress: Callable[[int, int], None] | None = None) -> dict:
+                  progress: Callable[[int, int], None] | None = None,
+                  box_detector: BoxDetector | None = None) -> dict:
     """Write teacher labels into every session of a dataset (generated or ingested).
 
     Per session: ``teacher.csv`` (:data:`TEACHER_COLUMNS`) and ``teacher_masks/NNNNNN.png`` (NNNNNN =
@@ -638,6 +671,9 @@ def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
     supplied S), written atomically; old masks not rewritten are removed; then ``dataset.json``'s
     checksums are refreshed. ``detector(image (H, W, 3) uint8 RGB) -> (in_view, mask (H, W) bool)``
     replaces the LIDAR teacher's D and S (the boxes stay the LIDAR's).
+    ``box_detector(points (N, 4) float32 x, y, z, intensity) -> (boxes (n, 7), scores (n,))`` replaces
+    the geometric boxes (e.g. OpenPCDet's PointRCNN trained on the KITTI export of simulated data); D and
+    S then come from its boxes (S refined by the foreground points inside each box).
     Returns {session id: {"samples": n, "detections": n}}.
     """
     from . import dataset as ds  # noqa: PLC0415
@@ -646,7 +682,7 @@ def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
     data = ds.open(dataset_dir)
     summary, touched = {}, []
     for n, session in enumerate(data.sessions):
-        cols, masks = label_session(session, detector, params)
+        cols, masks = label_session(session, detector, params, box_detector=box_detector)
         mdir = session.dir / "teacher_masks"
         mdir.mkdir(exist_ok=True)
         for sid, m in masks.items():

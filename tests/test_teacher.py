@@ -194,3 +194,26 @@ def test_a_detector_replaces_d_and_s(labelled, tmp_path):
     assert mask.sum() == 100 and mask[10:20, 30:40].all()
     assert np.isfinite(T["x"][T["det"] >= 0]).all()          # the boxes stay the LIDAR's
     assert verify(copy) == []
+
+
+def test_a_box_detector_replaces_the_boxes_and_d_follows_the_exact_rule(labelled, tmp_path):
+    """An oracle box detector (the exact boxes, as a perfect PointRCNN would give): the teacher's D must
+    then equal the exact in_fov everywhere (same rule, same calibration); S is still the coarse mask."""
+    root, _ = labelled
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    S = dataset.open(copy)[0].samples
+    order = iter(np.unique(S["sample"]).astype(int))
+
+    def oracle(points):
+        assert points.ndim == 2 and points.shape[1] == 4 and points.dtype == np.float32
+        sid = next(order)
+        rows = np.flatnonzero(S["sample"] == sid)
+        return np.stack([S[c][rows] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1), np.ones(len(rows))
+
+    teacher.label_dataset(copy, box_detector=oracle)
+    T = read_csv(dataset.open(copy)[0].dir / "teacher.csv")
+    np.testing.assert_allclose(T["x"], S["x"], atol=1e-6)
+    m = teacher.evaluate_teacher(copy)
+    assert m["D_accuracy"] == 1.0 and m["AP@0.50"] == 1.0
+    assert m["mask_iou"] >= 0.5
