@@ -322,3 +322,29 @@ def test_footstep_presets_level_and_brightness(floor):
         centroid[fw] = float(np.mean(spec @ f / spec.sum(1)))
         assert np.all(np.abs(x[:, :1]) < np.max(np.abs(x)) * 0.05)  # starts from rest
     assert centroid["hard"] > centroid["sneaker"] > centroid["soft"]
+
+
+def test_real_world_session(tmp_path):
+    """A generated world (the lead's gait and individuals): labels line up with the written audio."""
+    import json
+
+    from avsim.world import build_world, draw_individual
+
+    cfg = scene(*QUIET)
+    person = draw_individual(0, cfg.walkers, stream(5, "person", 0, "body"))
+    world = build_world(cfg, 5, 0, [person], 12.0)
+    steps = world.footsteps()
+    meta = write_audio(world, tmp_path, rng_for(5))
+    cols = meta.pop("footstep_columns")
+    json.dumps(meta)  # meta.json-ready
+    assert all(len(v) == len(steps["t_s"]) for v in cols.values()) and len(steps["t_s"]) > 10
+    x, fs = sf.read(tmp_path / "audio.wav", dtype="float64", always_2d=True)
+    assert x.shape == (int(np.ceil(12.0 * fs)), 4)
+    arr, truth = truth_tdoa(cfg, steps)
+    est = gcc_phat_tdoa(x.T, fs, mic_positions(cfg), onsets_s=arr.min(1), band_hz=(200, 12000))
+    err = np.abs(est - truth) * fs
+    # Heels only: a toe lands 0.12-0.17 s after its heel, 8 dB quieter, inside the heel's reverberation
+    # (T30 ~2 s in this hard-walled room), which masks its onset -- physics, not an engine error.
+    heel = steps["kind"] == "heel"
+    assert np.median(err[heel]) <= 0.5, np.median(err[heel])
+    assert np.mean(err[heel] <= 1.0) >= 0.8

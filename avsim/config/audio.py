@@ -42,6 +42,9 @@ class AudioConfig:
     tail_split_s: float = param(0.1, 0.02, 1.0,
                                 doc="tail after this time since emission is shared by all contacts")
     tail_max_s: float = param(4.0, 0.2, 10.0, doc="longest RIR (the tail stops 80 dB down or here)")
+    tail_model: str = param("incoherent", choices=("incoherent", "coherent"),
+                            doc="late envelope: closed-form image energy (ray limit) or the coherent "
+                                "image sum of two reference pairs (modal ringing; experimental)")
     # Output.
     full_scale_db_spl: float = param(110.0, 80.0, 140.0, doc="SPL of an int16 full-scale sample")
     # Ambient noise.

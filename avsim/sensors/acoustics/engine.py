@@ -84,6 +84,8 @@ class RoomSpec:
     n_realizations: int = 24
     mic_positions_m: tuple = ()  # (4, 3) nominal positions, world frame: the tail's coherence
     tail_seed: int = 0
+    source_height_m: float = 0.005  # typical source height (footsteps): sets the tail's floor coherence
+    tail_model: str = "incoherent"  # or "coherent" (see RoomEngine.coherent_band_energy)
 
 
 def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
@@ -98,7 +100,8 @@ def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
               fs_hz=int(cfg.mics.fs_hz), c_mps=float(a.speed_of_sound_mps), order=int(a.ism_order),
               air_absorption=bool(a.air_absorption), late_tail=bool(a.late_tail),
               split_s=float(a.tail_split_s), tail_max_s=float(a.tail_max_s),
-              mic_positions_m=tuple(map(tuple, np.round(np.asarray(pos, float), 9))))
+              mic_positions_m=tuple(map(tuple, np.round(np.asarray(pos, float), 9))),
+              source_height_m=float(a.footstep_source_height_m), tail_model=str(a.tail_model))
     kw.update(over)
     return RoomSpec(**kw)
 
@@ -289,6 +292,142 @@ class RoomEngine:
             out[b] = 4 * math.pi * self.c / vol * e.mean(0) * np.exp(-self.air[b] * self.c * t)
         return out
 
+    def representative_pairs(self):
+        """Two (source, mic) pairs the tail is calibrated on: generic footstep spots, mics 0 and 2."""
+        z = float(self.spec.source_height_m)
+        srcs = [self.origin + self.size * np.array([0.71, 0.62, 0.0]) + [0, 0, z],
+                self.origin + self.size * np.array([0.23, 0.34, 0.0]) + [0, 0, z]]
+        mics = self.mics_nominal if len(self.spec.mic_positions_m) else [self.origin + self.size / 2] * 3
+        return [(srcs[0], np.asarray(mics[0])), (srcs[1], np.asarray(mics[min(2, len(mics) - 1)]))]
+
+    def coherent_band_energy(self, t_grid, max_images: float = 8e5, smooth_s: float = 0.02):
+        """(B, T) band energy arrival rate of image orders > N, summed *coherently* (1/(m^2 s) units).
+
+        The incoherent sum of image energies (:meth:`band_energy_rate`) is the ray limit; in a shoebox
+        the images of the slightly absorbing axes add in phase at low and mid frequencies (axial and
+        tangential modes ring longer: with absorbing walls and a reflective floor and ceiling the
+        250-500 Hz T30 of the image-source RIR is ~1.8x the incoherent prediction). So the tail is
+        calibrated on the image-source field itself: every image of order > N up to the time where
+        ``max_images`` are reached (~0.75 s in a 47 m^3 room) is summed per octave band in complex
+        baseband (carrier phase exact, envelope on a grid 4x the band's centre frequency, linear
+        interpolation), filtered by the band's own filter G_b^2, squared, smoothed over
+        ``smooth_s`` and averaged over :meth:`representative_pairs`; beyond that time each band
+        continues with the decay rate fitted to its last 40 %. Normalised so a lone unit image
+        integrates to 1, the same units as :meth:`band_energy_rate`.
+        """
+        t_grid = np.asarray(t_grid, float)
+        c, L = self.c, self.size
+        vol = float(np.prod(L))
+        t_cap = min(float(t_grid.max()), (max_images * 3 * vol / (4 * np.pi)) ** (1 / 3) / c)
+        R = c * t_cap
+        log_rho = np.log(np.clip(1 - self.absorption, 1e-12, None))  # (6, B)
+        n_b = len(self.centers_hz)
+        f_g = np.fft.rfftfreq(8192, 1 / self.fs)
+        g2 = self._g2_grid(8192)
+        rates = np.minimum(4 * self.centers_hz, self.fs)
+        n_bins = [int(math.ceil(t_cap * r)) + 64 for r in rates]
+        acc = np.zeros((n_b, max(n_bins)))
+        for src, mic in self.representative_pairs():
+            s, m = src - self.origin, mic - self.origin
+            per = []
+            for a in range(3):
+                kmax = int(R / (2 * L[a])) + 2
+                k = np.arange(-kmax, kmax + 1)
+                rows = []
+                for q in (0, 1):
+                    D = 2 * k * L[a] + (1 - 2 * q) * s[a] - m[a]
+                    rows.append(np.stack([D, np.abs(k - q), np.abs(k)], 1))
+                rows = np.concatenate(rows)
+                per.append(rows[np.abs(rows[:, 0]) <= R])
+            yz2 = per[1][:, 0][:, None] ** 2 + per[2][:, 0][None, :] ** 2
+            oyz = (per[1][:, 1] + per[1][:, 2])[:, None] + (per[2][:, 1] + per[2][:, 2])[None, :]
+            lyz = [(per[1][:, 1] * log_rho[2, b] + per[1][:, 2] * log_rho[3, b])[:, None]
+                   + (per[2][:, 1] * log_rho[4, b] + per[2][:, 2] * log_rho[5, b])[None, :] for b in range(n_b)]
+            z = [np.zeros(nb, complex) for nb in n_bins]
+            for row in per[0]:
+                d2 = row[0] ** 2 + yz2
+                sel = (d2 <= R * R) & (row[1] + row[2] + oyz > self.spec.order)
+                if not sel.any():
+                    continue
+                d = np.sqrt(d2[sel])
+                t = d / c
+                for b in range(n_b):
+                    le = row[1] * log_rho[0, b] + row[2] * log_rho[1, b] + lyz[b][sel]
+                    amp = 0.5 * np.exp(0.5 * (le - self.air[b] * d)) / d  # amplitude: sqrt of energy
+                    w = amp * np.exp(-2j * np.pi * self.centers_hz[b] * t)
+                    x = t * rates[b]
+                    i0 = np.floor(x).astype(int)
+                    fr = x - i0
+                    idx = np.concatenate([i0, i0 + 1])
+                    ww = np.concatenate([w * (1 - fr), w * fr])
+                    z[b].real += np.bincount(idx, ww.real, minlength=n_bins[b])[: n_bins[b]]
+                    z[b].imag += np.bincount(idx, ww.imag, minlength=n_bins[b])[: n_bins[b]]
+            for b in range(n_b):
+                n_fft = 1 << int(math.ceil(math.log2(2 * n_bins[b])))
+                nu = np.fft.fftfreq(n_fft, 1 / rates[b])
+                H = np.interp(self.centers_hz[b] + nu, f_g, g2[b], left=0.0, right=0.0)
+                acc[b, : n_bins[b]] += np.abs(np.fft.ifft(np.fft.fft(z[b], n_fft) * H)[: n_bins[b]]) ** 2
+        out = np.zeros((n_b, len(t_grid)))
+        for b in range(n_b):
+            # Normalisation: a lone unit image (amplitude 1 at an arbitrary time) must integrate to 1.
+            nb, r = n_bins[b], rates[b]
+            n_fft = 1 << int(math.ceil(math.log2(2 * nb)))
+            nu = np.fft.fftfreq(n_fft, 1 / r)
+            H = np.interp(self.centers_hz[b] + nu, f_g, g2[b], left=0.0, right=0.0)
+            one = np.zeros(nb, complex)
+            one[nb // 2] = 0.5
+            ref = np.sum(np.abs(np.fft.ifft(np.fft.fft(one, n_fft) * H)[:nb]) ** 2)
+            e = acc[b, :nb] / len(self.representative_pairs()) / ref * r
+            k = max(1, int(round(smooth_s * r)))
+            e = np.convolve(e, np.ones(k) / k, mode="same")
+            tb = np.arange(nb) / r
+            keep = tb <= t_cap
+            tb, e = tb[keep], e[keep]
+            res = np.interp(t_grid, tb, e, right=0.0)
+            late = t_grid > t_cap
+            if late.any():
+                fit = (tb > 0.6 * t_cap) & (tb < 0.98 * t_cap) & (e > 0)
+                if fit.sum() > 4:
+                    slope, icpt = np.polyfit(tb[fit], np.log(e[fit]), 1)
+                    slope = min(slope, -0.5)
+                    res[late] = np.exp(icpt + slope * t_grid[late])
+            out[b] = res
+        return out
+
+    def wall_coherence(self, n_fft: int = 8192) -> np.ndarray:
+        """(B,) late-energy factor from image pairs that stay coherent near a wall (Waterhouse).
+
+        An image and its mirror in a wall at distance x from the source (or the receiver) differ in
+        path by 2 x cos(theta), so they add coherently below c / (4 x): the late mean-square pressure
+        is ``1 + 2 sqrt(rho) / (1 + rho) * sinc(2 k x)`` times the incoherent image sum (sinc(z) =
+        sin z / z; rho the wall's energy reflectance), per wall, averaged over the band (weights
+        G_b^4). Used: the source at ``source_height_m`` above the floor (a footstep: the floor pairs
+        double the late energy) and below the ceiling, and each mic (mean over mics) at its distance
+        from all six walls. The source's distance to the side walls varies per contact and is left
+        out (its factor averages to ~1 over the walkable area).
+        """
+        f = np.fft.rfftfreq(n_fft, 1 / self.fs)
+        k = 2 * np.pi * f / self.c
+        g4 = self._g2_grid(n_fft) ** 2  # (B, F)
+        rho = np.clip(1 - self.absorption, 0.0, 1.0)  # (6, B)
+        amp = 2 * np.sqrt(rho) / (1 + rho)
+
+        def factor(x_walls):  # x_walls (6,) distances -> (B,)
+            tot = np.ones((len(self.centers_hz), len(f)))
+            for w, x in enumerate(x_walls):
+                if np.isfinite(x):
+                    tot *= 1 + amp[w][:, None] * np.sinc(2 * k * x / np.pi)[None]
+            return tot
+
+        h = float(self.spec.source_height_m)
+        src = factor([np.inf] * 4 + [h, self.size[2] - h])
+        mic = np.zeros_like(src)
+        for p in self.mics_nominal - self.origin:
+            mic += factor([p[0], self.size[0] - p[0], p[1], self.size[1] - p[1], p[2], self.size[2] - p[2]])
+        mic /= len(self.mics_nominal)
+        g4 = g4 * (f >= 40.0)  # below: the ISM's DC build-up (no physical meaning; pra high-passes it)
+        return (g4 * src * mic).sum(1) / g4.sum(1)
+
     def _g2_grid(self, n_fft: int) -> np.ndarray:
         if n_fft not in self._g2:
             g, *_ = self.bank._make_window_function(n_fft)
@@ -315,7 +454,10 @@ class RoomEngine:
         # Envelope on a 0.5 ms grid, then per sample.
         fine = np.arange(0.0, self.split_s + 0.05, 2.5e-4)
         grid = np.concatenate([fine, np.arange(fine[-1] + 2e-3, sp.tail_max_s + 2e-3, 2e-3)])
-        energy = self.band_energy_rate(grid)
+        if sp.tail_model == "coherent":
+            energy = self.coherent_band_energy(grid)
+        else:
+            energy = self.band_energy_rate(grid) * self.wall_coherence()[:, None]
         peak = energy[:, grid <= self.split_s + 0.05].max()
         alive = (energy > peak * 10 ** (sp.tail_floor_db / 10)).any(0)
         t_end = grid[np.nonzero(alive)[0].max()] if alive.any() else self.split_s
