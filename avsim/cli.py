@@ -90,6 +90,34 @@ def _ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rir(args: argparse.Namespace) -> int:
+    from .config import load_scene  # noqa: PLC0415
+    from .rng import stream  # noqa: PLC0415
+    from .sensors.acoustics import write_rir  # noqa: PLC0415
+
+    cfg = load_scene(args.scene, args.set).draw(stream(args.seed, "session", 0, "config"))
+    try:
+        meta = write_rir(cfg, args.source, Path(args.out))
+    except ValueError as exc:  # the source is outside the room
+        raise ConfigError(str(exc)) from None
+    rt = meta.get("rt60_s", {})
+    print(f"wrote {args.out}: 4-channel RIR at {args.source} m"
+          + (f", broadband T30 {rt['broadband_t30_s']:.2f} s" if "broadband_t30_s" in rt else ""))
+    return 0
+
+
+def _label(args: argparse.Namespace) -> int:
+    from .teacher import evaluate_teacher, label_dataset  # noqa: PLC0415
+
+    label_dataset(Path(args.dir))
+    print(f"teacher labels written into {args.dir} (teacher.csv, teacher_masks/ per session)")
+    if args.evaluate:
+        import json  # noqa: PLC0415
+
+        print(json.dumps(evaluate_teacher(Path(args.dir)), indent=1))
+    return 0
+
+
 def _scenes(args: argparse.Namespace) -> int:
     from .config import load_scene  # noqa: PLC0415
 
@@ -158,6 +186,21 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--images", choices=("auto", "raw", "compressed"), default="auto")
     i.add_argument("--overwrite", action="store_true")
     i.set_defaults(func=_ingest)
+
+    r = sub.add_parser("rir", help="write the engine's 4-channel room impulse response at a point")
+    r.add_argument("--scene", default="pedaware-lab")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    r.add_argument("--seed", type=int, default=0, help="draws a randomized scene (default 0)")
+    r.add_argument("--source", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                   help="source position, m, world frame")
+    r.add_argument("--out", required=True, help="output WAV (4 channels, float)")
+    r.set_defaults(func=_rir)
+
+    lb = sub.add_parser("label", help="LIDAR-teacher labels (box, in-view D, mask S) for a dataset")
+    lb.add_argument("dir", help="dataset folder (ingested real data, or generated)")
+    lb.add_argument("--evaluate", action="store_true",
+                    help="also compare the teacher with the exact labels (simulated data)")
+    lb.set_defaults(func=_label)
 
     from .train.cli import add_parsers as add_train_parsers  # noqa: PLC0415  (torch is imported on use)
 
