@@ -1,1 +1,8 @@
-"""The audio-visual student (packaged as avsim.train)."""
+"""The audio-visual student (packaged as avsim.train): AV-PedAware, its baselines, training, evaluation.
+
+Modules: ``data`` (torch Dataset over avsim samples, feature cache), ``models`` (AV-PedAware, VisualNet,
+AudioNet, SpectrogramNet, VSSDL-style), ``losses`` (L = Lr + λ1·Ld + λ2·Ls), ``metrics`` (3D rotated
+IoU, precision–recall AP, the released code's rate above IoU; numpy only), ``loop`` (training,
+checkpoints), ``evaluate`` (light/dark × in/out of view), ``cli`` (``avsim train`` / ``avsim eval``),
+``experiments.paper_tables`` (Tables I–III on simulated data). Needs the ``train`` extra (torch).
+"""
