@@ -9,16 +9,19 @@ The rig does not move, so the empty room is a fixed range image. From a session'
    (scipy ``cKDTree`` pairs + ``csgraph.connected_components``);
 4. :func:`fit_box` — the pedestrian's 7-value box ``(x, y, z, l, w, h, yaw)`` in the LIDAR frame. The LIDAR
    sees one side of a person only, so the box comes from a size prior (l from the walking speed, w fixed)
-   and observed extents, its centre pushed away from the sensor by the box's half-depth along the ray,
-   its bottom on the floor (the calibration), its top at the highest return, its yaw the walking
-   direction from a track over the session's samples;
+   or the observed extents where larger, its centre pushed away from the sensor by a share of the box's
+   half-depth along the ray, its bottom on the floor (the calibration), its top at the highest return;
+   its yaw is the walking direction (from the neighbouring scans when the recording has them, else from a
+   track over the session's samples; held through pauses) and the box is moved along that velocity from
+   the points' firing time to the sample's centre time;
 5. the in-view label D (:func:`box_in_view`: the box centre projects into the image, as the exact label)
    and a coarse person mask S (:func:`person_mask`: the projected box silhouette, kept where the image
    columns hold projected foreground points, from the highest such point down to the box's floor edge).
 
 :func:`label_dataset` writes ``teacher.csv`` and ``teacher_masks/`` into every session of a dataset (an
 image ``detector`` — e.g. YOLOv4 + PSPNet with the user's weights — may supply D and S instead) and
-refreshes ``dataset.json``'s checksums (:func:`refresh_checksums`); :func:`evaluate_teacher` measures
+refreshes ``dataset.json``'s checksums (:func:`refresh_checksums`); a ``box_detector`` (e.g. OpenPCDet's
+PointRCNN trained on the KITTI export) may supply the boxes instead; :func:`evaluate_teacher` measures
 the labels against the exact simulated ones (AP at 3D IoU, Dx/Dy, mask IoU, D accuracy) with
 ``avsim.train.metrics``.
 
@@ -50,7 +53,8 @@ BoxDetector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 @dataclass(frozen=True)
 class TeacherParams:
-    """The teacher's knobs (defaults tuned on simulated ``pedaware-lab`` sessions, seed 1; see tests).
+    """The teacher's knobs (defaults tuned on simulated ``pedaware-lab`` sessions of seeds 1, 2 and 5;
+    measured on others, see the tests and ``evaluate_teacher``).
 
     Lengths in metres, speeds in m/s.
     """
@@ -63,7 +67,8 @@ class TeacherParams:
     limb_top_m: float = 1.3           # lower clusters within limb_gate_m of a taller one are its limbs
     limb_gate_m: float = 0.6
     max_extent_m: float = 1.6         # a person's BEV extent is at most this
-    width_m: float = 0.66             # size prior: box width across the heading (arms included)
+    width_m: float = 0.60             # size prior: box width across the heading (arms included;
+                                      # the default population's mean, 0.49-0.70 per walker)
     length_stand_m: float = 0.30      # size prior: box length along the heading when standing ...
     length_per_speed_s: float = 0.38  # ... growing with the walking speed (the stride)
     length_max_m: float = 0.9
@@ -717,7 +722,8 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
     mean IoU: over ground truths matched to a detection (BEV centre within 1 m). D accuracy: per ground
     truth, its matched detection's in_fov (0 if none) against the exact in_fov. Mask IoU: per sample
     frame, the union of teacher masks against the union of exact walker masks (frames where either is
-    non-empty). Returns a flat dict of numbers.
+    non-empty: ``mask_iou``; of those, the samples with a walker in view: ``mask_iou_in_view``).
+    Returns a flat dict of numbers.
     """
     from . import dataset as ds  # noqa: PLC0415
     from .train import metrics  # noqa: PLC0415
@@ -726,7 +732,7 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
     data = ds.open(dataset_dir)
     scores, n_gt = [], 0
     tp = {t: [] for t in thresholds}
-    pairs_pred, pairs_gt, d_true, d_pred, mask_iou = [], [], [], [], []
+    pairs_pred, pairs_gt, d_true, d_pred, mask_iou, mask_in_view = [], [], [], [], [], []
     for session in data.sessions:
         path = session.dir / "teacher.csv"
         if not path.is_file():
@@ -787,6 +793,7 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
                 union = np.count_nonzero(exact | mine)
                 if union:
                     mask_iou.append(np.count_nonzero(exact & mine) / union)
+                    mask_in_view.append(bool(np.any(np.asarray(S["in_fov"])[g] > 0)))
     out: dict = {"n_gt": int(n_gt), "n_det": len(scores)}
     aps = []
     for t in thresholds:
@@ -805,4 +812,7 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
     out["D_accuracy"] = float(np.mean(np.array(d_true) == np.array(d_pred))) if d_true else float("nan")
     out["mask_iou"] = float(np.mean(mask_iou)) if mask_iou else float("nan")
     out["mask_frames"] = len(mask_iou)
+    iv = np.asarray(mask_in_view, bool)
+    out["mask_iou_in_view"] = float(np.mean(np.asarray(mask_iou)[iv])) if iv.any() else float("nan")
+    out["mask_frames_in_view"] = int(iv.sum())
     return out
