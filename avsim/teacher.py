@@ -217,7 +217,8 @@ def points_in_box(points: np.ndarray, box: np.ndarray, margin_m: float = 0.0) ->
     c, s = math.cos(yaw), math.sin(yaw)
     a = d[:, 0] * c + d[:, 1] * s
     b = -d[:, 0] * s + d[:, 1] * c
-    return (np.abs(a) <= l / 2 + margin_m) & (np.abs(b) <= w / 2 + margin_m) & (np.abs(d[:, 2]) <= h / 2 + margin_m)
+    return ((np.abs(a) <= l / 2 + margin_m) & (np.abs(b) <= w / 2 + margin_m)
+            & (np.abs(d[:, 2]) <= h / 2 + margin_m))
 
 
 def box_corners(box: np.ndarray) -> np.ndarray:
@@ -316,7 +317,8 @@ class Calibration:
         try:
             cam, lid = meta["camera"], meta["lidar"]
             dist = np.asarray((cam.get("distortion") or {}).get("coeffs", [0.0] * 5), float)
-            return cls(np.asarray(lid["world_from_lidar"], float), np.asarray(cam["world_from_camera"], float),
+            return cls(np.asarray(lid["world_from_lidar"], float),
+                       np.asarray(cam["world_from_camera"], float),
                        np.asarray(cam["K"], float), int(cam["width"]), int(cam["height"]), dist)
         except (KeyError, TypeError) as exc:
             raise ConfigError(f"meta.json: calibration field {exc} missing (camera.K, camera.width, "
@@ -573,7 +575,11 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
                                                       axis=1).astype(np.float32))
                 fg = scan[foreground(scan, background, p.margin_m)]
                 fg_pts = np.stack([fg["x"], fg["y"], fg["z"]], axis=1).astype(float)
-                for box, score in zip(np.asarray(boxes, float).reshape(-1, 7), np.asarray(scores, float).ravel()):
+                boxes = np.asarray(boxes, float).reshape(-1, 7)
+                scores = np.asarray(scores, float).ravel()
+                if len(scores) != len(boxes):
+                    raise ValueError(f"box_detector: {len(boxes)} boxes but {len(scores)} scores")
+                for box, score in zip(boxes, scores, strict=True):
                     inside = points_in_box(fg_pts, box, margin_m=0.1)
                     items.append((box, float(score), int(inside.sum()), fg_pts[inside]))
         else:
@@ -607,7 +613,8 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
             rows.append((-1, np.full(7, np.nan), 0.0, 0, bool(image_d) if image_d is not None else False))
         masks[sid] = mask
         for i, box, score, npts, d in rows:
-            for name, val in (("sample", sid), ("det", i), ("scan", int(scan_of[k])), ("frame", int(frame_of[k])),
+            for name, val in (("sample", sid), ("det", i), ("scan", int(scan_of[k])),
+                              ("frame", int(frame_of[k])),
                               ("t_center_s", float(t_c[k])), ("score", float(score)), ("points", npts),
                               ("in_fov", int(d)), ("mask_file", f"teacher_masks/{sid:06d}.png")):
                 cols[name].append(val)
@@ -763,7 +770,8 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
                         free[j] = False
                     tp[t].append(hit)
             # centre matching (for Dx / Dy and D)
-            dist = np.linalg.norm(pred[:, None, :2] - gt[None, :, :2], axis=2) if len(r) else np.zeros((0, len(g)))
+            dist = (np.linalg.norm(pred[:, None, :2] - gt[None, :, :2], axis=2) if len(r)
+                    else np.zeros((0, len(g))))
             matched = np.full(len(g), -1)
             dd = dist.copy()
             for _ in range(min(dd.shape)):
@@ -781,7 +789,8 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
                     d_pred.append(int(T["in_fov"][r[matched[j]]]))
                 else:
                     rows_s = np.flatnonzero(np.asarray(T["sample"], int) == sid)
-                    d_pred.append(int(T["in_fov"][rows_s[0]]) if len(rows_s) and T["det"][rows_s[0]] < 0 else 0)
+                    alone = len(rows_s) and T["det"][rows_s[0]] < 0  # the sample's D without a box
+                    d_pred.append(int(T["in_fov"][rows_s[0]]) if alone else 0)
             frame = int(S["frame"][g[0]]) if "frame" in S else -1
             mrow = np.flatnonzero(np.asarray(T["sample"], int) == sid)
             if frame >= 0 and len(mrow):
@@ -797,7 +806,8 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
     out: dict = {"n_gt": int(n_gt), "n_det": len(scores)}
     aps = []
     for t in thresholds:
-        ap = metrics.average_precision(np.asarray(scores), np.asarray(tp[t], bool), n_gt) if n_gt else float("nan")
+        ap = (metrics.average_precision(np.asarray(scores), np.asarray(tp[t], bool), n_gt) if n_gt
+              else float("nan"))
         out[f"AP@{t:.2f}"] = ap
         aps.append(ap)
     out["AP@0.3"] = out.get("AP@0.30", float("nan"))

@@ -16,10 +16,10 @@ from avsim.io.files import read_csv
 from avsim.io.verify import verify
 
 # One walker for 30 s in the lab, every sample with its scan and frame; a 160x90 camera (masks) and the
-# full 64 x 1024 LIDAR (the teacher's defaults were tuned on the default rig, seed 1 — these are seed 5).
-GEN = ["--people", "1", "--minutes", "0.5", "--seed", "5", "--quiet",
+# full 64 x 1024 LIDAR. The teacher's defaults were tuned on other seeds (1, 2, 5): this one is held out.
+GEN = ["--people", "1", "--minutes", "0.5", "--seed", "7", "--quiet",
        "--set", "samples.sensors=samples", "--set", "camera.width_px=160", "--set", "camera.height_px=90",
-       "--set", "mics.fs_hz=16000"]
+       "--set", "mics.fs_hz=16000", "--set", "walkers.view_goal_fraction=0.8"]  # in view often: S is tested
 
 
 @pytest.fixture(scope="module")
@@ -209,7 +209,8 @@ def test_a_box_detector_replaces_the_boxes_and_d_follows_the_exact_rule(labelled
         assert points.ndim == 2 and points.shape[1] == 4 and points.dtype == np.float32
         sid = next(order)
         rows = np.flatnonzero(S["sample"] == sid)
-        return np.stack([S[c][rows] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1), np.ones(len(rows))
+        boxes = np.stack([S[c][rows] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1)
+        return boxes, np.ones(len(rows))
 
     teacher.label_dataset(copy, box_detector=oracle)
     T = read_csv(dataset.open(copy)[0].dir / "teacher.csv")
