@@ -90,7 +90,7 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
         eng3 = engine_for(room_spec(cfg, late_tail=False))
         mics = mic_positions(cfg)
         z = cfg.audio.footstep_source_height_m
-        t_ism, t_eng, t_hyb = [], [], []
+        t_ism, t_eng, t_hyb, t30s = [], [], [], []
         for p, (x, y) in enumerate(POSITIONS):
             src = np.array([x, y, z])
             # 1) order <= 3 against pyroomacoustics' order-3 ISM.
@@ -133,6 +133,7 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
             print(f"{name}  {p}    {diff:9.2e}   {' '.join(f'{v:+5.1f}' for v in err)}   "
                   f"{drr_r:6.2f} / {drr_e:6.2f}    {dt:8.4f}      {order}")
             summary.append((name, diff, max(abs(v) for v in err), abs(drr_r - drr_e), dt))
+            t30s.append((eng_rt, ref_t30))
             if p < n_timing:
                 t0 = time.perf_counter()
                 hyb = pra_room(cfg, eng, 3, src, hybrid=True)
@@ -147,14 +148,53 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
             fftconvolve(step[None], eng.rir(np.array([x, y, z]), mics), axes=1)
             reps.append(time.perf_counter() - t0)
         te = float(np.median(reps))
+        e_m = np.mean([a for a, _ in t30s], 0)
+        r_m = np.mean([b for _, b in t30s], 0)
+        print(f"  {name}: T30 averaged over positions, engine / reference (s): "
+              + "  ".join(f"{a:.3f}/{b:.3f}" for a, b in zip(e_m, r_m))
+              + "  -> err % " + " ".join(f"{100 * (a / b - 1):+.1f}" for a, b in zip(e_m, r_m)))
+        tp = pipeline_per_contact(cfg)
         print(f"  {name}: engine build {build_s:.2f} s (once per room, cached); per contact incl. "
               f"convolution: engine {1e3 * te:.1f} ms, pyroomacoustics full ISM {1e3 * np.median(t_ism):.0f} ms "
               f"({np.median(t_ism) / te:.0f}x), hybrid ISM3+RT {1e3 * np.median(t_hyb):.0f} ms "
               f"({np.median(t_hyb) / te:.0f}x)")
+        print(f"  {name}: per contact in the session pipeline (batched heads + FFT convolution + share of "
+              f"the shared late-tail convolution, 200 contacts in 60 s): {1e3 * tp:.2f} ms -> "
+              f"{np.median(t_hyb) / tp:.0f}x the hybrid, {np.median(t_ism) / tp:.0f}x the full ISM")
     s = np.array([r[1:] for r in summary])
     print(f"worst over rooms and positions: early-3 difference energy {s[:, 0].max():.1e}, |T30 error| "
           f"{s[:, 1].max():.1f} %, |DRR difference| {s[:, 2].max():.2f} dB, |TDOA difference| "
           f"{s[:, 3].max():.4f} samples")
+
+
+def pipeline_per_contact(cfg, n=200, duration_s=60.0):
+    """Seconds per contact of render_session (noise off, engine already built), fake world."""
+    from dataclasses import replace as dc_replace
+
+    from avsim.rng import stream
+    from avsim.sensors.acoustics import render_session
+
+    cfg = dc_replace(cfg, audio=dc_replace(cfg.audio, noise_enabled=False))
+
+    class W:
+        walkers = [type("Wk", (), {"individual": type("I", (), {"footwear": "hard", "timbre_seed": 1})()})()]
+
+        def __init__(self):
+            rng = np.random.default_rng(0)
+            r, a = rng.uniform(0.9, 1.6, n), rng.uniform(-np.pi, np.pi, n)
+            self.cfg, self.duration_s = cfg, duration_s
+            self.steps = {"t_s": np.sort(rng.uniform(0.1, duration_s - 0.5, n)), "walker": np.zeros(n, int),
+                          "foot": np.array(["L"] * n), "kind": np.array(["heel", "toe"] * (n // 2)),
+                          "pos_m": np.c_[r * np.cos(a), r * np.sin(a), np.full(n, 0.005)],
+                          "level_db": np.full(n, 60.0)}
+
+        def footsteps(self):
+            return self.steps
+
+    engine_for(room_spec(cfg))
+    t0 = time.perf_counter()
+    render_session(W(), lambda name: stream(0, "session", 0, name))
+    return (time.perf_counter() - t0) / n
 
 
 def tdoa_table(minutes=1.0):

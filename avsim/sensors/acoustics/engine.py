@@ -81,7 +81,7 @@ class RoomSpec:
     split_s: float = 0.1
     tail_max_s: float = 4.0
     tail_floor_db: float = -80.0
-    n_realizations: int = 24
+    n_realizations: int = 16
     mic_positions_m: tuple = ()  # (4, 3) nominal positions, world frame: the tail's coherence
     tail_seed: int = 0
     source_height_m: float = 0.005  # typical source height (footsteps): sets the tail's floor coherence
@@ -261,7 +261,7 @@ class RoomEngine:
             self.late = None
 
     # -- late tail ---------------------------------------------------------------------------------
-    def band_energy_rate(self, t_s: np.ndarray, n_dirs: int = 800, cut_order: float | None = None):
+    def band_energy_rate(self, t_s: np.ndarray, n_dirs: int = 600, cut_order: float | None = None):
         """(B, T) E_b(t): ISM energy arrival rate (1/(m^2 s)) of image orders > ``cut_order`` at t_s (T,).
 
         Per axis a, an image at displacement D has k_a = round(|D_a| / L_a) reflections on the two

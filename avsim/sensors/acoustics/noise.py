@@ -79,34 +79,37 @@ def draw_machines(cfg, rng: np.random.Generator) -> list[dict]:
     return out
 
 
-def _machine_loop(m: dict, loops: tuple[int, ...], fs: int, slope: float, rng) -> list[np.ndarray]:
-    """Source signal per loop (pascal at 1 m, unit total power before ``level_db``)."""
-    import scipy.fft as sfft  # noqa: PLC0415
+def _machine_spectra(m: dict, loops: tuple[int, ...], fs: int, slope: float, rng) -> list[np.ndarray]:
+    """rfft spectra of the machine's source signal per loop (pascal at 1 m before ``level_db``).
 
-    sigs = []
-    for j, n in enumerate(loops):
+    Loop 0 carries the tones (hum harmonics, blade-pass and its harmonics) on its frequency grid, so
+    they are periodic in the loop; the broadband part (``slope`` dB/octave) is split over the loops.
+    """
+    specs = []
+    for n in loops:
         f = np.fft.rfftfreq(n, 1 / fs)
         spec = (rng.standard_normal(len(f)) + 1j * rng.standard_normal(len(f))) * _slope(f, slope)
-        x = sfft.irfft(spec, n)
-        x /= math.sqrt(np.mean(x * x)) * math.sqrt(len(loops))
-        sigs.append(x)
-    t = np.arange(loops[0]) / fs
-    tones = np.zeros(loops[0])
-    grid = fs / loops[0]
+        p = 2 * np.sum(np.abs(spec) ** 2) / n**2  # mean power of irfft(spec, n)
+        specs.append(spec / math.sqrt(p * len(loops)))
+    n0 = loops[0]
+    tones = np.zeros(n0 // 2 + 1, complex)
+    grid = fs / n0
     comps = [(m["mains_hz"] * (k + 1), db) for k, db in enumerate(m["hum_db"])]
     comps += [(m["blade_pass_hz"] * (k + 1), db) for k, db in enumerate(m["blade_db"])]
     for f0, db in comps:
-        if f0 < fs / 2:
-            fq = round(f0 / grid) * grid
-            tones += 10 ** (db / 20) * np.sin(2 * np.pi * fq * t + rng.uniform(0, 2 * np.pi))
-    tones /= math.sqrt(np.mean(tones * tones))
+        k = int(round(f0 / grid))
+        if 0 < k < n0 // 2:
+            # A sinusoid of amplitude A is a bin of magnitude A n / 2.
+            tones[k] += 10 ** (db / 20) * n0 / 2 * np.exp(1j * rng.uniform(0, 2 * np.pi))
+    p_t = 2 * np.sum(np.abs(tones) ** 2) / n0**2
     g = 10 ** (m["tonal_to_broadband_db"] / 20)
-    sigs[0] = sigs[0] + g * tones
-    norm = math.sqrt(1 + g * g)
-    return [s * (10 ** (m["level_db"] / 20) / norm) for s in sigs]
+    if p_t > 0:
+        specs[0] = specs[0] + tones * (g / math.sqrt(p_t))
+    norm = math.sqrt(1 + g * g) / 10 ** (m["level_db"] / 20)
+    return [sp / norm for sp in specs]
 
 
-def _add_tiled(out: np.ndarray, x: np.ndarray) -> None:
+def add_tiled(out: np.ndarray, x: np.ndarray) -> None:
     """out (M, n) += x (M, L) repeated periodically along the last axis (in place)."""
     n, L = out.shape[1], x.shape[1]
     x = x.astype(out.dtype)
@@ -136,21 +139,41 @@ def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: 
     for m in machines:
         if one is not out:
             one[:] = 0
-        srcs = _machine_loop(m, loops, fs, slope, rng)
+        specs = _machine_spectra(m, loops, fs, slope, rng)
         h = engine.rir(np.asarray(m["position_m"]), mics_world, np.asarray(clock_s))
         h = np.roll(h, -engine.delay_samples, axis=1)  # sample k at k / fs after emission
         h[:, -engine.delay_samples:] = 0.0
-        for x in srcs:
-            n = len(x)
+        for n, X in zip(loops, specs):
             pad = -(-h.shape[1] // n) * n
             hf = np.pad(h, ((0, 0), (0, pad - h.shape[1]))).reshape(len(h), -1, n).sum(1)
-            yl = sfft.irfft(sfft.rfft(hf, axis=1, workers=-1) * sfft.rfft(x)[None], n, axis=1, workers=-1)
-            _add_tiled(one, yl)
+            yl = sfft.irfft(sfft.rfft(hf, axis=1, workers=-1) * X[None], n, axis=1, workers=-1)
+            add_tiled(one, yl)
         if drift_db > 0:
             one *= drift_gain(m["drift"], n_total, fs, drift_db)[None]
         if one is not out:
             out += one
     return out
+
+
+def loop_segment(loops_x: list[np.ndarray], s0: int, s1: int) -> np.ndarray:
+    """(M, s1 - s0) float64: the sum of periodic loops (each (M, n_i)) over samples [s0, s1)."""
+    k = np.arange(s0, s1)
+    return sum(x[:, k % x.shape[1]].astype(np.float64) for x in loops_x)
+
+
+def diffuse_loops(mics_world, loops: tuple[int, ...], fs: int, c: float, slope: float, rng) -> list:
+    """Diffuse-field loops (M, n_i) float32 (coherence sinc(2 pi f d / c)); their sum has unit power."""
+    out = []
+    for n in loops:
+        x = coherent_noise(rng, mics_world, n, fs, c, shape=lambda f: _slope(f, slope))
+        out.append((x / math.sqrt(np.mean(x * x) * len(loops))).astype(np.float32))
+    return out
+
+
+def self_noise_loops(n_mics: int, loops: tuple[int, ...], rng) -> list:
+    """Independent white loops (M, n_i) float32; their sum has unit power."""
+    return [rng.standard_normal((n_mics, n), dtype=np.float32) / np.float32(math.sqrt(len(loops)))
+            for n in loops]
 
 
 def render_diffuse(mics_world, n_total: int, loops: tuple[int, ...], fs: int, c: float, slope: float,
@@ -160,7 +183,7 @@ def render_diffuse(mics_world, n_total: int, loops: tuple[int, ...], fs: int, c:
     for n in loops:
         x = coherent_noise(rng, mics_world, n, fs, c, shape=lambda f: _slope(f, slope))
         x /= math.sqrt(np.mean(x * x) * len(loops))
-        _add_tiled(out, x)
+        add_tiled(out, x)
     return out
 
 
@@ -168,5 +191,5 @@ def render_self_noise(n_mics: int, n_total: int, loops: tuple[int, ...], rng) ->
     """(M, n_total) float32 independent white noise, unit power (on the same loops)."""
     out = np.zeros((n_mics, n_total), np.float32)
     for n in loops:
-        _add_tiled(out, rng.standard_normal((n_mics, n), dtype=np.float32) / np.float32(math.sqrt(len(loops))))
+        add_tiled(out, rng.standard_normal((n_mics, n), dtype=np.float32) / np.float32(math.sqrt(len(loops))))
     return out

@@ -20,8 +20,8 @@ import numpy as np
 
 from .engine import engine_for, room_spec
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
-from .noise import (draw_machines, loop_lengths, render_diffuse, render_machines, render_self_noise,
-                    repeat_period_s)
+from .noise import (add_tiled, diffuse_loops, draw_machines, loop_lengths, loop_segment, render_machines,
+                    repeat_period_s, self_noise_loops)
 
 BATCH = 16
 
@@ -161,49 +161,61 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         rng_n = rng_for("audio.noise")
         loops = loop_lengths(n_total, fs, a.noise_loop_s)
         machines = draw_machines(cfg, rng_n)
-        amb = np.zeros((4, n_total), np.float32)
-        if machines:
-            amb += render_machines(eng, machines, mics, clock, n_total, loops, fs,
-                                   a.machine_slope_db_per_oct, a.drift_db, rng_n)
-            p_mach = _power(amb)
-            dif = render_diffuse(eng.mics_nominal, n_total, loops, fs, c, a.diffuse_slope_db_per_oct, rng_n)
-            amb += dif * np.float32(math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)))
-        else:
-            amb += render_diffuse(eng.mics_nominal, n_total, loops, fs, c, a.diffuse_slope_db_per_oct, rng_n)
+        # Machinery: one full-length buffer (it drifts); the diffuse field and the self-noise stay
+        # as loops until the final mix, so the session is touched only a few times.
+        mach = (render_machines(eng, machines, mics, clock, n_total, loops, fs, a.machine_slope_db_per_oct,
+                                a.drift_db, rng_n) if machines else None)
+        dif = diffuse_loops(eng.mics_nominal, loops, fs, c, a.diffuse_slope_db_per_oct, rng_n)
         p_self = P_REF * 10 ** (cfg.mics.self_noise_db_spl / 20)
-        selfn = render_self_noise(4, n_total, loops, rng_n)
-        selfn *= np.float32(p_self)
-        amb_e = _window_energy(amb, win_start, win)
-        self_e = _window_energy(selfn, win_start, win)
+        selfl = self_noise_loops(4, loops, rng_n)
+        p_mach = _power(mach) if mach is not None else 0.0
+        s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
+        amb_e = np.zeros((n_ev, 4))
+        self_e = np.zeros((n_ev, 4))
+        for i in range(n_ev):
+            s0 = int(np.clip(win_start[i].min(), 0, n_total))
+            s1 = int(np.clip(win_start[i].max() + win, 0, n_total))
+            if s1 <= s0:
+                continue
+            amb_seg = s_d * loop_segment(dif, s0, s1)
+            if mach is not None:
+                amb_seg += mach[:, s0:s1]
+            self_seg = p_self * loop_segment(selfl, s0, s1)
+            for m in range(4):
+                q0 = int(np.clip(win_start[i, m], s0, s1)) - s0
+                q1 = min(q0 + win, s1 - s0)
+                amb_e[i, m] = float(np.sum(amb_seg[m, q0:q1] ** 2))
+                self_e[i, m] = float(np.sum(self_seg[m, q0:q1] ** 2))
+        p_amb = p_mach + s_d**2 * float(np.mean([np.mean(x.astype(np.float64) ** 2) for x in dif]) * len(dif))
         if a.noise_mode == "snr" and n_ev:
             g = _solve_gain(sig_e, amb_e, self_e, a.snr_db)
         else:
-            p_amb = _power(amb)
             g = P_REF * 10 ** (a.ambient_level_db / 20) / math.sqrt(p_amb) if p_amb > 0 else 0.0
         noise_e = g * g * amb_e + self_e
-        p_amb_final = _power(amb) * g * g
-        amb *= np.float32(g)
-        sig += amb
-        sig += selfn
-        total = sig
+        p_amb_final = p_amb * g * g
+        if mach is not None:
+            mach *= np.float32(g)
+            sig += mach
+            del mach
+        for d_loop, s_loop in zip(dif, selfl):
+            add_tiled(sig, d_loop * np.float32(g * s_d) + s_loop * np.float32(p_self))
         meta_noise.update(
             mode=a.noise_mode, snr_db_target=float(a.snr_db), machines=machines,
             ambient_level_db_spl=float(10 * math.log10(p_amb_final / P_REF**2)) if p_amb_final > 0 else None,
             self_noise_db_spl=float(cfg.mics.self_noise_db_spl), diffuse_to_machine_db=float(
                 a.diffuse_to_machine_db), loops_samples=list(loops),
             repeat_period_s=repeat_period_s(loops, fs))
-        del amb, selfn
+        total = sig
     else:
         noise_e = np.zeros((n_ev, 4))
         total = sig
     gains = 10 ** (err["gain_db"] / 20)
     fs_pa = full_scale_pa(cfg)
-    q = np.empty((n_total, 4), np.int16)
-    clipped = []
-    for m in range(4):
-        v = np.rint(total[m] * np.float32(gains[m] * 32767.0 / fs_pa))
-        clipped.append(int(np.count_nonzero((v > 32767) | (v < -32768))))
-        q[:, m] = np.clip(v, -32768, 32767).astype(np.int16)
+    total *= (gains * 32767.0 / fs_pa).astype(np.float32)[:, None]
+    np.rint(total, out=total)
+    clipped = [int(np.count_nonzero(total[m] > 32767) + np.count_nonzero(total[m] < -32768)) for m in range(4)]
+    np.clip(total, -32768, 32767, out=total)
+    q = np.ascontiguousarray(total.T, dtype=np.int16)  # (n, 4) frames
     with np.errstate(divide="ignore"):
         snr = 10 * np.log10(sig_e / noise_e) if a.noise_enabled else np.full((n_ev, 4), np.inf)
     if a.noise_enabled and n_ev:
@@ -289,7 +301,7 @@ def eng_rt60(eng) -> dict:
         mics = eng.mics_nominal
         lo, hi = eng.origin, eng.origin + eng.size
         src = lo + np.array([0.27, 0.31, 0.0]) * (hi - lo) + np.array([0, 0, 0.03])
-        h = eng.rir(src, mics[[0, 2]])  # two opposite mics: enough for the band means
+        h = eng.rir(src, mics[:1])  # mic 0 (the tail statistics are the same at every mic)
         eng._rt60 = band_t30(h, eng.fs, eng.bank)
         eng._rt60["source_m"] = src.tolist()
     return eng._rt60
