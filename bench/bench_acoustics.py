@@ -27,16 +27,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import pyroomacoustics as pra  # noqa: E402
-from pyroomacoustics.utilities import design_highpass_filter_sos  # noqa: E402
-from scipy.signal import fftconvolve, sosfiltfilt  # noqa: E402
+import pyroomacoustics as pra
+from pyroomacoustics.utilities import design_highpass_filter_sos
+from scipy.signal import fftconvolve, sosfiltfilt
 
-from avsim.config import load_scene  # noqa: E402
-from avsim.features import PAIRS, gcc_phat_tdoa  # noqa: E402
-from avsim.geometry import mic_positions  # noqa: E402
-from avsim.sensors.acoustics import engine_for, room_spec  # noqa: E402
-from avsim.sensors.acoustics.analysis import band_t30, drr_db  # noqa: E402
-from avsim.sensors.acoustics.footsteps import load_preset, synth_contacts  # noqa: E402
+from avsim.config import load_scene
+from avsim.features import PAIRS, gcc_phat_tdoa
+from avsim.geometry import mic_positions
+from avsim.sensors.acoustics import engine_for, room_spec
+from avsim.sensors.acoustics.analysis import band_t30, drr_db
+from avsim.sensors.acoustics.footsteps import load_preset, synth_contacts
 
 ROOMS = {  # (walls, floor, ceiling) of the 4.5 x 3.5 x 3 m lab, chosen for their specular T30
     "rt0.2": ("acoustical_plaster_25mm", "carpet_soft_10mm", "ceiling_metal_panel"),

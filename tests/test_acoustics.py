@@ -11,13 +11,12 @@ import pytest
 pytest.importorskip("pyroomacoustics")
 sf = pytest.importorskip("soundfile")
 
-from avsim.config import load_scene  # noqa: E402
-from avsim.features import PAIRS, gcc_phat_tdoa  # noqa: E402
-from avsim.geometry import mic_positions  # noqa: E402
-from avsim.rng import stream  # noqa: E402
-from avsim.sensors.acoustics import engine_for, room_spec, write_audio, write_rir  # noqa: E402
-from avsim.sensors.acoustics.footsteps import (FLOORS, FOOTWEARS, P_REF, load_preset,  # noqa: E402
-                                               synth_contacts)
+from avsim.config import load_scene
+from avsim.features import PAIRS, gcc_phat_tdoa
+from avsim.geometry import mic_positions
+from avsim.rng import stream
+from avsim.sensors.acoustics import engine_for, room_spec, write_audio, write_rir
+from avsim.sensors.acoustics.footsteps import FLOORS, FOOTWEARS, P_REF, load_preset, synth_contacts
 
 QUIET = ["audio.noise_enabled=false", "mics.gain_sd_db=0", "mics.position_sd_m=0",
          "mics.clock_offset_sd_s=0"]

@@ -31,7 +31,7 @@ def band_t30(h: np.ndarray, fs: float, bank, bands=None) -> dict:
 
     bank : a pyroomacoustics octave filter bank (``bank.analysis(x, band=b)``, ``bank.centers``).
     """
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
     h = np.atleast_2d(np.asarray(h, float))
     centers = np.asarray(bank.centers, float)

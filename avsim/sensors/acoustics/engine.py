@@ -55,7 +55,7 @@ BASE_FREQ_HZ = 125.0
 
 def _pra():
     try:
-        import pyroomacoustics as pra  # noqa: PLC0415
+        import pyroomacoustics as pra
     except ImportError as exc:  # pragma: no cover
         raise ImportError("audio needs pyroomacoustics: pip install 'avsim[audio]'") from exc
     return pra
@@ -90,7 +90,7 @@ class RoomSpec:
 
 def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
     """The :class:`RoomSpec` of a :class:`~avsim.config.SceneConfig` (keyword overrides win)."""
-    from avsim.geometry import mic_positions  # noqa: PLC0415
+    from avsim.geometry import mic_positions
 
     r, a = cfg.room, cfg.audio
     (x0, y0, _), _ = r.bounds_m
@@ -169,7 +169,7 @@ def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, 
     When the coherence matrices share their eigenvectors at every frequency (any square / cross
     array: they are circulant), the mixing is two fixed 4x4 rotations and per-bin eigenvalue scaling.
     """
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
     pos = np.asarray(positions_m, float)
     m = len(pos)
@@ -443,7 +443,7 @@ class RoomEngine:
         if n_fft not in self._mix:
             self._mix[n_fft] = diffuse_mixing(self.mics_nominal, n_fft, self.fs, self.c)
         spec = np.einsum("fij,jf->if", self._mix[n_fft], spec)
-        import scipy.fft as sfft  # noqa: PLC0415
+        import scipy.fft as sfft
 
         g2 = self._g2_grid(n_fft)
         return sfft.irfft(spec[None] * g2[:, None], n_fft, axis=-1, workers=-1)[..., :n]
@@ -564,7 +564,7 @@ class RoomEngine:
 
     def early_batch(self, srcs, mics_world, extra_delay_s=0.0, n_out: int | None = None):
         """(K, M, n) float32 early parts for K sources (K, 3) at mics (M, 3); extra delays (K, M)."""
-        import scipy.fft as sfft  # noqa: PLC0415
+        import scipy.fft as sfft
 
         srcs = np.atleast_2d(np.asarray(srcs, float))
         mics = np.atleast_2d(np.asarray(mics_world, float))

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, fields, replace
-from functools import lru_cache
+from functools import cache, lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -59,7 +59,7 @@ class FootstepPreset:
     duration_s: float
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_preset(footwear: str, floor: str) -> FootstepPreset:
     """The packaged preset ``footsteps/<footwear>_<floor>.toml``."""
     entry = resources.files("avsim.footsteps") / f"{footwear}_{floor}.toml"
@@ -74,9 +74,9 @@ def load_preset(footwear: str, floor: str) -> FootstepPreset:
 def individual_preset(preset: FootstepPreset, timbre_seed: int) -> FootstepPreset:
     """The preset as one individual's shoes sound on it (fixed by ``timbre_seed``)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(timbre_seed), 0xF007]))
-    f = lambda: float(np.exp(rng.normal(0, 0.12)))  # noqa: E731
-    d = lambda: float(np.exp(rng.normal(0, 0.15)))  # noqa: E731
-    g = lambda: float(rng.normal(0, 2.0))  # noqa: E731
+    f = lambda: float(np.exp(rng.normal(0, 0.12)))
+    d = lambda: float(np.exp(rng.normal(0, 0.15)))
+    g = lambda: float(rng.normal(0, 2.0))
     return replace(preset, thump_hz=preset.thump_hz * f(), thump_decay_s=preset.thump_decay_s * d(),
                    click_lo_hz=preset.click_lo_hz * f(), click_hi_hz=preset.click_hi_hz * f(),
                    click_decay_s=preset.click_decay_s * d(), click_db=preset.click_db + g(),
@@ -111,7 +111,7 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     Noise components are band-limited in the FFT domain *before* the envelopes (which start at 0)
     are applied, so nothing precedes the onset.
     """
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
     p = preset
     kinds = np.asarray(kinds)
@@ -122,7 +122,7 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
         return np.zeros((0, n))
     t = np.arange(n) / fs
     toe = (kinds == "toe")[:, None]
-    jit = lambda s: np.exp(rng.normal(0, s, (k, 1)))  # noqa: E731
+    jit = lambda s: np.exp(rng.normal(0, s, (k, 1)))
     rise = p.rise_s * np.where(toe, p.toe_rise_scale, 1.0) * jit(0.1)
     env_rise = np.where(t < rise, 0.5 - 0.5 * np.cos(np.pi * np.minimum(t / rise, 1.0)), 1.0)
 
@@ -173,8 +173,8 @@ def load_bank(folder: str, fs: int) -> tuple:
     Each clip is trimmed to start at its first sample above 10 % of its peak (taken as the contact's
     onset) and cut at 0.5 s.
     """
-    import soundfile as sf  # noqa: PLC0415
-    from scipy.signal import resample_poly  # noqa: PLC0415
+    import soundfile as sf
+    from scipy.signal import resample_poly
 
     paths = sorted(Path(folder).expanduser().glob("*.wav"))
     if not paths:

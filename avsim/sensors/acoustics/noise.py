@@ -29,7 +29,7 @@ def _slope(f_hz: np.ndarray, slope_db_per_oct: float) -> np.ndarray:
 
 def loop_lengths(n_total: int, fs: int, loop_s: float) -> tuple[int, ...]:
     """Loop lengths in samples: (n_total,) when the session fits one loop, else two co-prime-ish ones."""
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
     n_a = int(round(loop_s * fs))
     if n_total <= n_a:
@@ -132,7 +132,7 @@ def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 
 def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: int,
                     loops: tuple[int, ...], fs: int, slope: float, drift_db: float, rng) -> np.ndarray:
     """(4, n_total) float32 pascal: every machine through the engine's RIR, with slow drift."""
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
     out = np.zeros((len(mics_world), n_total), np.float32)
     one = np.zeros_like(out) if len(machines) > 1 else out

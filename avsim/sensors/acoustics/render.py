@@ -20,8 +20,16 @@ import numpy as np
 
 from .engine import engine_for, room_spec
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
-from .noise import (add_tiled, diffuse_loops, draw_machines, loop_lengths, loop_segment, render_machines,
-                    repeat_period_s, self_noise_loops)
+from .noise import (
+    add_tiled,
+    diffuse_loops,
+    draw_machines,
+    loop_lengths,
+    loop_segment,
+    render_machines,
+    repeat_period_s,
+    self_noise_loops,
+)
 
 BATCH = 16
 
@@ -66,7 +74,7 @@ def _contact_sounds(world, fs: int, rng: np.random.Generator) -> list[np.ndarray
 
 def _block_convolve(x: np.ndarray, h: np.ndarray, n_out: int) -> np.ndarray:
     """(M, n_out) float32: single-channel x (n,) convolved with each row of h (M, L), block FFT."""
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
     L = h.shape[1]
     nz = np.nonzero(np.any(h != 0, axis=0))[0]
@@ -90,9 +98,9 @@ def _block_convolve(x: np.ndarray, h: np.ndarray, n_out: int) -> np.ndarray:
 
 def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     """Render one session: (int16 (n, 4) samples, meta dict). See :func:`write_audio`."""
-    import scipy.fft as sfft  # noqa: PLC0415
+    import scipy.fft as sfft
 
-    from avsim.geometry import mic_positions  # noqa: PLC0415
+    from avsim.geometry import mic_positions
 
     cfg = world.cfg
     a = cfg.audio
@@ -296,7 +304,7 @@ def engine_meta(eng) -> dict:
 def eng_rt60(eng) -> dict:
     """Band and broadband T30 (s) of the engine's RIR at a reference point (see :func:`rt60_of`)."""
     if not hasattr(eng, "_rt60"):
-        from .analysis import band_t30  # noqa: PLC0415
+        from .analysis import band_t30
 
         mics = eng.mics_nominal
         lo, hi = eng.origin, eng.origin + eng.size
@@ -314,7 +322,7 @@ def write_audio(world, session_dir, rng_for, progress=None) -> dict:
     ``level_db`` (rms dB SPL at 1 m over ``audio.level_window_s``) and its walker's timbre. The meta's
     ``footstep_columns`` holds per-event SNR arrays aligned with ``world.footsteps()`` order.
     """
-    import soundfile as sf  # noqa: PLC0415
+    import soundfile as sf
 
     q, meta = render_session(world, rng_for, progress)
     path = Path(session_dir) / "audio.wav"
@@ -328,9 +336,9 @@ def write_rir(cfg, source_xyz, path) -> dict:
     Nominal mic positions, no mic errors; tail realisation 0. The filter delay is removed, so sample k
     is at k / fs seconds after emission; amplitude: pascal at the mic per pascal-at-1-m of source.
     """
-    import soundfile as sf  # noqa: PLC0415
+    import soundfile as sf
 
-    from avsim.geometry import mic_positions  # noqa: PLC0415
+    from avsim.geometry import mic_positions
 
     src = np.asarray(source_xyz, float)
     (x0, y0, z0), (x1, y1, z1) = cfg.room.bounds_m
@@ -343,7 +351,7 @@ def write_rir(cfg, source_xyz, path) -> dict:
     eng = engine_for(room_spec(cfg))
     h = eng.rir(src, mics)[:, eng.delay_samples:]
     sf.write(Path(path), h.T.astype(np.float32), eng.fs, subtype="FLOAT", format="WAV")
-    from .analysis import band_t30  # noqa: PLC0415
+    from .analysis import band_t30
 
     return {"path": str(path), "fs_hz": eng.fs, "samples": int(h.shape[1]), "channels": 4,
             "source_m": src.tolist(), "mic_positions_m": mics.tolist(),
