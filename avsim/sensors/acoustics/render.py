@@ -294,7 +294,8 @@ def _solve_gain(sig_e, amb_e, self_e, snr_db: float) -> float:
 def engine_meta(eng) -> dict:
     s = eng.spec
     return {"name": "avsim shoebox ISM + calibrated late tail",
-            "ism_order": s.order, "late_tail": s.late_tail, "air_absorption": s.air_absorption,
+            "ism_order": s.order, "late_tail": s.late_tail, "tail_model": s.tail_model,
+            "air_absorption": s.air_absorption, "source_height_m": s.source_height_m,
             "split_s": float(eng.split_s), "tail_end_s": float(getattr(eng, "tail_end_s", 0.0)),
             "frac_delay_length": eng.fdl, "octave_centers_hz": eng.centers_hz.tolist(),
             "absorption": eng.absorption.tolist(), "air_absorption_per_m": eng.air.tolist(),
