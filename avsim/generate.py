@@ -200,8 +200,8 @@ def run_session(req: Request, index: int) -> dict:
         result = writer(world, tmp, _rng_for(req.seed, index), **selection[key])
         extra = result.pop("footstep_columns", {})
         steps.update(extra)
-        if key == "audio" and "rt60_s" in result:
-            meta["room"]["rt60_s"] = result["rt60_s"]
+        if key == "audio" and "rt60_s" in result:  # the engine's measured broadband T30
+            meta["room"]["rt60_s"] = result["rt60_s"]["broadband_t30_s"]
         meta[key] = {**meta.get(key, {}), **result}
     write_csv(tmp / "footsteps.csv", steps, FORMATS)
     audio = None

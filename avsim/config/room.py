@@ -26,10 +26,10 @@ class RoomConfig:
     height_z_m: float = param(3.0, 2.0, 10.0, doc="floor to ceiling")
     center_x_m: float = param(0.0, -15.0, 15.0, doc="room centre minus rig centre, world x")
     center_y_m: float = param(0.0, -15.0, 15.0, doc="room centre minus rig centre, world y")
-    wall_material: str = param("plasterboard", choices=WALL_MATERIALS)
-    floor_material: str = param("concrete_floor", choices=FLOOR_MATERIALS)
+    wall_material: str = param("gypsum_board", choices=WALL_MATERIALS)
+    floor_material: str = param("stage_floor", choices=FLOOR_MATERIALS)
     ceiling_material: str = param("ceiling_plasterboard", choices=CEILING_MATERIALS)
-    floor_surface: str = param("concrete", choices=("concrete", "wood", "carpet"),
+    floor_surface: str = param("wood", choices=("concrete", "wood", "carpet"),
                                doc="what footsteps strike (footstep timbre)")
 
     @property
