@@ -131,9 +131,9 @@ def html_report(dataset_dir: Path, out_html: Path | None = None) -> Path:
             meta = json.loads((s / "meta.json").read_text())
             walkers = ", ".join(f"person {w['person']} ({w['height_m']:.2f} m, {w['footwear']}, "
                                 f"{w['speed_mps']:.2f} m/s)" for w in meta["walkers"])
-            parts.append(f"<h2>{html.escape(s.name)}</h2><p>{meta['duration_s']:.0f} s; {walkers}; "
-                         (f"RT60 (T30) {meta['room']['rt60_s']:.2f} s" if meta["room"].get("rt60_s") else "")
-                         + "</p>")
+            rt60 = meta["room"].get("rt60_s")
+            parts.append(f"<h2>{html.escape(s.name)}</h2><p>{meta['duration_s']:.0f} s; {walkers}"
+                         + (f"; RT60 (T30) {rt60:.2f} s" if rt60 else "") + "</p>")
             figs = [("map", _png_b64(map_png(s, tmp / f"{s.name}_map.png")))]
             if (s / "camera.csv").is_file():
                 from .preview_camera import contact_sheet  # noqa: PLC0415

@@ -9,6 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+try:  # torch first: importing it (its triton) after Mesa's llvmpipe is loaded segfaults (two LLVMs)
+    import torchvision  # noqa: F401
+except ImportError:
+    pass
+
 from avsim.config import load_scene
 
 SENSORS_OFF = ["--set", "audio.enabled=false", "--set", "camera.enabled=false",
