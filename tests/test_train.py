@@ -220,6 +220,16 @@ def test_dataset_items_and_darkening(student_data):
     assert any(plain[i]["mask"].sum() > 0 for i in range(len(ds)) if plain[i]["in_fov"])
     ds.set_epoch(1)
     assert ds.factor(0) != f  # a new draw each epoch
+    # per-(mic, mel row) standardisation: every row of the standardised raw spectrograms has mean 0, std 1
+    row = AVSamples(ds.ds, "train", DataConfig(spec_norm="row"), need_image=False, need_mask=False)
+    row.cfg.spec_size = row.raw_spec(0).shape[1:]  # no resizing
+    mean, std = row.spec_stats()
+    assert np.asarray(mean).shape == (4, 64)
+    raw = np.stack([row.raw_spec(i) for i in range(len(row))])
+    z = (raw - np.asarray(mean)[None, :, :, None]) / np.asarray(std)[None, :, :, None]
+    assert np.allclose(z.mean(axis=(0, 3)), 0, atol=1e-3) and np.allclose(z.std(axis=(0, 3)), 1, atol=1e-3)
+    row.cfg.spec_mean_db, row.cfg.spec_std_db = mean, std
+    assert torch.allclose(row[0]["spec"], torch.from_numpy(z[0]).float(), atol=1e-4)
     # the cache key of an image is its sha256: the manifest's checksum equals hashing the file
     from avsim.train.data import file_key
 

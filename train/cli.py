@@ -57,6 +57,8 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
     t.add_argument("--mics", type=_ints, default=None,
                    help="microphones used, e.g. 0,1,2,3 (default: 0 for spectrogramnet, else all four)")
     t.add_argument("--n-mels", type=int, default=64)
+    t.add_argument("--spec-norm", choices=("global", "row"), default="global",
+                   help="spectrogram standardisation: one mean/std (global) or per mic and mel row")
     t.add_argument("--spec-size", type=_size, default=(256, 256), help="spectrogram input size (default 256)")
     t.add_argument("--image-size", type=_size, default=(256, 256), help="image input size (default 256)")
     t.add_argument("--seg-size", type=int, default=256, help="segmentation output resolution px (default 256)")
@@ -114,7 +116,7 @@ def config_from_args(args: argparse.Namespace):
     if args.mics is not None:
         over["mics"] = args.mics
     mcfg = paper_defaults(args.model, **over)
-    dcfg = DataConfig(n_mels=args.n_mels, dark_prob=args.dark_prob, dark_min=args.dark_min,
+    dcfg = DataConfig(n_mels=args.n_mels, spec_norm=args.spec_norm, dark_prob=args.dark_prob, dark_min=args.dark_min,
                       dark_levels=args.dark_levels)
     return TrainConfig(data=args.data, out=args.out or f"runs/{args.model}", epochs=args.epochs,
                        batch_size=args.batch_size, lr=args.lr, lambda_det=args.lambda_det,

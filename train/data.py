@@ -54,8 +54,12 @@ class DataConfig:
     spec_size: tuple[int, int] = (256, 256)
     image_size: tuple[int, int] = (256, 256)
     seg_size: int = 256
-    spec_mean_db: float | None = None     # dataset-wide standardisation (computed on the training set)
-    spec_std_db: float | None = None
+    # Standardisation, computed on the training set: "row" — one (mean, std) per mic and mel row
+    # (nested lists (M, n_mels)), so that the small level differences between mics stand out against
+    # the large spectral tilt; "global" — one (mean, std) for everything.
+    spec_norm: str = "global"
+    spec_mean_db: float | list | None = None
+    spec_std_db: float | list | None = None
     dark_prob: float = 0.5
     dark_min: float = 0.02
     dark_levels: tuple[float, ...] = (0.5, 0.2, 0.05, 0.02)   # darkening factors stored in the cache
@@ -195,11 +199,17 @@ class AVSamples(torch.utils.data.Dataset):
             self._spec[i] = spec
         return self._spec[i]
 
-    def spec_stats(self, limit: int = 2000) -> tuple[float, float]:
-        """(mean, std) in dB over (up to ``limit`` evenly spaced) items' raw spectrograms."""
+    def spec_stats(self, limit: int = 2000, mode: str | None = None):
+        """(mean, std) in dB over (up to ``limit`` evenly spaced) items' raw spectrograms: floats
+        ("global") or (M, n_mels) nested lists ("row", over items and frames)."""
+        mode = mode or self.cfg.spec_norm
         idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
-        vals = np.concatenate([self.raw_spec(int(i)).ravel() for i in idx])
-        return float(vals.mean()), float(max(vals.std(), 1e-3))
+        vals = np.stack([self.raw_spec(int(i)) for i in idx])  # (N, M, F, T)
+        if mode == "global":
+            return float(vals.mean()), float(max(vals.std(), 1e-3))
+        if mode != "row":
+            raise ConfigError(f"spec_norm: {mode!r} is not row or global")
+        return vals.mean(axis=(0, 3)).tolist(), np.maximum(vals.std(axis=(0, 3)), 1e-3).tolist()
 
     def image_key(self, i: int) -> tuple[int, str]:
         si, r = self.rows[i]
@@ -227,7 +237,11 @@ class AVSamples(torch.utils.data.Dataset):
         c = self.cfg
         spec = torch.from_numpy(self.raw_spec(i))
         if c.spec_mean_db is not None:
-            spec = (spec - c.spec_mean_db) / (c.spec_std_db or 1.0)
+            mean = torch.as_tensor(c.spec_mean_db, dtype=torch.float32)
+            std = torch.as_tensor(c.spec_std_db, dtype=torch.float32)
+            if mean.ndim == 2:  # per (mic, mel row)
+                mean, std = mean[:, :, None], std[:, :, None]
+            spec = (spec - mean) / std
         spec = F.interpolate(spec[None], size=tuple(c.spec_size), mode="bilinear", align_corners=False)[0]
         in_fov = bool(t["in_fov"][r] > 0.5) if "in_fov" in t else False
         box = np.array([t[k][r] for k in ("x", "y", "z", "l", "w", "h", "yaw")], np.float32)
