@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
-from .files import write_csv, write_json
+from .files import check_output_dir, write_csv, write_json
 
 TRAIN_LIST = "annotation/anotation_train_all/trainval.txt"
 VAL_LIST = "annotation/anotation_test_all/trainval.txt"
@@ -74,15 +74,7 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
     if not src.is_dir():
         raise ConfigError(f"{src}: not a folder")
     out = Path(out_dir)
-    if out.exists():
-        if not out.is_dir():
-            raise ConfigError(f"{out}: exists and is not a folder")
-        if any(out.iterdir()):
-            if not overwrite:
-                raise ConfigError(f"{out}: exists and is not empty; pass overwrite=True (--overwrite)")
-            if not (out / "export.json").is_file():
-                raise ConfigError(f"{out}: does not look like an AV-PedAware export (no export.json); "
-                                  "refusing to replace it")
+    check_output_dir(out, overwrite, "export.json", "an AV-PedAware export")
     ds = open_dataset(src)
     if not ds.sessions:
         raise ConfigError(f"{src / 'dataset.json'}: sessions: the dataset has no sessions")

@@ -31,6 +31,23 @@ def atomic_path(path: Path):
         raise
 
 
+def check_output_dir(out: Path, overwrite: bool, marker: str, what: str) -> None:
+    """Refuse an output folder that exists and is not empty, unless ``overwrite`` — and even then
+    unless it holds ``marker`` (so that only an earlier output of the same kind is ever replaced)."""
+    from ..config import ConfigError  # noqa: PLC0415
+
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ConfigError(f"{out}: exists and is not a folder")
+    if any(out.iterdir()):
+        if not overwrite:
+            raise ConfigError(f"{out}: exists and is not empty; pass overwrite=True (--overwrite)")
+        if not (out / marker).is_file():
+            raise ConfigError(f"{out}: does not look like {what} (no {marker}); refusing to replace it")
+
+
 def write_text(path: Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)

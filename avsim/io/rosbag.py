@@ -65,7 +65,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import ConfigError
-from .files import read_csv, sha256, write_csv, write_json
+from .files import check_output_dir, read_csv, sha256, write_csv, write_json
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
 EPOCH_NS = 1_700_000_000 * 10**9
@@ -775,15 +775,7 @@ def ingest(bag_path: str | Path, out_dir: str | Path, *, topics: dict[str, str] 
     bad = sorted(set(require) - set(_STREAMS))
     if bad:
         raise ConfigError(f"require: unknown stream(s) {', '.join(bad)}; streams are audio, camera, lidar")
-    if out.exists():
-        if not out.is_dir():
-            raise ConfigError(f"{out}: exists and is not a folder")
-        if any(out.iterdir()):
-            if not overwrite:
-                raise ConfigError(f"{out}: exists and is not empty; pass overwrite=True (--overwrite)")
-            if not (out / "dataset.json").is_file():
-                raise ConfigError(f"{out}: does not look like an avsim dataset (no dataset.json); "
-                                  "refusing to replace it")
+    check_output_dir(out, overwrite, "dataset.json", "an avsim dataset")
     reader, fmt = _open_reader(bag)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
