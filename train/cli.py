@@ -127,7 +127,17 @@ def config_from_args(args: argparse.Namespace):
                        resume=args.resume, init=args.init, threads=args.threads, model=mcfg, data_cfg=dcfg)
 
 
+def _need_torch() -> None:
+    try:
+        import torch  # noqa: F401
+        import torchvision  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"avsim train/eval need torch and torchvision ({exc}); "
+                          "install them with: pip install 'avsim[train]'") from None
+
+
 def _train(args: argparse.Namespace) -> int:
+    _need_torch()
     from .loop import train
 
     tc = config_from_args(args)
@@ -143,6 +153,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    _need_torch()
     from .evaluate import evaluate, format_table, to_json
 
     if args.split not in ("train", "val", "all"):
