@@ -14,8 +14,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from avsim.config import ConfigError
-
 from .data import AVSamples
 from .loop import TrainConfig, load_checkpoint, make_cache, model_from_checkpoint, pick_device, to_device
 from .metrics import IOU_THRESHOLDS, detection_metrics
@@ -130,7 +128,3 @@ def to_json(result: dict) -> str:
 
     return json.dumps(clean(result), indent=1)
 
-
-def require_split(ds_root: str, split: str) -> None:
-    if split not in ("train", "val", "all"):
-        raise ConfigError(f"--split: {split!r} is not train, val or all")
