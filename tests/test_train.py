@@ -25,7 +25,7 @@ TINY_MODEL = ["--spec-size", "32", "--image-size", "64", "--seg-size", "32", "--
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "avsim.train.cli", *args], check=False, capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "avsim", *args], check=False, capture_output=True, text=True)
 
 
 @pytest.fixture(scope="module")

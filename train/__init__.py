@@ -6,3 +6,10 @@ IoU, precision–recall AP, the released code's rate above IoU; numpy only), ``l
 checkpoints), ``evaluate`` (light/dark × in/out of view), ``cli`` (``avsim train`` / ``avsim eval``),
 ``experiments.paper_tables`` (Tables I–III on simulated data). Needs the ``train`` extra (torch).
 """
+
+import sys as _sys
+
+if "mujoco" in _sys.modules and "torch" not in _sys.modules and "triton" not in _sys.modules:
+    # torch imports triton (which carries its own LLVM) on first use; doing so after Mesa's llvmpipe
+    # has rendered in this process segfaults. Nothing here needs triton, so keep it out.
+    _sys.modules["triton"] = None

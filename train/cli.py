@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
 from avsim.config import ConfigError
@@ -202,19 +201,3 @@ def add_parsers(subparsers) -> None:
     e.add_argument("--threads", type=int, default=None)
     e.add_argument("--device", default="auto")
     e.set_defaults(func=_eval)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (``python -m avsim.train.cli train …``) until the lead wires ``avsim``."""
-    p = argparse.ArgumentParser(prog="avsim")
-    add_parsers(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(argv)
-    try:
-        return args.func(args)
-    except ConfigError as exc:
-        print(f"avsim {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
