@@ -33,7 +33,6 @@ onto it when complete. Errors raise :class:`avsim.config.ConfigError` naming the
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -41,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
-from .files import check_output_dir, write_csv, write_json
+from .files import check_output_dir, replace_dir, write_csv, write_json
 
 TRAIN_LIST = "annotation/anotation_train_all/trainval.txt"
 VAL_LIST = "annotation/anotation_test_all/trainval.txt"
@@ -102,13 +101,7 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
         summary = _write(ds, tmp, kept_only, history, Image, flat_points)
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        replace_dir(tmp, out)
     except (OSError, KeyError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -46,6 +47,18 @@ def check_output_dir(out: Path, overwrite: bool, marker: str, what: str) -> None
             raise ConfigError(f"{out}: exists and is not empty; pass overwrite=True (--overwrite)")
         if not (out / marker).is_file():
             raise ConfigError(f"{out}: does not look like {what} (no {marker}); refusing to replace it")
+
+
+def replace_dir(tmp: Path, out: Path) -> None:
+    """Move the finished folder ``tmp`` onto ``out``, replacing any old ``out`` (renames only)."""
+    tmp, out = Path(tmp), Path(out)
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
 
 
 def write_text(path: Path, text: str) -> None:

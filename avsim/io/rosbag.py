@@ -65,7 +65,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import ConfigError
-from .files import check_output_dir, read_csv, sha256, write_csv, write_json
+from .files import check_output_dir, replace_dir, read_csv, sha256, write_csv, write_json
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
 EPOCH_NS = 1_700_000_000 * 10**9
@@ -784,13 +784,7 @@ def ingest(bag_path: str | Path, out_dir: str | Path, *, topics: dict[str, str] 
             manifest = _ingest(reader, bag, fmt, tmp, topics, tuple(require), images, intensity)
         finally:
             reader.close()
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        replace_dir(tmp, out)
     except ConfigError:
         raise
     except Exception as exc:  # noqa: BLE001  (a corrupt message deep in the bag)
