@@ -1,6 +1,6 @@
 """Real-time factor of `avsim generate` (wall time / simulated time) and which stage dominates.
 
-    python bench/bench_generate.py [--minutes 1] [--people 2]
+    python bench/bench_generate.py [--minutes 6] [--people 2]
 
 Runs the real command line in this process's interpreter: (1) every sensor at native rates with
 --workers 2; (2) the same rendering only the frames and scans the samples need; (3) one session per
@@ -31,7 +31,7 @@ def run(out: Path, people: int, minutes: float, workers: int, sets: list[str]) -
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--minutes", type=float, default=6.0)
     ap.add_argument("--people", type=int, default=2)
     args = ap.parse_args()
     sim = args.people * args.minutes * 60
