@@ -222,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("avsim: interrupted; finished sessions are kept (use --resume)", file=sys.stderr)
         return 130
+    except OSError as exc:  # e.g. the disk filled up: what finished is kept, the rest is redone on --resume
+        print(f"avsim {args.command}: error: {exc.strerror or exc} ({exc.filename or 'output'}); "
+              "finished sessions are kept (generate --resume continues)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
