@@ -13,14 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError
-from .io.files import read_csv
+from .io.files import read_csv, safe_join
 
 
 def _inside(root: Path, rel: str) -> Path:
-    path = (root / rel).resolve()
-    if root.resolve() not in path.parents:
-        raise ConfigError(f"{root}: path {rel!r} leaves the dataset folder")
-    return path
+    return safe_join(root, rel, f"{root}: path")
 
 
 class Session:

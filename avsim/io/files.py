@@ -32,6 +32,21 @@ def atomic_path(path: Path):
         raise
 
 
+def safe_join(root: Path, rel, what: str, error: type[Exception] | None = None) -> Path:
+    """``root / rel`` resolved, refusing anything that leaves ``root`` (absolute paths, ``..``, links):
+    paths read from a dataset or a bag are untrusted. Raises ``error`` (default ConfigError) naming ``what``."""
+    from ..config import ConfigError  # noqa: PLC0415
+
+    error = error or ConfigError
+    if not isinstance(rel, str) or not rel or "\x00" in rel or Path(rel).is_absolute():
+        raise error(f"{what}: expected a relative path, got {rel!r}")
+    root = Path(root).resolve()
+    path = (root / rel).resolve()
+    if not path.is_relative_to(root) or path == root:
+        raise error(f"{what}: {rel!r} leaves {root}")
+    return path
+
+
 def check_output_dir(out: Path, overwrite: bool, marker: str, what: str) -> None:
     """Refuse an output folder that exists and is not empty, unless ``overwrite`` — and even then
     unless it holds ``marker`` (so that only an earlier output of the same kind is ever replaced)."""

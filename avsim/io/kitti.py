@@ -46,13 +46,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import ConfigError
+from .files import safe_join
+
 CLASS = "Pedestrian"
 #: KITTI's camera-from-LIDAR rotation: camera x = −LIDAR y, camera y = −LIDAR z, camera z = LIDAR x.
 KITTI_CAM_FROM_LIDAR = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 DEFAULT_K = np.array([[640.0, 0.0, 639.5], [0.0, 640.0, 359.5], [0.0, 0.0, 1.0]])
 
 
-class ExportError(ValueError):
+class ExportError(ConfigError):
     """The dataset cannot be exported; the message names the file and field."""
 
 
@@ -60,14 +63,7 @@ class ExportError(ValueError):
 # Safe reading
 # ---------------------------------------------------------------------------------------------------
 def _inside(root: Path, rel: str, what: str) -> Path:
-    """``root / rel`` resolved, refusing anything that leaves ``root`` (absolute paths, .., links)."""
-    if not isinstance(rel, str) or not rel or "\x00" in rel:
-        raise ExportError(f"{what}: expected a relative path, got {rel!r}")
-    root = root.resolve()
-    path = (root / rel).resolve()
-    if Path(rel).is_absolute() or not path.is_relative_to(root) or path == root:
-        raise ExportError(f"{what}: {rel!r} leaves {root}")
-    return path
+    return safe_join(root, rel, what, ExportError)
 
 
 def _read_json(path: Path) -> dict:

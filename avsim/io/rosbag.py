@@ -65,7 +65,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import ConfigError
-from .files import check_output_dir, replace_dir, read_csv, sha256, write_csv, write_json
+from .files import check_output_dir, replace_dir, safe_join, read_csv, sha256, write_csv, write_json
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
 EPOCH_NS = 1_700_000_000 * 10**9
@@ -247,13 +247,7 @@ def matrix_from_quat(x: float, y: float, z: float, w: float) -> np.ndarray:
 # Reading the dataset (every path checked to stay inside)
 # ---------------------------------------------------------------------------------------------------
 def _inside(root: Path, rel: Any, what: str) -> Path:
-    if not isinstance(rel, str) or not rel or "\x00" in rel or Path(rel).is_absolute():
-        raise ConfigError(f"{what}: expected a relative path, got {rel!r}")
-    root = root.resolve()
-    path = (root / rel).resolve()
-    if not path.is_relative_to(root) or path == root:
-        raise ConfigError(f"{what}: {rel!r} leaves {root}")
-    return path
+    return safe_join(root, rel, what)
 
 
 def _read_json(path: Path) -> dict:
