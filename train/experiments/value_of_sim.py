@@ -1,0 +1,499 @@
+"""The value of simulation, measured: does pretraining on randomised simulation help on a held-out domain?
+
+    python -m avsim.train.experiments.value_of_sim --out DIR [--settings cpu|tiny] [--seeds 0,1,2]
+
+A held-out **target domain** (``scenes/holdout-hall.toml``: another room, materials, noise, footwear,
+rig pose and lighting) stands in for a real recording: its training sessions are labelled only by the
+LIDAR teacher (``avsim label``), and a teacher-labelled copy of them (:func:`teacher_copy`: boxes, D and
+masks from ``teacher.csv``, no exact label left) is what the student sees. Its test sessions (other
+people, other seed) are scored against their **exact** labels. Compared, all AV-PedAware at one setting:
+
+* (a) ``target`` — trained on the target's teacher-labelled sessions alone;
+* (b) ``lab`` — trained on ``pedaware-lab`` simulation alone (exact labels), never sees the target;
+* (c) ``rand+target`` — pretrained on ``randomized`` simulation, fine-tuned on the target
+  (``avsim train --init``) with (a)'s budget;
+* references: ``rand`` (the pretrained model as it is) and ``target-exact`` (as (a) but with the
+  target's exact labels: what the teacher's label noise costs).
+
+Everything goes through the ``avsim`` CLI in subprocesses (generate, label, train, eval), and is
+resumable: a dataset, checkpoint or evaluation already in ``--out`` is reused. Writes
+``OUT/results.json`` and ``OUT/report.md`` (``--report`` also copies it elsewhere).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from avsim.config import ConfigError
+
+# Student settings (flags of `avsim train`): AV-PedAware, frozen random ResNet18 (no ImageNet weights
+# offline), cached backbone features. "cpu" fits ~45 min for the whole experiment on 2 shared cores
+# at one thread; "tiny" is a smoke test of the script, not an experiment.
+SETTINGS = {
+    "cpu": {"train": ["--backbone", "resnet18", "--backbone-weights", "none", "--image-size", "128",
+                      "--spec-size", "64", "--seg-size", "32", "--seg-upsample", "nearest", "--lr", "3e-4"],
+            "sim_epochs": 15, "target_epochs": 15,
+            "gen": ["samples.sensors=samples", "camera.width_px=320", "camera.height_px=180"]},
+    "tiny": {"train": ["--backbone", "resnet18", "--backbone-weights", "none", "--image-size", "32",
+                       "--spec-size", "16", "--seg-size", "8", "--kernels", "2", "--feature-dim", "16",
+                       "--lr", "3e-4"],
+             "sim_epochs": 1, "target_epochs": 1,
+             "gen": ["samples.sensors=samples", "camera.width_px=96", "camera.height_px=54", "camera.fps=10",
+                     "lidar.columns=512", "mics.fs_hz=16000"]},
+}
+LABEL_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
+# Rows of the report: run id -> (label, what it is)
+RUNS = {"target": ("(a) target alone", "target sessions, teacher labels"),
+        "lab": ("(b) pedaware-lab sim alone", "simulated lab, exact labels"),
+        "rand+target": ("(c) randomized sim → fine-tune on target", "pretrained on `rand`, then (a)'s data and epochs"),
+        "rand": ("ref: randomized sim alone", "the pretrained model of (c), not fine-tuned"),
+        "target-exact": ("ref: target alone, exact labels", "as (a) with the simulator's labels (oracle)")}
+CONDITIONS = (("light", "all (light)"), ("light in view", "in view"), ("light out of view", "out of view"),
+              ("dark", "dark"))
+
+
+def parse_sessions(text: str, what: str) -> tuple[int, float]:
+    """'4x2' -> (4 people/sessions, 2.0 minutes each); a ConfigError names ``what`` otherwise."""
+    people, sep, minutes = str(text).lower().partition("x")
+    try:
+        n, m = int(people), float(minutes)
+    except ValueError:
+        raise ConfigError(f"{what}: {text!r} is not SESSIONSxMINUTES, e.g. 4x2") from None
+    if not sep or n < 1 or not m > 0:
+        raise ConfigError(f"{what}: {text!r} needs at least 1 session of more than 0 minutes (e.g. 4x2)")
+    return n, m
+
+
+def check_scenes(names) -> None:
+    """Every scene preset (or .toml path) loads; a missing one is a ConfigError naming it."""
+    from avsim.config import load_scene
+
+    for name in names:
+        load_scene(name)
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in str(text).split(",") if s.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds: {text!r} is not a comma-separated list of integers") from None
+    if not seeds:
+        raise ConfigError("--seeds: at least one seed is needed")
+    return seeds
+
+
+# --- the avsim CLI in subprocesses ------------------------------------------------------------------
+
+def avsim(*args: str, log=print, capture: bool = False) -> str:
+    """Run ``python -m avsim ARGS`` (torch at one thread); raise ConfigError when it fails."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "avsim", *map(str, args)]
+    log("$ avsim " + " ".join(map(str, args)))
+    res = subprocess.run(cmd, env=env, check=False, text=True,
+                         stdout=subprocess.PIPE if capture else None)
+    if res.returncode != 0:
+        raise ConfigError(f"`avsim {args[0]}` failed (exit {res.returncode}); see its output above")
+    return res.stdout or ""
+
+
+def generate(out: Path, scene: str, sessions: tuple[int, float], seed: int, sets: list[str], *,
+             concurrent: int = 1, workers: int = 1, log=print) -> Path:
+    """``avsim generate`` into ``out`` (kept when already complete, continued when interrupted)."""
+    if (out / "dataset.json").is_file():  # written last: the run is complete
+        try:
+            done = json.loads((out / "dataset.json").read_text())
+            if len(done.get("sessions", [])) * concurrent >= sessions[0]:
+                log(f"{out.name}: generated already")
+                return out
+        except ValueError:
+            pass
+    people, minutes = sessions
+    args = ["generate", "--scene", scene, "--people", people, "--minutes", minutes, "--seed", seed,
+            "--out", out, "--workers", workers, "--quiet"]
+    if concurrent > 1:
+        args += ["--concurrent", concurrent]
+    if out.exists():
+        args.append("--resume")
+    for s in sets:
+        args += ["--set", s]
+    avsim(*args, log=log)
+    return out
+
+
+def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, init: Path | None = None,
+          cache_dir: Path | None = None, log=print) -> Path:
+    """``avsim train`` (AV-PedAware); a finished run (``last.pt`` at ``epochs``) is kept."""
+    last = out / "last.pt"
+    state = out / "done.json"
+    if last.is_file() and state.is_file() and json.loads(state.read_text()).get("epochs") == epochs:
+        log(f"{out.name}: trained already")
+        return last
+    if out.exists():
+        shutil.rmtree(out)
+    args = ["train", "--data", data, "--out", out, "--model", "avpedaware", "--epochs", epochs, "--seed", seed,
+            "--threads", 1, "--quiet", *flags]
+    if cache_dir is not None:
+        args += ["--cache-dir", cache_dir]
+    if init is not None:
+        args += ["--init", init]
+    t0 = time.perf_counter()
+    avsim(*args, log=log)
+    state.write_text(json.dumps({"epochs": epochs, "train_s": time.perf_counter() - t0}) + "\n")
+    return last
+
+
+def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | None = None,
+             split: str = "all", log=print) -> dict:
+    """``avsim eval --json`` on ``data`` (its exact labels); kept when ``out_json`` is newer than the
+    checkpoint."""
+    if out_json.is_file() and out_json.stat().st_mtime >= checkpoint.stat().st_mtime:
+        return json.loads(out_json.read_text())
+    args = ["eval", "--checkpoint", checkpoint, "--data", data, "--split", split, "--threads", 1,
+            "--json", out_json]
+    if cache_dir is not None:
+        args += ["--cache-dir", cache_dir]
+    avsim(*args, log=log)
+    return json.loads(out_json.read_text())
+
+
+# --- teacher labels as the student's labels ------------------------------------------------------------
+
+def _link_tree(src: Path, dst: Path, skip) -> None:
+    for f in sorted(src.rglob("*")):
+        rel = f.relative_to(src)
+        if f.is_dir() or skip(rel):
+            continue
+        (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(f, dst / rel)
+        except OSError:
+            shutil.copy2(f, dst / rel)
+
+
+def teacher_copy(src: Path, dst: Path) -> dict:
+    """A copy of a teacher-labelled dataset (``avsim label`` run on it) whose labels are the teacher's.
+
+    Per session: ``samples.csv`` gets the box, in_fov and walker (= the detection) of each sample's
+    highest-scoring teacher detection; samples without one are no longer ``kept`` (nothing to learn
+    from); ``camera.csv`` keeps frame, t_s, file and points ``mask_file`` at the sample's teacher mask
+    (so the person mask S is the teacher's); the exact masks, ``trajectory.csv``, ``footsteps.csv`` and
+    the per-walker camera columns are left out. Files are hard links where possible. Returns counts.
+    """
+    from avsim import open as open_dataset
+    from avsim.io.files import read_csv, write_csv, write_json
+    from avsim.samples import FORMATS
+    from avsim.teacher import refresh_checksums
+
+    src, dst = Path(src).resolve(), Path(dst).resolve()
+    data = open_dataset(src)
+    if dst.exists():
+        if not (dst / ".teacher-copy").is_file():
+            raise ConfigError(f"{dst}: exists and is not a teacher copy; refusing to replace it")
+        shutil.rmtree(dst)
+    dst.mkdir(parents=True)
+    counts = {"samples": 0, "kept_exact": 0, "kept_teacher": 0}
+    exact_only = {"samples.csv", "camera.csv", "trajectory.csv", "footsteps.csv"}
+    for s in data.sessions:
+        rel = s.dir.relative_to(src)
+        if not (s.dir / "teacher.csv").is_file():
+            raise ConfigError(f"{s.dir}: no teacher.csv; run `avsim label {src}` first")
+        out = dst / rel
+        _link_tree(s.dir, out, lambda r: str(r) in exact_only or r.name.endswith("_mask.png"))
+        S, T, C = s.samples, read_csv(s.dir / "teacher.csv"), s.frames
+        first = np.unique(S["sample"], return_index=True)[1]  # one row per sample (the student's unit)
+        S = {k: v[first] for k, v in S.items()}
+        n = len(S["sample"])
+        box = np.full((n, 7), np.nan)
+        walker, in_fov, has = np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool)
+        mask_of = {}
+        for i, sid in enumerate(S["sample"].astype(int)):
+            rows = np.flatnonzero(T["sample"].astype(int) == sid)
+            if not len(rows):
+                continue
+            mask_of.setdefault(int(S["frame"][i]), str(T["mask_file"][rows[0]]))
+            dets = rows[T["det"][rows] >= 0]
+            if len(dets):
+                best = dets[np.argmax(T["score"][dets])]
+                box[i] = [T[c][best] for c in LABEL_COLUMNS]
+                walker[i], in_fov[i], has[i] = int(T["det"][best]), int(T["in_fov"][best]), True
+            else:
+                in_fov[i] = int(T["in_fov"][rows[0]])
+        kept = (S["kept"] > 0.5) & has
+        counts["samples"] += n
+        counts["kept_exact"] += int(np.sum(S["kept"] > 0.5))
+        counts["kept_teacher"] += int(kept.sum())
+        new = {"sample": S["sample"].astype(int), "walker": walker, "t_start_s": S["t_start_s"],
+               "t_center_s": S["t_center_s"], "energy": S["energy"], "kept": kept.astype(int),
+               "split": S["split"], "frame": S["frame"].astype(int), "scan": S["scan"].astype(int),
+               "in_fov": in_fov, **{c: box[:, j] for j, c in enumerate(LABEL_COLUMNS)}}
+        write_csv(out / "samples.csv", new, FORMATS)
+        frames = C["frame"].astype(int)
+        use = np.array([f in mask_of for f in frames], bool)
+        write_csv(out / "camera.csv", {"frame": frames[use], "t_s": C["t_s"][use], "file": C["file"][use],
+                                       "mask_file": np.array([mask_of[f] for f in frames[use]], str)})
+    manifest = dict(data.manifest)
+    manifest["labels"] = {"source": "teacher", "teacher_copy_of": str(src)}
+    write_json(dst / "dataset.json", manifest)
+    (dst / ".teacher-copy").write_text(str(src) + "\n")
+    refresh_checksums(dst)
+    return counts
+
+
+# --- the experiment ---------------------------------------------------------------------------------
+
+def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall", target_train: str = "4x2",
+        target_test: str = "2x2", sim: str = "8x2", seeds: list[int] | None = None, sim_epochs: int | None = None,
+        target_epochs: int | None = None, workers: int = 1, data_seed: int = 2026, log=print) -> dict:
+    """Generate, label, train and evaluate everything; write ``out/results.json`` and ``out/report.md``."""
+    if settings not in SETTINGS:
+        raise ConfigError(f"--settings: {settings!r} is not one of {', '.join(SETTINGS)}")
+    s = SETTINGS[settings]
+    check_scenes([target_scene, "pedaware-lab", "randomized"])
+    seeds = seeds or [0]
+    sim_epochs = int(sim_epochs or s["sim_epochs"])
+    target_epochs = int(target_epochs or s["target_epochs"])
+    sizes = {"target-train": parse_sessions(target_train, "--target-train"),
+             "target-test": parse_sessions(target_test, "--target-test"), "sim": parse_sessions(sim, "--sim")}
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def timed(name, fn, *a, **kw):
+        t0 = time.perf_counter()
+        r = fn(*a, **kw)
+        timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+        return r
+
+    d = out / "data"
+    no_lidar = ["lidar.enabled=false"]
+    tt = timed("generate", generate, d / "target-train", target_scene, sizes["target-train"], data_seed + 1,
+               s["gen"], workers=workers, log=log)
+    te = timed("generate", generate, d / "target-test", target_scene, sizes["target-test"], data_seed + 2,
+               s["gen"] + no_lidar, workers=workers, log=log)
+    lab = timed("generate", generate, d / "sim-lab", "pedaware-lab", sizes["sim"], data_seed + 3,
+                s["gen"] + no_lidar, workers=workers, log=log)
+    rnd = timed("generate", generate, d / "sim-randomized", "randomized", sizes["sim"], data_seed + 4,
+                s["gen"] + no_lidar, workers=workers, log=log)
+    teacher_json = out / "teacher_eval.json"
+    if not teacher_json.is_file():
+        text = timed("label", avsim, "label", tt, "--evaluate", log=log, capture=True)
+        teacher_json.write_text(text[text.index("{"):])
+    teacher = json.loads(teacher_json.read_text())
+    tcopy = d / "target-train-teacher"
+    if not (tcopy / ".teacher-copy").is_file():
+        (out / "teacher_copy.json").write_text(json.dumps(teacher_copy(tt, tcopy)) + "\n")
+    copy_counts = json.loads((out / "teacher_copy.json").read_text())
+
+    cache = out / "feature-cache"
+    flags = s["train"]
+    runs_dir, evals_dir = out / "runs", out / "evals"
+    evals_dir.mkdir(exist_ok=True)
+    results: dict = {"settings": settings, "train_flags": flags, "sim_epochs": sim_epochs,
+                     "target_epochs": target_epochs, "seeds": seeds, "target_scene": target_scene,
+                     "sizes": {k: list(v) for k, v in sizes.items()}, "gen_sets": s["gen"], "data_seed": data_seed,
+                     "teacher": teacher, "teacher_copy": copy_counts, "datasets": {}, "runs": {}}
+    for name, path in (("target-train", tt), ("target-test", te), ("sim-lab", lab), ("sim-randomized", rnd)):
+        results["datasets"][name] = dataset_summary(path)
+
+    def one(run_id, seed, data, epochs, init=None):
+        ck = timed("train", train, data, runs_dir / f"{run_id}-s{seed}", flags, epochs, seed, init=init,
+                   cache_dir=cache, log=log)
+        ev = timed("eval", evaluate, ck, te, evals_dir / f"{run_id}-s{seed}.json", cache_dir=cache, log=log)
+        results["runs"].setdefault(run_id, {})[str(seed)] = ev["conditions"]
+        results["dark_source"] = ev.get("dark_source")
+        (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+        return ck
+
+    # the simulation runs once (first seed); the target-side runs once per seed, (c) from that one model
+    one("lab", seeds[0], lab, sim_epochs)
+    pre = one("rand", seeds[0], rnd, sim_epochs)
+    for seed in seeds:
+        one("rand+target", seed, tcopy, target_epochs, init=pre)
+        one("target", seed, tcopy, target_epochs)
+        one("target-exact", seed, tt, target_epochs)
+    results["timings_s"] = {**timings, "total": time.perf_counter() - t_start}
+    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    (out / "report.md").write_text(report(results))
+    return results
+
+
+def dataset_summary(path: Path) -> dict:
+    """Sessions, minutes, kept samples per split and the in-view share of a dataset."""
+    from avsim import open as open_dataset
+
+    ds = open_dataset(path)
+    allk = ds.samples(kept_only=True)
+    out = {"path": str(path), "sessions": len(ds.sessions),
+           "minutes": round(sum(s.duration_s for s in ds.sessions) / 60, 2),
+           "kept_train": int(np.sum(allk.get("split", np.array([])) == "train")),
+           "kept_val": int(np.sum(allk.get("split", np.array([])) == "val")),
+           "in_view": float(np.mean(allk["in_fov"])) if len(allk.get("in_fov", [])) else None}
+    rt = [s.meta.get("room", {}).get("rt60_s") for s in ds.sessions]
+    rt = [r for r in rt if isinstance(r, (int, float))]
+    if rt:
+        out["rt60_s"] = [round(min(rt), 2), round(max(rt), 2)]
+    return out
+
+
+# --- the report -------------------------------------------------------------------------------------
+
+def mean_metric(per_seed: dict, cond: str, key: str) -> tuple[float | None, float | None]:
+    """(mean, spread = max - min) of one metric over seeds; None where absent."""
+    vals = [r.get(cond, {}).get(key) for r in per_seed.values()]
+    vals = [v for v in vals if v is not None and np.isfinite(v)]
+    if not vals:
+        return None, None
+    return float(np.mean(vals)), float(np.max(vals) - np.min(vals))
+
+
+def fmt(v: float | None, key: str, spread: float | None = None) -> str:
+    if v is None:
+        return "–"
+    pct = key.startswith(("AP", "rate", "D_acc"))
+    text = f"{100 * v:.1f}%" if pct else f"{v:.2f}"
+    if spread:  # shown with several seeds
+        text += f" ±{100 * spread / 2:.1f}" if pct else f" ±{spread / 2:.2f}"
+    return text
+
+
+def verdict(res: dict, cond: str = "light", key: str = "AP@avg") -> str:
+    """One plain sentence: did (c) beat (a) (and (b)) on the held-out target?"""
+    runs = res["runs"]
+    if "rand+target" not in runs or "target" not in runs:
+        return "Not run: (a) and (c) are both needed for a verdict."
+    c, cs = mean_metric(runs["rand+target"], cond, key)
+    a, as_ = mean_metric(runs["target"], cond, key)
+    b, _ = mean_metric(runs.get("lab", {}), cond, key)
+    cx, _ = mean_metric(runs["rand+target"], cond, "Dx")
+    ax, _ = mean_metric(runs["target"], cond, "Dx")
+    cy, _ = mean_metric(runs["rand+target"], cond, "Dy")
+    ay, _ = mean_metric(runs["target"], cond, "Dy")
+    if None in (a, c):
+        return "No verdict: a metric is missing."
+    diff = c - a
+    noise = max(cs or 0.0, as_ or 0.0) / 2
+    if abs(diff) <= noise or abs(diff) < 0.005:
+        head = "Pretraining on randomised simulation made no clear difference"
+    elif diff > 0:
+        head = "Pretraining on randomised simulation helped"
+    else:
+        head = "Pretraining on randomised simulation hurt"
+    text = (f"{head}: {key} on the held-out target ({cond}) {100 * c:.1f}% with pretraining (c) vs "
+            f"{100 * a:.1f}% without (a), {100 * diff:+.1f} points")
+    if None not in (cx, ax, cy, ay):
+        text += f"; Dx {cx:.2f} vs {ax:.2f} m, Dy {cy:.2f} vs {ay:.2f} m"
+    if b is not None:
+        text += f"; the lab simulation alone (b): {100 * b:.1f}%"
+    if len(res.get("seeds", [])) > 1:
+        text += f" (means over seeds {res['seeds']}; ± = half the range; noise ≈ {100 * noise:.1f} points)"
+    return text + "."
+
+
+def report(res: dict) -> str:
+    """Markdown: settings, datasets, teacher quality, the comparison table, per-condition tables, verdict."""
+    L = ["# The value of simulation, measured (held-out target domain)", ""]
+    L += [f"Target domain: scene `{res['target_scene']}` — labelled only by the LIDAR teacher for training; "
+          f"scored on its held-out sessions (other people, other seed) against the simulator's exact labels "
+          f"(`avsim eval --split all`, kept samples).", "",
+          f"Student: AV-PedAware, settings **{res['settings']}** — `avsim train {' '.join(res['train_flags'])}`, "
+          f"batch 16, λ1 = λ2 = 0.3, one torch thread; simulation runs {res['sim_epochs']} epochs, target runs "
+          f"(and the fine-tune) {res['target_epochs']} epochs; the simulation runs use seed {res['seeds'][0]}, the "
+          f"target-side runs (a), (c) and the oracle each seed of {res['seeds']}. The frozen ResNet18 is "
+          "randomly initialised (no ImageNet weights offline): its features are random projections.",
+          f"Generation: `--set {' --set '.join(res['gen_sets'])}` (sim and target-test: LIDAR off); data seed "
+          f"{res['data_seed']} (+1 target-train, +2 target-test, +3 lab, +4 randomized).",
+          f"Dark: {res.get('dark_source', '–')}.", "", "## Datasets", "",
+          "| dataset | sessions | minutes | kept train | kept val | in view | RT60 s |", "|---|---|---|---|---|---|---|"]
+    for name, d in res["datasets"].items():
+        rt = d.get("rt60_s")
+        L.append(f"| {name} | {d['sessions']} | {d['minutes']:g} | {d['kept_train']} | {d['kept_val']} | "
+                 f"{fmt(d['in_view'], 'AP')} | {'–' if not rt else f'{rt[0]:.2f}–{rt[1]:.2f}'} |")
+    t, cc = res["teacher"], res["teacher_copy"]
+    L += ["", f"Teacher on target-train vs exact labels (`avsim label --evaluate`): AP@0.3 {fmt(t.get('AP@0.3'), 'AP')}, "
+          f"mean AP {fmt(t.get('AP@avg'), 'AP')}, Dx {fmt(t.get('Dx'), 'Dx')} m, Dy {fmt(t.get('Dy'), 'Dy')} m, "
+          f"D accuracy {fmt(t.get('D_accuracy'), 'D_acc')}, mask IoU {fmt(t.get('mask_iou'), 'AP')}; "
+          f"samples kept for training {cc['kept_teacher']} of {cc['kept_exact']} (no teacher box: dropped).", ""]
+    L += ["## Held-out target, all light samples", "",
+          "| run | trained on | AP@0.3 | mean AP | Dx m | Dy m | D acc |", "|---|---|---|---|---|---|---|"]
+    for rid, (label, what) in RUNS.items():
+        r = res["runs"].get(rid)
+        if r is None:
+            continue
+        cells = [fmt(*_ms(r, "light", k), ) for k in ("AP@0.3", "AP@avg", "Dx", "Dy", "D_acc")]
+        L.append(f"| {label} | {what} | " + " | ".join(cells) + " |")
+    L += ["", "## By condition (mean AP · Dx · Dy)", "",
+          "| run | " + " | ".join(title for _, title in CONDITIONS) + " |",
+          "|---|" + "---|" * len(CONDITIONS)]
+    for rid, (label, _) in RUNS.items():
+        r = res["runs"].get(rid)
+        if r is None:
+            continue
+        cells = []
+        for cond, _ in CONDITIONS:
+            n = _ms(r, cond, "n")[0]
+            cells.append(" · ".join(fmt(*_ms(r, cond, k)) for k in ("AP@avg", "Dx", "Dy"))
+                         + (f" (n {n:.0f})" if n is not None else ""))
+        L.append(f"| {label} | " + " | ".join(cells) + " |")
+    L += ["", "AP: precision–recall AP over predictions ranked by the score head, 3D rotated-box IoU; mean AP over "
+          "IoU 0.20 … 0.50 step 0.05; Dx, Dy: mean absolute centre error (m), LIDAR frame.", "",
+          "## Verdict", "", verdict(res), "", verdict(res, key="AP@0.3"), ""]
+    if res.get("timings_s"):
+        L += ["## Wall time", "", " · ".join(f"{k} {v / 60:.1f} min" for k, v in res["timings_s"].items()), ""]
+    return "\n".join(L)
+
+
+def _ms(per_seed: dict, cond: str, key: str):
+    m, s = mean_metric(per_seed, cond, key)
+    return m, key, s
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", required=True, help="experiment folder (data, runs, evals, report.md)")
+    ap.add_argument("--settings", default="cpu", help=f"one of {', '.join(SETTINGS)} (default cpu)")
+    ap.add_argument("--target-scene", default="holdout-hall", help="preset or .toml of the target domain")
+    ap.add_argument("--target-train", default="4x2", help="target training sessions x minutes (default 4x2)")
+    ap.add_argument("--target-test", default="2x2", help="target test sessions x minutes (default 2x2)")
+    ap.add_argument("--sim", default="8x2", help="each simulated dataset, sessions x minutes (default 8x2)")
+    ap.add_argument("--seeds", default="0,1,2",
+                    help="training seeds of the target-side runs, comma-separated; the simulation runs use "
+                         "the first (default 0,1,2)")
+    ap.add_argument("--sim-epochs", type=int, default=None)
+    ap.add_argument("--target-epochs", type=int, default=None)
+    ap.add_argument("--workers", type=int, default=1, help="avsim generate --workers")
+    ap.add_argument("--data-seed", type=int, default=2026)
+    ap.add_argument("--report", default=None, help="also copy report.md here")
+    args = ap.parse_args(argv)
+    try:
+        for name in ("sim_epochs", "target_epochs"):
+            v = getattr(args, name)
+            if v is not None and v < 1:
+                raise ConfigError(f"--{name.replace('_', '-')}: {v} must be at least 1")
+        res = run(Path(args.out), args.settings, target_scene=args.target_scene, target_train=args.target_train,
+                  target_test=args.target_test, sim=args.sim, seeds=parse_seeds(args.seeds),
+                  sim_epochs=args.sim_epochs, target_epochs=args.target_epochs, workers=args.workers,
+                  data_seed=args.data_seed)
+    except ConfigError as exc:
+        print(f"value_of_sim: error: {exc}", file=sys.stderr)
+        return 2
+    if args.report:
+        Path(args.report).write_text(report(res))
+    print(f"wrote {Path(args.out) / 'report.md'}")
+    print(verdict(res))
+    return 0
+
+
+__all__ = ["main", "report", "run", "teacher_copy", "verdict"]
+
+if __name__ == "__main__":
+    sys.exit(main())
