@@ -219,6 +219,51 @@ def run_session(req: Request, index: int) -> dict:
             "duration_s": req.duration_s}
 
 
+# Bytes per pixel of a frame's files, a little above what the default scene writes (JPEG q90 ≈ 0.09,
+# mask ≈ 0.011); only used to refuse a run that cannot fit on the disk.
+_BYTES_PER_PX = {"jpg": 0.12, "png": 1.6, "mask": 0.02, "depth": 1.2}
+_FILE_OVERHEAD = 1000  # headers of a small image file
+
+
+def estimate_bytes(cfg: SceneConfig, duration_s: float) -> int:
+    """Upper estimate of one session's files (audio, frames, masks, depth, scans; CSVs are small)."""
+    total = 0
+    _, centres = sample_times(cfg, duration_s)
+    only_samples = cfg.samples.sensors == "samples"
+    if cfg.audio.enabled:
+        total += 8 * cfg.mics.fs_hz * duration_s  # 4 channels of int16
+    cam = cfg.camera
+    if cam.enabled:
+        frames = (len(np.unique(nearest_frames(centres, cam.fps, duration_s))) if only_samples
+                  else math.floor(duration_s * cam.fps + 1e-9))
+        per_px = _BYTES_PER_PX[cam.image_format] + _BYTES_PER_PX["mask"]
+        per_px += _BYTES_PER_PX["depth"] if cam.depth else 0.0
+        files = 3 if cam.depth else 2
+        total += frames * (cam.width_px * cam.height_px * per_px + files * _FILE_OVERHEAD)
+    lid = cfg.lidar
+    if lid.enabled:
+        scans = (len(np.unique(covering_scans(centres, lid.rate_hz, duration_s))) if only_samples
+                 else math.floor(duration_s * lid.rate_hz + 1e-9))
+        total += scans * (lid.beams * lid.columns * 28 + 128)  # one 28-byte record per beam and column
+    return int(total)
+
+
+def check_free_space(req: Request, todo: list[int], overwrite: bool) -> None:
+    """Refuse to start a run whose files would not fit on the output disk (with --overwrite, the old
+    output's files count as free)."""
+    need = sum(estimate_bytes(session_config(req.scene, req.seed, i), req.duration_s) for i in todo)
+    parent = req.out
+    while not parent.exists():
+        parent = parent.parent
+    free = shutil.disk_usage(parent).free
+    if overwrite and req.out.is_dir():
+        free += sum(p.stat().st_size for p in req.out.rglob("*") if p.is_file())
+    if need > free:
+        raise ConfigError(f"--out {req.out}: the run needs about {need / 1e9:.1f} GB and {parent} has "
+                          f"{free / 1e9:.1f} GB free; free some space, write elsewhere, or write only "
+                          "what the samples use (--set samples.sensors=samples)")
+
+
 def prepare_output(req: Request, overwrite: bool, resume: bool) -> None:
     """Check the output folder (nothing is created until every check passes)."""
     out = req.out
@@ -289,12 +334,14 @@ def generate(req: Request, overwrite: bool = False, resume: bool = False, comman
     """Write the whole dataset; returns the manifest (also written as ``dataset.json``)."""
     prepare_output(req, overwrite, resume)
     out = req.out
+    n = len(req.sessions)
+    done = {i for i in range(n) if resume and (out / session_name(i) / "meta.json").is_file()}
+    check_free_space(req, [i for i in range(n) if i not in done], overwrite)
     if overwrite and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / RUN_FILE, req.identity())
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
-    n = len(req.sessions)
     todo = [i for i in range(n) if not (out / session_name(i) / "meta.json").is_file()]
     results: dict[int, dict] = {}
     for i in range(n):

@@ -143,3 +143,27 @@ def test_preview_writes_a_map(motion_dataset, tmp_path):
         colours = np.asarray(im.convert("RGB")).reshape(-1, 3)
     assert len(np.unique(colours, axis=0)) > 50  # a drawing, not a blank canvas
     assert str(pngs[0]) in proc.stdout
+
+
+def test_space_estimate_covers_what_a_session_writes(tiny_dataset):
+    from avsim.config import SceneSpec
+    from avsim.generate import estimate_bytes, session_config
+
+    data = json.loads((tiny_dataset / "dataset.json").read_text())
+    spec = SceneSpec(data["scene"], data["scene_spec"], "")
+    for i, s in enumerate(data["sessions"]):
+        root = tiny_dataset / s["dir"]
+        written = sum(p.stat().st_size for p in root.rglob("*")
+                      if p.suffix in (".wav", ".jpg", ".png", ".npy"))
+        est = estimate_bytes(session_config(spec, data["seed"], i), s["duration_s"])
+        assert written <= est <= 2 * written
+
+
+def test_a_run_that_cannot_fit_on_the_disk_is_refused(tmp_path):
+    out = tmp_path / "huge"
+    # 9 sessions of a day at native rates: ~1.4e13 bytes of LIDAR scans alone
+    proc = run_cli("generate", "--people", "9", "--minutes", "1440", "--out", str(out), "--quiet",
+                   check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert "GB free" in proc.stderr and "samples.sensors=samples" in proc.stderr
+    assert not out.exists()
