@@ -349,3 +349,77 @@ def test_real_world_session(tmp_path):
     # Heel onsets often fall in the previous contacts' reverberation: over 30 s walks (seeds 5-7) the
     # share within 1 sample was 0.72-1.0 in the default room; isolated contacts are tested above.
     assert np.mean(err[heel] <= 1.0) >= 0.7
+
+
+def _fault_pair(tmp_path, *fault, seed=1):
+    """(no-fault int16 (n, 4), faulty int16 (n, 4), faulty meta, steps, cfg): same seed, same contacts."""
+    base = ["mics.fs_hz=16000", "mics.gain_sd_db=0", "mics.self_noise_db_spl=40", "audio.snr_db=30"]
+    out = []
+    for k, extra in enumerate(([], list(fault))):
+        cfg = scene(*base, *extra)
+        rng = np.random.default_rng(12)
+        steps = contacts(cfg, ring_positions(rng, 6), 0.1 + 0.3 * np.arange(6), level_db=72.0)
+        d = tmp_path / str(k)
+        d.mkdir()
+        meta = write_audio(FakeWorld(cfg, 2.0, steps), d, rng_for(seed))
+        x, _ = sf.read(d / "audio.wav", dtype="int16", always_2d=True)
+        out.append((x, meta))
+    return out[0][0], out[1][0], out[1][1], steps, cfg
+
+
+def test_dead_mic_carries_only_its_self_noise(tmp_path):
+    ref, x, meta, steps, cfg = _fault_pair(tmp_path, "mics.fault_kind='dead'", "mics.fault_mic=2")
+    assert meta["mic_fault"]["kind"] == "dead" and meta["mic_fault"]["mic"] == 2
+    keep = [0, 1, 3]
+    assert np.array_equal(x[:, keep], ref[:, keep])  # the healthy channels are untouched
+    lsb = meta["calibration"]["pa_per_lsb"]
+    rms = np.sqrt(np.mean(x[:, 2].astype(float) ** 2)) * lsb
+    assert abs(20 * np.log10(rms / P_REF) - 40.0) < 0.5  # 40 dB SPL self-noise (+ quantisation)
+    arr, _ = truth_tdoa(cfg, steps)
+    fs, w = 16000, int(0.05 * 16000)
+    for m, limit in ((2, 1.5), (0, None)):
+        e = np.array([np.mean(x[int(t * fs): int(t * fs) + w, m].astype(float) ** 2) for t in arr[:, m]])
+        mean = np.mean(x[:, m].astype(float) ** 2)
+        if limit:
+            assert e.max() < limit * mean, e / mean  # no footstep energy on the dead mic
+        else:
+            assert e.min() > 3 * mean  # ... where a live mic has plenty
+    assert np.all(np.isneginf(meta["footstep_columns"]["snr_db_mic2"]))
+    assert np.all(np.isfinite(meta["footstep_columns"]["snr_db_mic0"]))
+
+
+def test_clipped_mic_saturates_at_its_level(tmp_path):
+    ref, x, meta, _, _ = _fault_pair(tmp_path, "mics.fault_kind='clipped'", "mics.fault_mic=1",
+                                     "mics.fault_clip_dbfs=-50")
+    lvl = int(round(32767 * 10 ** (-50 / 20)))
+    assert meta["mic_fault"]["clip_level_lsb"] == lvl
+    keep = [0, 2, 3]
+    assert np.array_equal(x[:, keep], ref[:, keep])
+    assert np.array_equal(x[:, 1], np.clip(ref[:, 1], -lvl, lvl))  # exactly the signal, saturated
+    n_clip = int(np.count_nonzero(np.abs(ref[:, 1].astype(int)) > lvl))
+    assert meta["clipped_samples"][1] == n_clip > 0
+    assert np.abs(x[:, 1].astype(int)).max() == lvl
+
+
+def test_noisy_mic_adds_its_noise_and_lowers_its_snr(tmp_path):
+    ref, x, meta, _, _ = _fault_pair(tmp_path, "mics.fault_kind='noisy'", "mics.fault_mic=3",
+                                     "mics.fault_noise_db_spl=65")
+    assert np.array_equal(x[:, :3], ref[:, :3])
+    extra = (x[:, 3].astype(float) - ref[:, 3]) * meta["calibration"]["pa_per_lsb"]
+    assert abs(20 * np.log10(np.sqrt(np.mean(extra**2)) / P_REF) - 65.0) < 0.2
+    cols = meta["footstep_columns"]
+    assert np.all(cols["snr_db_mic3"] < cols["snr_db_mic1"] - 5)
+
+
+def test_mic_fault_drawn_per_session_same_seed_same_bytes(tmp_path):
+    cfg = scene("mics.fs_hz=16000", "mics.fault_kind='dead'", "mics.fault_mic=-1")
+    steps = contacts(cfg, ring_positions(np.random.default_rng(8), 3), [0.1, 0.4, 0.7])
+    digests, mics = [], []
+    for k, seed in enumerate((3, 3, 4, 5, 6)):
+        d = tmp_path / str(k)
+        d.mkdir()
+        meta = write_audio(FakeWorld(cfg, 1.0, steps), d, rng_for(seed))
+        digests.append(hashlib.sha256((d / "audio.wav").read_bytes()).hexdigest())
+        mics.append(meta["mic_fault"]["mic"])
+    assert digests[0] == digests[1] and mics[0] == mics[1]
+    assert len(set(mics)) > 1  # drawn, not fixed

@@ -19,6 +19,13 @@ class MicArrayConfig:
     position_sd_m: float = param(0.002, 0.0, 0.05,
                                  doc="std. dev. per axis of each mic's true position about its nominal one")
     clock_offset_sd_s: float = param(0.0, 0.0, 0.01, doc="std. dev. of each channel's constant time offset")
+    # A faulty microphone (stress-mic-fault): dead = no acoustic signal, only the mic's self-noise;
+    # clipped = its channel saturates at fault_clip_dbfs; noisy = extra white noise at fault_noise_db_spl.
+    fault_kind: str = param("none", choices=("none", "dead", "clipped", "noisy"), doc="faulty mic kind")
+    fault_mic: int = param(-1, -1, 3, doc="which mic is faulty; -1 = drawn per session (audio.mic_fault)")
+    fault_clip_dbfs: float = param(-40.0, -90.0, 0.0,
+                                   doc="clipped: saturation level of the faulty channel, dB re int16 full scale")
+    fault_noise_db_spl: float = param(60.0, 0.0, 110.0, doc="noisy: extra white noise on the faulty mic (rms)")
 
 
 @dataclass(frozen=True)

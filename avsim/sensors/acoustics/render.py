@@ -49,6 +49,23 @@ def draw_mic_errors(cfg, rng: np.random.Generator) -> dict:
             else np.zeros(4)}
 
 
+def draw_mic_fault(cfg, rng: np.random.Generator) -> dict:
+    """The session's faulty microphone: kind (none|dead|clipped|noisy), which mic and its level."""
+    m = cfg.mics
+    if m.fault_kind == "none":
+        return {"kind": "none"}
+    mic = int(rng.integers(0, 4)) if m.fault_mic < 0 else int(m.fault_mic)
+    out = {"kind": m.fault_kind, "mic": mic, "mic_drawn": m.fault_mic < 0}
+    if m.fault_kind == "clipped":
+        out["clip_dbfs"] = float(m.fault_clip_dbfs)
+        out["clip_level_lsb"] = int(round(32767 * 10 ** (m.fault_clip_dbfs / 20)))
+    elif m.fault_kind == "noisy":
+        out["noise_db_spl"] = float(m.fault_noise_db_spl)
+    elif m.fault_kind == "dead":
+        out["note"] = "no acoustic signal: the channel carries only its own self-noise (zeros if noise is off)"
+    return out
+
+
 def _contact_sounds(world, fs: int, rng: np.random.Generator) -> list[np.ndarray]:
     cfg = world.cfg
     steps = world.footsteps()
@@ -217,17 +234,38 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     else:
         noise_e = np.zeros((n_ev, 4))
         total = sig
+    rng_f = rng_for("audio.mic_fault")
+    fault = draw_mic_fault(cfg, rng_f)
+    if fault["kind"] == "dead":
+        m_f = fault["mic"]
+        total[m_f] = 0.0
+        sig_e[:, m_f] = 0.0
+        if a.noise_enabled:
+            for s_loop in selfl:
+                add_tiled(total[m_f: m_f + 1], s_loop[m_f: m_f + 1] * np.float32(p_self))
+            noise_e[:, m_f] = self_e[:, m_f]
+    elif fault["kind"] == "noisy":
+        m_f = fault["mic"]
+        extra = rng_f.standard_normal(n_total, dtype=np.float32) * np.float32(
+            P_REF * 10 ** (fault["noise_db_spl"] / 20))
+        total[m_f] += extra
+        noise_e[:, m_f] += _window_energy(extra[None], win_start[:, m_f: m_f + 1], win)[:, 0]
+        del extra
     gains = 10 ** (err["gain_db"] / 20)
     fs_pa = full_scale_pa(cfg)
     total *= (gains * 32767.0 / fs_pa).astype(np.float32)[:, None]
     np.rint(total, out=total)
     clipped = [int(np.count_nonzero(total[m] > 32767) + np.count_nonzero(total[m] < -32768)) for m in range(4)]
     np.clip(total, -32768, 32767, out=total)
+    if fault["kind"] == "clipped":
+        m_f, lvl = fault["mic"], fault["clip_level_lsb"]
+        clipped[m_f] = int(np.count_nonzero(np.abs(total[m_f]) > lvl))
+        np.clip(total[m_f], -lvl, lvl, out=total[m_f])
     q = np.ascontiguousarray(total.T, dtype=np.int16)  # (n, 4) frames
     with np.errstate(divide="ignore"):
         snr = 10 * np.log10(sig_e / noise_e) if a.noise_enabled else np.full((n_ev, 4), np.inf)
     if a.noise_enabled and n_ev:
-        meta_noise["snr_db_median_achieved"] = float(np.median(snr))
+        meta_noise["snr_db_median_achieved"] = float(np.median(snr))  # a dead mic's -inf included
     meta = {
         "file": "audio.wav", "channels": 4, "fs_hz": fs, "subtype": "PCM_16", "samples": n_total,
         "time_origin": "sample k is at k / fs seconds from the session start",
@@ -235,6 +273,7 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
                         "pa_per_lsb": fs_pa / 32767.0,
                         "note": "pascal = int16 value / 32767 * full_scale_pa (before the mic gain error)"},
         "clipped_samples": clipped,
+        "mic_fault": fault,
         "engine": engine_meta(eng),
         "rt60_s": eng_rt60(eng),
         "materials": {w: m for w, m in zip(("west", "east", "south", "north", "floor", "ceiling"),
