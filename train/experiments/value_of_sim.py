@@ -157,6 +157,7 @@ def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | 
     checkpoint."""
     if out_json.is_file() and out_json.stat().st_mtime >= checkpoint.stat().st_mtime:
         return json.loads(out_json.read_text())
+    out_json.parent.mkdir(parents=True, exist_ok=True)
     args = ["eval", "--checkpoint", checkpoint, "--data", data, "--split", split, "--threads", 1,
             "--json", out_json]
     if cache_dir is not None:

@@ -1,0 +1,159 @@
+"""The experiment scripts of train/experiments (value of simulation, stress suites): argument checks, the
+teacher-labelled copy and the report writers — seconds, no training."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from avsim import dataset, teacher  # noqa: E402
+from avsim.config import ConfigError  # noqa: E402
+from avsim.io.files import read_csv  # noqa: E402
+from avsim.train.experiments import stress_suites, value_of_sim  # noqa: E402
+
+
+def test_sessions_and_seeds_parse_or_name_the_flag():
+    assert value_of_sim.parse_sessions("4x2", "--sim") == (4, 2.0)
+    assert value_of_sim.parse_sessions("2X0.5", "--sim") == (2, 0.5)
+    for bad in ("4", "0x2", "4x0", "ax2", "4x-1"):
+        with pytest.raises(ConfigError, match="--target-train"):
+            value_of_sim.parse_sessions(bad, "--target-train")
+    assert value_of_sim.parse_seeds("0,1, 2") == [0, 1, 2]
+    with pytest.raises(ConfigError, match="--seeds"):
+        value_of_sim.parse_seeds("0,x")
+
+
+def test_suites_always_start_with_the_baseline_once():
+    assert stress_suites.parse_suites("stress-dark,pedaware-lab,stress-dark") == ["pedaware-lab", "stress-dark"]
+    with pytest.raises(ConfigError, match="--suites"):
+        stress_suites.parse_suites(" , ")
+    assert stress_suites.parse_concurrent(["stress-occluded=2"]) == {"stress-crowd": 3, "stress-occluded": 2}
+    for bad in ("stress-crowd", "=2", "stress-crowd=0", "stress-crowd=x"):
+        with pytest.raises(ConfigError, match="--concurrent"):
+            stress_suites.parse_concurrent([bad])
+
+
+def test_a_missing_suite_is_an_error_before_anything_runs(tmp_path, capsys):
+    ck = tmp_path / "last.pt"
+    ck.write_bytes(b"")
+    out = tmp_path / "out"
+    rc = stress_suites.main(["--checkpoint", str(ck), "--out", str(out), "--suites", "stress-dark,stress-nope"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "stress-nope" in err and "unknown scene" in err
+    assert not out.exists()
+
+
+def test_a_missing_target_scene_is_an_error_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert value_of_sim.main(["--out", str(out), "--target-scene", "holdout-nope"]) == 2
+    assert "holdout-nope" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bad_epochs_and_settings_are_errors(tmp_path, capsys):
+    assert value_of_sim.main(["--out", str(tmp_path / "o"), "--target-epochs", "0"]) == 2
+    assert "--target-epochs" in capsys.readouterr().err
+    assert value_of_sim.main(["--out", str(tmp_path / "o"), "--settings", "gpu9"]) == 2
+    assert "--settings" in capsys.readouterr().err
+
+
+def _cond(ap, dx=0.5, dy=0.6, n=100):
+    return {"n": n, "AP@0.3": ap + 0.05, "AP@avg": ap, "Dx": dx, "Dy": dy}
+
+
+def _fake(c_aps, a_aps, b_ap=0.01):
+    def runs(aps, dx):
+        return {str(i): {"light": _cond(ap, dx), "light in view": _cond(ap, dx, n=40),
+                         "light out of view": _cond(0.0, dx, n=60), "dark": _cond(ap / 2, dx)}
+                for i, ap in enumerate(aps)}
+
+    return {"settings": "cpu", "train_flags": ["--backbone", "resnet18"], "sim_epochs": 15, "target_epochs": 15,
+            "seeds": list(range(len(c_aps))), "target_scene": "holdout-hall", "gen_sets": ["lidar.enabled=false"],
+            "data_seed": 2026, "dark_source": "synthetic",
+            "datasets": {"target-train": {"sessions": 4, "minutes": 8, "kept_train": 300, "kept_val": 80,
+                                          "in_view": 0.4, "rt60_s": [1.4, 1.5]}},
+            "teacher": {"AP@0.3": 0.99, "AP@avg": 0.9, "Dx": 0.05, "Dy": 0.04, "D_accuracy": 0.98,
+                        "mask_iou": 0.5},
+            "teacher_copy": {"samples": 1200, "kept_exact": 400, "kept_teacher": 390},
+            "runs": {"target": runs(a_aps, 0.8), "rand+target": runs(c_aps, 0.4), "lab": runs([b_ap], 0.9)}}
+
+
+def test_verdict_says_helped_hurt_or_no_difference_with_the_numbers():
+    res = _fake([0.30, 0.34], [0.10, 0.12])
+    v = value_of_sim.verdict(res)
+    assert v.startswith("Pretraining on randomised simulation helped")
+    assert "32.0% with pretraining (c) vs 11.0% without (a), +21.0 points" in v
+    assert "Dx 0.40 vs 0.80 m" in v and "(b): 1.0%" in v
+    assert value_of_sim.verdict(_fake([0.05], [0.20])).startswith("Pretraining on randomised simulation hurt")
+    # a difference inside the seeds' spread is no difference
+    assert "no clear difference" in value_of_sim.verdict(_fake([0.20, 0.30], [0.18, 0.26]))
+
+
+def test_report_tables_hold_every_run_and_condition():
+    text = value_of_sim.report(_fake([0.30, 0.34], [0.10, 0.12]))
+    row = next(line for line in text.splitlines() if line.startswith("| (c)"))
+    assert "37.0% ±2.0" in row and "32.0% ±2.0" in row and "0.40" in row  # AP@0.3, mean AP, Dx
+    assert "| (a) target alone |" in text and "| (b) pedaware-lab sim alone |" in text
+    assert "(n 40)" in text and "(n 60)" in text
+    assert "390 of 400" in text
+
+
+def test_stress_report_uses_dark_sessions_when_a_suite_has_no_light_ones():
+    dark_only = {"light": {"n": 0}, "dark": _cond(0.2, n=30), "dark in view": _cond(0.3, n=10)}
+    res = {"checkpoint": "ck", "sessions": [2, 1.0], "seed": 7, "gen_sets": ["lidar.enabled=false"],
+           "suites": {"pedaware-lab": {"scene": "pedaware-lab", "concurrent": 1,
+                                       "conditions": {"light": _cond(0.4, n=50), "dark": _cond(0.1, n=50)}},
+                      "stress-dark": {"scene": "stress-dark", "concurrent": 1, "conditions": dark_only}}}
+    text = stress_suites.report(res)
+    assert "| stress-dark | 1 | dark | 30 | 25.0% | 20.0% | 0.50 | 0.60 |" in text
+    assert "| pedaware-lab | 1 | light | 50 | 45.0% | 40.0% |" in text
+    assert "## pedaware-lab (baseline)" in text and "| light | 0 |" not in text
+
+
+def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
+    from avsim.train.data import AVSamples, DataConfig
+
+    src = tmp_path / "src"
+    shutil.copytree(tiny_dataset, src)
+    teacher.label_dataset(src)
+    dst = tmp_path / "copy"
+    counts = value_of_sim.teacher_copy(src, dst)
+    assert (dst / ".teacher-copy").is_file()
+    assert not list(dst.rglob("*_mask.png")) and not list(dst.rglob("trajectory.csv"))
+    kept_total = 0
+    for s_src, s_dst in zip(dataset.open(src), dataset.open(dst), strict=True):
+        T, S, C = read_csv(s_src.dir / "teacher.csv"), s_dst.samples, s_dst.frames
+        assert set(C) == {"frame", "t_s", "file", "mask_file"}
+        for i, sid in enumerate(S["sample"].astype(int)):
+            rows = np.flatnonzero((T["sample"] == sid) & (T["det"] >= 0))
+            if not len(rows):
+                assert S["kept"][i] == 0
+                continue
+            best = rows[np.argmax(T["score"][rows])]
+            np.testing.assert_allclose([S[c][i] for c in value_of_sim.LABEL_COLUMNS],
+                                       [T[c][best] for c in value_of_sim.LABEL_COLUMNS], atol=1e-5)
+            assert S["in_fov"][i] == T["in_fov"][best] and S["walker"][i] == T["det"][best]
+            kept_total += int(S["kept"][i])
+    assert kept_total == counts["kept_teacher"] <= counts["kept_exact"]
+    # the student's person mask S is the teacher's mask of that detection
+    from PIL import Image
+
+    items = AVSamples(dst, None, DataConfig(seg_size=16), need_image=False, kept_only=False)
+    offset, checked = 0, 0
+    for s in dataset.open(dst):
+        T = read_csv(s.dir / "teacher.csv")
+        for i in np.flatnonzero(s.samples["in_fov"] > 0.5):
+            m = np.asarray(Image.open(s.dir / str(T["mask_file"][T["sample"] == s.samples["sample"][i]][0])))
+            want = np.asarray(Image.fromarray((m == s.samples["walker"][i] + 1).astype(np.uint8))
+                              .resize((16, 16), Image.NEAREST))
+            np.testing.assert_array_equal(items.mask(offset + int(i)).numpy(), want)
+            checked += int(want.any())
+        offset += len(s.samples["sample"])
+    assert checked > 0
+    with pytest.raises(ConfigError, match="not a teacher copy"):
+        value_of_sim.teacher_copy(src, src)
