@@ -38,11 +38,13 @@ from avsim.sensors.acoustics import engine_for, room_spec
 from avsim.sensors.acoustics.analysis import band_t30, drr_db
 from avsim.sensors.acoustics.footsteps import load_preset, synth_contacts
 
-ROOMS = {  # (walls, floor, ceiling) of the 4.5 x 3.5 x 3 m lab, chosen for their specular T30
-    "rt0.2": ("acoustical_plaster_25mm", "carpet_soft_10mm", "ceiling_metal_panel"),
-    "rt0.4": ("curtains_cotton_0.5", "carpet_thin", "plasterboard"),
-    "rt0.7": ("curtains_cotton_0.5", "concrete_floor", "plasterboard"),
+ROOMS = {  # (walls, floor, ceiling) of the 4.5 x 3.5 x 3 m lab; full-ISM T30 250 Hz-4 kHz in the comment
+    "short": ("acoustical_plaster_25mm", "carpet_soft_10mm", "ceiling_metal_panel"),  # 0.12-0.42 s
+    "mid": ("panel_fabric_covered_6pcf", "stage_floor", "ceiling_plasterboard"),  # 0.52-0.73 s
+    "lab": None,  # pedaware-lab's own materials: 0.56-0.92 s, strongly position-dependent (flutter)
 }
+TABLE_ROOMS = {"short": ROOMS["short"], "rt0.4": ("curtains_cotton_0.5", "carpet_thin", "plasterboard"),
+               "lab": None}  # engine T30 at 1 kHz about 0.14 / 0.43 / 0.67 s
 POSITIONS = [(1.13, 0.41), (-0.92, 1.07), (0.35, -1.38)]
 BANDS = (1, 2, 3, 4, 5)  # 250 Hz .. 4 kHz
 
@@ -52,9 +54,9 @@ def HPF(fs):
 
 
 def scene(name, *extra):
-    w, f, c = ROOMS[name]
-    return load_scene("pedaware-lab", [f"room.wall_material='{w}'", f"room.floor_material='{f}'",
-                                       f"room.ceiling_material='{c}'", *extra]).draw(np.random.default_rng(0))
+    m = {**ROOMS, **TABLE_ROOMS}[name]
+    mats = [] if m is None else [f"room.{k}_material='{v}'" for k, v in zip(("wall", "floor", "ceiling"), m)]
+    return load_scene("pedaware-lab", [*mats, *extra]).draw(np.random.default_rng(0))
 
 
 def pra_room(cfg, eng, order, src, hybrid=False):
@@ -75,15 +77,15 @@ def onset_tdoa(y, fs, cfg, src, delay):
     return gcc_phat_tdoa(y, fs, mics, onsets_s=[arr.min()], band_hz=(200, 12000))[0]
 
 
-def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
+def fidelity_and_speed(names, n_timing=2):
     pra.constants.set("rir_hpf_enable", False)
     step = synth_contacts(load_preset("hard", "concrete"), ["heel"], [65.0], 48000,
                           np.random.default_rng(0))[0]
-    print("room    pos  early3_diff  T30 err % (250..4k)           DRR ref/eng dB   dTDOA(samp)  "
-          "ref_order")
-    summary = []
+    print("room   pos  early3_diff  T30 err % 250..4k, mics 0+2 | mics 1+3    DRR ref/eng dB   "
+          "dTDOA(samp)  ref_order")
+    summary, room_means = [], []
     for name in names:
-        cfg = scene(name, f"audio.tail_model='{tail_model}'")
+        cfg = scene(name)
         t0 = time.perf_counter()
         eng = engine_for(room_spec(cfg))
         build_s = time.perf_counter() - t0
@@ -100,9 +102,10 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
             diff = max(float((np.sum((e3[m, : len(r)] - r) ** 2) + np.sum(e3[m, len(r):] ** 2)) / np.sum(r**2))
                        for m, r in enumerate(np.asarray(room3.rir[m][0]) for m in range(4)))
             # 2) the full RIR against the full-order ISM.
-            t30 = eng_rt = band_t30(eng.rir(src, mics[[0, 2]]), eng.fs, eng.bank, BANDS)["t30_s"]
-            # Full-order reference: images up to ~0.7 T30 (the Schroeder fit needs -35 dB), at most 80.
-            order = min(80, int(math.ceil(343 * 0.7 * max(t30) / min(eng.size))))
+            t30 = band_t30(eng.rir(src, mics), eng.fs, eng.bank, BANDS)["t30_s"]
+            # Full-order reference: images up to ~1.1 T30 (the Schroeder curve is then converged: orders
+            # 80 and 110 agree within 1 % in the lab), at most 90.
+            order = min(90, int(math.ceil(343 * 1.1 * max(t30) / min(eng.size))))
             t0 = time.perf_counter()
             ref = pra_room(cfg, eng, order, src)
             ref.compute_rir()
@@ -121,8 +124,14 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
             y_ref = [fftconvolve(step, h) for h in h_ref]
             y_eng = fftconvolve(step[None], h_eng, axes=1)
             n = min(len(h) for h in h_ref)
-            ref_t30 = band_t30(np.stack([h[:n] for h in h_ref])[[0, 2]], eng.fs, eng.bank, BANDS)["t30_s"]
-            err = [100 * (a / b - 1) for a, b in zip(eng_rt, ref_t30)]
+            h_ref4 = np.stack([h[:n] for h in h_ref])
+            # T30 per mic pair (0, 2) and (1, 3): the engine's and the reference's at the same mics.
+            eng_rt, ref_t30 = [], []
+            for sel in ([0, 2], [1, 3]):
+                eng_rt.append(band_t30(h_eng[sel], eng.fs, eng.bank, BANDS)["t30_s"])
+                ref_t30.append(band_t30(h_ref4[sel], eng.fs, eng.bank, BANDS)["t30_s"])
+            eng_rt, ref_t30 = np.array(eng_rt), np.array(ref_t30)
+            err = 100 * (eng_rt / ref_t30 - 1)
             d0 = np.linalg.norm(mics - src, axis=1) * eng.fs / eng.c + eng.delay_samples
             drr_r = np.mean([drr_db(h_ref[m], d0[m]) for m in range(4)])
             drr_e = np.mean([drr_db(h_eng[m], d0[m]) for m in range(4)])
@@ -130,9 +139,11 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
             tr = onset_tdoa(np.stack([v[:n_y] for v in y_ref]), eng.fs, cfg, src, eng.delay_samples)
             te = onset_tdoa(y_eng[:, :n_y], eng.fs, cfg, src, eng.delay_samples)
             dt = float(np.abs(tr - te).max() * eng.fs)
-            print(f"{name}  {p}    {diff:9.2e}   {' '.join(f'{v:+5.1f}' for v in err)}   "
+            print(f"{name:5s}  {p}    {diff:9.2e}   {' '.join(f'{v:+4.0f}' for v in err[0])} | "
+                  f"{' '.join(f'{v:+4.0f}' for v in err[1])}   "
                   f"{drr_r:6.2f} / {drr_e:6.2f}    {dt:8.4f}      {order}")
-            summary.append((name, diff, max(abs(v) for v in err), abs(drr_r - drr_e), dt))
+            worst = float(np.abs(100 * (eng_rt / ref_t30 - 1)).max())
+            summary.append((name, diff, worst, abs(drr_r - drr_e), dt))
             t30s.append((eng_rt, ref_t30))
             if p < n_timing:
                 t0 = time.perf_counter()
@@ -148,11 +159,18 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
             fftconvolve(step[None], eng.rir(np.array([x, y, z]), mics), axes=1)
             reps.append(time.perf_counter() - t0)
         te = float(np.median(reps))
-        e_m = np.mean([a for a, _ in t30s], 0)
-        r_m = np.mean([b for _, b in t30s], 0)
-        print(f"  {name}: T30 averaged over positions, engine / reference (s): "
-              + "  ".join(f"{a:.3f}/{b:.3f}" for a, b in zip(e_m, r_m))
+        e_all = np.concatenate([a for a, _ in t30s])  # (positions x 2 mic pairs, bands)
+        r_all = np.concatenate([b for _, b in t30s])
+        e_m, r_m = e_all.mean(0), r_all.mean(0)
+        print(f"  {name}: T30 (s) per band 250 Hz-4 kHz, mean over {len(e_all)} (position, mic pair), engine / "
+              "reference: " + "  ".join(f"{a:.3f}/{b:.3f}" for a, b in zip(e_m, r_m))
               + "  -> err % " + " ".join(f"{100 * (a / b - 1):+.1f}" for a, b in zip(e_m, r_m)))
+        print(f"  {name}: per (position, mic pair): |err| max % " + " ".join(
+            f"{v:.0f}" for v in np.abs(100 * (e_all / r_all - 1)).max(0)) + "; share within 10 %: "
+            + " ".join(f"{v:.0%}" for v in np.mean(np.abs(e_all / r_all - 1) <= 0.1, 0))
+            + "; the reference's own spread (max/min - 1) %: "
+            + " ".join(f"{100 * (hi / lo - 1):.0f}" for hi, lo in zip(r_all.max(0), r_all.min(0))))
+        room_means.append((name, np.abs(100 * (e_m / r_m - 1)).max()))
         tp = pipeline_per_contact(cfg)
         print(f"  {name}: engine build {build_s:.2f} s (once per room, cached); per contact incl. "
               f"convolution: engine {1e3 * te:.1f} ms, pyroomacoustics full ISM {1e3 * np.median(t_ism):.0f} ms "
@@ -163,8 +181,8 @@ def fidelity_and_speed(names, n_timing=2, tail_model="incoherent"):
               f"{np.median(t_hyb) / tp:.0f}x the hybrid, {np.median(t_ism) / tp:.0f}x the full ISM")
     s = np.array([r[1:] for r in summary])
     print(f"worst over rooms and positions: early-3 difference energy {s[:, 0].max():.1e}, |T30 error| "
-          f"{s[:, 1].max():.1f} %, |DRR difference| {s[:, 2].max():.2f} dB, |TDOA difference| "
-          f"{s[:, 3].max():.4f} samples")
+          f"{s[:, 1].max():.1f} % (room means: " + ", ".join(f"{n} {v:.1f} %" for n, v in room_means)
+          + f"), |DRR difference| {s[:, 2].max():.2f} dB, |TDOA difference| {s[:, 3].max():.4f} samples")
 
 
 def pipeline_per_contact(cfg, n=200, duration_s=60.0):
@@ -210,7 +228,7 @@ def tdoa_table(minutes=1.0):
     print("\nGCC-PHAT TDOA error on generated sessions (one walker, %.0f s each; onset window from the "
           "labels: 1 ms before the first arrival to max TDOA + 4.5 ms after; band 200 Hz-12 kHz)" % (60 * minutes))
     print("RT60 (T30 1k, s)  SNR dB   all contacts: median us / >100us    heels: median us / >100us")
-    for name in ROOMS:
+    for name in TABLE_ROOMS:
         for snr in (30, 10, 0):
             cfg = scene(name, f"audio.snr_db={snr}")
             t30 = eng_rt60(engine_for(room_spec(cfg)))["t30_s"][3]
@@ -260,10 +278,8 @@ if __name__ == "__main__":
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--session", action="store_true")
     ap.add_argument("--minutes", type=float, default=1.0)
-    ap.add_argument("--tail-model", default="incoherent", choices=("incoherent", "coherent"))
     args = ap.parse_args()
-    print(f"tail model: {args.tail_model}")
-    fidelity_and_speed(args.rooms, tail_model=args.tail_model)
+    fidelity_and_speed(args.rooms)
     if args.session:
         session_timing()
     if args.table:

@@ -258,38 +258,53 @@ def test_engine_early_part_equals_pyroomacoustics_order3():
 
 @pytest.mark.parametrize("materials", [
     ("plasterboard", "concrete_floor", "ceiling_plasterboard"),
-    ("brickwork", "carpet_thin", "ceiling_fibre_absorber"),  # one nearly anechoic surface
+    ("gypsum_board", "stage_floor", "ceiling_plasterboard"),  # walls absorbing everything at 500 Hz
 ])
-def test_late_tail_matches_exact_image_energy(materials):
-    """The closed-form tail envelope against a brute-force sum over every image to order 40."""
-    cfg = scene("mics.fs_hz=16000", f"room.wall_material='{materials[0]}'",
-                f"room.floor_material='{materials[1]}'", f"room.ceiling_material='{materials[2]}'")
-    eng = engine_for(room_spec(cfg))
-    src = np.array([0.9, 1.1, 0.03]) - eng.origin
-    mic = mic_positions(cfg)[0] - eng.origin
-    L = eng.size
-    order = 40
-    n = np.arange(-order // 2 - 1, order // 2 + 2)
-    per_axis = []
-    for a in range(3):
-        rows = [(2 * k * L[a] + (1 - 2 * q) * src[a], abs(k - q), abs(k)) for k in n for q in (0, 1)]
-        per_axis.append(np.array(rows))
-    X, Y, Z = (p[:, None, None] if i == 0 else p[None, :, None] if i == 1 else p[None, None, :]
-               for i, p in enumerate([per_axis[0][:, 0], per_axis[1][:, 0], per_axis[2][:, 0]]))
-    d = np.sqrt((X - mic[0]) ** 2 + (Y - mic[1]) ** 2 + (Z - mic[2]) ** 2).ravel()
-    cnt = [per_axis[a][:, 1:] for a in range(3)]
-    tot = (cnt[0].sum(1)[:, None, None] + cnt[1].sum(1)[None, :, None] + cnt[2].sum(1)[None, None, :]).ravel()
-    t = d / eng.c
-    t_lo, t_hi = 0.05, 0.12  # every image arriving in this window has order <= 40
-    sel = (t >= t_lo) & (t < t_hi) & (tot > eng.spec.order)
-    lb = np.log(np.clip(1 - eng.absorption, 1e-12, None))
-    for b in (2, 4, 5):  # 500 Hz, 2 kHz, 4 kHz
-        la = [cnt[a][:, 0:1] * lb[2 * a, b] + cnt[a][:, 1:2] * lb[2 * a + 1, b] for a in range(3)]
-        le = (la[0][:, 0][:, None, None] + la[1][:, 0][None, :, None] + la[2][:, 0][None, None, :]).ravel()
-        exact = np.sum(np.exp(le[sel] - eng.air[b] * d[sel]) / d[sel] ** 2)
-        tt = np.linspace(t_lo, t_hi, 400)
-        model = np.trapezoid(eng.band_energy_rate(tt)[b], tt)
-        assert abs(model / exact - 1) < 0.1, (b, model / exact)
+def test_tail_calibration_equals_pyroomacoustics_ism_band_energy(materials):
+    """The tail's calibration sum against pyroomacoustics' own RIR: (order <= 16) - (order <= 3)."""
+    import pyroomacoustics as pra
+
+    cfg = scene(f"room.wall_material='{materials[0]}'", f"room.floor_material='{materials[1]}'",
+                f"room.ceiling_material='{materials[2]}'")
+    eng = engine_for(room_spec(cfg, late_tail=False))
+    (x0, y0, _), _ = cfg.room.bounds_m
+    origin = np.array([x0, y0, 0.0])
+    mats = pra.make_materials(**dict(zip(("west", "east", "south", "north", "floor", "ceiling"),
+                                         eng.spec.materials)))
+    src, mic = np.array([0.9, 1.1, 0.005]), mic_positions(cfg)[0]
+    old = pra.constants.get("rir_hpf_enable")
+    pra.constants.set("rir_hpf_enable", False)
+    try:
+        rirs = []
+        for order in (3, 16):
+            room = pra.ShoeBox(list(eng.size), fs=eng.fs, materials=mats, max_order=order,
+                               air_absorption=True)
+            room.add_source(src - origin)
+            room.add_microphone_array((mic - origin)[:, None])
+            room.compute_rir()
+            rirs.append(np.asarray(room.rir[0][0]))
+    finally:
+        pra.constants.set("rir_hpf_enable", old)
+    # Every image arriving before 55 ms has order <= 16 here (|D_x|/L_x + |D_y|/L_y + |D_z|/L_z < 16).
+    t_hi = 0.055
+    n = int(t_hi * eng.fs)
+    late_ref = np.zeros(n + 4096)
+    diff = rirs[1] - np.pad(rirs[0], (0, len(rirs[1]) - len(rirs[0])))  # the images of order 4..16
+    late_ref[: len(diff) - eng.delay_samples] = diff[eng.delay_samples:][: n + 4096]
+    late_ref[n + eng.delay_samples:] = 0.0  # both: the images arriving before t_hi, nothing after
+    # Our late RIR as pyroomacoustics composes one: each band's train through its filter, summed.
+    trains = eng.late_image_trains(src, mic, t_hi)
+    n_fft = 1 << int(np.ceil(np.log2(len(late_ref) + trains.shape[1])))
+    ours = np.fft.irfft((np.fft.rfft(trains, n_fft) * eng._g2_grid(n_fft)).sum(0), n_fft)[: len(late_ref)]
+    hpf, eng.hpf_sos = eng.hpf_sos, None  # compare without the DC high-pass on both
+    ours, ref = (eng.band_energy(np.broadcast_to(x, (len(eng.centers_hz), len(x)))[None])[0]
+                 for x in (ours, late_ref))
+    eng.hpf_sos = hpf
+    for b in (1, 2, 3, 4, 5):  # 250 Hz .. 4 kHz
+        for lo, hi in ((0.020, 0.028), (0.028, 0.036), (0.036, 0.042)):  # clear of the cut at 55 ms
+            k0, k1 = int(lo * eng.fs), int(hi * eng.fs)
+            e_ours, e_ref = ours[b, k0:k1].sum(), ref[b, k0:k1].sum()
+            assert abs(e_ours / e_ref - 1) < 0.1, (b, lo, e_ours / e_ref)
 
 
 def test_write_rir(tmp_path):

@@ -24,8 +24,8 @@ class MicArrayConfig:
     fault_kind: str = param("none", choices=("none", "dead", "clipped", "noisy"), doc="faulty mic kind")
     fault_mic: int = param(-1, -1, 3, doc="which mic is faulty; -1 = drawn per session (audio.mic_fault)")
     fault_clip_dbfs: float = param(-40.0, -90.0, 0.0,
-                                   doc="clipped: saturation level of the faulty channel, dB re int16 full scale")
-    fault_noise_db_spl: float = param(60.0, 0.0, 110.0, doc="noisy: extra white noise on the faulty mic (rms)")
+                                   doc="clipped: saturation level of the faulty channel, dB re full scale")
+    fault_noise_db_spl: float = param(60.0, 0.0, 110.0, doc="noisy: extra white noise on that mic (rms)")
 
 
 @dataclass(frozen=True)
@@ -49,9 +49,6 @@ class AudioConfig:
     tail_split_s: float = param(0.1, 0.02, 1.0,
                                 doc="tail after this time since emission is shared by all contacts")
     tail_max_s: float = param(4.0, 0.2, 10.0, doc="longest RIR (the tail stops 80 dB down or here)")
-    tail_model: str = param("incoherent", choices=("incoherent", "coherent"),
-                            doc="late envelope: closed-form image energy (ray limit) or the coherent "
-                                "image sum of two reference pairs (modal ringing; experimental)")
     # Output.
     full_scale_db_spl: float = param(110.0, 80.0, 140.0, doc="SPL of an int16 full-scale sample")
     # Ambient noise.

@@ -22,23 +22,21 @@ pyroomacoustics' own ``libroom.rir_builder`` (windowed-sinc fractional delays wi
 Antoni octave filter bank (zero-phase, ``G_b^2`` on the same FFT grid), so it equals pyroomacoustics'
 order-N ISM RIR (``rir_hpf_enable`` off) to float32 rounding.
 
-*Late part* (order ``> N``): the ISM's energy arrival rate for a shoebox in closed form. Images fill space
-with density ``1 / V``; an image at displacement ``D`` has had ``|D_a| / L_a`` reflections on the walls
-normal to axis ``a`` (half on each), so the band-``b`` energy reaching a receiver per second at time ``t``
-is::
-
-    E_b(t) = 4 pi c / V * < exp(c t sum_a |u_a| ln(rho_a0,b rho_a1,b) / (2 L_a)) * [order(u, t) > N] >_u
-             * exp(-m_b c t)
-
-averaged over directions ``u`` (``rho = 1 - alpha``; ``order(u, t) = c t sum_a |u_a| / L_a``, cut at
-``N + 1/2``). This is the specular shoebox decay itself (not Sabine/Eyring: grazing directions between
-hard walls decay slowly), so it needs no per-room simulation. The tail is 4-channel noise with the
-diffuse-field coherence ``sinc(2 pi f d / c)`` between microphones, split by the same octave filters
-(``G_b^2``) and scaled per sample to ``sqrt(E_b(t) / fs)``. Per contact and microphone it is gated to
+*Late part* (order ``> N``): calibrated once per room on the full-order ISM itself. For a few footstep
+spots where walkers walk (:meth:`RoomEngine.calibration_sources`, each with one mic), every image of
+order > N is summed into octave-band impulse trains (:meth:`RoomEngine.late_image_trains`), each band
+filtered by its own filter ``G_b^2`` (and pyroomacoustics' 10 Hz high-pass, which removes the ISM's DC
+build-up) and squared: the band energy of pyroomacoustics' full-order ISM RIR, *coherent sum included*
+(at low frequency images along weakly absorbing axes add in phase, so the shoebox rings longer than
+the ray limit; between absorbing walls only the layers without a reflection on them survive). The sum
+runs in time shells until every band is 40 dB below its peak (at most ``calib_max_s``), then each band
+continues with its fitted exponential. The tail is 4-channel noise with the diffuse-field coherence
+``sinc(2 pi f d / c)`` between microphones, split by the same octave filters and scaled per sample so
+its band energy equals that calibrated energy. Per contact and microphone it is gated to
 start at that microphone's first order-``N+1`` image arrival. The first ``split_s`` seconds of tail use one
 of ``n_realizations`` pre-drawn realisations per contact (times the 8 distance-preserving permutations of
 the square array); the rest (``t >= split_s``, far below the direct sound) is one fixed realisation per
-room, so a session convolves it once for all contacts (:meth:`RoomEngine.late_filter`).
+room, so a session convolves it once for all contacts (``RoomEngine.late``).
 """
 
 from __future__ import annotations
@@ -85,7 +83,10 @@ class RoomSpec:
     mic_positions_m: tuple = ()  # (4, 3) nominal positions, world frame: the tail's coherence
     tail_seed: int = 0
     source_height_m: float = 0.005  # typical source height (footsteps): sets the tail's floor coherence
-    tail_model: str = "incoherent"  # or "coherent" (see RoomEngine.coherent_band_energy)
+    calibration_sources: int = 4  # footstep spots the late tail is calibrated on (source i with mic i)
+    walk_annulus_m: tuple = (0.9, 0.55)  # where footsteps are: rig keep-out radius, walkers' wall margin
+    calib_max_s: float = 1.2  # longest time the tail's exact image sum runs to (then extrapolated)
+    calib_stop_db: float = 40.0  # ... or until every band is this far below its peak
 
 
 def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
@@ -101,7 +102,8 @@ def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
               air_absorption=bool(a.air_absorption), late_tail=bool(a.late_tail),
               split_s=float(a.tail_split_s), tail_max_s=float(a.tail_max_s),
               mic_positions_m=tuple(map(tuple, np.round(np.asarray(pos, float), 9))),
-              source_height_m=float(a.footstep_source_height_m), tail_model=str(a.tail_model))
+              source_height_m=float(a.footstep_source_height_m),
+              walk_annulus_m=(float(cfg.walkers.rig_keepout_radius_m), float(cfg.walkers.wall_margin_m)))
     kw.update(over)
     return RoomSpec(**kw)
 
@@ -225,6 +227,14 @@ class RoomEngine:
             alpha[i] = np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")
                                   else mat.energy_absorption["coeffs"], float)
         self.absorption = alpha
+        self.hpf_sos = None
+        if pra.constants.get("rir_hpf_enable"):
+            # The full-order ISM's sum of positive impulses builds up a DC offset that pyroomacoustics
+            # removes with this filter; the calibration removes it the same way (it is not reverberation).
+            from pyroomacoustics.utilities import design_highpass_filter_sos
+
+            self.hpf_sos = design_highpass_filter_sos(self.fs, pra.constants.get("rir_hpf_fc"),
+                                                      **pra.constants.get("rir_hpf_kwargs"))
         if spec.air_absorption:
             phys = pra.parameters.Physics()
             self.air = np.asarray(self.bank(**phys.get_air_absorption()), float)
@@ -261,172 +271,135 @@ class RoomEngine:
             self.late = None
 
     # -- late tail ---------------------------------------------------------------------------------
-    def band_energy_rate(self, t_s: np.ndarray, n_dirs: int = 600, cut_order: float | None = None):
-        """(B, T) E_b(t): ISM energy arrival rate (1/(m^2 s)) of image orders > ``cut_order`` at t_s (T,).
+    def calibration_sources(self) -> np.ndarray:
+        """(S, 3) world: footstep spots the tail is calibrated on (source i with mic i % 4).
 
-        Per axis a, an image at displacement D has k_a = round(|D_a| / L_a) reflections on the two
-        walls normal to a, alternating between them: energy factor
-        ``(rho0^ceil(k/2) rho1^floor(k/2) + rho1^ceil(k/2) rho0^floor(k/2)) / 2`` (the two parities
-        equally likely). This stays right when one wall absorbs almost everything (only the layers
-        with no reflection on it survive), where a mean log-reflectance would give zero.
+        Where walkers walk: at azimuths 30 + 90 i degrees round the rig (the mics' centre), midway
+        between the rig's keep-out radius and the walls less the walkers' wall margin
+        (``walk_annulus_m``), so the calibration sees sources near and far from each wall.
         """
-        u = _fibonacci_octant(n_dirs)
-        L = self.size
-        rho = np.clip(1 - self.absorption, 0.0, 1.0)  # (6, B)
-        t = np.asarray(t_s, float)
-        k_max = int(math.ceil(self.c * max(float(t.max()), 1e-3) / L.min())) + 2
-        kk = np.arange(k_max + 1)
-        hi_, lo_ = (kk + 1) // 2, kk // 2
-        tables = []
-        for a in range(3):
-            r0, r1 = rho[2 * a][:, None], rho[2 * a + 1][:, None]  # (B, 1)
-            tables.append(0.5 * (r0**hi_ * r1**lo_ + r1**hi_ * r0**lo_))  # (B, K)
-        N = self.spec.order if cut_order is None else cut_order
-        vol = float(np.prod(L))
-        out = np.empty((len(self.centers_hz), len(t)))
-        ks = [np.minimum(np.rint(np.outer(u[:, a], t) * (self.c / L[a])).astype(int), k_max)
-              for a in range(3)]  # (U, T) each
-        keep = (ks[0] + ks[1] + ks[2]) > N
-        for b in range(len(self.centers_hz)):
-            e = tables[0][b][ks[0]] * tables[1][b][ks[1]] * tables[2][b][ks[2]] * keep
-            out[b] = 4 * math.pi * self.c / vol * e.mean(0) * np.exp(-self.air[b] * self.c * t)
-        return out
+        sp = self.spec
+        r_in, margin = (float(v) for v in sp.walk_annulus_m)
+        rig = self.mics_nominal[:, :2].mean(0)
+        lo, hi = self.origin[:2] + margin, self.origin[:2] + self.size[:2] - margin
+        out = []
+        for i in range(max(1, int(sp.calibration_sources))):
+            u = np.array([math.cos(math.radians(30 + 90 * i)), math.sin(math.radians(30 + 90 * i))])
+            with np.errstate(divide="ignore"):
+                reach = np.where(u > 0, (hi - rig) / u, np.where(u < 0, (lo - rig) / u, np.inf)).min()
+            r = 0.5 * (r_in + reach) if reach > r_in else max(reach, 0.0)
+            out.append([*(rig + r * u), float(sp.source_height_m)])
+        return np.asarray(out)
 
-    def representative_pairs(self):
-        """Two (source, mic) pairs the tail is calibrated on: generic footstep spots, mics 0 and 2."""
-        z = float(self.spec.source_height_m)
-        srcs = [self.origin + self.size * np.array([0.71, 0.62, 0.0]) + [0, 0, z],
-                self.origin + self.size * np.array([0.23, 0.34, 0.0]) + [0, 0, z]]
-        mics = self.mics_nominal if len(self.spec.mic_positions_m) else [self.origin + self.size / 2] * 3
-        return [(srcs[0], np.asarray(mics[0])), (srcs[1], np.asarray(mics[min(2, len(mics) - 1)]))]
+    def late_image_trains(self, src, mic, t_max_s: float, t_min_s: float = 0.0, out=None) -> np.ndarray:
+        """(B, n) octave-band impulse trains of every ISM image of order > N arriving in [t_min, t_max).
 
-    def coherent_band_energy(self, t_grid, max_images: float = 8e5, smooth_s: float = 0.02):
-        """(B, T) band energy arrival rate of image orders > N, summed *coherently* (1/(m^2 s) units).
-
-        The incoherent sum of image energies (:meth:`band_energy_rate`) is the ray limit; in a shoebox
-        the images of the slightly absorbing axes add in phase at low and mid frequencies (axial and
-        tangential modes ring longer: with absorbing walls and a reflective floor and ceiling the
-        250-500 Hz T30 of the image-source RIR is ~1.8x the incoherent prediction). So the tail is
-        calibrated on the image-source field itself: every image of order > N up to the time where
-        ``max_images`` are reached (~0.75 s in a 47 m^3 room) is summed per octave band in complex
-        baseband (carrier phase exact, envelope on a grid 4x the band's centre frequency, linear
-        interpolation), filtered by the band's own filter G_b^2, squared, smoothed over
-        ``smooth_s`` and averaged over :meth:`representative_pairs`; beyond that time each band
-        continues with the decay rate fitted to its last 40 %. Normalised so a lone unit image
-        integrates to 1, the same units as :meth:`band_energy_rate`.
+        One source (3,) and one mic (3,), world frame. Each image of the shoebox lattice is placed with
+        its band amplitude ``prod sqrt(1 - alpha) exp(-m d / 2) / d`` at its nearest sample (a phase
+        jitter of at most half a sample: coherent power kept ``sinc^2(f / fs)``, 0.98 at 4 kHz).
+        :meth:`band_energy` turns trains into the band energy of pyroomacoustics' full-order ISM RIR
+        itself, coherent sum included: at low frequency the images of weakly absorbing axes add in
+        phase (axial / tangential modes ring longer than the ray limit), and between an absorbing pair
+        of walls only the layers without a reflection on them survive. ``out``: add into it (shells).
         """
-        t_grid = np.asarray(t_grid, float)
-        c, L = self.c, self.size
-        vol = float(np.prod(L))
-        t_cap = min(float(t_grid.max()), (max_images * 3 * vol / (4 * np.pi)) ** (1 / 3) / c)
-        R = c * t_cap
-        log_rho = np.log(np.clip(1 - self.absorption, 1e-12, None))  # (6, B)
+        fs, c, L = self.fs, self.c, self.size
+        s = np.asarray(src, float) - self.origin
+        m = np.asarray(mic, float) - self.origin
         n_b = len(self.centers_hz)
-        f_g = np.fft.rfftfreq(8192, 1 / self.fs)
-        g2 = self._g2_grid(8192)
-        rates = np.minimum(4 * self.centers_hz, self.fs)
-        n_bins = [int(math.ceil(t_cap * r)) + 64 for r in rates]
-        acc = np.zeros((n_b, max(n_bins)))
-        for src, mic in self.representative_pairs():
-            s, m = src - self.origin, mic - self.origin
-            per = []
-            for a in range(3):
-                kmax = int(R / (2 * L[a])) + 2
-                k = np.arange(-kmax, kmax + 1)
-                rows = []
-                for q in (0, 1):
-                    D = 2 * k * L[a] + (1 - 2 * q) * s[a] - m[a]
-                    rows.append(np.stack([D, np.abs(k - q), np.abs(k)], 1))
-                rows = np.concatenate(rows)
-                per.append(rows[np.abs(rows[:, 0]) <= R])
-            yz2 = per[1][:, 0][:, None] ** 2 + per[2][:, 0][None, :] ** 2
-            oyz = (per[1][:, 1] + per[1][:, 2])[:, None] + (per[2][:, 1] + per[2][:, 2])[None, :]
-            lyz = [(per[1][:, 1] * log_rho[2, b] + per[1][:, 2] * log_rho[3, b])[:, None]
-                   + (per[2][:, 1] * log_rho[4, b] + per[2][:, 2] * log_rho[5, b])[None, :] for b in range(n_b)]
-            z = [np.zeros(nb, complex) for nb in n_bins]
-            for row in per[0]:
-                d2 = row[0] ** 2 + yz2
-                sel = (d2 <= R * R) & (row[1] + row[2] + oyz > self.spec.order)
-                if not sel.any():
-                    continue
-                d = np.sqrt(d2[sel])
-                t = d / c
-                for b in range(n_b):
-                    le = row[1] * log_rho[0, b] + row[2] * log_rho[1, b] + lyz[b][sel]
-                    amp = 0.5 * np.exp(0.5 * (le - self.air[b] * d)) / d  # amplitude: sqrt of energy
-                    w = amp * np.exp(-2j * np.pi * self.centers_hz[b] * t)
-                    x = t * rates[b]
-                    i0 = np.floor(x).astype(int)
-                    fr = x - i0
-                    idx = np.concatenate([i0, i0 + 1])
-                    ww = np.concatenate([w * (1 - fr), w * fr])
-                    z[b].real += np.bincount(idx, ww.real, minlength=n_bins[b])[: n_bins[b]]
-                    z[b].imag += np.bincount(idx, ww.imag, minlength=n_bins[b])[: n_bins[b]]
+        lr = 0.5 * np.log(np.clip(1 - self.absorption, 1e-300, None))  # (6, B) log amplitude / reflection
+        out = np.zeros((n_b, int(math.ceil(t_max_s * fs)) + 2)) if out is None else out
+        n_len = out.shape[-1]
+        r_lo, r_hi = c * t_min_s, c * t_max_s
+        # Spreading and air absorption per arrival sample (their change within a sample is < 0.1 % for
+        # the late images): the inner loop is gathers, and a bincount per band for many rows at once.
+        d_s = np.maximum(np.arange(n_len) * (c / fs), 1e-3)
+        spread = np.exp(-0.5 * self.air[:, None] * d_s[None]) / d_s[None]  # (B, n_len)
+        ax = []
+        for a in range(3):
+            k = np.arange(-int(r_hi / (2 * L[a])) - 2, int(r_hi / (2 * L[a])) + 3)
+            X = np.concatenate([2 * k * L[a] + s[a], 2 * k * L[a] - s[a]]) - m[a]
+            lo = np.concatenate([np.abs(k), np.abs(k - 1)])  # reflections on the wall at 0
+            hi = np.concatenate([np.abs(k), np.abs(k)])  # ... and on the wall at L
+            ax.append((X, lo + hi, np.exp(lo[None] * lr[2 * a][:, None] + hi[None] * lr[2 * a + 1][:, None])))
+        (X, ox, ax_x), (Y, oy, ay), (Z, oz, az) = ax
+        oyz = (oy[:, None] + oz[None]).ravel()
+        ayz = (ay[:, :, None] * az[:, None, :]).reshape(n_b, -1)  # (B, Ny*Nz) reflection amplitude
+        dyz2 = (Y[:, None] ** 2 + Z[None] ** 2).ravel()
+        idx, amps, count = [], [], 0
+
+        def flush():
+            i0, w = np.concatenate(idx), np.concatenate(amps, axis=1)
             for b in range(n_b):
-                n_fft = 1 << int(math.ceil(math.log2(2 * n_bins[b])))
-                nu = np.fft.fftfreq(n_fft, 1 / rates[b])
-                H = np.interp(self.centers_hz[b] + nu, f_g, g2[b], left=0.0, right=0.0)
-                acc[b, : n_bins[b]] += np.abs(np.fft.ifft(np.fft.fft(z[b], n_fft) * H)[: n_bins[b]]) ** 2
-        out = np.zeros((n_b, len(t_grid)))
-        for b in range(n_b):
-            # Normalisation: a lone unit image (amplitude 1 at an arbitrary time) must integrate to 1.
-            nb, r = n_bins[b], rates[b]
-            n_fft = 1 << int(math.ceil(math.log2(2 * nb)))
-            nu = np.fft.fftfreq(n_fft, 1 / r)
-            H = np.interp(self.centers_hz[b] + nu, f_g, g2[b], left=0.0, right=0.0)
-            one = np.zeros(nb, complex)
-            one[nb // 2] = 0.5
-            ref = np.sum(np.abs(np.fft.ifft(np.fft.fft(one, n_fft) * H)[:nb]) ** 2)
-            e = acc[b, :nb] / len(self.representative_pairs()) / ref * r
-            k = max(1, int(round(smooth_s * r)))
-            e = np.convolve(e, np.ones(k) / k, mode="same")
-            tb = np.arange(nb) / r
-            keep = tb <= t_cap
-            tb, e = tb[keep], e[keep]
-            res = np.interp(t_grid, tb, e, right=0.0)
-            late = t_grid > t_cap
-            if late.any():
-                fit = (tb > 0.6 * t_cap) & (tb < 0.98 * t_cap) & (e > 0)
-                if fit.sum() > 4:
-                    slope, icpt = np.polyfit(tb[fit], np.log(e[fit]), 1)
-                    slope = min(slope, -0.5)
-                    res[late] = np.exp(icpt + slope * t_grid[late])
-            out[b] = res
+                out[b] += np.bincount(i0, w[b], minlength=n_len)
+            idx.clear()
+            amps.clear()
+
+        for i in np.nonzero(np.abs(X) < r_hi)[0]:
+            d2 = X[i] ** 2 + dyz2
+            sel = np.flatnonzero((d2 >= r_lo * r_lo) & (d2 < r_hi * r_hi) & (ox[i] + oyz > self.spec.order))
+            if not len(sel):
+                continue
+            i0 = np.rint(np.sqrt(d2[sel]) * (fs / c)).astype(np.intp)
+            amp = ayz[:, sel] * spread[:, i0]
+            amp *= ax_x[:, i][:, None]
+            idx.append(i0)
+            amps.append(amp)
+            count += len(i0)
+            if count > 400_000:
+                flush()
+                count = 0
+        if idx:
+            flush()
         return out
 
-    def wall_coherence(self, n_fft: int = 8192) -> np.ndarray:
-        """(B,) late-energy factor from image pairs that stay coherent near a wall (Waterhouse).
+    def band_energy(self, trains: np.ndarray) -> np.ndarray:
+        """(P, B, n) squared band signals of :meth:`late_band_energy` trains (P, B, n)."""
+        import scipy.fft as sfft
 
-        An image and its mirror in a wall at distance x from the source (or the receiver) differ in
-        path by 2 x cos(theta), so they add coherently below c / (4 x): the late mean-square pressure
-        is ``1 + 2 sqrt(rho) / (1 + rho) * sinc(2 k x)`` times the incoherent image sum (sinc(z) =
-        sin z / z; rho the wall's energy reflectance), per wall, averaged over the band (weights
-        G_b^4). Used: the source at ``source_height_m`` above the floor (a footstep: the floor pairs
-        double the late energy) and below the ceiling, and each mic (mean over mics) at its distance
-        from all six walls. The source's distance to the side walls varies per contact and is left
-        out (its factor averages to ~1 over the walkable area).
-        """
+        n = trains.shape[-1]
+        n_fft = sfft.next_fast_len(n + 4096, real=True)
         f = np.fft.rfftfreq(n_fft, 1 / self.fs)
-        k = 2 * np.pi * f / self.c
-        g4 = self._g2_grid(n_fft) ** 2  # (B, F)
-        rho = np.clip(1 - self.absorption, 0.0, 1.0)  # (6, B)
-        amp = 2 * np.sqrt(rho) / (1 + rho)
+        filt = self._g2_grid(n_fft)  # (B, F)
+        if self.hpf_sos is not None:  # pyroomacoustics' zero-phase high-pass: |H(f)|^2 (filtfilt)
+            from scipy.signal import sosfreqz
 
-        def factor(x_walls):  # x_walls (6,) distances -> (B,)
-            tot = np.ones((len(self.centers_hz), len(f)))
-            for w, x in enumerate(x_walls):
-                if np.isfinite(x):
-                    tot *= 1 + amp[w][:, None] * np.sinc(2 * k * x / np.pi)[None]
-            return tot
+            filt = filt * np.abs(sosfreqz(self.hpf_sos, worN=f, fs=self.fs)[1])[None] ** 2
+        y = sfft.irfft(sfft.rfft(trains, n_fft, axis=-1, workers=-1) * filt[None], n_fft, axis=-1,
+                       workers=-1)[..., :n]
+        return y * y
 
-        h = float(self.spec.source_height_m)
-        src = factor([np.inf] * 4 + [h, self.size[2] - h])
-        mic = np.zeros_like(src)
-        for p in self.mics_nominal - self.origin:
-            mic += factor([p[0], self.size[0] - p[0], p[1], self.size[1] - p[1], p[2], self.size[2] - p[2]])
-        mic /= len(self.mics_nominal)
-        g4 = g4 * (f >= 40.0)  # below: the ISM's DC build-up (no physical meaning; pra high-passes it)
-        return (g4 * src * mic).sum(1) / g4.sum(1)
+    def calibrated_envelope(self, smooth_s: float = 0.01):
+        """(B, n) per-sample late band energy (pair mean, smoothed) on t = k / fs, k < n, and t_end (s).
+
+        Computed on :meth:`calibration_sources` (source i with nominal mic i) in time shells until every
+        band is ``calib_stop_db`` below its peak (or ``calib_max_s``); beyond, each band continues with the
+        exponential decay fitted to its last 40 %. Its cost is one-off per room (cached engine).
+        """
+        sp = self.spec
+        srcs = self.calibration_sources()
+        mics = self.mics_nominal
+        pairs = [(srcs[i], mics[i % len(mics)]) for i in range(len(srcs))]  # source i with mic i
+        t_cap = min(float(sp.calib_max_s), float(sp.tail_max_s))
+        n_cap = int(math.ceil(t_cap * self.fs)) + 2
+        trains = np.zeros((len(pairs), len(self.centers_hz), n_cap))
+        k_s = max(1, int(round(smooth_s * self.fs)))
+        t0, t1 = 0.0, min(t_cap, 0.3)
+        while True:
+            for p, (src, mic) in enumerate(pairs):
+                self.late_image_trains(src, mic, t1, t0, out=trains[p])
+            n1 = int(t1 * self.fs)
+            e = self.band_energy(trains[..., :n1]).mean(0)  # (B, n1)
+            cs = np.concatenate([np.zeros((len(e), 1)), np.cumsum(e, 1)], 1)
+            j = np.arange(n1)
+            lo_, hi_ = np.maximum(j - k_s // 2, 0), np.minimum(j + k_s // 2 + 1, n1)
+            e = (cs[:, hi_] - cs[:, lo_]) / (hi_ - lo_)  # centred moving mean over smooth_s
+            peak = e.max(1)
+            tail_lvl = e[:, int(0.9 * n1):].mean(1)
+            done = np.all(tail_lvl <= peak * 10 ** (-sp.calib_stop_db / 10))
+            if done or t1 >= t_cap:
+                break
+            t0, t1 = t1, min(t_cap, t1 + 0.2)
+        return e[:, : max(1, n1 - k_s)], t1
 
     def _g2_grid(self, n_fft: int) -> np.ndarray:
         if n_fft not in self._g2:
@@ -451,24 +424,35 @@ class RoomEngine:
     def _build_tail(self):
         sp = self.spec
         rng = np.random.default_rng(np.random.SeedSequence([int(sp.tail_seed), 0x7A11]))
-        # Envelope on a 0.5 ms grid, then per sample.
-        fine = np.arange(0.0, self.split_s + 0.05, 2.5e-4)
-        grid = np.concatenate([fine, np.arange(fine[-1] + 2e-3, sp.tail_max_s + 2e-3, 2e-3)])
-        if sp.tail_model == "coherent":
-            energy = self.coherent_band_energy(grid)
-        else:
-            energy = self.band_energy_rate(grid) * self.wall_coherence()[:, None]
-        peak = energy[:, grid <= self.split_s + 0.05].max()
-        alive = (energy > peak * 10 ** (sp.tail_floor_db / 10)).any(0)
-        t_end = grid[np.nonzero(alive)[0].max()] if alive.any() else self.split_s
+        e, _ = self.calibrated_envelope()  # (B, n_cal): band energy per sample at t = k / fs
+        n_cal = e.shape[1]
+        t_cal = np.arange(n_cal) / self.fs
+        slopes, icpts = [], []
+        for eb in e:  # continuation: exponential fitted to the last 40 % (where the band is alive)
+            fit = (t_cal > 0.6 * t_cal[-1]) & (eb > 0)
+            if fit.sum() > 8:
+                sl, ic = np.polyfit(t_cal[fit], np.log(eb[fit]), 1)
+            else:
+                sl, ic = -50.0, np.log(max(float(eb.max()), 1e-300))
+            slopes.append(min(sl, -0.5))
+            icpts.append(ic)
+        peak = float(e.max())
+        floor = peak * 10 ** (sp.tail_floor_db / 10)
+        t_end = max(float(t_cal[-1]), *[(math.log(floor) - ic) / sl for sl, ic in zip(slopes, icpts)])
         t_end = min(max(t_end, self.split_s + 0.01), sp.tail_max_s)
         self.tail_end_s = float(t_end)
         self.n_tail = self.delay_samples + int(math.ceil(t_end * self.fs))
-        k = np.arange(self.n_tail)
-        t = (k - self.delay_samples) / self.fs
-        env = np.stack([np.sqrt(np.interp(t, grid, energy[b], left=0.0) / self.fs)
-                        for b in range(len(energy))])  # (B, n_tail)
-        env[:, t < 0] = 0.0
+        t = (np.arange(self.n_tail) - self.delay_samples) / self.fs
+        g2 = self._g2_grid(8192)
+        var = (2 * np.sum(g2**2, 1) - g2[:, 0] ** 2 - g2[:, -1] ** 2) / 8192  # band noise variance
+        env = np.zeros((len(e), self.n_tail))
+        k = np.arange(self.n_tail) - self.delay_samples
+        inside = (k >= 0) & (k < n_cal)
+        for b in range(len(e)):
+            env[b, inside] = e[b, k[inside]]
+            beyond = k >= n_cal
+            env[b, beyond] = np.exp(icpts[b] + slopes[b] * t[beyond])
+        env = np.sqrt(env / var[:, None])
         h = self.n_head
         heads = np.empty((sp.n_realizations, 4, h), np.float32)
         for p in range(sp.n_realizations):

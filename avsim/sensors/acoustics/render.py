@@ -62,7 +62,7 @@ def draw_mic_fault(cfg, rng: np.random.Generator) -> dict:
     elif m.fault_kind == "noisy":
         out["noise_db_spl"] = float(m.fault_noise_db_spl)
     elif m.fault_kind == "dead":
-        out["note"] = "no acoustic signal: the channel carries only its own self-noise (zeros if noise is off)"
+        out["note"] = "no acoustic signal: only the mic's own self-noise (zeros when noise is off)"
     return out
 
 
@@ -333,7 +333,7 @@ def _solve_gain(sig_e, amb_e, self_e, snr_db: float) -> float:
 def engine_meta(eng) -> dict:
     s = eng.spec
     return {"name": "avsim shoebox ISM + calibrated late tail",
-            "ism_order": s.order, "late_tail": s.late_tail, "tail_model": s.tail_model,
+            "ism_order": s.order, "late_tail": s.late_tail,
             "air_absorption": s.air_absorption, "source_height_m": s.source_height_m,
             "split_s": float(eng.split_s), "tail_end_s": float(getattr(eng, "tail_end_s", 0.0)),
             "frac_delay_length": eng.fdl, "octave_centers_hz": eng.centers_hz.tolist(),
