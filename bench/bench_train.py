@@ -19,7 +19,8 @@ import torch
 from avsim.train.losses import student_loss
 from avsim.train.models import BACKBONES, Backbone, build_model, paper_defaults
 
-# name: (model, backbone, image px, trainable backbone, seg on, seg px, upsample, spec px)
+# name: (model, backbone, image px, trainable backbone, seg on, seg px, upsample, spec px[, gcc])
+# The paper-tables "cpu" setting is "r18 cached 128px, spec 64, seg 32" (AV-PedAware with its head).
 SETTINGS = {
     "r50 cached, no seg": ("avpedaware", "resnet50", 256, False, False, 256, "nearest", 256),
     "r50 cached, seg 256 nearest": ("avpedaware", "resnet50", 256, False, True, 256, "nearest", 256),
@@ -33,6 +34,8 @@ SETTINGS = {
     "r18 cached 128px, spec 64, seg 32": ("avpedaware", "resnet18", 128, False, True, 32, "nearest", 64),
     "audionet spec 256": ("audionet", "resnet50", 256, False, False, 256, "nearest", 256),
     "audionet spec 64": ("audionet", "resnet50", 256, False, False, 64, "nearest", 64),
+    "audionet spec 64, gcc (opt-in)": ("audionet", "resnet50", 256, False, False, 64, "nearest", 64, True),
+    "r18 cached 128px, spec 64, seg 32, gcc": ("avpedaware", "resnet18", 128, False, True, 32, "nearest", 64, True),
     "vssdl spec 64, seg 64": ("vssdl", "resnet50", 256, False, True, 64, "nearest", 64),
     "vssdl spec 64, seg 32": ("vssdl", "resnet50", 256, False, True, 32, "nearest", 64),
     "vssdl spec 64, no seg": ("vssdl", "resnet50", 256, False, False, 32, "nearest", 64),
@@ -49,13 +52,13 @@ def _rate(fn, n_items: int, steps: int) -> tuple[float, float]:
 
 
 def bench_setting(spec, batch: int, steps: int, device) -> tuple[float, float]:
-    name, backbone, px, trainable, seg, seg_px, up, spec_px = spec
+    name, backbone, px, trainable, seg, seg_px, up, spec_px, *rest = spec
     cfg = paper_defaults(name, backbone=backbone, backbone_weights="none", image_size=(px, px),
                          finetune_backbone=trainable, seg=seg, seg_size=seg_px, seg_upsample=up,
-                         spec_size=(spec_px, spec_px))
+                         spec_size=(spec_px, spec_px), gcc=bool(rest and rest[0]))
     model = build_model(cfg).to(device).train()
     g = torch.Generator().manual_seed(0)
-    b = {"spec": torch.randn(batch, len(cfg.mics), spec_px, spec_px, generator=g),
+    b = {"spec": torch.randn(batch, cfg.in_channels, spec_px, spec_px, generator=g),
          "box": torch.randn(batch, 7, generator=g), "d": (torch.rand(batch, generator=g) > 0.5).float(),
          "mask": (torch.rand(batch, seg_px, seg_px, generator=g) > 0.9).long()}
     if cfg.uses_image:

@@ -239,6 +239,28 @@ def test_dataset_items_and_darkening(student_data):
     assert f"{sess.dir.name}/{rel}" in ds.files
 
 
+def test_gcc_phat_frames_peak_at_the_delay():
+    from avsim.train.data import gcc_phat_frames, max_lag_samples
+
+    rng = np.random.default_rng(3)
+    s = rng.standard_normal(6400 + 40)
+    delays = [0, 5, -3, 0]  # mic i hears s delayed by delays[i] samples
+    x = np.stack([s[20 - d: 20 - d + 6400] for d in delays])
+    g = gcc_phat_frames(x, 16000, max_lag=20, rows=41)  # 41 rows = lags -20 … 20, no pooling
+    assert g.shape == (6, 41, 1 + 6400 // 1024)
+    lag = g.mean(-1).argmax(1) - 20
+    # pair (i, j): peak at delays[i] - delays[j]; pairs in combinations order
+    assert lag.tolist() == [-5, 3, 0, 8, 5, -3]
+    pooled = gcc_phat_frames(x, 16000, max_lag=20, rows=11)  # bins of ~3.7 lags keep the peak's bin
+    edges = np.linspace(-20, 21, 12)
+    for p, want in enumerate([-5, 3, 0, 8, 5, -3]):
+        b = int(pooled[p].mean(-1).argmax())
+        assert edges[b] - 1 <= want <= edges[b + 1]
+    # the lag limit: the largest mic distance / c in samples (+1)
+    meta = {"mics": {"positions_m": [[0, 0, 0], [0.343, 0, 0]], "fs_hz": 1000}, "speed_of_sound_mps": 343.0}
+    assert max_lag_samples(meta, (0, 1)) == 2
+
+
 def test_tiny_model_overfits_eight_samples(student_data):
     from avsim.train.data import AVSamples, DataConfig
     from avsim.train.losses import student_loss
@@ -299,6 +321,16 @@ def test_cli_train_resume_eval_smoke(student_data, tmp_path):
     p = _cli("eval", "--checkpoint", str(run / "last.pt"), "--data", str(student_data),
              "--cache-dir", str(cache), "--threads", "1")
     assert "AP@0.3" in p.stdout and "rate" in p.stdout
+    # several suites: one table each, JSON keyed by suite (NAME=DIR, else the dataset's scene)
+    p = _cli("eval", "--checkpoint", str(run / "last.pt"), "--data", f"mine={student_data}", "--data",
+             str(student_data), "--json", "--cache-dir", str(cache), "--threads", "1", "--max-samples", "4")
+    assert p.returncode == 0, p.stderr
+    multi = json.loads(p.stdout)
+    assert set(multi) == {"mine", "pedaware-lab"}
+    assert multi["mine"]["conditions"]["light"]["n"] == multi["pedaware-lab"]["conditions"]["light"]["n"] == 4
+    p = _cli("eval", "--checkpoint", str(run / "last.pt"), "--data", f"a={student_data}", "--data",
+             f"a={student_data}")
+    assert p.returncode == 2 and "used twice" in p.stderr
     # fine-tuning from the checkpoint: an audio-only baseline takes the audio weights it shares
     p = _cli("train", "--model", "audionet", "--epochs", "1", "--init", str(run / "last.pt"),
              "--data", str(student_data), "--out", str(tmp_path / "ft"), "--quiet", *TINY_MODEL)

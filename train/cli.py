@@ -55,6 +55,10 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
     t.add_argument("--no-seg", action="store_true", help="drop the auxiliary segmentation head (ablation)")
     t.add_argument("--mics", type=_ints, default=None,
                    help="microphones used, e.g. 0,1,2,3 (default: 0 for spectrogramnet, else all four)")
+    t.add_argument("--gcc", action="store_true",
+                   help="opt-in, not the paper's input: add a GCC-PHAT channel per mic pair (inter-mic delay)")
+    t.add_argument("--no-audio-bn", action="store_true",
+                   help="no BatchNorm after the audio branch's time/frequency convs (the paper's text has none)")
     t.add_argument("--n-mels", type=int, default=64)
     t.add_argument("--spec-norm", choices=("global", "row"), default="global",
                    help="spectrogram standardisation: one mean/std (global) or per mic and mel row")
@@ -109,7 +113,8 @@ def config_from_args(args: argparse.Namespace):
                 "seg_upsample": args.seg_upsample, "kernels": args.kernels, "scales": args.scales,
                 "feature_dim": args.feature_dim, "backbone": args.backbone,
                 "backbone_weights": args.weights or args.backbone_weights,
-                "finetune_backbone": args.finetune_backbone, "attention": not args.no_attention}
+                "finetune_backbone": args.finetune_backbone, "attention": not args.no_attention,
+            "gcc": args.gcc, "audio_bn": not args.no_audio_bn}
     if args.no_seg:
         over["seg"] = False
     if args.mics is not None:
@@ -151,6 +156,33 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_suites(values: list[str]) -> list[tuple[str | None, Path]]:
+    """``--data`` values (``DIR`` or ``NAME=DIR``) → [(name or None, folder)]; a value that is itself an
+    existing folder is a folder even when it contains "="."""
+    out = []
+    for v in values:
+        name, path = None, v
+        if "=" in v and not Path(v).is_dir():
+            name, path = v.split("=", 1)
+            if not name.strip():
+                raise ConfigError(f"--data: {v!r} has an empty suite name (use NAME=DIR or DIR)")
+        if not Path(path).is_dir():
+            raise ConfigError(f"--data: {path} is not a folder")
+        out.append((name, Path(path)))
+    return out
+
+
+def suite_name(path: Path) -> str:
+    """A dataset's suite name: the scene of its ``dataset.json`` (``scene``), else its folder name."""
+    import json
+
+    try:
+        scene = json.loads((path / "dataset.json").read_text()).get("scene")
+    except (OSError, ValueError):
+        scene = None
+    return str(scene) if scene else path.resolve().name
+
+
 def _eval(args: argparse.Namespace) -> int:
     _need_torch()
     from .evaluate import evaluate, format_table, to_json
@@ -159,24 +191,37 @@ def _eval(args: argparse.Namespace) -> int:
         raise ConfigError(f"--split: {args.split!r} is not train, val or all")
     if not 0 < args.dark_factor <= 1:
         raise ConfigError(f"--dark-factor: {args.dark_factor} is outside (0, 1]")
+    suites = parse_suites(args.data)
+    names: list[str] = []
+    for given, path in suites:  # scene names, made unique by the folder name, then refused
+        name = given or suite_name(path)
+        if name in names and not given:
+            name = path.resolve().name
+        if name in names:
+            raise ConfigError(f"--data: suite name {name!r} is used twice; name them with NAME=DIR")
+        names.append(name)
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
-    res = evaluate(args.checkpoint, args.data, split=None if args.split == "all" else args.split,
-                   dark_factor=args.dark_factor, batch_size=args.batch_size, cache=not args.no_cache,
-                   cache_dir=args.cache_dir, max_samples=args.max_samples, device=args.device)
-    if res["split"] is None:
-        res["split"] = "all"
-    if args.json:
-        text = to_json(res)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
-            print(format_table(res))
+    results = {}
+    for name, (_, path) in zip(names, suites):
+        res = evaluate(args.checkpoint, path, split=None if args.split == "all" else args.split,
+                       dark_factor=args.dark_factor, batch_size=args.batch_size, cache=not args.no_cache,
+                       cache_dir=args.cache_dir, max_samples=args.max_samples, device=args.device)
+        res["suite"] = name
+        if res["split"] is None:
+            res["split"] = "all"
+        results[name] = res
+    # one dataset: its result as before; several: {suite name: result}
+    text = to_json(results[names[0]] if len(names) == 1 else results)
+    tables = "\n\n".join(f"== suite {n} ({results[n]['data']})\n" + format_table(results[n]) for n in names)
+    if args.json == "-":
+        print(text)
     else:
-        print(format_table(res))
+        if args.json:
+            Path(args.json).write_text(text + "\n")
+        print(tables)
     return 0
 
 
@@ -188,7 +233,9 @@ def add_parsers(subparsers) -> None:
 
     e = subparsers.add_parser("eval", help="evaluate a checkpoint: AP, Dx, Dy in light/dark, in/out of view")
     e.add_argument("--checkpoint", required=True)
-    e.add_argument("--data", required=True)
+    e.add_argument("--data", required=True, action="append", metavar="[NAME=]DIR",
+                   help="dataset folder; repeat for several suites (each gets its own table; JSON keyed "
+                        "by suite: NAME, else the dataset's scene, else the folder name)")
     e.add_argument("--split", default="val", help="val (default), train or all")
     e.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
                    help="print JSON (or write it to PATH and print the table)")

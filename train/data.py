@@ -5,6 +5,8 @@ One item per ``samples.csv`` row (by default only ``kept`` rows of one split):
 * ``spec``  : (M, F, T) float32 — the selected mics' log-mel spectrograms (:func:`avsim.features.log_mel`,
   window 2048, hop 1024, ``n_mels`` rows, dB), standardised with one dataset-wide (mean, std) so that
   level differences between mics and samples survive, then bilinearly resized to ``spec_size``.
+  With ``gcc`` on (opt-in, not the paper's input): P more channels after them, one per mic pair
+  (:func:`gcc_phat_frames`), standardised with their own (mean, std).
 * ``image`` : (3, H, W) float32 — RGB resized to ``image_size``, scaled by the darkening factor,
   ImageNet-normalised; or ``feat`` : (C, h, w) float32 — the frozen backbone's output for that image at
   that darkening level, read from a :class:`FeatureCache`.
@@ -60,10 +62,57 @@ class DataConfig:
     spec_norm: str = "global"
     spec_mean_db: float | list | None = None
     spec_std_db: float | list | None = None
+    # Opt-in (not in the paper): GCC-PHAT channels of every pair of the selected mics (log-mel keeps no
+    # inter-mic phase, so the TDOA cue is otherwise lost); their own (mean, std) from the training set.
+    gcc: bool = False
+    gcc_mean: float | None = None
+    gcc_std: float | None = None
     dark_prob: float = 0.5
     dark_min: float = 0.02
     dark_levels: tuple[float, ...] = (0.5, 0.2, 0.05, 0.02)   # darkening factors stored in the cache
     dark_threshold: float = 0.25          # a darkened image counts as "dark" below this factor
+
+
+def gcc_phat_frames(signals: np.ndarray, fs_hz: float, max_lag: int, rows: int, *, n_fft: int = 2048,
+                    hop: int = 1024) -> np.ndarray:
+    """Per-frame GCC-PHAT of every mic pair: (M, n) → (P, rows, frames) float32.
+
+    The frames are the log-mel's (Hann window ``n_fft``, ``hop``, centred with reflect padding), so the
+    channels line up with the spectrograms. Each pair (i, j) (i < j, :func:`itertools.combinations`
+    order) gives the PHAT-weighted cross-correlation at integer lags −max_lag … max_lag (peak at lag
+    k when mic i hears the sound k samples later than mic j), max-pooled to ``rows`` bins.
+    """
+    import itertools
+
+    x = np.asarray(signals, float)
+    x = np.pad(x, [(0, 0), (n_fft // 2, n_fft // 2)], mode="reflect" if x.shape[-1] > n_fft // 2 else "constant")
+    if x.shape[-1] < n_fft:
+        x = np.pad(x, [(0, 0), (0, n_fft - x.shape[-1])])
+    n_frames = 1 + (x.shape[-1] - n_fft) // hop
+    idx = np.arange(n_fft)[None] + hop * np.arange(n_frames)[:, None]
+    spec = np.fft.rfft(x[:, idx] * np.hanning(n_fft + 1)[:-1], 2 * n_fft, axis=-1)  # (M, T, F)
+    lags = np.arange(-max_lag, max_lag + 1) % (2 * n_fft)
+    out = []
+    for i, j in itertools.combinations(range(len(x)), 2):
+        r = spec[i] * np.conj(spec[j])
+        cc = np.fft.irfft(r / np.maximum(np.abs(r), 1e-20), 2 * n_fft, axis=-1)[:, lags]  # (T, lags)
+        out.append(cc.T)
+    if not out:
+        return np.zeros((0, rows, n_frames), np.float32)
+    cc = torch.from_numpy(np.stack(out).astype(np.float32))  # (P, lags, T)
+    return F.adaptive_max_pool2d(cc, (rows, n_frames)).numpy()
+
+
+def max_lag_samples(meta: dict, mics) -> int:
+    """The largest physically possible TDOA between the selected mics, in samples (+1 of margin)."""
+    try:
+        pos = np.asarray(meta["mics"]["positions_m"], float)[list(mics)]
+        fs = float(meta["mics"]["fs_hz"])
+    except (KeyError, TypeError, IndexError):
+        raise ConfigError("gcc: the session's meta.json has no mics.positions_m / mics.fs_hz") from None
+    c = float(meta.get("speed_of_sound_mps", 343.0))
+    d = max((np.linalg.norm(a - b) for a in pos for b in pos), default=0.0)
+    return int(math.ceil(d / c * fs)) + 1
 
 
 def _rows(ds, split: str | None, kept_only: bool) -> list[tuple[int, int]]:
@@ -183,17 +232,21 @@ class AVSamples(torch.utils.data.Dataset):
         return isinstance(cam, dict) and cam.get("lighting") == "dark"
 
     def raw_spec(self, i: int) -> np.ndarray:
-        """(M, n_mels, frames) float32 log-mel (dB) of item i, before standardisation and resizing."""
+        """(M, n_mels, frames) float32 log-mel (dB) of item i, before standardisation and resizing;
+        with ``gcc``, (M + P, n_mels, frames): the pairs' GCC-PHAT channels after the log-mels."""
         if i not in self._spec:
             si, r = self.rows[i]
             s = self.ds.sessions[si]
-            key = (str(s.dir.resolve()), r, tuple(self.cfg.mics), int(self.cfg.n_mels))
+            c = self.cfg
+            key = (str(s.dir.resolve()), r, tuple(c.mics), int(c.n_mels), bool(c.gcc))
             spec = _SPEC_MEMO.get(key)
             if spec is None:
-                seg = s.audio_segment(r)  # (n, 4) in [-1, 1)
+                seg = s.audio_segment(r).T[list(c.mics)]  # (M, n) in [-1, 1)
                 fs = float(s.meta["mics"]["fs_hz"])
-                spec = log_mel(seg.T[list(self.cfg.mics)], fs, n_fft=2048, hop=1024,
-                               n_mels=self.cfg.n_mels).astype(np.float32)
+                spec = log_mel(seg, fs, n_fft=2048, hop=1024, n_mels=c.n_mels).astype(np.float32)
+                if c.gcc:
+                    g = gcc_phat_frames(seg, fs, max_lag_samples(s.meta, c.mics), c.n_mels)
+                    spec = np.concatenate([spec, g], 0)
                 if len(_SPEC_MEMO) < _SPEC_MEMO_MAX:
                     _SPEC_MEMO[key] = spec
             self._spec[i] = spec
@@ -204,12 +257,18 @@ class AVSamples(torch.utils.data.Dataset):
         ("global") or (M, n_mels) nested lists ("row", over items and frames)."""
         mode = mode or self.cfg.spec_norm
         idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
-        vals = np.stack([self.raw_spec(int(i)) for i in idx])  # (N, M, F, T)
+        vals = np.stack([self.raw_spec(int(i)) for i in idx])[:, :len(self.cfg.mics)]  # (N, M, F, T)
         if mode == "global":
             return float(vals.mean()), float(max(vals.std(), 1e-3))
         if mode != "row":
             raise ConfigError(f"spec_norm: {mode!r} is not row or global")
         return vals.mean(axis=(0, 3)).tolist(), np.maximum(vals.std(axis=(0, 3)), 1e-3).tolist()
+
+    def gcc_stats(self, limit: int = 2000) -> tuple[float, float]:
+        """(mean, std) of the GCC-PHAT channels over (up to ``limit``) items (``gcc`` on)."""
+        idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
+        vals = np.stack([self.raw_spec(int(i))[len(self.cfg.mics):] for i in idx])
+        return float(vals.mean()), float(max(vals.std(), 1e-6))
 
     def image_key(self, i: int) -> tuple[int, str]:
         si, r = self.rows[i]
@@ -235,13 +294,18 @@ class AVSamples(torch.utils.data.Dataset):
         s = self.ds.sessions[si]
         t = s.samples
         c = self.cfg
-        spec = torch.from_numpy(self.raw_spec(i))
+        raw = torch.from_numpy(self.raw_spec(i))
+        spec, gcc = raw[:len(c.mics)], raw[len(c.mics):]
         if c.spec_mean_db is not None:
             mean = torch.as_tensor(c.spec_mean_db, dtype=torch.float32)
             std = torch.as_tensor(c.spec_std_db, dtype=torch.float32)
             if mean.ndim == 2:  # per (mic, mel row)
                 mean, std = mean[:, :, None], std[:, :, None]
             spec = (spec - mean) / std
+        if len(gcc):
+            if c.gcc_mean is not None:
+                gcc = (gcc - c.gcc_mean) / c.gcc_std
+            spec = torch.cat([spec, gcc], 0)
         spec = F.interpolate(spec[None], size=tuple(c.spec_size), mode="bilinear", align_corners=False)[0]
         in_fov = bool(t["in_fov"][r] > 0.5) if "in_fov" in t else False
         box = np.array([t[k][r] for k in ("x", "y", "z", "l", "w", "h", "yaw")], np.float32)

@@ -102,7 +102,7 @@ def model_from_checkpoint(ck: dict):
 
 
 def data_config_for(mcfg: ModelConfig, base: DataConfig) -> DataConfig:
-    return dataclasses.replace(base, mics=mcfg.mics, spec_size=mcfg.spec_size, image_size=mcfg.image_size,
+    return dataclasses.replace(base, mics=mcfg.mics, gcc=mcfg.gcc, spec_size=mcfg.spec_size, image_size=mcfg.image_size,
                                seg_size=mcfg.seg_size)
 
 
@@ -170,7 +170,9 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     init_ck = load_checkpoint(tc.init) if (tc.init and not tc.resume) else None
     if init_ck is not None and dcfg.spec_mean_db is None:
         src = data_config_from(init_ck["data_config"])
-        dcfg = dataclasses.replace(dcfg, spec_mean_db=src.spec_mean_db, spec_std_db=src.spec_std_db)
+        dcfg = dataclasses.replace(dcfg, spec_mean_db=src.spec_mean_db, spec_std_db=src.spec_std_db,
+                                   gcc_mean=src.gcc_mean if src.gcc == dcfg.gcc else None,
+                                   gcc_std=src.gcc_std if src.gcc == dcfg.gcc else None)
 
     # --- data ------------------------------------------------------------------------------------
     need_img, need_mask = mcfg.uses_image, mcfg.uses_seg
@@ -179,6 +181,10 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     if dcfg.spec_mean_db is None:
         m, s = train_ds.spec_stats()
         dcfg = dataclasses.replace(dcfg, spec_mean_db=m, spec_std_db=s)
+        train_ds.cfg = dcfg
+    if dcfg.gcc and dcfg.gcc_mean is None:
+        gm, gs = train_ds.gcc_stats()
+        dcfg = dataclasses.replace(dcfg, gcc_mean=gm, gcc_std=gs)
         train_ds.cfg = dcfg
     val_ds = None
     if tc.val:

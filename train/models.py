@@ -37,10 +37,14 @@ class ModelConfig:
 
     name: str = "avpedaware"
     mics: tuple[int, ...] = (0, 1, 2, 3)         # spectrogram channels used (SpectrogramNet: (0,))
+    gcc: bool = False                            # opt-in, not the paper's: + GCC-PHAT channel per mic pair
     spec_size: tuple[int, int] = (256, 256)      # (mel rows, frames) after resizing
     image_size: tuple[int, int] = (256, 256)     # (H, W) network input
     kernels: int = 16                             # filters per time / frequency kernel scale
     scales: tuple[int, ...] = (3, 5)             # kernel extents of the multi-scale time/freq convs
+    # BatchNorm after each time/frequency conv (the paper does not say; without it the branch sits at
+    # the mean predictor for epochs: the inter-mic level cue is ~5 % of the input's spread)
+    audio_bn: bool = True
     feature_dim: int = 512
     dropout: float = 0.3
     backbone: str = "resnet50"
@@ -73,6 +77,12 @@ class ModelConfig:
         self.seg_channels = tuple(int(v) for v in self.seg_channels)
 
     @property
+    def in_channels(self) -> int:
+        """Audio input channels: one log-mel per mic, plus one GCC-PHAT map per mic pair with ``gcc``."""
+        m = len(self.mics)
+        return m + (m * (m - 1) // 2 if self.gcc else 0)
+
+    @property
     def uses_audio(self) -> bool:
         return self.name != "visualnet"
 
@@ -90,6 +100,7 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(cls)}
+        d = {"audio_bn": False, **d}  # checkpoints from before audio_bn had none
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names})
 
 
@@ -198,21 +209,24 @@ class Backbone(nn.Module):
 
 class AudioBranch(nn.Module):
     """Multi-scale "time" kernels (k × full width) and "frequency" kernels (full height × k) over the
-    stacked spectrograms (M channels), concatenated, then one FC: (B, M, F, T) → (B, feature_dim)."""
+    stacked spectrograms (M channels), each + BatchNorm (``audio_bn``) + ReLU, concatenated, then one
+    FC: (B, M, F, T) → (B, feature_dim)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        m = len(cfg.mics)
+        m = cfg.in_channels
         fh, tw = cfg.spec_size
         self.time = nn.ModuleList(nn.Conv2d(m, cfg.kernels, (k, tw)) for k in cfg.scales)
         self.freq = nn.ModuleList(nn.Conv2d(m, cfg.kernels, (fh, k)) for k in cfg.scales)
+        self.bns = nn.ModuleList((nn.BatchNorm2d(cfg.kernels) if cfg.audio_bn else nn.Identity())
+                                 for _ in range(2 * len(cfg.scales)))
         n = cfg.kernels * sum((fh - k + 1) + (tw - k + 1) for k in cfg.scales)
         self.drop = nn.Dropout(cfg.dropout)
         self.fc = nn.Linear(n, cfg.feature_dim)
 
     def forward(self, x):
         b = x.shape[0]
-        parts = [F.relu(c(x)).reshape(b, -1) for c in (*self.time, *self.freq)]
+        parts = [F.relu(bn(c(x))).reshape(b, -1) for c, bn in zip((*self.time, *self.freq), self.bns)]
         return F.relu(self.fc(self.drop(torch.cat(parts, 1))))
 
 
@@ -238,7 +252,7 @@ class VSSDLAudio(nn.Module):
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        chans = [len(cfg.mics), 32, 32, 64, 64, 128, 128, 256]
+        chans = [cfg.in_channels, 32, 32, 64, 64, 128, 128, 256]
         layers = []
         for i in range(7):
             layers += [nn.Conv2d(chans[i], chans[i + 1], 3, padding=1), nn.BatchNorm2d(chans[i + 1]),

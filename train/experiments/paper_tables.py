@@ -8,14 +8,18 @@ Settings (stated in the report):
 
 * ``paper`` — the paper's: ResNet50 (ImageNet) frozen, 256 × 256 spectrograms and images, segmentation
   at 256 px, Adam 1e-4, batch 16, 50 epochs. For a GPU.
-* ``cpu`` — fits ~2 h on 2 CPU cores: ResNet18 frozen with cached features at 128 × 128 px,
-  spectrograms 64 × 64, segmentation at 32 px (nearest), 20 epochs, Adam 1e-4, batch 16. Without
-  network access torchvision's ImageNet weights cannot be had; the backbone is then a *random*
-  frozen ResNet18 (``--backbone-weights none``), which the report says — VisualNet is weakest there.
+* ``cpu`` — fits ≤ 1 h on a shared 2-core machine at 1 thread (9 people × 6 min, ~3,200 kept
+  segments): ResNet18 frozen with cached features at 128 × 128 px, spectrograms 64 × 64,
+  segmentation at 32 px (nearest), 8 epochs, Adam 3e-4 (the paper's 1e-4 leaves the audio branch
+  on its plateau at the mean predictor for most of so short a schedule), batch 16. Without network
+  access torchvision's ImageNet weights cannot be had; the backbone is then a *random* frozen
+  ResNet18 (``--backbone-weights none``), which the report says — VisualNet is weakest there.
 
-VisualNet's backbone is trainable in the paper; at both settings here it is frozen with cached features
-(``--finetune-visualnet`` trains it, at ~1.4 samples/s for ResNet50 on this CPU). Runs are resumable:
-a run whose checkpoint already has all its epochs is evaluated, not retrained.
+Both settings use the audio branch with BatchNorm after its time/frequency convs (``audio_bn``, see
+:class:`avsim.train.models.AudioBranch`). ``--gcc`` adds two opt-in runs that are *not* the paper's
+method — AudioNet and AV-PedAware with GCC-PHAT channels of the 6 mic pairs — reported in their own
+table. The report also has a sanity row: the training-set mean and a ridge regression on each mic's
+time-averaged log-mel levels (mean and spread per mel row), which a working audio network must beat.
 """
 
 from __future__ import annotations
@@ -46,23 +50,58 @@ NAMES = {"visualnet": "VisualNet", "audionet": "AudioNet", "spectrogramnet": "Sp
 
 SETTINGS = {
     "cpu": {"backbone": "resnet18", "backbone_weights": "imagenet", "image_size": (128, 128), "spec_size": (64, 64),
-                "seg_size": 32, "seg_upsample": "nearest", "epochs": 20},
+                "seg_size": 32, "seg_upsample": "nearest", "epochs": 8, "lr": 3e-4},
     "paper": {"backbone": "resnet50", "backbone_weights": "imagenet", "image_size": (256, 256),
-                  "spec_size": (256, 256), "seg_size": 256, "seg_upsample": "nearest", "epochs": 50},
+                  "spec_size": (256, 256), "seg_size": 256, "seg_upsample": "nearest", "epochs": 50, "lr": 1e-4},
     # a smoke test of the script itself (minutes on a CPU), not an experiment
     "tiny": {"backbone": "resnet18", "backbone_weights": "none", "image_size": (64, 64), "spec_size": (32, 32),
-                 "seg_size": 16, "seg_upsample": "nearest", "kernels": 4, "feature_dim": 32, "epochs": 1},
+                 "seg_size": 16, "seg_upsample": "nearest", "kernels": 4, "feature_dim": 32, "epochs": 1,
+                 "lr": 1e-4},
 }
 
 
-def runs() -> list[tuple[str, str, dict]]:
+GCC_RUNS = ("audionet-gcc", "avpedaware-gcc")
+
+
+def runs(gcc: bool = False) -> list[tuple[str, str, dict]]:
     """(run id, model name, overrides): the five methods and the three other ablation rows, the
-    slowest (VSSDL's deep conv stack) last so that a time-limited run has the rest first."""
+    slowest (VSSDL's deep conv stack) last so that a time-limited run has the rest first; with
+    ``gcc`` the two opt-in GCC-PHAT runs (not the paper's method) before VSSDL."""
     out = [(m, m, {}) for m in ("avpedaware", "visualnet", "audionet", "spectrogramnet")]
     out += [("avpedaware-noattn-noseg", "avpedaware", {"attention": False, "seg": False}),
             ("avpedaware-noattn", "avpedaware", {"attention": False}),
-            ("avpedaware-noseg", "avpedaware", {"seg": False}),
-            ("vssdl", "vssdl", {})]
+            ("avpedaware-noseg", "avpedaware", {"seg": False})]
+    if gcc:
+        out += [("audionet-gcc", "audionet", {"gcc": True}), ("avpedaware-gcc", "avpedaware", {"gcc": True})]
+    out += [("vssdl", "vssdl", {})]
+    return out
+
+
+def audio_baselines(data, max_samples: int | None = None, lam: float = 30.0) -> dict:
+    """Sanity rows for the audio branch: Dx, Dy (m) on the val split of the training-set mean and of a
+    ridge regression (``lam`` on standardised features) from each mic's log-mel levels averaged over
+    the segment's frames (mean and standard deviation per mel row) to the box centre x, y."""
+    import numpy as np
+    from avsim.train.data import AVSamples, DataConfig
+
+    out = {}
+    splits = {}
+    for split in ("train", "val"):
+        ds = AVSamples(data, split, DataConfig(), need_image=False, need_mask=False, max_samples=max_samples)
+        feats = np.stack([np.concatenate([(r := ds.raw_spec(i)).mean(-1).ravel(), r.std(-1).ravel()])
+                          for i in range(len(ds))])
+        xy = np.stack([ds[i]["box"][:2].numpy() for i in range(len(ds))])
+        fov = np.array([bool(ds[i]["in_fov"]) for i in range(len(ds))])
+        splits[split] = (feats, xy, fov)
+    (xt, yt, _), (xv, yv, fv) = splits["train"], splits["val"]
+    mu, sd = xt.mean(0), xt.std(0) + 1e-6
+    a, b = (xt - mu) / sd, (xv - mu) / sd
+    w = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (yt - yt.mean(0)))
+    for name, pred in (("mean", np.broadcast_to(yt.mean(0), yv.shape)), ("ridge", b @ w + yt.mean(0))):
+        err = np.abs(pred - yv)
+        out[name] = {"all": {"Dx": float(err[:, 0].mean()), "Dy": float(err[:, 1].mean())},
+                     "in view": {"Dx": float(err[fv, 0].mean()), "Dy": float(err[fv, 1].mean())}
+                     if fv.any() else {}}
     return out
 
 
@@ -79,8 +118,7 @@ def _weights_available(backbone: str) -> bool:
 def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None = None,
             backbone_weights: str | None = None, max_samples: int | None = None, threads: int | None = None,
             finetune_visualnet: bool = False, only: list[str] | None = None, seed: int = 0,
-            lr: float = 1e-4,
-            progress: bool = True, log=print) -> dict:
+            lr: float | None = None, gcc: bool = False, progress: bool = True, log=print) -> dict:
     """Train and evaluate every run; write ``out/report.md`` and ``out/results.json``."""
     import torch
     from avsim.train.data import DataConfig
@@ -93,6 +131,8 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
     s = dict(SETTINGS[settings])
     n_epochs = int(epochs or s.pop("epochs"))
     s.pop("epochs", None)
+    lr = float(lr or s.pop("lr"))
+    s.pop("lr", None)
     if backbone_weights:
         s["backbone_weights"] = backbone_weights
     notes = []
@@ -104,7 +144,8 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
     results: dict = {"settings": settings, "epochs": n_epochs, "lr": lr, "model_settings": s, "notes": notes,
                      "data": str(data), "max_samples": max_samples, "runs": {}}
     cache_dir = out / "feature-cache"
-    for run_id, name, over in runs():
+    results["audio_baselines"] = audio_baselines(data, max_samples)
+    for run_id, name, over in runs(gcc):
         if only and run_id not in only:
             continue
         mover = dict(s)
@@ -152,7 +193,7 @@ def report(res: dict) -> str:
     runs_ = res["runs"]
     lines = ["# AV-PedAware's tables on simulated data", "",
              f"Settings: **{res['settings']}** — {json.dumps(res['model_settings'])}, {res['epochs']} epochs, "
-             f"Adam {res.get('lr', 1e-4):g}, batch 16, λ1 = λ2 = 0.3; data `{res['data']}`"
+             f"Adam {res.get('lr', 1e-4):g}, batch 16, audio BatchNorm, λ1 = λ2 = 0.3; data `{res['data']}`"
              + (f", at most {res['max_samples']} samples per split" if res.get("max_samples") else "") + ".",
              ("AP: precision–recall AP over predictions ranked by each model's score head (3D rotated-box IoU),"
              " AP@avg over IoU 0.20 … 0.50 step 0.05; rate: the released code's share of samples above IoU;"
@@ -195,6 +236,24 @@ def report(res: dict) -> str:
         lines.append(f"| {'✓' if key[0] else '×'} | {'✓' if key[1] else '×'} | "
                      + " | ".join(_fmt(c, ("Dx", "Dy", "AP@avg")))
                      + f" | {p[0]:.2f} | {p[1]:.2f} | {p[2]:.1f}% |")
+    base = res.get("audio_baselines")
+    if base:
+        lines += ["", "## Sanity rows — no network (val, light and dark: audio only)", "",
+                  "| predictor | Dx in view | Dy in view | Dx all | Dy all |", "|---|---|---|---|---|"]
+        for name, label in (("mean", "training-set mean"), ("ridge", "ridge on per-mic log-mel levels")):
+            b = base[name]
+            lines.append(f"| {label} | " + " | ".join(_fmt(b.get("in view"), ("Dx", "Dy")) + _fmt(b["all"], ("Dx", "Dy")))
+                         + " |")
+    gcc_rows = [(rid, runs_[rid]) for rid in GCC_RUNS if rid in runs_]
+    if gcc_rows:
+        lines += ["", "## Opt-in GCC-PHAT channels (not the paper's input)", "",
+                  "| run | light in view Dx | Dy | AP@avg | dark in view Dx | Dy | AP@avg | all light Dx | Dy |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for rid, r in gcc_rows:
+            c = r["conditions"]
+            lines.append(f"| {rid} | " + " | ".join(_fmt(c.get("light in view"), ("Dx", "Dy", "AP@avg"))
+                                                    + _fmt(c.get("dark in view"), ("Dx", "Dy", "AP@avg"))
+                                                    + _fmt(c.get("light"), ("Dx", "Dy"))) + " |")
     lines += ["", "## The paper's findings on simulated data", ""]
     lines += [f"- {f}" for f in findings(res)]
     lines += ["", "## Run times", "", "| run | train s | samples/s (last epoch) |", "|---|---|---|"]
@@ -250,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="report folder (runs, feature cache, report.md)")
     ap.add_argument("--settings", choices=sorted(SETTINGS), default="cpu")
     ap.add_argument("--epochs", type=int, default=None)
-    ap.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper 1e-4)")
+    ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default per settings; paper 1e-4)")
+    ap.add_argument("--gcc", action="store_true", help="also the opt-in GCC-PHAT runs (not the paper's)")
     ap.add_argument("--backbone-weights", default=None, help="imagenet | none | PATH (default per settings)")
     ap.add_argument("--max-samples", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None)
@@ -276,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         res = run_all(data, out, args.settings, epochs=args.epochs, backbone_weights=args.backbone_weights,
                       max_samples=args.max_samples, threads=args.threads,
                       finetune_visualnet=args.finetune_visualnet,
-                      only=args.only.split(",") if args.only else None, seed=args.seed, lr=args.lr,
+                      only=args.only.split(",") if args.only else None, seed=args.seed, lr=args.lr, gcc=args.gcc,
                       progress=not args.quiet)
     except ConfigError as exc:
         print(f"paper_tables: error: {exc}", file=sys.stderr)
