@@ -438,3 +438,40 @@ def test_mic_fault_drawn_per_session_same_seed_same_bytes(tmp_path):
         mics.append(meta["mic_fault"]["mic"])
     assert digests[0] == digests[1] and mics[0] == mics[1]
     assert len(set(mics)) > 1  # drawn, not fixed
+
+
+def test_randomized_rooms_reverberation_range():
+    """200 draws of the randomized preset: the engine's own broadband T30 at the extremes lies in 0.15-1 s.
+
+    The extremes are the draws with the largest and smallest volume / (absorption area, 125-500 Hz:
+    the broadband Schroeder decay follows the slowest band); each is built at 16 kHz with one
+    calibration spot (cheap), and its T30 measured on the engine's RIR (eng_rt60, as in meta.json).
+    """
+    import pyroomacoustics as pra
+
+    from avsim.sensors.acoustics.render import eng_rt60
+
+    spec = load_scene("randomized")
+    rng = np.random.default_rng(21)
+    cfgs = [spec.draw(rng) for _ in range(200)]
+
+    def low_alpha(name):
+        return float(np.mean(pra.Material(name).energy_absorption["coeffs"][:3]))
+
+    def proxy(c):
+        r = c.room
+        lx, wy, hz = r.length_x_m, r.width_y_m, r.height_z_m
+        area = (2 * (lx + wy) * hz * low_alpha(r.wall_material)
+                + lx * wy * (low_alpha(r.floor_material) + low_alpha(r.ceiling_material)))
+        return lx * wy * hz / area
+
+    order = np.argsort([proxy(c) for c in cfgs])
+    t30 = {}
+    for i in (*order[:2], *order[-2:]):
+        c = cfgs[i]
+        c = load_scene("randomized", [f"room.{k}={getattr(c.room, k)!r}" for k in (
+            "length_x_m", "width_y_m", "height_z_m", "wall_material", "floor_material", "ceiling_material")]
+            + ["mics.fs_hz=16000"]).draw(np.random.default_rng(0))
+        t30[int(i)] = eng_rt60(engine_for(room_spec(c, calibration_sources=1)))["broadband_t30_s"]
+    assert all(0.15 <= v <= 1.0 for v in t30.values()), t30
+    assert max(t30.values()) > 1.5 * min(t30.values())  # the range is really spanned
