@@ -227,14 +227,13 @@ class RoomEngine:
             alpha[i] = np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")
                                   else mat.energy_absorption["coeffs"], float)
         self.absorption = alpha
-        self.hpf_sos = None
-        if pra.constants.get("rir_hpf_enable"):
-            # The full-order ISM's sum of positive impulses builds up a DC offset that pyroomacoustics
-            # removes with this filter; the calibration removes it the same way (it is not reverberation).
-            from pyroomacoustics.utilities import design_highpass_filter_sos
+        # The full-order ISM's sum of positive impulses builds up a DC offset that pyroomacoustics removes
+        # with its default high-pass; the tail calibration always removes it with that filter (it is not
+        # reverberation, and as noise it would ring as a plateau below 200 Hz).
+        from pyroomacoustics.utilities import design_highpass_filter_sos
 
-            self.hpf_sos = design_highpass_filter_sos(self.fs, pra.constants.get("rir_hpf_fc"),
-                                                      **pra.constants.get("rir_hpf_kwargs"))
+        self.hpf_sos = design_highpass_filter_sos(self.fs, pra.constants.get("rir_hpf_fc"),
+                                                  **pra.constants.get("rir_hpf_kwargs"))
         if spec.air_absorption:
             phys = pra.parameters.Physics()
             self.air = np.asarray(self.bank(**phys.get_air_absorption()), float)
