@@ -10,8 +10,9 @@ Settings (stated in the report):
   at 256 px, Adam 1e-4, batch 16, 50 epochs. For a GPU.
 * ``cpu`` — fits ≤ 1 h on a shared 2-core machine at 1 thread (9 people × 6 min, ~3,200 kept
   segments): ResNet18 frozen with cached features at 128 × 128 px, spectrograms 64 × 64,
-  segmentation at 32 px (nearest), 8 epochs, Adam 3e-4 (the paper's 1e-4 leaves the audio branch
-  on its plateau at the mean predictor for most of so short a schedule), batch 16. Without network
+  segmentation at 32 px (nearest), 5 epochs, Adam 3e-4 (the paper's 1e-4 leaves the audio branch
+  on its plateau at the mean predictor for most of so short a schedule), batch 16, random darkening
+  to two cached levels (0.2, 0.02; the paper's continuum costs a backbone pass per level). Without network
   access torchvision's ImageNet weights cannot be had; the backbone is then a *random* frozen
   ResNet18 (``--backbone-weights none``), which the report says — VisualNet is weakest there.
 
@@ -50,7 +51,7 @@ NAMES = {"visualnet": "VisualNet", "audionet": "AudioNet", "spectrogramnet": "Sp
 
 SETTINGS = {
     "cpu": {"backbone": "resnet18", "backbone_weights": "imagenet", "image_size": (128, 128), "spec_size": (64, 64),
-                "seg_size": 32, "seg_upsample": "nearest", "epochs": 8, "lr": 3e-4},
+                "seg_size": 32, "seg_upsample": "nearest", "epochs": 5, "lr": 3e-4, "dark_levels": (0.2, 0.02)},
     "paper": {"backbone": "resnet50", "backbone_weights": "imagenet", "image_size": (256, 256),
                   "spec_size": (256, 256), "seg_size": 256, "seg_upsample": "nearest", "epochs": 50, "lr": 1e-4},
     # a smoke test of the script itself (minutes on a CPU), not an experiment
@@ -133,6 +134,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
     s.pop("epochs", None)
     lr = float(lr or s.pop("lr"))
     s.pop("lr", None)
+    dcfg = DataConfig(**({"dark_levels": tuple(s.pop("dark_levels"))} if "dark_levels" in s else {}))
     if backbone_weights:
         s["backbone_weights"] = backbone_weights
     notes = []
@@ -141,7 +143,8 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
         notes.append(f"torchvision's ImageNet {s['backbone']} weights could not be had (offline): the frozen "
                      f"backbone is randomly initialised (seed {seed}); visual features are random projections.")
     out.mkdir(parents=True, exist_ok=True)
-    results: dict = {"settings": settings, "epochs": n_epochs, "lr": lr, "model_settings": s, "notes": notes,
+    results: dict = {"settings": settings, "epochs": n_epochs, "lr": lr, "model_settings": s,
+                     "dark_levels": list(dcfg.dark_levels), "notes": notes,
                      "data": str(data), "max_samples": max_samples, "runs": {}}
     cache_dir = out / "feature-cache"
     results["audio_baselines"] = audio_baselines(data, max_samples)
@@ -155,7 +158,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
         mcfg = paper_defaults(name, **mover)
         tc = TrainConfig(data=str(data), out=str(out / "runs" / run_id), epochs=n_epochs, seed=seed, lr=lr,
                          cache_dir=str(cache_dir), max_samples=max_samples, threads=threads, model=mcfg,
-                         data_cfg=DataConfig())
+                         data_cfg=dcfg)
         last = Path(tc.out) / "last.pt"
         t0 = time.perf_counter()
         if last.is_file() and int(load_checkpoint(last)["epoch"]) >= n_epochs:
@@ -193,7 +196,8 @@ def report(res: dict) -> str:
     runs_ = res["runs"]
     lines = ["# AV-PedAware's tables on simulated data", "",
              f"Settings: **{res['settings']}** — {json.dumps(res['model_settings'])}, {res['epochs']} epochs, "
-             f"Adam {res.get('lr', 1e-4):g}, batch 16, audio BatchNorm, λ1 = λ2 = 0.3; data `{res['data']}`"
+             f"Adam {res.get('lr', 1e-4):g}, batch 16, audio BatchNorm, λ1 = λ2 = 0.3, training darkening p 0.5 "
+             f"to {res.get('dark_levels')}; data `{res['data']}`"
              + (f", at most {res['max_samples']} samples per split" if res.get("max_samples") else "") + ".",
              ("AP: precision–recall AP over predictions ranked by each model's score head (3D rotated-box IoU),"
              " AP@avg over IoU 0.20 … 0.50 step 0.05; rate: the released code's share of samples above IoU;"
