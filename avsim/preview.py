@@ -1,4 +1,5 @@
-"""Pictures of a generated dataset: a top-down map per session (room, rig, camera wedge, walks, steps)."""
+"""Pictures of a generated dataset: a top-down map per session (room, rig, camera wedge, occluders, walks,
+steps)."""
 
 from __future__ import annotations
 
@@ -34,7 +35,9 @@ def map_png(session_dir: Path, out_png: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
-    from matplotlib.patches import Circle, Rectangle, Wedge  # noqa: PLC0415
+    from matplotlib.patches import Circle, Polygon, Rectangle, Wedge  # noqa: PLC0415
+
+    from .config.occluders import Occluder  # noqa: PLC0415
 
     meta = json.loads((session_dir / "meta.json").read_text())
     traj = read_csv(session_dir / "trajectory.csv")
@@ -59,6 +62,13 @@ def map_png(session_dir: Path, out_png: Path) -> Path:
     lid = np.array(meta["lidar"]["world_from_lidar"])
     ax.plot(*lid[:2, 3], "o", color="purple", ms=8, label="LIDAR")
     ax.plot(*cam[:2, 3], "^", color="darkorange", ms=9, label="camera")
+    occ = meta["config"].get("occluders", {})
+    for i, d in enumerate(list(occ.get("placed", [])) + list(occ.get("drawn", []))):
+        o = Occluder(**{**d, "rgb": tuple(d["rgb"])})
+        ax.add_patch(Polygon(o.corners(), closed=True, facecolor=o.rgb, edgecolor="0.15", lw=1.2, alpha=0.85,
+                             label="occluders (kind, height)" if i == 0 else None))
+        ax.annotate(f"{o.kind} {o.height_m:.2f} m", (o.x_m, o.y_m), ha="center", va="center", fontsize=6,
+                    color="white" if sum(o.rgb) < 1.5 else "black")
     colors = plt.get_cmap("tab10")
     for k in np.unique(traj["walker"]).astype(int):
         sel = traj["walker"] == k

@@ -21,12 +21,13 @@ def test_default_preset_is_the_papers_rig(lab_cfg):
 
 
 def test_every_field_declares_what_is_allowed():
-    """Numbers have a [lo, hi] range; strings are free only where they are paths or names."""
+    """Numbers have a [lo, hi] range; strings are free only where they are paths or names; structured
+    values (lists of tables) have a check."""
     for section, cls in SECTIONS.items():
         for f in dataclasses.fields(cls):
             meta = f.metadata
             ok = isinstance(f.default, (bool, str)) or meta.get("choices") is not None or (
-                meta.get("lo") is not None and meta.get("hi") is not None)
+                meta.get("lo") is not None and meta.get("hi") is not None) or meta.get("check") is not None
             assert ok, f"{section}.{f.name} has no range or choices"
 
 

@@ -87,7 +87,9 @@ def test_stress_presets_validate_alone_and_under_randomisation(name):
     combo.validate()
     cfgs = _draws(combo, 200, 2)
     for s, k in changed:
-        assert all(getattr(getattr(c, s), k) == stress.sections[s][k] for c in cfgs), (name, s, k)
+        plain = [getattr(getattr(c, s), k) for c in cfgs]  # tuples as TOML lists
+        assert all((list(v) if isinstance(v, tuple) else v) == stress.sections[s][k]
+                   for v in plain), (name, s, k)
 
 
 TINY_SETS = TINY[1::2]  # 96x54 camera at 10 fps, 512 LIDAR columns, 16 kHz audio

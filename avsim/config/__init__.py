@@ -23,12 +23,14 @@ from .audio import AudioConfig, MicArrayConfig
 from .camera import CameraConfig
 from .core import ConfigError, build, check_value, to_dict
 from .lidar import LidarConfig
+from .occluders import OccluderConfig, draw_occluders
 from .room import RoomConfig
 from .samples import SamplesConfig
 from .walkers import WalkerConfig
 
 __all__ = ["AudioConfig", "CameraConfig", "ConfigError", "LidarConfig", "MicArrayConfig",
-           "RoomConfig", "SamplesConfig", "SceneConfig", "SceneSpec", "WalkerConfig", "list_presets", "load_scene"]
+           "OccluderConfig", "RoomConfig", "SamplesConfig", "SceneConfig", "SceneSpec", "WalkerConfig",
+           "list_presets", "load_scene"]
 
 DEFAULT_SCENE = "pedaware-lab"
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "choice", "randint")
@@ -45,6 +47,7 @@ class SceneConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     walkers: WalkerConfig = field(default_factory=WalkerConfig)
     samples: SamplesConfig = field(default_factory=SamplesConfig)
+    occluders: OccluderConfig = field(default_factory=OccluderConfig)
 
     def to_dict(self) -> dict:
         return to_dict(self)
@@ -168,8 +171,12 @@ class SceneSpec:
                 values[name] = _draw(fields[name], value, rng) if isinstance(value, dict) else value
             parts[section] = build(cls, values, section)
         cfg = SceneConfig(**parts)
-        from .checks import check_scene  # noqa: PLC0415  (geometry needs the config classes)
+        from .checks import check_occluders, check_scene  # noqa: PLC0415  (geometry needs the config classes)
         check_scene(cfg)
+        if cfg.occluders.count:  # the session's occluders, from a child of the config stream
+            drawn = draw_occluders(cfg, rng.spawn(1)[0])
+            cfg = dataclasses.replace(cfg, occluders=dataclasses.replace(cfg.occluders, drawn=drawn))
+            check_occluders(cfg)
         return cfg
 
 

@@ -1,10 +1,12 @@
-"""Checks across fields: the rig inside the room, and room enough to walk around it."""
+"""Checks across fields: the rig inside the room, room enough to walk around it, where occluders may stand."""
 
 from __future__ import annotations
 
 import math
 
 from .core import ConfigError
+
+ROUTE_EXTRA_M = 0.2  # walkers keep this much further off the keep-out (and occluders) where they can
 
 
 def check_scene(cfg) -> None:
@@ -39,3 +41,76 @@ def check_scene(cfg) -> None:
     if z1 < w.height_range_m[1] + 0.1:
         raise ConfigError(f"room.height_z_m: {z1} m is too low for walkers up to "
                           f"{w.height_range_m[1]} m tall (walkers.height_range_m)")
+    check_occluders(cfg)
+
+
+def occluder_conflict(cfg, occ, others=()) -> str | None:
+    """Why occluder ``occ`` cannot stand where it is (None when it can), next to the accepted ``others``.
+
+    It must stand inside the room (``occluders.wall_gap_m`` from the walls, below the ceiling), clear of
+    the rig (``occluders.rig_gap_m`` beyond the mic circle), and either wholly inside the walkers' keep-out
+    (footprint + ``walker_clearance_m`` within ``walkers.rig_keepout_radius_m``: walkers never come near)
+    or out in the walking area leaving walkers' centres a corridor of ``passage_m`` between its clearance
+    (footprint + ``walker_clearance_m``) and the keep-out, and between it and every other such occluder's.
+    """
+    (x0, y0, _), (x1, y1, z1) = cfg.room.bounds_m
+    oc, w = cfg.occluders, cfg.walkers
+    gap = oc.wall_gap_m
+    corners = occ.corners()
+    if (corners[:, 0].min() < x0 + gap or corners[:, 0].max() > x1 - gap
+            or corners[:, 1].min() < y0 + gap or corners[:, 1].max() > y1 - gap):
+        return f"its footprint is not inside the room with occluders.wall_gap_m = {gap} m from the walls"
+    if occ.height_m > z1 - 0.05:
+        return f"it is {occ.height_m} m tall in a {z1} m high room"
+    near = float(occ.distance((0.0, 0.0)))
+    if near < cfg.mics.radius_m + oc.rig_gap_m:
+        return (f"its footprint comes within {near:.2f} m of the rig axis; at least mics.radius_m + "
+                f"occluders.rig_gap_m = {cfg.mics.radius_m + oc.rig_gap_m:.2f} m is needed")
+    inner = occluder_is_inner(cfg, occ)
+    if not inner and near < w.rig_keepout_radius_m + oc.walker_clearance_m + oc.passage_m:
+        return (f"it blocks the walkers: its footprint is {near:.2f} m from the rig axis, which leaves less "
+                f"than occluders.passage_m = {oc.passage_m} m between the keep-out "
+                f"(walkers.rig_keepout_radius_m = {w.rig_keepout_radius_m} m) and its clearance "
+                f"(occluders.walker_clearance_m = {oc.walker_clearance_m} m), yet it does not fit inside "
+                "the keep-out")
+    for o in others:
+        both_out = not inner and not occluder_is_inner(cfg, o)
+        need = 2 * oc.walker_clearance_m + oc.passage_m if both_out else 0.02
+        if footprint_gap(occ, o) < need:
+            return (f"it stands within {need:.2f} m of the {o.kind} at ({o.x_m:.2f}, {o.y_m:.2f}) m"
+                    + (" (2 x occluders.walker_clearance_m + occluders.passage_m, so walkers pass between)"
+                       if both_out else ""))
+    return None
+
+
+def footprint_gap(a, b) -> float:
+    """Least distance between two occluders' footprints (0 where they overlap), to about 5 mm."""
+    import numpy as np  # noqa: PLC0415
+
+    def edge_points(o):
+        c = o.corners()
+        t = np.linspace(0.0, 1.0, max(2, int(2 * max(o.length_m, o.width_m) / 0.01)))[:, None]
+        return np.concatenate([c[k] + t * (c[(k + 1) % 4] - c[k]) for k in range(4)] + [[[o.x_m, o.y_m]]])
+
+    return float(min(b.distance(edge_points(a)).min(), a.distance(edge_points(b)).min()))
+
+
+def occluder_is_inner(cfg, occ) -> bool:
+    """True when the occluder and its walker clearance lie wholly inside the walkers' keep-out disc."""
+    import numpy as np  # noqa: PLC0415
+
+    far = float(np.linalg.norm(occ.corners(), axis=1).max())
+    return far + cfg.occluders.walker_clearance_m <= cfg.walkers.rig_keepout_radius_m
+
+
+def check_occluders(cfg) -> None:
+    """Every occluder of the session must stand where :func:`occluder_conflict` allows."""
+    oc = cfg.occluders
+    every = oc.all
+    for i, occ in enumerate(every):
+        why = occluder_conflict(cfg, occ, every[:i])
+        if why:
+            n = len(oc.placed)
+            name = f"occluders.placed[{i}]" if i < n else f"occluders.drawn[{i - n}]"
+            raise ConfigError(f"{name}: the {occ.kind} at ({occ.x_m:.2f}, {occ.y_m:.2f}) m cannot stand "
+                              f"there: {why}")

@@ -19,16 +19,17 @@ class ConfigError(ValueError):
 
 def param(default: Any, lo: float | None = None, hi: float | None = None,
           choices: tuple | None = None, doc: str = "", pair: bool = False,
-          length: int | None = None) -> Any:
+          length: int | None = None, check: Any = None) -> Any:
     """A config field with its allowed range (inclusive) or its allowed choices.
 
     For tuple-valued fields the range / choices apply to every element; ``pair`` marks a
     ``[low, high]`` range (two values, low <= high); ``length`` fixes the number of values.
+    ``check(name, value) -> value`` validates a structured value (a list of tables) instead.
     """
     if pair:
         length = 2
     return field(default=default, metadata={"lo": lo, "hi": hi, "choices": choices, "doc": doc,
-                                            "pair": pair, "length": length})
+                                            "pair": pair, "length": length, "check": check})
 
 
 def _check_scalar(name: str, value: Any, kind: type, meta: dict) -> Any:
@@ -81,8 +82,10 @@ def field_kind(f: dataclasses.Field) -> tuple[type, bool]:
 
 def check_value(name: str, f: dataclasses.Field, value: Any) -> Any:
     """Validate (and normalise) one value for field ``f``; ``name`` is its dotted path."""
-    kind, is_tuple = field_kind(f)
     meta = dict(f.metadata)
+    if meta.get("check") is not None:
+        return meta["check"](name, value)
+    kind, is_tuple = field_kind(f)
     if is_tuple:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{name}: expected a list, got {value!r}")

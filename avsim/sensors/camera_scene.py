@@ -1,10 +1,11 @@
 """The camera's MuJoCo scene, built in code with ``MjSpec`` from the plain-data scene description.
 
-Room surfaces (textured boxes just outside ``cfg.room.bounds_m``), the rig (``avsim.world.static``),
-ceiling lamps or the dark room's door spill, the camera, and every walker part as a world-body geom
-whose pose is written into ``MjData.geom_xpos`` / ``geom_xmat`` each frame (MuJoCo's visualiser reads
-those arrays, so no kinematics is needed per frame). Rig geoms are in geom group 0, walker geoms in group 1,
-room surfaces in group 2. Import this module only where MuJoCo is wanted.
+Room surfaces (textured boxes just outside ``cfg.room.bounds_m``), the rig and the occluders
+(``avsim.world.static``), ceiling lamps or the dark room's door spill, the camera, and every walker part
+as a world-body geom whose pose is written into ``MjData.geom_xpos`` / ``geom_xmat`` each frame
+(MuJoCo's visualiser reads those arrays, so no kinematics is needed per frame). Rig and occluder geoms
+are in geom group 0, walker geoms in group 1, room surfaces in group 2. Import this module only where
+MuJoCo is wanted.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..config import SceneConfig
 from ..geometry import world_from_camera
-from ..world.static import rig_parts
+from ..world.static import static_parts
 
 RIG_GROUP, WALKER_GROUP, ROOM_GROUP = 0, 1, 2  # room surfaces can never hide a walker
 KINDS = ("capsule", "sphere", "box")
@@ -47,7 +48,7 @@ class SceneIndex:
     render_height: int
     fovy_deg: float
     lights: list                  # [{name, pos, dir, diffuse, kind}] as placed
-    rig_parts: tuple = ()         # names of the rig's geoms: the only static parts that can hide a walker
+    rig_parts: tuple = ()         # names of the rig's and occluders' geoms (static parts that hide walkers)
 
 
 def hsv_rgb(hue_deg: float, sat: float, val: float) -> tuple[float, float, float]:
@@ -239,9 +240,9 @@ def build_model(cfg: SceneConfig, lighting: str, shapes: list[WalkerShape], rend
     add_geom("door", box, door_size, door_pos, (*door_rgb, 1),
              material=_emissive(spec, "door", door_rgb, 0.9 if dark else 0.0))
 
-    # The rig.
+    # The rig and the occluders.
     cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
-    rig = rig_parts(cfg)
+    rig = static_parts(cfg)
     for part in rig:
         quat = [math.cos(part.yaw_rad / 2), 0, 0, math.sin(part.yaw_rad / 2)]
         if part.kind == "box":

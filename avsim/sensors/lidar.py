@@ -14,8 +14,8 @@ Sensor model (Ouster OS1 conventions, see ``avsim.config.lidar``):
 Geometry, cast against the same parts the camera renders (:mod:`avsim.world.static`):
 
 * The static scene does not move, so its hits are cast **once per session** per (beam, column) ray:
-  the six room planes in closed form (exact), the rig's parts (boxes and cylinders, less the LIDAR's own
-  housing) as trimesh meshes through embree (``trimesh.ray.ray_pyembree``).
+  the six room planes in closed form (exact), the rig's and the occluders' parts (boxes and cylinders,
+  less the LIDAR's own housing) as trimesh meshes through embree (``trimesh.ray.ray_pyembree``).
 * The walkers' capsules, spheres and boxes are intersected **analytically** in vectorised numpy, each
   column's rays against the body posed at that column's own firing time (so a moving walker is skewed as
   by a real rotating sensor), after culling each walker to the columns it can occupy (the azimuth windows
@@ -403,14 +403,14 @@ def _room_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarr
 
 
 def _rig_meshes(cfg: SceneConfig):
-    """The rig's parts (less the LIDAR's own housing, which the beams leave from) as one trimesh mesh,
-    with a per-face reflectivity. None when there is nothing to hit."""
+    """The rig's and the occluders' parts (less the LIDAR's own housing, which the beams leave from) as
+    one trimesh mesh, with a per-face reflectivity. None when there is nothing to hit."""
     import trimesh
 
-    from ..world.static import rig_parts
+    from ..world.static import static_parts
 
     meshes, refl = [], []
-    for part in rig_parts(cfg):
+    for part in static_parts(cfg):
         if part.name == "lidar_body":
             continue
         hx, hy, hz = part.half_m
@@ -431,7 +431,8 @@ def _rig_meshes(cfg: SceneConfig):
 
 
 def _rig_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First hit with the rig through embree. o (W, 3), d (B, W, 3). Returns (t, intensity), (B, W)."""
+    """First hit with the rig and the occluders through embree. o (W, 3), d (B, W, 3).
+    Returns (t, intensity), (B, W)."""
     nb, nw, _ = d.shape
     t = np.full(nb * nw, np.inf)
     inten = np.zeros(nb * nw)
@@ -563,7 +564,7 @@ class LidarCaster:
             raise ValueError("world_from_lidar: the LIDAR's z axis must be the world's (yaw only)")
         self.az_spread = float(np.max(np.abs(np.deg2rad(m.azimuth_deg)))) if m.beams else 0.0
         self.t_offset = m.column_offsets_s()
-        # The static scene, once: room planes in closed form, the rig through embree.
+        # The static scene, once: room planes in closed form, the rig and occluders through embree.
         t_room, i_room = _room_hits(cfg, self.origins_world, self.dirs_world)
         t_rig, i_rig = _rig_hits(cfg, self.origins_world, self.dirs_world)
         rig = t_rig < t_room

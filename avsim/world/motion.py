@@ -1,8 +1,11 @@
 """Where the walkers go: goal-directed social-force walking with pauses, around the rig.
 
 Each walker heads for goals drawn over the room (a set share inside the camera's view wedge), routes
-around the rig's keep-out disc by its tangents, slows to a stop before a pause, and is pushed away from
-walls, the rig and the other walkers. Accelerations are bounded; speeds are exactly zero while paused.
+around the rig's keep-out disc by its tangents (or, with occluders in the walking area, down the goal's
+geodesic distance field on a grid: :class:`Navigator`), slows to a stop before a pause, and is pushed
+away from walls, the rig, the occluders and the other walkers. Accelerations are bounded; speeds are
+exactly zero while paused. A walker's centre never comes closer than ``occluders.walker_clearance_m``
+to an occluder's footprint.
 """
 
 from __future__ import annotations
@@ -13,14 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import SceneConfig
+from ..config.checks import ROUTE_EXTRA_M, occluder_is_inner
 from .individuals import Individual
 
 TAU_S = 0.5            # relaxation time toward the desired velocity
 ARRIVE_M = 0.35        # a pass-through goal counts as reached inside this radius
-ROUTE_EXTRA_M = 0.2    # routing circle = keep-out + this
 STUCK_S = 25.0         # a goal not reached in this time is dropped
 MIN_GAP_M = 0.6        # closest approach of two walkers' centres
 BRAKE = 0.6            # share of the acceleration bound used to brake before walls and the rig
+NAV_CELL_M = 0.1       # grid step of the router for rooms with occluders in the walking area
+NAV_COST = 4.0         # the router's extra cost per metre within ROUTE_EXTRA_M of the keep-out / occluders
 
 
 @dataclass(frozen=True)
@@ -39,8 +44,164 @@ def _walkable(cfg: SceneConfig) -> tuple[float, float, float, float]:
     return x0 + m, x1 - m, y0 + m, y1 - m
 
 
-def _draw_goal(cfg: SceneConfig, pos: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A goal in the walkable area outside the keep-out: in the camera wedge with the configured share."""
+@dataclass(frozen=True)
+class Obstacle:
+    """An occluder in the walking area as the walkers see it: its footprint (centre ``center_m``, axes at
+    ``yaw_rad``, half sizes ``half_m``) and the least distance ``clearance_m`` of a walker's centre."""
+
+    center_m: tuple[float, float]
+    yaw_rad: float
+    half_m: tuple[float, float]
+    clearance_m: float
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance (...,) from points ``xy`` (..., 2) to the footprint (0 inside)."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        dx, dy = xy[..., 0] - self.center_m[0], xy[..., 1] - self.center_m[1]
+        u, v = dx * c + dy * s, -dx * s + dy * c
+        return np.hypot(np.maximum(np.abs(u) - self.half_m[0], 0.0),
+                        np.maximum(np.abs(v) - self.half_m[1], 0.0))
+
+    def away(self, p: np.ndarray, reach: float = math.inf) -> tuple[np.ndarray, float] | None:
+        """(unit vector from the footprint's nearest point toward ``p``, distance), or None when farther
+        than ``reach``; in plain floats, as this runs for every walker at every step."""
+        dx, dy = float(p[0]) - self.center_m[0], float(p[1]) - self.center_m[1]
+        if math.hypot(dx, dy) > reach + self.half_m[0] + self.half_m[1]:
+            return None
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        u, v = dx * c + dy * s, -dx * s + dy * c
+        eu = u - min(max(u, -self.half_m[0]), self.half_m[0])
+        ev = v - min(max(v, -self.half_m[1]), self.half_m[1])
+        dist = math.hypot(eu, ev)
+        if dist > reach:
+            return None
+        if dist < 1e-12:
+            return np.zeros(2), 0.0
+        return np.array([eu * c - ev * s, eu * s + ev * c]) / dist, dist
+
+    def intrudes(self, p: np.ndarray) -> bool:
+        """True when ``p`` is closer than the clearance to the footprint."""
+        near = self.away(p, self.clearance_m)
+        return near is not None and near[1] < self.clearance_m
+
+
+def walker_obstacles(cfg: SceneConfig) -> list[Obstacle]:
+    """The occluders walkers can meet (those wholly inside the rig's keep-out are out of their reach)."""
+    oc = cfg.occluders
+    return [Obstacle((o.x_m, o.y_m), math.radians(o.yaw_deg), (o.length_m / 2, o.width_m / 2),
+                     oc.walker_clearance_m)
+            for o in oc.all if not occluder_is_inner(cfg, o)]
+
+
+class Navigator:
+    """Routing for rooms with occluders in the walking area, whatever their layout.
+
+    A grid (NAV_CELL_M) over the walkable rectangle: cells where a walker's centre may not be (inside the
+    keep-out or an occluder's clearance) are walls, cells within ROUTE_EXTRA_M of them cost NAV_COST more
+    per metre so that ways keep off them. A walker goes straight to its goal while the straight way keeps
+    ROUTE_EXTRA_M off every wall, else down the goal's geodesic distance field (8-neighbour shortest
+    paths, relaxed with numpy until they settle)."""
+
+    def __init__(self, cfg: SceneConfig, obst: list[Obstacle], walkable: tuple):
+        xa, xb, ya, yb = walkable
+        h = NAV_CELL_M
+        self.x = np.linspace(xa, xb, max(2, int(round((xb - xa) / h)) + 1))
+        self.y = np.linspace(ya, yb, max(2, int(round((yb - ya) / h)) + 1))
+        self.hx, self.hy = self.x[1] - self.x[0], self.y[1] - self.y[0]
+        grid = np.stack(np.meshgrid(self.x, self.y, indexing="ij"), -1)
+        gap = np.hypot(grid[..., 0], grid[..., 1]) - cfg.walkers.rig_keepout_radius_m
+        for ob in obst:
+            gap = np.minimum(gap, ob.distance(grid) - ob.clearance_m)
+        self.gap = gap
+        self.open = gap >= 0
+        self.cost = np.where(gap < ROUTE_EXTRA_M, 1.0 + NAV_COST, 1.0)
+        start = np.unravel_index(np.argmax(np.where(self.open, gap, -np.inf)), gap.shape)
+        self.main = np.isfinite(self.field_from(start))  # the open cells connected to the most open one
+
+    def _cell(self, p) -> tuple[int, int]:
+        i = min(max(int(round((p[0] - self.x[0]) / self.hx)), 0), len(self.x) - 1)
+        j = min(max(int(round((p[1] - self.y[0]) / self.hy)), 0), len(self.y) - 1)
+        return i, j
+
+    def reachable(self, p, margin_m: float = ROUTE_EXTRA_M) -> bool:
+        """True where a goal or a start may be: connected to the rest, ``margin_m`` off every wall."""
+        c = self._cell(p)
+        return bool(self.main[c] and self.gap[c] >= margin_m)
+
+    def field_from(self, cell) -> np.ndarray:
+        """Geodesic distance (cost-weighted, m) of every cell from ``cell``; inf where walled off."""
+        d = np.full(self.gap.shape, np.inf)
+        d[cell] = 0.0
+        w = self.cost
+        steps = [(1, 0, self.hx), (0, 1, self.hy), (1, 1, math.hypot(self.hx, self.hy)),
+                 (1, -1, math.hypot(self.hx, self.hy))]
+        edges = []
+        for di, dj, length in steps:
+            for sgn in (1, -1):
+                a, b = _shift_slices(sgn * di, sgn * dj, d.shape)
+                edges.append((a, b, (w[a] + w[b]) / 2 * length))
+        while True:
+            before = d.copy()
+            for a, b, cost in edges:  # d[a] <- min(d[a], d[b] + cost)
+                np.minimum(d[a], d[b] + cost, out=d[a])
+            d[~self.open] = np.inf
+            if np.array_equal(d, before):
+                return d
+
+    def field(self, goal) -> dict:
+        """The goal's geodesic distance field, and a cache of which cells see the goal straight."""
+        return {"goal": np.asarray(goal, float), "d": self.field_from(self._cell(goal)), "seen": {}}
+
+    def _sees(self, cell: tuple, goal: np.ndarray) -> bool:
+        """The segment from ``cell`` to ``goal`` keeps ROUTE_EXTRA_M off every wall (sampled every half
+        cell)."""
+        p = np.array([self.x[cell[0]], self.y[cell[1]]])
+        n = int(math.hypot(*(goal - p)) / (NAV_CELL_M / 2)) + 2
+        pts = p + np.linspace(0.0, 1.0, n)[:, None] * (goal - p)
+        i = np.clip(np.rint((pts[:, 0] - self.x[0]) / self.hx).astype(int), 0, len(self.x) - 1)
+        j = np.clip(np.rint((pts[:, 1] - self.y[0]) / self.hy).astype(int), 0, len(self.y) - 1)
+        return bool(np.all(self.gap[i, j] >= ROUTE_EXTRA_M))
+
+    def direction(self, p: np.ndarray, goal: np.ndarray, field: dict) -> np.ndarray:
+        """Unit direction from ``p`` toward ``goal`` (whose :meth:`field` is ``field``)."""
+        to_goal = goal - p
+        dist = float(np.hypot(*to_goal))
+        if dist < 1e-9:
+            return np.zeros(2)
+        cell = self._cell(p)
+        seen = field["seen"].get(cell)
+        if seen is None:
+            seen = field["seen"][cell] = self._sees(cell, field["goal"])
+        if seen:
+            return to_goal / dist
+        field = field["d"]
+        # descend the field: its gradient over the 2 x 2 cells round p (walls count as the worst + a step)
+        fi = min(max(float(p[0] - self.x[0]) / self.hx, 0.0), len(self.x) - 1.001)
+        fj = min(max(float(p[1] - self.y[0]) / self.hy, 0.0), len(self.y) - 1.001)
+        i0, j0 = int(fi), int(fj)
+        tx, ty = fi - i0, fj - j0
+        q = field[i0:i0 + 2, j0:j0 + 2].copy()
+        if not np.isfinite(q).any():
+            return to_goal / dist
+        q[~np.isfinite(q)] = q[np.isfinite(q)].max() + 2 * NAV_CELL_M * (1 + NAV_COST)
+        gx = ((q[1, 0] - q[0, 0]) * (1 - ty) + (q[1, 1] - q[0, 1]) * ty) / self.hx
+        gy = ((q[0, 1] - q[0, 0]) * (1 - tx) + (q[1, 1] - q[1, 0]) * tx) / self.hy
+        g = float(np.hypot(gx, gy))
+        return np.array([-gx, -gy]) / g if g > 1e-12 else to_goal / dist
+
+
+def _shift_slices(di: int, dj: int, shape: tuple) -> tuple[tuple, tuple]:
+    """Index pairs (a, b) with b = a + (di, dj), both inside an array of ``shape``."""
+    def one(k, n):
+        return (slice(0, n - k), slice(k, n)) if k >= 0 else (slice(-k, n), slice(0, n + k))
+    (ai, bi), (aj, bj) = one(di, shape[0]), one(dj, shape[1])
+    return (ai, aj), (bi, bj)
+
+
+def _draw_goal(cfg: SceneConfig, pos: np.ndarray, rng: np.random.Generator,
+               nav: Navigator | None = None) -> np.ndarray:
+    """A goal in the walkable area outside the keep-out (and off the occluders): in the camera wedge with
+    the configured share."""
     xa, xb, ya, yb = _walkable(cfg)
     w = cfg.walkers
     cam_yaw = math.radians(cfg.camera.yaw_deg)
@@ -62,6 +223,8 @@ def _draw_goal(cfg: SceneConfig, pos: np.ndarray, rng: np.random.Generator) -> n
         if r_max - 0.1 <= r_min:
             continue
         goal = d * rng.uniform(r_min, r_max - 0.1)
+        if nav is not None and not nav.reachable(goal):
+            continue
         if best is None or np.linalg.norm(goal - pos) > np.linalg.norm(best - pos):
             best = goal
         if np.linalg.norm(goal - pos) > 1.0:
@@ -104,12 +267,16 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
     r_keep = w.rig_keepout_radius_m
     r_route = r_keep + ROUTE_EXTRA_M
     a_max = w.max_accel_mps2
+    obst = walker_obstacles(cfg)
+    nav = Navigator(cfg, obst, (xa, xb, ya, yb)) if obst else None
+    fields: list = [None] * k
 
     pos = np.zeros((k, 2))
-    for i in range(k):  # start positions: spread out, outside the keep-out
+    for i in range(k):  # start positions: spread out, outside the keep-out (and off the occluders)
         for _ in range(200):
             p = np.array([rng.uniform(xa, xb), rng.uniform(ya, yb)])
-            if np.hypot(*p) > r_route and all(np.hypot(*(p - pos[j])) > 1.0 for j in range(i)):
+            if (np.hypot(*p) > r_route and all(np.hypot(*(p - pos[j])) > 1.0 for j in range(i))
+                    and (nav is None or nav.reachable(p))):
                 break
         pos[i] = p
     vel = np.zeros((k, 2))
@@ -129,6 +296,10 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
         obstacles = [(np.array([1.0, 0.0]), p[0] - xa), (np.array([-1.0, 0.0]), xb - p[0]),
                      (np.array([0.0, 1.0]), p[1] - ya), (np.array([0.0, -1.0]), yb - p[1]),
                      (p / max(rho, 1e-9), rho - r_keep)]
+        for ob in obst:
+            near = ob.away(p, 2.0)
+            if near is not None:
+                obstacles.append((near[0], near[1] - ob.clearance_m))
         for j in range(k):
             if j != i:
                 d = p - pos[j]
@@ -155,7 +326,8 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
             if paused[i]:
                 if t >= pause_until[i]:
                     paused[i] = False
-                    goal[i] = _draw_goal(cfg, pos[i], rng)
+                    goal[i] = _draw_goal(cfg, pos[i], rng, nav)
+                    fields[i] = nav.field(goal[i]) if nav else None
                     stop_at_goal[i] = rng.uniform() < w.pause_probability
                     goal_since[i] = t
                 continue
@@ -164,7 +336,8 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
             speed_d = v_pref[i]
             if stop_at_goal[i]:
                 speed_d = min(speed_d, math.sqrt(2 * BRAKE * a_max * dist))
-            force = (_brake(_route(p, goal[i], r_route) * speed_d, p, i) - v) / TAU_S
+            way = nav.direction(p, goal[i], fields[i]) if nav else _route(p, goal[i], r_route)
+            force = (_brake(way * speed_d, p, i) - v) / TAU_S
             for j in range(k):  # other walkers
                 if j != i:
                     d = p - pos[j]
@@ -192,6 +365,14 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
                 out = p / max(rho, 1e-9)
                 p = out * r_keep
                 v = v - min(0.0, float(v @ out)) * out
+            hit = [ob for ob in obst if ob.intrudes(p)]
+            if hit:  # never into an occluder's clearance: slide along it, else stay
+                n_out = hit[0].away(pos[i])[0]
+                v = v - min(0.0, float(v @ n_out)) * n_out
+                p = pos[i] + v * dt
+                if (any(ob.intrudes(p) for ob in obst) or np.hypot(*p) < r_keep
+                        or not (xa <= p[0] <= xb and ya <= p[1] <= yb)):
+                    p, v = pos[i].copy(), np.zeros(2)
             pos[i], vel[i] = p, v
             vn = float(np.hypot(*v))
             if vn > 0.05:  # turn toward the direction of motion at a bounded rate
@@ -203,7 +384,8 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
                 paused[i] = True
                 pause_until[i] = t + dt + rng.uniform(*w.pause_range_s)
             elif (not stop_at_goal[i] and dist < ARRIVE_M) or t - goal_since[i] > STUCK_S:
-                goal[i] = _draw_goal(cfg, p, rng)
+                goal[i] = _draw_goal(cfg, p, rng, nav)
+                fields[i] = nav.field(goal[i]) if nav else None
                 stop_at_goal[i] = rng.uniform() < w.pause_probability
                 goal_since[i] = t
     t_s = np.arange(n) * dt

@@ -1,6 +1,8 @@
-"""The static scene as plain data: the rig's parts (room surfaces come from ``cfg.room.bounds_m``).
+"""The static scene as plain data: the rig's parts and the occluders' (room surfaces come from
+``cfg.room.bounds_m``).
 
-Camera and LIDAR build their geometry from these same parts, so both sensors see one rig.
+Camera and LIDAR build their geometry from these same parts (:func:`static_parts`), so both sensors see
+one rig and the same furniture.
 """
 
 from __future__ import annotations
@@ -53,6 +55,55 @@ def rig_parts(cfg: SceneConfig) -> list[StaticPart]:
     parts.append(StaticPart("lidar_body", "cylinder", (lid.x_m, lid.y_m, lid.height_m - 0.02),
                             (0.043, 0.043, 0.037), rgb=(0.25, 0.25, 0.27), reflectivity=0.2))
     return parts
+
+
+TABLE_TOP_M = 0.03     # table top thickness
+TABLE_LEG_M = 0.04     # table legs: square section
+BOARD_M = 0.02         # shelf sides and boards
+SHELF_PITCH_M = 0.4    # shelf boards about this far apart
+
+
+def occluder_parts(cfg: SceneConfig) -> list[StaticPart]:
+    """Each occluder of ``cfg.occluders`` as boxes: a box or cabinet is one solid box; a table a top on
+    four legs; a shelf two sides, a bottom, a top and boards about SHELF_PITCH_M apart (open front and
+    back, so walkers are seen through it in part)."""
+    parts = []
+    for i, o in enumerate(cfg.occluders.all):
+        yaw = math.radians(o.yaw_deg)
+        c, s = math.cos(yaw), math.sin(yaw)
+        hl, hw, h = o.length_m / 2, o.width_m / 2, o.height_m
+
+        def part(name, u, v, z, half, o=o, i=i, yaw=yaw, c=c, s=s):
+            """A box at (u, v) along the occluder's length / width axes, centre height z."""
+            centre = (o.x_m + u * c - v * s, o.y_m + u * s + v * c, z)
+            return StaticPart(f"occluder_{i}_{name}", "box", centre, half, yaw, rgb=tuple(o.rgb),
+                              reflectivity=o.reflectivity)
+
+        if o.kind in ("box", "cabinet"):
+            parts.append(part(o.kind, 0.0, 0.0, h / 2, (hl, hw, h / 2)))
+        elif o.kind == "table":
+            t = min(TABLE_TOP_M, h / 2)
+            parts.append(part("top", 0.0, 0.0, h - t / 2, (hl, hw, t / 2)))
+            leg = min(TABLE_LEG_M, hl, hw) / 2
+            for j, (su, sv) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
+                parts.append(part(f"leg{j}", su * (hl - leg), sv * (hw - leg), (h - t) / 2,
+                                  (leg, leg, (h - t) / 2)))
+        elif o.kind == "shelf":
+            b = min(BOARD_M, hl / 2, h / 4)
+            for j, su in enumerate((1, -1)):
+                parts.append(part(f"side{j}", su * (hl - b / 2), 0.0, h / 2, (b / 2, hw, h / 2)))
+            n = max(1, round((h - b) / SHELF_PITCH_M))
+            for j in range(n + 1):
+                z = b / 2 + j * (h - b) / n
+                parts.append(part(f"board{j}", 0.0, 0.0, z, (hl - b, hw, b / 2)))
+        else:
+            raise ValueError(f"occluder {i}: unknown kind {o.kind!r}")
+    return parts
+
+
+def static_parts(cfg: SceneConfig) -> list[StaticPart]:
+    """Every static part a sensor sees besides the room's surfaces: the rig, then the occluders."""
+    return rig_parts(cfg) + occluder_parts(cfg)
 
 
 def room_planes(cfg: SceneConfig) -> list[tuple[str, np.ndarray, float]]:
