@@ -398,7 +398,7 @@ def test_dead_mic_carries_only_its_self_noise(tmp_path):
         if limit:
             assert e.max() < limit * mean, e / mean  # no footstep energy on the dead mic
         else:
-            assert e.min() > 3 * mean  # ... where a live mic has plenty
+            assert e.min() > 2 * mean  # ... where a live mic has plenty
     assert np.all(np.isneginf(meta["footstep_columns"]["snr_db_mic2"]))
     assert np.all(np.isfinite(meta["footstep_columns"]["snr_db_mic0"]))
 

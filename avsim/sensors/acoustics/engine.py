@@ -83,7 +83,7 @@ class RoomSpec:
     mic_positions_m: tuple = ()  # (4, 3) nominal positions, world frame: the tail's coherence
     tail_seed: int = 0
     source_height_m: float = 0.005  # typical source height (footsteps): sets the tail's floor coherence
-    calibration_sources: int = 4  # footstep spots the late tail is calibrated on (source i with mic i)
+    calibration_sources: int = 4  # footstep spots the late tail is calibrated on (one mic each)
     walk_annulus_m: tuple = (0.9, 0.55)  # where footsteps are: rig keep-out radius, walkers' wall margin
     calib_max_s: float = 1.2  # longest time the tail's exact image sum runs to (then extrapolated)
     calib_stop_db: float = 40.0  # ... or until every band is this far below its peak
@@ -271,7 +271,7 @@ class RoomEngine:
 
     # -- late tail ---------------------------------------------------------------------------------
     def calibration_sources(self) -> np.ndarray:
-        """(S, 3) world: footstep spots the tail is calibrated on (source i with mic i % 4).
+        """(S, 3) world: footstep spots the tail is calibrated on (see :meth:`calibration_pairs`).
 
         Where walkers walk: at azimuths 30 + 90 i degrees round the rig (the mics' centre), midway
         between the rig's keep-out radius and the walls less the walkers' wall margin
@@ -289,6 +289,12 @@ class RoomEngine:
             r = 0.5 * (r_in + reach) if reach > r_in else max(reach, 0.0)
             out.append([*(rig + r * u), float(sp.source_height_m)])
         return np.asarray(out)
+
+    def calibration_pairs(self) -> list:
+        """[(source (3,), mic (3,))] world: source i with the mic on its side (i even) or across the rig
+        (i odd), so the calibration sees receivers near and far from the footstep."""
+        srcs, mics = self.calibration_sources(), self.mics_nominal
+        return [(srcs[i], mics[(i + 2 * (i % 2)) % len(mics)]) for i in range(len(srcs))]
 
     def late_image_trains(self, src, mic, t_max_s: float, t_min_s: float = 0.0, out=None) -> np.ndarray:
         """(B, n) octave-band impulse trains of every ISM image of order > N arriving in [t_min, t_max).
@@ -370,14 +376,12 @@ class RoomEngine:
     def calibrated_envelope(self, smooth_s: float = 0.01):
         """(B, n) per-sample late band energy (pair mean, smoothed) on t = k / fs, k < n, and t_end (s).
 
-        Computed on :meth:`calibration_sources` (source i with nominal mic i) in time shells until every
+        Computed on :meth:`calibration_pairs` (nominal mics) in time shells until every
         band is ``calib_stop_db`` below its peak (or ``calib_max_s``); beyond, each band continues with the
         exponential decay fitted to its last 40 %. Its cost is one-off per room (cached engine).
         """
         sp = self.spec
-        srcs = self.calibration_sources()
-        mics = self.mics_nominal
-        pairs = [(srcs[i], mics[i % len(mics)]) for i in range(len(srcs))]  # source i with mic i
+        pairs = self.calibration_pairs()
         t_cap = min(float(sp.calib_max_s), float(sp.tail_max_s))
         n_cap = int(math.ceil(t_cap * self.fs)) + 2
         trains = np.zeros((len(pairs), len(self.centers_hz), n_cap))

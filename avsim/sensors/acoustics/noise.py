@@ -155,12 +155,6 @@ def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: 
     return out
 
 
-def loop_segment(loops_x: list[np.ndarray], s0: int, s1: int) -> np.ndarray:
-    """(M, s1 - s0) float64: the sum of periodic loops (each (M, n_i)) over samples [s0, s1)."""
-    k = np.arange(s0, s1)
-    return sum(x[:, k % x.shape[1]].astype(np.float64) for x in loops_x)
-
-
 def diffuse_loops(mics_world, loops: tuple[int, ...], fs: int, c: float, slope: float, rng) -> list:
     """Diffuse-field loops (M, n_i) float32 (coherence sinc(2 pi f d / c)); their sum has unit power."""
     out = []
@@ -174,22 +168,3 @@ def self_noise_loops(n_mics: int, loops: tuple[int, ...], rng) -> list:
     """Independent white loops (M, n_i) float32; their sum has unit power."""
     return [rng.standard_normal((n_mics, n), dtype=np.float32) / np.float32(math.sqrt(len(loops)))
             for n in loops]
-
-
-def render_diffuse(mics_world, n_total: int, loops: tuple[int, ...], fs: int, c: float, slope: float,
-                   rng) -> np.ndarray:
-    """(4, n_total) float32: diffuse-field noise (coherence sinc(2 pi f d / c)), unit mean power."""
-    out = np.zeros((len(mics_world), n_total), np.float32)
-    for n in loops:
-        x = coherent_noise(rng, mics_world, n, fs, c, shape=lambda f: _slope(f, slope))
-        x /= math.sqrt(np.mean(x * x) * len(loops))
-        add_tiled(out, x)
-    return out
-
-
-def render_self_noise(n_mics: int, n_total: int, loops: tuple[int, ...], rng) -> np.ndarray:
-    """(M, n_total) float32 independent white noise, unit power (on the same loops)."""
-    out = np.zeros((n_mics, n_total), np.float32)
-    for n in loops:
-        add_tiled(out, rng.standard_normal((n_mics, n), dtype=np.float32) / np.float32(math.sqrt(len(loops))))
-    return out

@@ -25,7 +25,6 @@ from .noise import (
     diffuse_loops,
     draw_machines,
     loop_lengths,
-    loop_segment,
     render_machines,
     repeat_period_s,
     self_noise_loops,
@@ -195,22 +194,10 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         selfl = self_noise_loops(4, loops, rng_n)
         p_mach = _power(mach) if mach is not None else 0.0
         s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
-        amb_e = np.zeros((n_ev, 4))
-        self_e = np.zeros((n_ev, 4))
-        for i in range(n_ev):
-            s0 = int(np.clip(win_start[i].min(), 0, n_total))
-            s1 = int(np.clip(win_start[i].max() + win, 0, n_total))
-            if s1 <= s0:
-                continue
-            amb_seg = s_d * loop_segment(dif, s0, s1)
-            if mach is not None:
-                amb_seg += mach[:, s0:s1]
-            self_seg = p_self * loop_segment(selfl, s0, s1)
-            for m in range(4):
-                q0 = int(np.clip(win_start[i, m], s0, s1)) - s0
-                q1 = min(q0 + win, s1 - s0)
-                amb_e[i, m] = float(np.sum(amb_seg[m, q0:q1] ** 2))
-                self_e[i, m] = float(np.sum(self_seg[m, q0:q1] ** 2))
+        starts = np.clip(win_start, 0, n_total)
+        amb_e = _window_energy([(s_d, x) for x in dif] + ([(1.0, mach)] if mach is not None else []),
+                               starts, win, n_total)
+        self_e = _window_energy([(p_self, x) for x in selfl], starts, win, n_total)
         p_amb = p_mach + s_d**2 * float(np.mean([np.mean(x.astype(np.float64) ** 2) for x in dif]) * len(dif))
         if a.noise_mode == "snr" and n_ev:
             g = _solve_gain(sig_e, amb_e, self_e, a.snr_db)
@@ -249,7 +236,8 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         extra = rng_f.standard_normal(n_total, dtype=np.float32) * np.float32(
             P_REF * 10 ** (fault["noise_db_spl"] / 20))
         total[m_f] += extra
-        noise_e[:, m_f] += _window_energy(extra[None], win_start[:, m_f: m_f + 1], win)[:, 0]
+        noise_e[:, m_f] += _window_energy([(1.0, extra[None])], np.clip(win_start[:, m_f: m_f + 1], 0, n_total),
+                                          win, n_total)[:, 0]
         del extra
     gains = 10 ** (err["gain_db"] / 20)
     fs_pa = full_scale_pa(cfg)
@@ -298,16 +286,23 @@ def _power(x: np.ndarray) -> float:
     return float(sum(np.dot(r, r) for r in x.astype(np.float32, copy=False))) / x.size
 
 
-def _window_energy(x: np.ndarray, starts: np.ndarray, win: int) -> np.ndarray:
-    """(n_ev, M) energy of x[m] over [starts[e, m], starts[e, m] + win)."""
-    n = x.shape[1]
-    e = np.zeros(starts.shape)
-    for i in range(starts.shape[0]):
-        for m in range(starts.shape[1]):
-            s0 = int(np.clip(starts[i, m], 0, n))
-            seg = x[m, s0: min(n, s0 + win)].astype(np.float64)
-            e[i, m] = float(np.sum(seg * seg))
-    return e
+def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, chunk: int = 128) -> np.ndarray:
+    """(n_ev, M) energy over [starts[e, m], starts[e, m] + win) within [0, n_total) of a sum of parts.
+
+    parts : list of (scale, x (M, L)); x repeats with period L (a noise loop, or L >= n_total).
+    """
+    n_ev, n_m = starts.shape
+    out = np.zeros((n_ev, n_m))
+    mic = np.arange(n_m)[None, :, None]
+    for e0 in range(0, n_ev, chunk):
+        idx = starts[e0: e0 + chunk, :, None] + np.arange(win)  # (K, M, win)
+        valid = idx < n_total
+        seg = 0.0
+        for scale, x in parts:
+            seg = seg + float(scale) * x[mic, idx % x.shape[1]].astype(np.float64)
+        seg = np.where(valid, seg, 0.0)
+        out[e0: e0 + chunk] = np.einsum("kmw,kmw->km", seg, seg)
+    return out
 
 
 def _solve_gain(sig_e, amb_e, self_e, snr_db: float) -> float:
