@@ -120,24 +120,25 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     n = int(round(p.duration_s * fs))
     if k == 0:
         return np.zeros((0, n))
-    t = np.arange(n) / fs
+    f32 = np.float32  # computed in float32 (the level is set in float64 at the end)
+    t = (np.arange(n) / fs).astype(f32)
     toe = (kinds == "toe")[:, None]
-    jit = lambda s: np.exp(rng.normal(0, s, (k, 1)))
-    rise = p.rise_s * np.where(toe, p.toe_rise_scale, 1.0) * jit(0.1)
+    jit = lambda s: np.exp(rng.normal(0, s, (k, 1))).astype(f32)
+    rise = (p.rise_s * np.where(toe, p.toe_rise_scale, 1.0)).astype(f32) * jit(0.1)
     env_rise = np.where(t < rise, 0.5 - 0.5 * np.cos(np.pi * np.minimum(t / rise, 1.0)), 1.0)
 
     def decay(tau):
         return env_rise * np.exp(-np.maximum(t - rise, 0) / (tau * jit(0.08)))
 
-    tilt = np.where(toe, p.toe_tilt_db, 0.0)
+    tilt = np.where(toe, p.toe_tilt_db, 0.0).astype(f32)
     f0 = p.thump_hz * jit(0.04)
-    thump = decay(p.thump_decay_s) * np.sin(2 * np.pi * f0 * t + rng.uniform(-0.3, 0.3, (k, 1)))
+    thump = decay(p.thump_decay_s) * np.sin(2 * np.pi * f0 * t + rng.uniform(-0.3, 0.3, (k, 1)).astype(f32))
     thump += 0.35 * decay(p.thump_decay_s * 0.6) * np.sin(2 * np.pi * 2.3 * f0 * t)
     n_fft = sfft.next_fast_len(n, real=True)
-    noise = sfft.rfft(rng.standard_normal((3, k, n)), n_fft, axis=-1, workers=-1)
-    noise[0] *= _band_mask(p.click_lo_hz, p.click_hi_hz, fs, n_fft)
-    noise[1] *= _band_mask(p.scuff_lo_hz, p.scuff_hi_hz, fs, n_fft)
-    noise[2] *= _band_mask(40.0, 400.0, fs, n_fft)
+    noise = sfft.rfft(rng.standard_normal((3, k, n), dtype=f32), n_fft, axis=-1, workers=-1)
+    noise[0] *= _band_mask(p.click_lo_hz, p.click_hi_hz, fs, n_fft).astype(f32)
+    noise[1] *= _band_mask(p.scuff_lo_hz, p.scuff_hi_hz, fs, n_fft).astype(f32)
+    noise[2] *= _band_mask(40.0, 400.0, fs, n_fft).astype(f32)
     click, scuff, roll = sfft.irfft(noise, n_fft, axis=-1, workers=-1)[..., :n]
     click *= decay(p.click_decay_s)
     delay = 0.003 * jit(0.2)
@@ -149,12 +150,13 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
              (click, p.click_db + tilt + rng.normal(0, 1.0, (k, 1))),
              (scuff, p.scuff_db + tilt + rng.normal(0, 1.5, (k, 1))),
              (roll, p.roll_db + rng.normal(0, 1.0, (k, 1)))]
-    x = np.zeros((k, n))
+    x = np.zeros((k, n), f32)
     for c, db in parts:
-        r = np.sqrt(np.mean(c * c, axis=1, keepdims=True))
-        x += np.divide(c, r, out=np.zeros_like(c), where=r > 0) * 10 ** (db / 20)
+        r = np.sqrt(np.mean(c * c, axis=1, keepdims=True, dtype=np.float64))
+        x += np.divide(c, r, out=np.zeros_like(c), where=r > 0).astype(f32) * (10 ** (db / 20)).astype(f32)
     m = min(n, int(0.01 * fs))
-    x[:, n - m:] *= np.linspace(1, 0, m)
+    x[:, n - m:] *= np.linspace(1, 0, m, dtype=f32)
+    x = x.astype(np.float64)
     w = max(1, int(round(window_s * fs)))
     rms = np.sqrt(np.sum(x[:, :w] ** 2, axis=1) / w)
     return x * (P_REF * 10 ** (levels / 20) / rms)[:, None]

@@ -293,15 +293,18 @@ def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, chunk: int
     """
     n_ev, n_m = starts.shape
     out = np.zeros((n_ev, n_m))
-    mic = np.arange(n_m)[None, :, None]
     for e0 in range(0, n_ev, chunk):
         idx = starts[e0: e0 + chunk, :, None] + np.arange(win)  # (K, M, win)
         valid = idx < n_total
-        seg = 0.0
+        wrapped = {}
+        seg = np.zeros(idx.shape, np.float32)
         for scale, x in parts:
-            seg = seg + float(scale) * x[mic, idx % x.shape[1]].astype(np.float64)
-        seg = np.where(valid, seg, 0.0)
-        out[e0: e0 + chunk] = np.einsum("kmw,kmw->km", seg, seg)
+            L = x.shape[1]
+            if L not in wrapped:
+                wrapped[L] = (idx % L) + (np.arange(n_m) * L)[None, :, None]  # flat (mic, sample)
+            seg += np.float32(scale) * np.take(x.reshape(-1), wrapped[L])
+        seg *= valid
+        out[e0: e0 + chunk] = np.einsum("kmw,kmw->km", seg, seg, dtype=np.float64)
     return out
 
 
