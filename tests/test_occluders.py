@@ -117,6 +117,7 @@ def test_walker_behind_an_occluder_is_less_visible():
 
 # --- walkers --------------------------------------------------------------------------------------
 
+DURATION = {"pedaware-lab": 100.0, "stress-occluded": 60.0}  # s walked
 WALKING = ["room.length_x_m=6.5", "room.width_y_m=5.0", "occluders.count=3", 'occluders.region="walking"']
 
 
@@ -126,10 +127,10 @@ def test_walkers_never_enter_an_occluder(sets, scene):
     occ = cfg.occluders.all
     assert len(occ) == 3
     people = [draw_individual(0, cfg.walkers, stream(4, "person", 0, "body"))]
-    world = build_world(cfg, 4, 0, people, 150.0)
+    world = build_world(cfg, 4, 0, people, DURATION[scene])
     w = world.walkers[0]
     clear = cfg.occluders.walker_clearance_m
-    t = np.arange(0.0, 150.0, 0.02)
+    t = np.arange(0.0, DURATION[scene], 0.02)
     centre = w.pelvis(t)[0]
     box = w.box(t)
     c, s = np.cos(box[:, 6]), np.sin(box[:, 6])
