@@ -187,10 +187,10 @@ class CameraRenderer:
         self._static = None
 
     def _rig_touch(self) -> np.ndarray:
-        """Flat render-pixel indices of the rig's silhouette grown by one pixel. The rig is the only
-        static geometry that can stand between the camera and a walker, and a walker partly hidden by it
-        shows visible pixels right next to it (its silhouette is connected), so a walker whose mask
-        misses these pixels is not occluded by the rig."""
+        """Flat render-pixel indices of the silhouette of the static parts (rig and occluders) grown by
+        one pixel. Only they can stand between the camera and a walker, and a walker partly hidden by
+        one shows visible pixels right next to it (its silhouette is connected), so a walker whose mask
+        misses these pixels is not occluded by them."""
         mj = self.mj
         rig = sorted(i for i, nm in enumerate(self.index.geom_part) if nm in self.index.rig_parts)
         self._park_others([])
