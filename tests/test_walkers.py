@@ -79,6 +79,18 @@ def test_walkers_keep_apart_in_a_crowd(crowd_dataset):
                     assert np.hypot(*(pos[i] - pos[j]).T).min() > 0.5
 
 
+def test_a_crowd_keeps_walking(crowd_dataset):
+    """Three walkers in the 4.5 x 3.5 m lab meet head-on in the 0.3 m corridors beside the rig; a
+    blocked walker turns back, so nobody stands "walking" in a deadlock (they crept at ~0.1 m/s before)."""
+    for _, tr, _ in sessions(crowd_dataset):
+        for k in np.unique(tr["walker"]):
+            sel = tr["walker"] == k
+            v = np.hypot(np.diff(tr["pelvis_x"][sel]), np.diff(tr["pelvis_y"][sel])) / np.diff(tr["t_s"][sel])
+            moving = tr["walking"][sel][1:] > 0.5
+            assert np.median(v[moving]) > 0.3
+            assert np.mean(v[moving] < 0.25) < 0.5
+
+
 def test_gait_cadence_alternation_and_step_lengths(motion_dataset):
     for meta, tr, st in sessions(motion_dataset):
         heel = st["kind"] == "heel"

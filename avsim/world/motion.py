@@ -3,7 +3,9 @@
 Each walker heads for goals drawn over the room (a set share inside the camera's view wedge), routes
 around the rig's keep-out disc by its tangents (or, with occluders in the walking area, down the goal's
 geodesic distance field on a grid: :class:`Navigator`), slows to a stop before a pause, and is pushed
-away from walls, the rig, the occluders and the other walkers. Accelerations are bounded; speeds are
+away from walls, the rig, the occluders and the other walkers; a walker held up by another one for
+``BLOCKED_S`` turns back (a new goal on its far side), so walkers meeting head-on beside the rig do not
+deadlock. Accelerations are bounded; speeds are
 exactly zero while paused. A walker's centre never comes closer than ``occluders.walker_clearance_m``
 to an occluder's footprint.
 """
@@ -22,6 +24,9 @@ from .individuals import Individual
 TAU_S = 0.5            # relaxation time toward the desired velocity
 ARRIVE_M = 0.35        # a pass-through goal counts as reached inside this radius
 STUCK_S = 25.0         # a goal not reached in this time is dropped
+BLOCKED_S = 1.0        # a walker held below BLOCKED_MPS this long by another one turns away from it
+BLOCKED_MPS = 0.25
+BLOCKER_M = 1.5        # ... when that walker is this close
 MIN_GAP_M = 0.6        # closest approach of two walkers' centres
 BRAKE = 0.6            # share of the acceleration bound used to brake before walls and the rig
 NAV_CELL_M = 0.1       # grid step of the router for rooms with occluders in the walking area
@@ -199,9 +204,10 @@ def _shift_slices(di: int, dj: int, shape: tuple) -> tuple[tuple, tuple]:
 
 
 def _draw_goal(cfg: SceneConfig, pos: np.ndarray, rng: np.random.Generator,
-               nav: Navigator | None = None) -> np.ndarray:
+               nav: Navigator | None = None, away_from: np.ndarray | None = None) -> np.ndarray:
     """A goal in the walkable area outside the keep-out (and off the occluders): in the camera wedge with
-    the configured share."""
+    the configured share; with ``away_from``, on the far side of ``pos`` from that point (a walker
+    blocked by another turns back)."""
     xa, xb, ya, yb = _walkable(cfg)
     w = cfg.walkers
     cam_yaw = math.radians(cfg.camera.yaw_deg)
@@ -224,6 +230,8 @@ def _draw_goal(cfg: SceneConfig, pos: np.ndarray, rng: np.random.Generator,
             continue
         goal = d * rng.uniform(r_min, r_max - 0.1)
         if nav is not None and not nav.reachable(goal):
+            continue
+        if away_from is not None and float((goal - pos) @ (pos - away_from)) <= 0.0:
             continue
         if best is None or np.linalg.norm(goal - pos) > np.linalg.norm(best - pos):
             best = goal
@@ -286,6 +294,7 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
     goal = pos.copy()
     stop_at_goal = np.zeros(k, dtype=bool)
     goal_since = np.zeros(k)
+    slow_since = np.full(k, np.inf)  # since when a walking walker is held below BLOCKED_MPS
     v_pref = np.array([p.speed_mps for p in people])
     v_max = np.minimum(2.0, 1.3 * v_pref)
 
@@ -383,8 +392,17 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
                 vel[i] = 0.0
                 paused[i] = True
                 pause_until[i] = t + dt + rng.uniform(*w.pause_range_s)
-            elif (not stop_at_goal[i] and dist < ARRIVE_M) or t - goal_since[i] > STUCK_S:
-                goal[i] = _draw_goal(cfg, p, rng, nav)
+                continue
+            slow_since[i] = min(slow_since[i], t) if vn < BLOCKED_MPS and dist > ARRIVE_M else np.inf
+            blocker = None
+            if k > 1 and t - slow_since[i] > BLOCKED_S:
+                gaps = [float(np.hypot(*(p - pos[j]))) if j != i else np.inf for j in range(k)]
+                j = int(np.argmin(gaps))
+                blocker = pos[j].copy() if gaps[j] < BLOCKER_M else None
+            if ((not stop_at_goal[i] and dist < ARRIVE_M) or t - goal_since[i] > STUCK_S
+                    or blocker is not None):
+                slow_since[i] = np.inf
+                goal[i] = _draw_goal(cfg, p, rng, nav, away_from=blocker)
                 fields[i] = nav.field(goal[i]) if nav else None
                 stop_at_goal[i] = rng.uniform() < w.pause_probability
                 goal_since[i] = t
