@@ -427,7 +427,7 @@ class RoomEngine:
     def _build_tail(self):
         sp = self.spec
         rng = np.random.default_rng(np.random.SeedSequence([int(sp.tail_seed), 0x7A11]))
-        e, _ = self.calibrated_envelope()  # (B, n_cal): band energy per sample at t = k / fs
+        e, self.calib_t_s = self.calibrated_envelope()  # (B, n_cal): band energy per sample, t = k / fs
         n_cal = e.shape[1]
         t_cal = np.arange(n_cal) / self.fs
         slopes, icpts = [], []

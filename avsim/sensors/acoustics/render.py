@@ -236,8 +236,8 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         extra = rng_f.standard_normal(n_total, dtype=np.float32) * np.float32(
             P_REF * 10 ** (fault["noise_db_spl"] / 20))
         total[m_f] += extra
-        noise_e[:, m_f] += _window_energy([(1.0, extra[None])], np.clip(win_start[:, m_f: m_f + 1], 0, n_total),
-                                          win, n_total)[:, 0]
+        starts_f = np.clip(win_start[:, m_f: m_f + 1], 0, n_total)
+        noise_e[:, m_f] += _window_energy([(1.0, extra[None])], starts_f, win, n_total)[:, 0]
         del extra
     gains = 10 ** (err["gain_db"] / 20)
     fs_pa = full_scale_pa(cfg)
@@ -336,7 +336,10 @@ def engine_meta(eng) -> dict:
             "split_s": float(eng.split_s), "tail_end_s": float(getattr(eng, "tail_end_s", 0.0)),
             "frac_delay_length": eng.fdl, "octave_centers_hz": eng.centers_hz.tolist(),
             "absorption": eng.absorption.tolist(), "air_absorption_per_m": eng.air.tolist(),
-            "tail_realizations": s.n_realizations}
+            "tail_realizations": s.n_realizations,
+            "tail_calibration": {"method": "full-order ISM band energy (coherent image sum), pair mean",
+                                 "pairs_m": [[s_.tolist(), m_.tolist()] for s_, m_ in eng.calibration_pairs()],
+                                 "exact_to_s": float(getattr(eng, "calib_t_s", 0.0))}}
 
 
 def eng_rt60(eng) -> dict:
