@@ -337,9 +337,10 @@ def engine_meta(eng) -> dict:
             "frac_delay_length": eng.fdl, "octave_centers_hz": eng.centers_hz.tolist(),
             "absorption": eng.absorption.tolist(), "air_absorption_per_m": eng.air.tolist(),
             "tail_realizations": s.n_realizations,
-            "tail_calibration": {"method": "full-order ISM band energy (coherent image sum), pair mean",
-                                 "pairs_m": [[s_.tolist(), m_.tolist()] for s_, m_ in eng.calibration_pairs()],
-                                 "exact_to_s": float(getattr(eng, "calib_t_s", 0.0))}}
+            "tail_calibration": {
+                "method": "full-order ISM band energy (coherent image sum), pair mean",
+                "pairs_m": [[s_.tolist(), m_.tolist()] for s_, m_ in eng.calibration_pairs()],
+                "exact_to_s": float(getattr(eng, "calib_t_s", 0.0))}}
 
 
 def eng_rt60(eng) -> dict:
