@@ -86,9 +86,9 @@ def _fake(c_aps, a_aps, b_ap=0.01):
 def test_verdict_says_helped_hurt_or_no_difference_with_the_numbers():
     res = _fake([0.30, 0.34], [0.10, 0.12])
     v = value_of_sim.verdict(res)
-    assert v.startswith("Pretraining on randomised simulation helped")
+    assert v.startswith("Pretraining on randomised simulation helped in AP@avg")
     assert "32.0% with pretraining (c) vs 11.0% without (a), +21.0 points" in v
-    assert "Dx 0.40 vs 0.80 m" in v and "(b): 1.0%" in v
+    assert "Dx 0.40 vs 0.80 m (-0.40)" in v and "(b): 1.0%" in v
     assert value_of_sim.verdict(_fake([0.05], [0.20])).startswith("Pretraining on randomised simulation hurt")
     # a difference inside the seeds' spread is no difference
     assert "no clear difference" in value_of_sim.verdict(_fake([0.20, 0.30], [0.18, 0.26]))

@@ -368,17 +368,12 @@ def fmt(v: float | None, key: str, spread: float | None = None) -> str:
 
 
 def verdict(res: dict, cond: str = "light", key: str = "AP@avg") -> str:
-    """One plain sentence: did (c) beat (a) (and (b)) on the held-out target?"""
+    """Plain sentences: did (c) beat (a) on the held-out target, in ``key`` and in centre error?"""
     runs = res["runs"]
     if "rand+target" not in runs or "target" not in runs:
         return "Not run: (a) and (c) are both needed for a verdict."
     c, cs = mean_metric(runs["rand+target"], cond, key)
     a, as_ = mean_metric(runs["target"], cond, key)
-    b, _ = mean_metric(runs.get("lab", {}), cond, key)
-    cx, _ = mean_metric(runs["rand+target"], cond, "Dx")
-    ax, _ = mean_metric(runs["target"], cond, "Dx")
-    cy, _ = mean_metric(runs["rand+target"], cond, "Dy")
-    ay, _ = mean_metric(runs["target"], cond, "Dy")
     if None in (a, c):
         return "No verdict: a metric is missing."
     diff = c - a
@@ -389,14 +384,21 @@ def verdict(res: dict, cond: str = "light", key: str = "AP@avg") -> str:
         head = "Pretraining on randomised simulation helped"
     else:
         head = "Pretraining on randomised simulation hurt"
-    text = (f"{head}: {key} on the held-out target ({cond}) {100 * c:.1f}% with pretraining (c) vs "
+    text = (f"{head} in {key} on the held-out target ({cond}): {100 * c:.1f}% with pretraining (c) vs "
             f"{100 * a:.1f}% without (a), {100 * diff:+.1f} points")
-    if None not in (cx, ax, cy, ay):
-        text += f"; Dx {cx:.2f} vs {ax:.2f} m, Dy {cy:.2f} vs {ay:.2f} m"
+    b, _ = mean_metric(runs.get("lab", {}), cond, key)
     if b is not None:
         text += f"; the lab simulation alone (b): {100 * b:.1f}%"
     if len(res.get("seeds", [])) > 1:
         text += f" (means over seeds {res['seeds']}; ± = half the range; noise ≈ {100 * noise:.1f} points)"
+    errs = []
+    for k in ("Dx", "Dy"):
+        (ck, cks), (ak, aks) = mean_metric(runs["rand+target"], cond, k), mean_metric(runs["target"], cond, k)
+        if None not in (ck, ak):
+            spread = max(cks or 0.0, aks or 0.0) / 2
+            errs.append(f"{k} {ck:.2f} vs {ak:.2f} m ({ck - ak:+.2f}{'' if abs(ck - ak) > spread else ', within noise'})")
+    if errs:
+        text += ". Centre error with vs without pretraining: " + ", ".join(errs)
     return text + "."
 
 
