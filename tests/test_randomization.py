@@ -16,7 +16,8 @@ from avsim.config import SceneSpec, load_scene
 from avsim.generate import generate, make_request, session_config
 from avsim.io.verify import verify
 
-STRESS = ["stress-dark", "stress-occluded", "stress-noisy", "stress-crowd", "stress-out-of-view"]
+STRESS = ["stress-dark", "stress-occluded", "stress-noisy", "stress-crowd", "stress-out-of-view",
+          "stress-mic-fault"]
 N = 1000
 
 
@@ -87,9 +88,14 @@ def test_stress_presets_validate_alone_and_under_randomisation(name):
     combo.validate()
     cfgs = _draws(combo, 200, 2)
     for s, k in changed:
-        plain = [getattr(getattr(c, s), k) for c in cfgs]  # tuples as TOML lists
-        assert all((list(v) if isinstance(v, tuple) else v) == stress.sections[s][k]
-                   for v in plain), (name, s, k)
+        plain = [getattr(getattr(c, s), k) for c in cfgs]
+        want = stress.sections[s][k]
+        if isinstance(want, dict):  # the stress preset's own distribution: draws stay in its support
+            (dist, args), = want.items()
+            ok = (lambda v: v in args) if dist == "choice" else (lambda v: args[0] <= v <= args[1])
+        else:
+            ok = lambda v: (list(v) if isinstance(v, tuple) else v) == want  # noqa: E731  (tuples as TOML lists)
+        assert all(ok(v) for v in plain), (name, s, k)
 
 
 TINY_SETS = TINY[1::2]  # 96x54 camera at 10 fps, 512 LIDAR columns, 16 kHz audio
@@ -128,3 +134,5 @@ def test_stress_presets_generate_end_to_end(tmp_path):
     assert crowd["sessions"][0]["walkers"] == 3
     dark = json.loads((tmp_path / "stress-dark" / "session_000" / "meta.json").read_text())
     assert dark["camera"]["lighting"] == "dark"
+    fault = json.loads((tmp_path / "stress-mic-fault" / "session_000" / "meta.json").read_text())
+    assert fault["audio"]["mic_fault"]["kind"] in ("dead", "clipped")
