@@ -117,7 +117,7 @@ class Dataset:
     """A dataset folder (``dataset.json`` + session folders)."""
 
     def __init__(self, root: str | Path):
-        self.root = Path(root)
+        self.root = Path(root).resolve()  # sessions are resolved too (safe_join): paths relate
         path = self.root / "dataset.json"
         if not path.is_file():
             raise ConfigError(f"{self.root}: not an avsim dataset (dataset.json missing)")

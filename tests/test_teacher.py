@@ -218,3 +218,11 @@ def test_a_box_detector_replaces_the_boxes_and_d_follows_the_exact_rule(labelled
     m = teacher.evaluate_teacher(copy)
     assert m["D_accuracy"] == 1.0 and m["AP@0.50"] == 1.0
     assert m["mask_iou"] >= 0.5
+
+
+def test_label_dataset_takes_a_relative_path(labelled, monkeypatch):
+    root, _ = labelled
+    before = {p: p.read_bytes() for p in sorted(root.glob("*/teacher.csv"))}
+    monkeypatch.chdir(root.parent)
+    teacher.label_dataset(root.name)  # `avsim label ds` from the dataset's parent folder
+    assert {p: p.read_bytes() for p in sorted(root.glob("*/teacher.csv"))} == before
