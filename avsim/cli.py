@@ -107,10 +107,19 @@ def _rir(args: argparse.Namespace) -> int:
 
 
 def _label(args: argparse.Namespace) -> int:
-    from .teacher import evaluate_teacher, label_dataset  # noqa: PLC0415
+    from .teacher import evaluate_teacher, label_dataset, teacher_copy  # noqa: PLC0415
 
+    if args.copy_to:  # check the target before the (long) labelling
+        from .io.files import check_output_dir  # noqa: PLC0415
+        from .teacher import TEACHER_COPY_MARKER  # noqa: PLC0415
+
+        check_output_dir(Path(args.copy_to), args.overwrite, TEACHER_COPY_MARKER, "a teacher-labelled copy")
     label_dataset(Path(args.dir))
     print(f"teacher labels written into {args.dir} (teacher.csv, teacher_masks/ per session)")
+    if args.copy_to:
+        counts = teacher_copy(Path(args.dir), Path(args.copy_to), overwrite=args.overwrite)
+        print(f"teacher-labelled copy for avsim train in {args.copy_to}: {counts['kept_teacher']} samples "
+              "with a teacher box")
     if args.evaluate:
         import json  # noqa: PLC0415
 
@@ -200,6 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("dir", help="dataset folder (ingested real data, or generated)")
     lb.add_argument("--evaluate", action="store_true",
                     help="also compare the teacher with the exact labels (simulated data)")
+    lb.add_argument("--copy-to", default=None, metavar="OUT",
+                    help="also write a copy (hard links) whose samples carry the teacher's labels, for avsim train")
+    lb.add_argument("--overwrite", action="store_true", help="replace an earlier --copy-to folder")
     lb.set_defaults(func=_label)
 
     from .train.cli import add_parsers as add_train_parsers  # noqa: PLC0415  (torch is imported on use)

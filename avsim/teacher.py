@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -711,6 +713,95 @@ def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
             progress(n + 1, len(data.sessions))
     refresh_checksums(data.root, touched)
     return summary
+
+
+#: Box columns of samples.csv / teacher.csv, and the marker file of a teacher-labelled copy.
+LABEL_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
+TEACHER_COPY_MARKER = ".teacher-copy"
+
+
+def _link_tree(src: Path, dst: Path, skip) -> None:
+    """Hard-link (else copy) every file of ``src`` into ``dst`` except those ``skip(rel)`` names."""
+    for f in sorted(src.rglob("*")):
+        rel = f.relative_to(src)
+        if f.is_dir() or skip(rel):
+            continue
+        (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(f, dst / rel)
+        except OSError:
+            shutil.copy2(f, dst / rel)
+
+
+def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> dict:
+    """A copy of a teacher-labelled dataset (``avsim label`` run on it) whose labels are the teacher's,
+    for ``avsim train`` (``avsim label DIR --copy-to OUT``): how real recordings become training data.
+
+    Per session: ``samples.csv`` gets the box, in_fov and walker (= the detection) of each sample's
+    highest-scoring teacher detection; samples without one are no longer ``kept`` (nothing to learn
+    from); ``camera.csv`` keeps frame, t_s, file and points ``mask_file`` at the sample's teacher mask
+    (so the person mask S is the teacher's); the exact masks, ``trajectory.csv``, ``footsteps.csv`` and
+    the per-walker camera columns are left out. Files are hard links where possible. Returns counts.
+    """
+    from .dataset import open as open_dataset  # noqa: PLC0415
+    from .io.files import check_output_dir, read_csv, replace_dir, write_csv, write_json  # noqa: PLC0415
+    from .samples import FORMATS  # noqa: PLC0415
+
+    src, final = Path(src).resolve(), Path(dst).resolve()
+    data = open_dataset(src)
+    if final == src or final.is_relative_to(src) or src.is_relative_to(final):
+        raise ConfigError(f"--copy-to {final}: must lie outside the labelled dataset {src}")
+    check_output_dir(final, overwrite, TEACHER_COPY_MARKER, "a teacher-labelled copy")
+    dst = final.parent / f".{final.name}.partial"
+    shutil.rmtree(dst, ignore_errors=True)
+    dst.mkdir(parents=True)
+    counts = {"samples": 0, "kept_exact": 0, "kept_teacher": 0}
+    exact_only = {"samples.csv", "camera.csv", "trajectory.csv", "footsteps.csv"}
+    for s in data.sessions:
+        rel = s.dir.relative_to(src)
+        if not (s.dir / "teacher.csv").is_file():
+            raise ConfigError(f"{s.dir}: no teacher.csv; run `avsim label {src}` first")
+        out = dst / rel
+        _link_tree(s.dir, out, lambda r: str(r) in exact_only or r.name.endswith("_mask.png"))
+        S, T, C = s.samples, read_csv(s.dir / "teacher.csv"), s.frames
+        first = np.unique(S["sample"], return_index=True)[1]  # one row per sample (the student's unit)
+        S = {k: v[first] for k, v in S.items()}
+        n = len(S["sample"])
+        box = np.full((n, 7), np.nan)
+        walker, in_fov, has = np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool)
+        mask_of = {}
+        for i, sid in enumerate(S["sample"].astype(int)):
+            rows = np.flatnonzero(T["sample"].astype(int) == sid)
+            if not len(rows):
+                continue
+            mask_of.setdefault(int(S["frame"][i]), str(T["mask_file"][rows[0]]))
+            dets = rows[T["det"][rows] >= 0]
+            if len(dets):
+                best = dets[np.argmax(T["score"][dets])]
+                box[i] = [T[c][best] for c in LABEL_COLUMNS]
+                walker[i], in_fov[i], has[i] = int(T["det"][best]), int(T["in_fov"][best]), True
+            else:
+                in_fov[i] = int(T["in_fov"][rows[0]])
+        kept = (S["kept"] > 0.5) & has
+        counts["samples"] += n
+        counts["kept_exact"] += int(np.sum(S["kept"] > 0.5))
+        counts["kept_teacher"] += int(kept.sum())
+        new = {"sample": S["sample"].astype(int), "walker": walker, "t_start_s": S["t_start_s"],
+               "t_center_s": S["t_center_s"], "energy": S["energy"], "kept": kept.astype(int),
+               "split": S["split"], "frame": S["frame"].astype(int), "scan": S["scan"].astype(int),
+               "in_fov": in_fov, **{c: box[:, j] for j, c in enumerate(LABEL_COLUMNS)}}
+        write_csv(out / "samples.csv", new, FORMATS)
+        frames = C["frame"].astype(int)
+        use = np.array([f in mask_of for f in frames], bool)
+        write_csv(out / "camera.csv", {"frame": frames[use], "t_s": C["t_s"][use], "file": C["file"][use],
+                                       "mask_file": np.array([mask_of[f] for f in frames[use]], str)})
+    manifest = dict(data.manifest)
+    manifest["labels"] = {"source": "teacher", "teacher_copy_of": str(src)}
+    write_json(dst / "dataset.json", manifest)
+    (dst / TEACHER_COPY_MARKER).write_text(str(src) + "\n")
+    refresh_checksums(dst)
+    replace_dir(dst, final)
+    return counts
 
 
 def _read_mask(path: Path) -> np.ndarray:

@@ -11,6 +11,7 @@ import pytest
 pytest.importorskip("torch")
 
 from avsim import dataset, teacher  # noqa: E402
+from conftest import run_cli  # noqa: E402
 from avsim.config import ConfigError  # noqa: E402
 from avsim.io.files import read_csv  # noqa: E402
 from avsim.train.experiments import stress_suites, value_of_sim  # noqa: E402
@@ -122,7 +123,7 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
     shutil.copytree(tiny_dataset, src)
     teacher.label_dataset(src)
     dst = tmp_path / "copy"
-    counts = value_of_sim.teacher_copy(src, dst)
+    counts = teacher.teacher_copy(src, dst)
     assert (dst / ".teacher-copy").is_file()
     assert not list(dst.rglob("*_mask.png")) and not list(dst.rglob("trajectory.csv"))
     kept_total = 0
@@ -135,8 +136,8 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
                 assert S["kept"][i] == 0
                 continue
             best = rows[np.argmax(T["score"][rows])]
-            np.testing.assert_allclose([S[c][i] for c in value_of_sim.LABEL_COLUMNS],
-                                       [T[c][best] for c in value_of_sim.LABEL_COLUMNS], atol=1e-5)
+            np.testing.assert_allclose([S[c][i] for c in teacher.LABEL_COLUMNS],
+                                       [T[c][best] for c in teacher.LABEL_COLUMNS], atol=1e-5)
             assert S["in_fov"][i] == T["in_fov"][best] and S["walker"][i] == T["det"][best]
             kept_total += int(S["kept"][i])
     assert kept_total == counts["kept_teacher"] <= counts["kept_exact"]
@@ -155,5 +156,11 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
             checked += int(want.any())
         offset += len(s.samples["sample"])
     assert checked > 0
-    with pytest.raises(ConfigError, match="not a teacher copy"):
-        value_of_sim.teacher_copy(src, src)
+    with pytest.raises(ConfigError, match="outside the labelled dataset"):
+        teacher.teacher_copy(src, src / "inside")
+    with pytest.raises(ConfigError, match="not empty"):
+        teacher.teacher_copy(src, dst)
+    before = {p.relative_to(dst): p.read_bytes() for p in dst.rglob("*") if p.is_file()}
+    run_cli("label", str(src), "--copy-to", str(dst), "--overwrite")  # the user's command, same copy
+    assert {p.relative_to(dst): p.read_bytes() for p in dst.rglob("*") if p.is_file()} == before
+    assert not list(tmp_path.glob(".*partial"))

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from avsim.config import ConfigError
+from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 
 # Student settings (flags of `avsim train`): AV-PedAware, frozen random ResNet18 (no ImageNet weights
 # offline), cached backbone features. "cpu" fits ~45 min for the whole experiment on 2 shared cores
@@ -50,7 +51,6 @@ SETTINGS = {
              "gen": ["samples.sensors=samples", "camera.width_px=96", "camera.height_px=54", "camera.fps=10",
                      "lidar.columns=512", "mics.fs_hz=16000"]},
 }
-LABEL_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
 # Rows of the report: run id -> (label, what it is)
 RUNS = {"target": ("(a) target alone", "target sessions, teacher labels"),
         "lab": ("(b) pedaware-lab sim alone", "simulated lab, exact labels"),
@@ -168,87 +168,6 @@ def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | 
 
 # --- teacher labels as the student's labels ------------------------------------------------------------
 
-def _link_tree(src: Path, dst: Path, skip) -> None:
-    for f in sorted(src.rglob("*")):
-        rel = f.relative_to(src)
-        if f.is_dir() or skip(rel):
-            continue
-        (dst / rel).parent.mkdir(parents=True, exist_ok=True)
-        try:
-            os.link(f, dst / rel)
-        except OSError:
-            shutil.copy2(f, dst / rel)
-
-
-def teacher_copy(src: Path, dst: Path) -> dict:
-    """A copy of a teacher-labelled dataset (``avsim label`` run on it) whose labels are the teacher's.
-
-    Per session: ``samples.csv`` gets the box, in_fov and walker (= the detection) of each sample's
-    highest-scoring teacher detection; samples without one are no longer ``kept`` (nothing to learn
-    from); ``camera.csv`` keeps frame, t_s, file and points ``mask_file`` at the sample's teacher mask
-    (so the person mask S is the teacher's); the exact masks, ``trajectory.csv``, ``footsteps.csv`` and
-    the per-walker camera columns are left out. Files are hard links where possible. Returns counts.
-    """
-    from avsim import open as open_dataset
-    from avsim.io.files import read_csv, write_csv, write_json
-    from avsim.samples import FORMATS
-    from avsim.teacher import refresh_checksums
-
-    src, dst = Path(src).resolve(), Path(dst).resolve()
-    data = open_dataset(src)
-    if dst.exists():
-        if not (dst / ".teacher-copy").is_file():
-            raise ConfigError(f"{dst}: exists and is not a teacher copy; refusing to replace it")
-        shutil.rmtree(dst)
-    dst.mkdir(parents=True)
-    counts = {"samples": 0, "kept_exact": 0, "kept_teacher": 0}
-    exact_only = {"samples.csv", "camera.csv", "trajectory.csv", "footsteps.csv"}
-    for s in data.sessions:
-        rel = s.dir.relative_to(src)
-        if not (s.dir / "teacher.csv").is_file():
-            raise ConfigError(f"{s.dir}: no teacher.csv; run `avsim label {src}` first")
-        out = dst / rel
-        _link_tree(s.dir, out, lambda r: str(r) in exact_only or r.name.endswith("_mask.png"))
-        S, T, C = s.samples, read_csv(s.dir / "teacher.csv"), s.frames
-        first = np.unique(S["sample"], return_index=True)[1]  # one row per sample (the student's unit)
-        S = {k: v[first] for k, v in S.items()}
-        n = len(S["sample"])
-        box = np.full((n, 7), np.nan)
-        walker, in_fov, has = np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool)
-        mask_of = {}
-        for i, sid in enumerate(S["sample"].astype(int)):
-            rows = np.flatnonzero(T["sample"].astype(int) == sid)
-            if not len(rows):
-                continue
-            mask_of.setdefault(int(S["frame"][i]), str(T["mask_file"][rows[0]]))
-            dets = rows[T["det"][rows] >= 0]
-            if len(dets):
-                best = dets[np.argmax(T["score"][dets])]
-                box[i] = [T[c][best] for c in LABEL_COLUMNS]
-                walker[i], in_fov[i], has[i] = int(T["det"][best]), int(T["in_fov"][best]), True
-            else:
-                in_fov[i] = int(T["in_fov"][rows[0]])
-        kept = (S["kept"] > 0.5) & has
-        counts["samples"] += n
-        counts["kept_exact"] += int(np.sum(S["kept"] > 0.5))
-        counts["kept_teacher"] += int(kept.sum())
-        new = {"sample": S["sample"].astype(int), "walker": walker, "t_start_s": S["t_start_s"],
-               "t_center_s": S["t_center_s"], "energy": S["energy"], "kept": kept.astype(int),
-               "split": S["split"], "frame": S["frame"].astype(int), "scan": S["scan"].astype(int),
-               "in_fov": in_fov, **{c: box[:, j] for j, c in enumerate(LABEL_COLUMNS)}}
-        write_csv(out / "samples.csv", new, FORMATS)
-        frames = C["frame"].astype(int)
-        use = np.array([f in mask_of for f in frames], bool)
-        write_csv(out / "camera.csv", {"frame": frames[use], "t_s": C["t_s"][use], "file": C["file"][use],
-                                       "mask_file": np.array([mask_of[f] for f in frames[use]], str)})
-    manifest = dict(data.manifest)
-    manifest["labels"] = {"source": "teacher", "teacher_copy_of": str(src)}
-    write_json(dst / "dataset.json", manifest)
-    (dst / ".teacher-copy").write_text(str(src) + "\n")
-    refresh_checksums(dst)
-    return counts
-
-
 # --- the experiment ---------------------------------------------------------------------------------
 
 def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall", target_train: str = "4x2",
@@ -291,7 +210,7 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         teacher_json.write_text(text[text.index("{"):])
     teacher = json.loads(teacher_json.read_text())
     tcopy = d / "target-train-teacher"
-    if not (tcopy / ".teacher-copy").is_file():
+    if not (tcopy / TEACHER_COPY_MARKER).is_file():
         (out / "teacher_copy.json").write_text(json.dumps(teacher_copy(tt, tcopy)) + "\n")
     copy_counts = json.loads((out / "teacher_copy.json").read_text())
 
@@ -496,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["main", "report", "run", "teacher_copy", "verdict"]
+__all__ = ["main", "report", "run", "verdict"]
 
 if __name__ == "__main__":
     sys.exit(main())
