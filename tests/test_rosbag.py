@@ -433,3 +433,20 @@ def test_ingest_a_rig_style_bag(fmt, tmp_path):
     assert meta["lidar"]["rate_hz"] == pytest.approx(10.0)
     smp = read_csv(d / "samples.csv")
     assert len(smp["sample"]) == int(len(a) / fs / 0.4)
+
+
+def test_a_real_recording_becomes_training_data(bags, tmp_path):
+    """ingest → label --copy-to: the copy carries the teacher's boxes as the samples' labels."""
+    ing, copy = tmp_path / "ingested", tmp_path / "teacher"
+    ingest(bags["ros2"], ing)
+    assert "x" not in read_csv(ing / "session_000" / "samples.csv")  # a bag carries no labels
+    run_cli("label", str(ing), "--copy-to", str(copy))
+    assert verify(copy) == []
+    S = read_csv(copy / "session_000" / "samples.csv")
+    T = read_csv(ing / "session_000" / "teacher.csv")
+    kept = np.flatnonzero(S["kept"] > 0.5)
+    assert len(kept) > 0
+    for i in kept:  # a kept sample's box is its best teacher detection
+        rows = np.flatnonzero((T["sample"] == S["sample"][i]) & (T["det"] >= 0))
+        best = rows[np.argmax(T["score"][rows])]
+        assert [S[c][i] for c in "xyz"] == pytest.approx([T[c][best] for c in "xyz"], abs=1e-5)
