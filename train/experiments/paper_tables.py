@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from avsim.config import ConfigError
+from avsim.io.files import write_text
 
 # The paper's numbers: (Dx m, Dy m, AP@0.3 %, AP@avg %).
 PAPER_LIGHT = {"visualnet": (0.42, 0.55, 38.6, 37.1), "audionet": (0.58, 0.60, 29.0, 24.8),
@@ -173,8 +174,8 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None 
         results["runs"][run_id] = {"model": name, "overrides": over, "train_s": t_train,
                                    "samples_per_s": [h.get("samples_per_s") for h in hist],
                                    "conditions": ev["conditions"], "dark_source": ev["dark_source"]}
-        (out / "results.json").write_text(json.dumps(results, indent=1, default=str) + "\n")
-    (out / "report.md").write_text(report(results))
+        write_text(out / "results.json", json.dumps(results, indent=1, default=str) + "\n")
+    write_text(out / "report.md", report(results))
     return results
 
 

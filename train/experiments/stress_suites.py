@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from avsim.config import ConfigError
+from avsim.io.files import write_json, write_text
 
 from .value_of_sim import SETTINGS, check_scenes, evaluate, fmt, generate, parse_sessions
 
@@ -90,10 +91,10 @@ def run(checkpoint: Path, out: Path, suites: list[str], *, sessions: str = "2x1"
         ev = evaluate(checkpoint, data, out / "evals" / f"{tag}.json", log=log)
         res["suites"][tag] = {"scene": suite, "concurrent": k, "conditions": ev["conditions"],
                               "dark_source": ev.get("dark_source")}
-        (out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+        write_json(out / "results.json", res)
     res["wall_s"] = time.perf_counter() - t0
-    (out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
-    (out / "report.md").write_text(report(res))
+    write_json(out / "results.json", res)
+    write_text(out / "report.md", report(res))
     return res
 
 
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"stress_suites: error: {exc}", file=sys.stderr)
         return 2
     if args.report:
-        Path(args.report).write_text(report(res))
+        write_text(Path(args.report), report(res))
     print(f"wrote {Path(args.out) / 'report.md'} ({len(res['suites'])} suites)")
     return 0
 

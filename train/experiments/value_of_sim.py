@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from avsim.config import ConfigError
+from avsim.io.files import write_json, write_text
 from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 
 # Student settings (flags of `avsim train`): AV-PedAware, frozen random ResNet18 (no ImageNet weights
@@ -147,7 +148,7 @@ def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, in
         args += ["--init", init]
     t0 = time.perf_counter()
     avsim(*args, log=log)
-    state.write_text(json.dumps({"epochs": epochs, "train_s": time.perf_counter() - t0}) + "\n")
+    write_text(state, json.dumps({"epochs": epochs, "train_s": time.perf_counter() - t0}) + "\n")
     return last
 
 
@@ -207,11 +208,11 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
     teacher_json = out / "teacher_eval.json"
     if not teacher_json.is_file():
         text = timed("label", avsim, "label", tt, "--evaluate", log=log, capture=True)
-        teacher_json.write_text(text[text.index("{"):])
+        write_text(teacher_json, text[text.index("{"):])
     teacher = json.loads(teacher_json.read_text())
     tcopy = d / "target-train-teacher"
     if not (tcopy / TEACHER_COPY_MARKER).is_file():
-        (out / "teacher_copy.json").write_text(json.dumps(teacher_copy(tt, tcopy)) + "\n")
+        write_text(out / "teacher_copy.json", json.dumps(teacher_copy(tt, tcopy)) + "\n")
     copy_counts = json.loads((out / "teacher_copy.json").read_text())
 
     cache = out / "feature-cache"
@@ -231,7 +232,7 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         ev = timed("eval", evaluate, ck, te, evals_dir / f"{run_id}-s{seed}.json", cache_dir=cache, log=log)
         results["runs"].setdefault(run_id, {})[str(seed)] = ev["conditions"]
         results["dark_source"] = ev.get("dark_source")
-        (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+        write_json(out / "results.json", results)
         return ck
 
     # the simulation runs once (first seed); the target-side runs once per seed, (c) from that one model
@@ -242,8 +243,8 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         one("target", seed, tcopy, target_epochs)
         one("target-exact", seed, tt, target_epochs)
     results["timings_s"] = {**timings, "total": time.perf_counter() - t_start}
-    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
-    (out / "report.md").write_text(report(results))
+    write_json(out / "results.json", results)
+    write_text(out / "report.md", report(results))
     return results
 
 
@@ -409,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"value_of_sim: error: {exc}", file=sys.stderr)
         return 2
     if args.report:
-        Path(args.report).write_text(report(res))
+        write_text(Path(args.report), report(res))
     print(f"wrote {Path(args.out) / 'report.md'}")
     print(verdict(res))
     return 0
