@@ -335,14 +335,14 @@ def generate(req: Request, overwrite: bool = False, resume: bool = False, comman
     prepare_output(req, overwrite, resume)
     out = req.out
     n = len(req.sessions)
-    done = {i for i in range(n) if resume and (out / session_name(i) / "meta.json").is_file()}
-    check_free_space(req, [i for i in range(n) if i not in done], overwrite)
+    # sessions to write: all of them, or with --resume those without a finished meta.json
+    todo = [i for i in range(n) if not (resume and (out / session_name(i) / "meta.json").is_file())]
+    check_free_space(req, todo, overwrite)
     if overwrite and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / RUN_FILE, req.identity())
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
-    todo = [i for i in range(n) if not (out / session_name(i) / "meta.json").is_file()]
     results: dict[int, dict] = {}
     for i in range(n):
         if i not in todo:
