@@ -307,6 +307,8 @@ class RoomEngine:
         phase (axial / tangential modes ring longer than the ray limit), and between an absorbing pair
         of walls only the layers without a reflection on them survive. ``out``: add into it (shells).
         """
+        from scipy.sparse import csc_matrix
+
         fs, c, L = self.fs, self.c, self.size
         s = np.asarray(src, float) - self.origin
         m = np.asarray(mic, float) - self.origin
@@ -315,10 +317,6 @@ class RoomEngine:
         out = np.zeros((n_b, int(math.ceil(t_max_s * fs)) + 2)) if out is None else out
         n_len = out.shape[-1]
         r_lo, r_hi = c * t_min_s, c * t_max_s
-        # Spreading and air absorption per arrival sample (their change within a sample is < 0.1 % for
-        # the late images): the inner loop is gathers, and a bincount per band for many rows at once.
-        d_s = np.maximum(np.arange(n_len) * (c / fs), 1e-3)
-        spread = np.exp(-0.5 * self.air[:, None] * d_s[None]) / d_s[None]  # (B, n_len)
         ax = []
         for a in range(3):
             k = np.arange(-int(r_hi / (2 * L[a])) - 2, int(r_hi / (2 * L[a])) + 3)
@@ -327,34 +325,49 @@ class RoomEngine:
             hi = np.concatenate([np.abs(k), np.abs(k)])  # ... and on the wall at L
             ax.append((X, lo + hi, np.exp(lo[None] * lr[2 * a][:, None] + hi[None] * lr[2 * a + 1][:, None])))
         (X, ox, ax_x), (Y, oy, ay), (Z, oz, az) = ax
-        oyz = (oy[:, None] + oz[None]).ravel()
-        ayz = (ay[:, :, None] * az[:, None, :]).reshape(n_b, -1)  # (B, Ny*Nz) reflection amplitude
+        # The (y, z) image columns sorted by their squared distance: for each x layer, the images of the
+        # shell [r_lo, r_hi) are one contiguous run (two binary searches, no mask over all columns).
         dyz2 = (Y[:, None] ** 2 + Z[None] ** 2).ravel()
-        idx, amps, count = [], [], 0
+        order = np.argsort(dyz2, kind="stable")
+        dyz2 = dyz2[order]
+        oyz = (oy[:, None] + oz[None]).ravel()[order]
+        ayz = np.ascontiguousarray((ay[:, :, None] * az[:, None, :]).reshape(n_b, -1)[:, order].T)  # (N, B)
+        n_ord = self.spec.order
+        acc = np.zeros((n_b, n_len))
+        chunk = 1 << 19
+        buf_i = np.empty(chunk + len(dyz2), np.intp)  # arrival sample of each image
+        buf_w = np.empty((chunk + len(dyz2), n_b))  # ... and its band reflection amplitudes
+        count = 0
 
-        def flush():
-            i0, w = np.concatenate(idx), np.concatenate(amps, axis=1)
-            for b in range(n_b):
-                out[b] += np.bincount(i0, w[b], minlength=n_len)
-            idx.clear()
-            amps.clear()
+        def flush(k):
+            # Reflection amplitudes summed per arrival sample: a one-hot (n_len, k) sparse matrix times
+            # the (k, B) amplitudes, one pass over the images.
+            hot = csc_matrix((np.ones(k), buf_i[:k], np.arange(k + 1)), shape=(n_len, k))
+            acc[:] += (hot @ buf_w[:k]).T
 
         for i in np.nonzero(np.abs(X) < r_hi)[0]:
-            d2 = X[i] ** 2 + dyz2
-            sel = np.flatnonzero((d2 >= r_lo * r_lo) & (d2 < r_hi * r_hi) & (ox[i] + oyz > self.spec.order))
-            if not len(sel):
+            x2 = X[i] ** 2
+            j0, j1 = np.searchsorted(dyz2, (r_lo * r_lo - x2, r_hi * r_hi - x2))
+            if j1 <= j0:
                 continue
-            i0 = np.rint(np.sqrt(d2[sel]) * (fs / c)).astype(np.intp)
-            amp = ayz[:, sel] * spread[:, i0]
-            amp *= ax_x[:, i][:, None]
-            idx.append(i0)
-            amps.append(amp)
-            count += len(i0)
-            if count > 400_000:
-                flush()
+            d2, w = x2 + dyz2[j0:j1], ayz[j0:j1]
+            if ox[i] <= n_ord:  # only near the centre: drop the images of order <= N (the exact part)
+                late = ox[i] + oyz[j0:j1] > n_ord
+                d2, w = d2[late], w[late]
+            e = count + len(d2)
+            np.multiply(w, ax_x[:, i], out=buf_w[count:e])
+            np.rint(np.sqrt(d2, out=d2) * (fs / c), out=d2)
+            buf_i[count:e] = d2
+            count = e
+            if count > chunk:
+                flush(count)
                 count = 0
-        if idx:
-            flush()
+        if count:
+            flush(count)
+        # Spreading and air absorption per arrival sample (their change within a sample is < 0.1 % for
+        # the late images).
+        d_s = np.maximum(np.arange(n_len) * (c / fs), 1e-3)
+        out += acc * (np.exp(-0.5 * self.air[:, None] * d_s[None]) / d_s[None])
         return out
 
     def band_energy(self, trains: np.ndarray) -> np.ndarray:

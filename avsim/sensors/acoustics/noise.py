@@ -109,13 +109,24 @@ def _machine_spectra(m: dict, loops: tuple[int, ...], fs: int, slope: float, rng
     return [sp / norm for sp in specs]
 
 
-def add_tiled(out: np.ndarray, x: np.ndarray) -> None:
-    """out (M, n) += x (M, L) repeated periodically along the last axis (in place)."""
-    n, L = out.shape[1], x.shape[1]
-    x = x.astype(out.dtype)
-    for s in range(0, n, L):
-        e = min(n, s + L)
-        out[:, s:e] += x[:, : e - s]
+BLOCK = 1 << 16  # samples per block of the block-wise passes over a session (fits the cache)
+
+
+class Tiled:
+    """A loop (M, L) read as its periodic continuation: ``tiled[s, n]`` is samples [s, s + n) (n <= BLOCK)."""
+
+    def __init__(self, x: np.ndarray, n_total: int):
+        self.L = x.shape[1]
+        # Extended by one block, so any block is one contiguous slice; a signal as long as the session
+        # is not a loop and is read as it is.
+        if self.L >= n_total:
+            self.x = x
+        else:
+            self.x = np.concatenate([x] * (1 + -(-BLOCK // self.L)), axis=1)[:, : self.L + BLOCK]
+
+    def block(self, s: int, n: int) -> np.ndarray:
+        o = s % self.L
+        return self.x[:, o: o + n]
 
 
 def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 480) -> np.ndarray:
@@ -135,23 +146,24 @@ def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: 
     import scipy.fft as sfft
 
     out = np.zeros((len(mics_world), n_total), np.float32)
-    one = np.zeros_like(out) if len(machines) > 1 else out
     for m in machines:
-        if one is not out:
-            one[:] = 0
         specs = _machine_spectra(m, loops, fs, slope, rng)
         h = engine.rir(np.asarray(m["position_m"]), mics_world, np.asarray(clock_s))
         h = np.roll(h, -engine.delay_samples, axis=1)  # sample k at k / fs after emission
         h[:, -engine.delay_samples:] = 0.0
+        parts = []
         for n, X in zip(loops, specs):
             pad = -(-h.shape[1] // n) * n
             hf = np.pad(h, ((0, 0), (0, pad - h.shape[1]))).reshape(len(h), -1, n).sum(1)
             yl = sfft.irfft(sfft.rfft(hf, axis=1, workers=-1) * X[None], n, axis=1, workers=-1)
-            add_tiled(one, yl)
-        if drift_db > 0:
-            one *= drift_gain(m["drift"], n_total, fs, drift_db)[None]
-        if one is not out:
-            out += one
+            parts.append(Tiled(yl.astype(np.float32), n_total))
+        gain = drift_gain(m["drift"], n_total, fs, drift_db) if drift_db > 0 else None
+        for s in range(0, n_total, BLOCK):
+            n = min(BLOCK, n_total - s)
+            blk = sum(p.block(s, n) for p in parts)
+            if gain is not None:
+                blk = blk * gain[s: s + n]
+            out[:, s: s + n] += blk
     return out
 
 

@@ -21,7 +21,8 @@ import numpy as np
 from .engine import engine_for, room_spec
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
 from .noise import (
-    add_tiled,
+    BLOCK,
+    Tiled,
     diffuse_loops,
     draw_machines,
     loop_lengths,
@@ -112,9 +113,90 @@ def _block_convolve(x: np.ndarray, h: np.ndarray, n_out: int) -> np.ndarray:
     return out[:, :n_out]
 
 
-def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
-    """Render one session: (int16 (n, 4) samples, meta dict). See :func:`write_audio`."""
+def _excitation(sounds, i0: np.ndarray, n: int) -> np.ndarray:
+    """(n,) float32: every contact's sound added at its start sample (what the shared late part hears)."""
+    x = np.zeros(n, np.float32)
+    for k, snd in zip(i0, sounds):
+        if k < n:
+            x[k: k + len(snd)] += snd[: n - k]
+    return x
+
+
+def _contacts_early(eng, sounds, pos, t_s, mics, clock, win_start, win, rng, n_out, n_total, progress):
+    """Every contact through its own RIR head, added at its start: ((4, n_out) float32, sig_e (n_ev, 4)).
+
+    Output index j is time (j - delay_samples) / fs. sig_e is each contact's own energy in its level
+    window at each mic.
+    """
     import scipy.fft as sfft
+
+    fs, d0 = eng.fs, eng.delay_samples
+    n_ev = len(t_s)
+    real = rng.integers(0, 1 << 30, n_ev)
+    sym = rng.integers(0, 8, n_ev)
+    out = np.zeros((4, n_out), np.float32)
+    sig_e = np.zeros((n_ev, 4))
+    for b0 in range(0, n_ev, BATCH):
+        idx = np.arange(b0, min(n_ev, b0 + BATCH))
+        i0 = np.floor(t_s[idx] * fs).astype(np.int64)
+        extra = (t_s[idx] * fs - i0)[:, None] / fs + clock[None]
+        heads = eng.heads(pos[idx], mics, extra, real[idx], sym[idx])  # (K, 4, n_head)
+        ls = max(len(sounds[i]) for i in idx)
+        n_fft = sfft.next_fast_len(eng.n_head + ls - 1, real=True)
+        src = np.zeros((len(idx), ls), np.float32)
+        for j, i in enumerate(idx):
+            src[j, : len(sounds[i])] = sounds[i]
+        y = sfft.irfft(sfft.rfft(heads, n_fft, axis=-1, workers=-1)
+                       * sfft.rfft(src, n_fft, axis=-1, workers=-1)[:, None], n_fft, axis=-1,
+                       workers=-1)[..., : eng.n_head + ls - 1]
+        # Signal energy in each level window, from this contact's own rendering (local index q of y is
+        # output index i0 + q).
+        q0 = np.clip(win_start[idx] + d0 - i0[:, None], 0, y.shape[-1])
+        q1 = np.minimum(q0 + win, y.shape[-1])
+        for j, i in enumerate(idx):
+            for m in range(4):
+                w = y[j, m, q0[j, m]: q1[j, m]].astype(np.float64)
+                sig_e[i, m] = np.dot(w, w)
+            if i0[j] < n_total:
+                e = min(n_out, i0[j] + y.shape[-1])
+                out[:, i0[j]: e] += y[j][:, : e - i0[j]]
+        if progress is not None:
+            progress(min(n_ev, b0 + BATCH), n_ev + 1)
+    return out, sig_e
+
+
+def _ambient(cfg, eng, mics, clock, n_total: int, win_start, win: int, rng) -> dict:
+    """Machinery (full length), diffuse-field and self-noise loops, their powers and window energies."""
+    a = cfg.audio
+    fs, c = eng.fs, eng.c
+    loops = loop_lengths(n_total, fs, a.noise_loop_s)
+    machines = draw_machines(cfg, rng)
+    # Machinery: one full-length buffer (it drifts); the diffuse field and the self-noise stay as loops
+    # until the final mix, so the session is touched only a few times.
+    mach = (render_machines(eng, machines, mics, clock, n_total, loops, fs, a.machine_slope_db_per_oct,
+                            a.drift_db, rng) if machines else None)
+    dif = diffuse_loops(eng.mics_nominal, loops, fs, c, a.diffuse_slope_db_per_oct, rng)
+    p_self = P_REF * 10 ** (cfg.mics.self_noise_db_spl / 20)
+    selfl = self_noise_loops(4, loops, rng)
+    p_mach = _power(mach) if mach is not None else 0.0
+    s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
+    starts = np.clip(win_start, 0, n_total)
+    amb_e = _window_energy([(s_d, x) for x in dif] + ([(1.0, mach)] if mach is not None else []),
+                           starts, win, n_total)
+    self_e = _window_energy([(p_self, x) for x in selfl], starts, win, n_total)
+    p_amb = p_mach + s_d**2 * float(np.mean([np.mean(x.astype(np.float64) ** 2) for x in dif]) * len(dif))
+    return dict(loops=loops, machines=machines, mach=mach, dif=dif, selfl=selfl, p_self=p_self, s_d=s_d,
+                amb_e=amb_e, self_e=self_e, p_amb=p_amb)
+
+
+def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
+    """Render one session: (int16 (n, 4) samples, meta dict). See :func:`write_audio`.
+
+    Three independent parts run side by side (numpy and the FFTs release the GIL): the contacts' RIR
+    heads, the shared late part, and the ambient noise. Each draws from its own random stream and the
+    parts are summed in a fixed order, so the bytes do not depend on the threads.
+    """
+    from concurrent.futures import ThreadPoolExecutor
 
     from avsim.geometry import mic_positions
 
@@ -129,131 +211,68 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     err = draw_mic_errors(cfg, rng_for("audio.mics"))
     mics = nominal + err["position_error_m"]
     clock = err["clock_offset_s"]
-    eng = engine_for(room_spec(cfg))
     steps = world.footsteps()
     n_ev = len(steps["t_s"])
-    sounds = _contact_sounds(world, fs, rng_for("audio.footsteps"))
-    rng_t = rng_for("audio.tail")
-    real = rng_t.integers(0, 1 << 30, n_ev)
-    sym = rng_t.integers(0, 8, n_ev)
-    d0 = eng.delay_samples
-    pad = eng.n_head + max((len(s) for s in sounds), default=0) + 8
-    out = np.zeros((4, n_total + pad + d0), np.float32)  # index j <-> time (j - d0) / fs
-    excite = np.zeros(n_total + d0 + pad, np.float32)
-    win = max(1, int(round(a.level_window_s * fs)))
-    sig_e = np.zeros((n_ev, 4))
-    win_start = np.zeros((n_ev, 4), np.int64)
     pos = np.asarray(steps["pos_m"], float)
     t_s = np.asarray(steps["t_s"], float)
-    for b0 in range(0, n_ev, BATCH):
-        idx = np.arange(b0, min(n_ev, b0 + BATCH))
-        i0 = np.floor(t_s[idx] * fs).astype(np.int64)
-        frac = t_s[idx] * fs - i0
-        extra = frac[:, None] / fs + clock[None]
-        heads = eng.heads(pos[idx], mics, extra, real[idx], sym[idx])  # (K, 4, n_head)
-        ls = max(len(sounds[i]) for i in idx)
-        n_fft = sfft.next_fast_len(eng.n_head + ls - 1, real=True)
-        src = np.zeros((len(idx), ls), np.float32)
-        for j, i in enumerate(idx):
-            src[j, : len(sounds[i])] = sounds[i]
-        y = sfft.irfft(sfft.rfft(heads, n_fft, axis=-1, workers=-1)
-                       * sfft.rfft(src, n_fft, axis=-1, workers=-1)[:, None], n_fft, axis=-1,
-                       workers=-1)[..., : eng.n_head + ls - 1]
-        arr = t_s[idx, None] + np.linalg.norm(pos[idx, None] - mics[None], axis=-1) / c + clock[None]
-        ws = np.round(arr * fs).astype(np.int64)  # (K, 4) first sample of each level window
-        win_start[idx] = ws
-        # Signal energy in each window, from this contact's own rendering (local index = global - i0).
-        q0 = np.clip(ws + d0 - i0[:, None], 0, y.shape[-1])
-        cum = np.concatenate([np.zeros(y.shape[:2] + (1,)), np.cumsum(y.astype(np.float64) ** 2, -1)], -1)
-        q1 = np.clip(q0 + win, 0, y.shape[-1])
-        sig_e[idx] = np.take_along_axis(cum, q1[..., None], -1)[..., 0] - np.take_along_axis(
-            cum, q0[..., None], -1)[..., 0]
-        for j, i in enumerate(idx):
-            # Local index q of y is global output index i0 + q, i.e. time (i0 + q - d0) / fs.
-            if i0[j] >= n_total:
-                continue
-            e = min(out.shape[1], i0[j] + y.shape[-1])
-            out[:, i0[j]: e] += y[j][:, : e - i0[j]]
-            excite[i0[j]: i0[j] + len(sounds[i])] += sounds[i][: len(excite) - i0[j]]
-        if progress is not None:
-            progress(min(n_ev, b0 + BATCH), n_ev + 1)
-    if eng.late is not None and n_ev:
-        out[:, : out.shape[1]] += _block_convolve(excite, eng.late, out.shape[1])
+    win = max(1, int(round(a.level_window_s * fs)))
+    # Each contact's level window starts at its direct arrival at each mic.
+    arr = t_s[:, None] + np.linalg.norm(pos[:, None] - mics[None], axis=-1) / c + clock[None]
+    win_start = np.round(arr * fs).astype(np.int64).reshape(n_ev, 4)
+    rng_tail, rng_noise, rng_fault = rng_for("audio.tail"), rng_for("audio.noise"), rng_for("audio.mic_fault")
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        eng_job = pool.submit(engine_for, room_spec(cfg))
+        sounds = _contact_sounds(world, fs, rng_for("audio.footsteps"))
+        eng = eng_job.result()
+        noise_job = (pool.submit(_ambient, cfg, eng, mics, clock, n_total, win_start, win, rng_noise)
+                     if a.noise_enabled else None)
+        d0 = eng.delay_samples
+        n_out = n_total + d0 + eng.n_head + max((len(s) for s in sounds), default=0) + 8
+        i0 = np.floor(t_s * fs).astype(np.int64)
+        late_job = (pool.submit(lambda: _block_convolve(_excitation(sounds, i0, n_out), eng.late, n_out))
+                    if eng.late is not None and n_ev else None)
+        out, sig_e = _contacts_early(eng, sounds, pos, t_s, mics, clock, win_start, win, rng_tail, n_out,
+                                     n_total, progress)
+        if late_job is not None:
+            out += late_job.result()
+        amb = noise_job.result() if noise_job is not None else None
     sig = out[:, d0: d0 + n_total]  # now sample k <-> k / fs
     meta_noise = {"enabled": bool(a.noise_enabled)}
-    if a.noise_enabled:
-        rng_n = rng_for("audio.noise")
-        loops = loop_lengths(n_total, fs, a.noise_loop_s)
-        machines = draw_machines(cfg, rng_n)
-        # Machinery: one full-length buffer (it drifts); the diffuse field and the self-noise stay
-        # as loops until the final mix, so the session is touched only a few times.
-        mach = (render_machines(eng, machines, mics, clock, n_total, loops, fs, a.machine_slope_db_per_oct,
-                                a.drift_db, rng_n) if machines else None)
-        dif = diffuse_loops(eng.mics_nominal, loops, fs, c, a.diffuse_slope_db_per_oct, rng_n)
-        p_self = P_REF * 10 ** (cfg.mics.self_noise_db_spl / 20)
-        selfl = self_noise_loops(4, loops, rng_n)
-        p_mach = _power(mach) if mach is not None else 0.0
-        s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
-        starts = np.clip(win_start, 0, n_total)
-        amb_e = _window_energy([(s_d, x) for x in dif] + ([(1.0, mach)] if mach is not None else []),
-                               starts, win, n_total)
-        self_e = _window_energy([(p_self, x) for x in selfl], starts, win, n_total)
-        p_amb = p_mach + s_d**2 * float(np.mean([np.mean(x.astype(np.float64) ** 2) for x in dif]) * len(dif))
+    fault = draw_mic_fault(cfg, rng_fault)
+    if amb is not None:
         if a.noise_mode == "snr" and n_ev:
-            g = _solve_gain(sig_e, amb_e, self_e, a.snr_db)
+            g = _solve_gain(sig_e, amb["amb_e"], amb["self_e"], a.snr_db)
         else:
-            g = P_REF * 10 ** (a.ambient_level_db / 20) / math.sqrt(p_amb) if p_amb > 0 else 0.0
-        noise_e = g * g * amb_e + self_e
-        p_amb_final = p_amb * g * g
-        if mach is not None:
-            mach *= np.float32(g)
-            sig += mach
-            del mach
-        for d_loop, s_loop in zip(dif, selfl):
-            add_tiled(sig, d_loop * np.float32(g * s_d) + s_loop * np.float32(p_self))
+            g = P_REF * 10 ** (a.ambient_level_db / 20) / math.sqrt(amb["p_amb"]) if amb["p_amb"] > 0 else 0.0
+        noise_e = g * g * amb["amb_e"] + amb["self_e"]
+        p_amb_final = amb["p_amb"] * g * g
         meta_noise.update(
-            mode=a.noise_mode, snr_db_target=float(a.snr_db), machines=machines,
+            mode=a.noise_mode, snr_db_target=float(a.snr_db), machines=amb["machines"],
             ambient_level_db_spl=float(10 * math.log10(p_amb_final / P_REF**2)) if p_amb_final > 0 else None,
             self_noise_db_spl=float(cfg.mics.self_noise_db_spl), diffuse_to_machine_db=float(
-                a.diffuse_to_machine_db), loops_samples=list(loops),
-            repeat_period_s=repeat_period_s(loops, fs))
-        total = sig
+                a.diffuse_to_machine_db), loops_samples=list(amb["loops"]),
+            repeat_period_s=repeat_period_s(amb["loops"], fs))
     else:
-        noise_e = np.zeros((n_ev, 4))
-        total = sig
-    rng_f = rng_for("audio.mic_fault")
-    fault = draw_mic_fault(cfg, rng_f)
+        g, noise_e = 0.0, np.zeros((n_ev, 4))
+    extra = None
     if fault["kind"] == "dead":
-        m_f = fault["mic"]
-        total[m_f] = 0.0
-        sig_e[:, m_f] = 0.0
-        if a.noise_enabled:
-            for s_loop in selfl:
-                add_tiled(total[m_f: m_f + 1], s_loop[m_f: m_f + 1] * np.float32(p_self))
-            noise_e[:, m_f] = self_e[:, m_f]
+        sig_e[:, fault["mic"]] = 0.0
+        if amb is not None:
+            noise_e[:, fault["mic"]] = amb["self_e"][:, fault["mic"]]
     elif fault["kind"] == "noisy":
         m_f = fault["mic"]
-        extra = rng_f.standard_normal(n_total, dtype=np.float32) * np.float32(
+        extra = rng_fault.standard_normal(n_total, dtype=np.float32) * np.float32(
             P_REF * 10 ** (fault["noise_db_spl"] / 20))
-        total[m_f] += extra
         starts_f = np.clip(win_start[:, m_f: m_f + 1], 0, n_total)
         noise_e[:, m_f] += _window_energy([(1.0, extra[None])], starts_f, win, n_total)[:, 0]
-        del extra
     gains = 10 ** (err["gain_db"] / 20)
-    fs_pa = full_scale_pa(cfg)
-    total *= (gains * 32767.0 / fs_pa).astype(np.float32)[:, None]
-    np.rint(total, out=total)
-    clipped = [int(np.count_nonzero(total[m] > 32767) + np.count_nonzero(total[m] < -32768)) for m in range(4)]
-    np.clip(total, -32768, 32767, out=total)
-    if fault["kind"] == "clipped":
-        m_f, lvl = fault["mic"], fault["clip_level_lsb"]
-        clipped[m_f] = int(np.count_nonzero(np.abs(total[m_f]) > lvl))
-        np.clip(total[m_f], -lvl, lvl, out=total[m_f])
-    q = np.ascontiguousarray(total.T, dtype=np.int16)  # (n, 4) frames
+    q, clipped = _mix(sig, amb, g, fault, extra, (gains * 32767.0 / full_scale_pa(cfg)).astype(np.float32))
+    del out, sig, amb, extra
     with np.errstate(divide="ignore"):
         snr = 10 * np.log10(sig_e / noise_e) if a.noise_enabled else np.full((n_ev, 4), np.inf)
     if a.noise_enabled and n_ev:
         meta_noise["snr_db_median_achieved"] = float(np.median(snr))  # a dead mic's -inf included
+    fs_pa = full_scale_pa(cfg)
     meta = {
         "file": "audio.wav", "channels": 4, "fs_hz": fs, "subtype": "PCM_16", "samples": n_total,
         "time_origin": "sample k is at k / fs seconds from the session start",
@@ -280,31 +299,88 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     return q, meta
 
 
+def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray):
+    """The final mix, block by block: footsteps + g x ambient + self-noise, the mic fault, the mic gains,
+    int16 rounding and clipping. Returns (int16 (n, 4) frames, clipped samples per mic)."""
+    n_m, n_total = sig.shape
+    q = np.empty((n_total, n_m), np.int16)
+    clipped = np.zeros(n_m, np.int64)
+    fault_clipped = 0
+    loops = []
+    if amb is not None:
+        sc_d, sc_s = np.float32(g * amb["s_d"]), np.float32(amb["p_self"])
+        loops = [Tiled(d * sc_d + s * sc_s, n_total) for d, s in zip(amb["dif"], amb["selfl"])]
+        if fault["kind"] == "dead":
+            self_only = [Tiled(s * sc_s, n_total) for s in amb["selfl"]]
+        g_mach = np.float32(g)
+    m_f = fault.get("mic")
+    for s in range(0, n_total, BLOCK):
+        n = min(BLOCK, n_total - s)
+        x = sig[:, s: s + n]  # in place: the footsteps' buffer is not needed after the mix
+        if amb is not None:
+            if amb["mach"] is not None:
+                x += g_mach * amb["mach"][:, s: s + n]
+            for t in loops:
+                x += t.block(s, n)
+        if fault["kind"] == "dead":
+            x[m_f] = 0.0
+            for t in (self_only if amb is not None else ()):
+                x[m_f] += t.block(s, n)[m_f]
+        elif fault["kind"] == "noisy":
+            x[m_f] += extra[s: s + n]
+        x *= lsb_per_pa[:, None]
+        np.rint(x, out=x)
+        for m in range(n_m):
+            if x[m].max() > 32767 or x[m].min() < -32768:  # (rare: count only then)
+                clipped[m] += np.count_nonzero(x[m] > 32767) + np.count_nonzero(x[m] < -32768)
+        np.clip(x, -32768, 32767, out=x)
+        if fault["kind"] == "clipped":  # the faulty mic's count is of its own (lower) clip level
+            lvl = fault["clip_level_lsb"]
+            fault_clipped += np.count_nonzero(np.abs(x[m_f]) > lvl)
+            np.clip(x[m_f], -lvl, lvl, out=x[m_f])
+        for m in range(n_m):  # column by column: faster than one transposed copy
+            q[s: s + n, m] = x[m]
+    if fault["kind"] == "clipped":
+        clipped[m_f] = fault_clipped
+    return q, [int(v) for v in clipped]
+
+
 def _power(x: np.ndarray) -> float:
     """Mean square of x (any shape), accumulated in float64 without a temporary copy."""
     x = x.reshape(len(x), -1) if x.ndim > 1 else x[None]
     return float(sum(np.dot(r, r) for r in x.astype(np.float32, copy=False))) / x.size
 
 
-def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, chunk: int = 128) -> np.ndarray:
+def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, chunk: int = 2048) -> np.ndarray:
     """(n_ev, M) energy over [starts[e, m], starts[e, m] + win) within [0, n_total) of a sum of parts.
 
     parts : list of (scale, x (M, L)); x repeats with period L (a noise loop, or L >= n_total).
     """
+    from numpy.lib.stride_tricks import sliding_window_view
+
     n_ev, n_m = starts.shape
     out = np.zeros((n_ev, n_m))
-    for e0 in range(0, n_ev, chunk):
-        idx = starts[e0: e0 + chunk, :, None] + np.arange(win)  # (K, M, win)
-        valid = idx < n_total
-        wrapped = {}
-        seg = np.zeros(idx.shape, np.float32)
+    for m in range(n_m):
+        # A loop extended by one window, so that every window is one row of its sliding-window view.
+        views = []
         for scale, x in parts:
-            L = x.shape[1]
-            if L not in wrapped:
-                wrapped[L] = (idx % L) + (np.arange(n_m) * L)[None, :, None]  # flat (mic, sample)
-            seg += np.float32(scale) * np.take(x.reshape(-1), wrapped[L])
-        seg *= valid
-        out[e0: e0 + chunk] = np.einsum("kmw,kmw->km", seg, seg, dtype=np.float64)
+            L = x.shape[1] if x.shape[1] < n_total else 0  # 0: a full-length signal, not a loop
+            views.append((np.float32(scale), L, x[m, np.arange(L + win) % L] if L else x[m, :n_total]))
+        s_all = np.asarray(starts[:, m], np.int64)
+        inside = np.flatnonzero(s_all + win <= n_total)
+        for e0 in range(0, len(inside), chunk):
+            rows = inside[e0: e0 + chunk]
+            seg = np.zeros((len(rows), win), np.float32)
+            for scale, L, xe in views:
+                seg += scale * sliding_window_view(xe, win)[s_all[rows] % L if L else s_all[rows]]
+            out[rows, m] = np.einsum("kw,kw->k", seg, seg, dtype=np.float64)
+        for e in np.flatnonzero(s_all + win > n_total):  # windows cut by the session's end
+            s, n = int(s_all[e]), max(0, n_total - int(s_all[e]))
+            seg = np.zeros(n, np.float32)
+            for scale, L, xe in views:
+                o = s % L if L else s
+                seg += scale * xe[o: o + n]
+            out[e, m] = np.dot(seg.astype(np.float64), seg)
     return out
 
 
