@@ -165,21 +165,25 @@ def diffuse_mixing(positions_m: np.ndarray, n_fft: int, fs_hz: float, c_mps: flo
 
 def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, c_mps: float,
                    shape=None) -> np.ndarray:
-    """(M, n) float64 diffuse-field noise, unit variance per channel before ``shape``, circular in n.
+    """(M, n) float32 diffuse-field noise, unit variance per channel before ``shape``, circular in n.
 
     shape : None or callable f_hz (F,) -> amplitude (F,) applied to every channel (spectral colour).
     When the coherence matrices share their eigenvectors at every frequency (any square / cross
     array: they are circulant), the mixing is two fixed 4x4 rotations and per-bin eigenvalue scaling.
+    Computed in single precision (complex64 spectra).
     """
     import scipy.fft as sfft
 
     pos = np.asarray(positions_m, float)
     m = len(pos)
     f = np.fft.rfftfreq(n, 1 / fs_hz)
-    spec = (rng.standard_normal((m, len(f))) + 1j * rng.standard_normal((m, len(f)))) / math.sqrt(2)
-    spec[:, 0] = spec[:, 0].real * math.sqrt(2)
+    spec = np.empty((m, len(f)), np.complex64)  # unit-variance complex bins, real at DC and Nyquist
+    spec.real = rng.standard_normal((m, len(f)), dtype=np.float32)
+    spec.imag = rng.standard_normal((m, len(f)), dtype=np.float32)
+    spec[:, 0] = spec[:, 0].real * np.float32(math.sqrt(2))
     if n % 2 == 0:
-        spec[:, -1] = spec[:, -1].real * math.sqrt(2)
+        spec[:, -1] = spec[:, -1].real * np.float32(math.sqrt(2))
+    gain = np.full(len(f), math.sqrt(n / 2)) * (1.0 if shape is None else shape(f))  # (F,)
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     probe = np.sinc(2 * np.array([97.0, 613.0, 1877.0])[:, None, None] * d[None] / c_mps)
     _, v = np.linalg.eigh(probe[1] + 0.37 * probe[0])
@@ -189,13 +193,12 @@ def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, 
         fg = np.linspace(0, fs_hz / 2, 8193)
         gam = np.sinc(2 * fg[:, None, None] * d[None] / c_mps)
         lam = np.clip(np.einsum("ji,fjk,ki->fi", v, gam, v), 0, None)
-        root = np.stack([np.interp(f, fg, np.sqrt(lam[:, i])) for i in range(m)])  # (M, F)
-        spec = v @ (root * (v.T @ spec))
+        root = np.stack([np.interp(f, fg, np.sqrt(lam[:, i])) * gain for i in range(m)])  # (M, F)
+        v32 = v.astype(np.float32)
+        spec = v32 @ (root.astype(np.float32) * (v32.T @ spec))
     else:
-        spec = np.einsum("fij,jf->if", diffuse_mixing(pos, n, fs_hz, c_mps), spec)
-    if shape is not None:
-        spec *= shape(f)[None]
-    return sfft.irfft(spec * math.sqrt(n), n, axis=1, workers=-1)
+        spec = np.einsum("fij,jf->if", diffuse_mixing(pos, n, fs_hz, c_mps), spec) * gain[None]
+    return sfft.irfft(spec.astype(np.complex64, copy=False), n, axis=1, workers=-1)
 
 
 # The eight permutations of a square array that preserve every pairwise distance (rotations, flips).
@@ -493,19 +496,21 @@ class RoomEngine:
         and taps (..., n, fdl) float64: tap k lands at sample ``first + k``.
         """
         fdl, fdl2, gran = self.fdl, self.delay_samples, self.lut
-        if not hasattr(self, "_lut"):
-            x = -fdl2 - 1 + np.arange((fdl + 2) * gran) / gran
-            self._lut = np.sinc(x)
-            self._hann = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(fdl) / (fdl - 1))
+        if not hasattr(self, "_tap_base"):
+            # Per LUT phase g (0..gran): the taps hann * lut[g + gran k] and their slopes towards g + 1.
+            lut = np.sinc(-fdl2 - 1 + np.arange((fdl + 2) * gran) / gran)
+            hann = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(fdl) / (fdl - 1))
+            pos = np.arange(gran + 1)[:, None] + gran * np.arange(fdl)
+            self._tap_base = hann * lut[pos]  # (gran + 1, fdl)
+            self._tap_slope = hann * (lut[pos + 1] - lut[pos])
         frac = self.fs * times_s
         ip = np.floor(frac)
         fp = frac - ip
         xf = (1.0 - fp) * gran
         lg = np.floor(xf)
         xo = (xf - lg)[..., None]
-        pos = lg.astype(np.int64)[..., None] + gran * np.arange(fdl)
-        lut = self._lut
-        taps = self._hann * (lut[pos] + xo * (lut[pos + 1] - lut[pos]))
+        g = lg.astype(np.int64)
+        taps = self._tap_base[g] + xo * self._tap_slope[g]
         return ip.astype(np.int64) - fdl2, taps
 
     def early(self, src_world, mics_world, extra_delay_s=0.0, n_out: int | None = None,
@@ -577,8 +582,10 @@ class RoomEngine:
         k = min(n, n_fft)
         spec = sfft.rfft(bufs[..., :k], n_fft, axis=-1, workers=-1)
         filt = (self.band_basis @ self._g2_grid(n_fft)).astype(np.float32)  # (R, F)
-        spec = np.einsum("kmrf,rf->kmf", spec, filt)
-        early = sfft.irfft(spec, n_fft, axis=-1, workers=-1)
+        acc = spec[:, :, 0] * filt[0]
+        for r in range(1, len(filt)):
+            acc += spec[:, :, r] * filt[r]
+        early = sfft.irfft(acc, n_fft, axis=-1, workers=-1)
         out = np.zeros(bufs.shape[:2] + (n,), np.float32)
         out[..., :k] = early[..., :k]
         return out
@@ -608,10 +615,16 @@ class RoomEngine:
         g = np.linalg.norm(img[:, None] - mics[None, :, None], axis=-1).min(-1) / self.c + extra
         k0 = self.delay_samples + g * self.fs  # (K, M)
         ramp = int(0.001 * self.fs) + 1
-        gate = np.clip((np.arange(self.n_head) - k0[..., None]) / ramp, 0.0, 1.0)
-        gate = (0.5 - 0.5 * np.cos(np.pi * gate)).astype(np.float32)
-        tails = self.head_tail[real[:, None], perm]  # (K, M, n_head)
-        h += gate * tails
+        # The tail enters with a raised-cosine gate rising over `ramp` samples from k0.
+        j0 = np.clip(np.ceil(k0).astype(int), 0, self.n_head)
+        j1 = np.clip(np.ceil(k0 + ramp).astype(int), 0, self.n_head)
+        for k in range(len(srcs)):
+            for m in range(len(mics)):
+                tail = self.head_tail[real[k], perm[k, m]]
+                a, b = j0[k, m], j1[k, m]
+                ramp_up = 0.5 - 0.5 * np.cos(np.pi * (np.arange(a, b) - k0[k, m]) / ramp)
+                h[k, m, a:b] += (ramp_up * tail[a:b]).astype(np.float32)
+                h[k, m, b:] += tail[b:]
         return h
 
     def head(self, src_world, mics_world, extra_delay_s=0.0, realization: int = 0, symmetry: int = 0):

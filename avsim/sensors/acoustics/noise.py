@@ -172,7 +172,7 @@ def diffuse_loops(mics_world, loops: tuple[int, ...], fs: int, c: float, slope: 
     out = []
     for n in loops:
         x = coherent_noise(rng, mics_world, n, fs, c, shape=lambda f: _slope(f, slope))
-        out.append((x / math.sqrt(np.mean(x * x) * len(loops))).astype(np.float32))
+        out.append(x * np.float32(1 / math.sqrt(np.mean(x * x, dtype=np.float64) * len(loops))))
     return out
 
 
