@@ -125,7 +125,9 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     toe = (kinds == "toe")[:, None]
     jit = lambda s: np.exp(rng.normal(0, s, (k, 1))).astype(f32)
     rise = (p.rise_s * np.where(toe, p.toe_rise_scale, 1.0)).astype(f32) * jit(0.1)
-    env_rise = np.where(t < rise, 0.5 - 0.5 * np.cos(np.pi * np.minimum(t / rise, 1.0)), 1.0)
+    n_r = min(n, int(math.ceil(float(rise.max()) * fs)) + 1)  # the rise is over after n_r samples
+    env_rise = np.ones((k, n), f32)
+    env_rise[:, :n_r] = 0.5 - 0.5 * np.cos(np.pi * np.minimum(t[:n_r] / rise, 1.0))
 
     def decay(tau):
         return env_rise * np.exp(-np.maximum(t - rise, 0) / (tau * jit(0.08)))
@@ -134,8 +136,17 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     f0 = p.thump_hz * jit(0.04)
     thump = decay(p.thump_decay_s) * np.sin(2 * np.pi * f0 * t + rng.uniform(-0.3, 0.3, (k, 1)).astype(f32))
     thump += 0.35 * decay(p.thump_decay_s * 0.6) * np.sin(2 * np.pi * 2.3 * f0 * t)
+    # White Gaussian noise drawn in the frequency domain (its rfft: complex Gaussian bins of variance n,
+    # real at DC and Nyquist), band-limited there, then one inverse FFT.
     n_fft = sfft.next_fast_len(n, real=True)
-    noise = sfft.rfft(rng.standard_normal((3, k, n), dtype=f32), n_fft, axis=-1, workers=-1)
+    n_bins = n_fft // 2 + 1
+    noise = np.empty((3, k, n_bins), np.complex64)
+    noise.real = rng.standard_normal((3, k, n_bins), dtype=f32)
+    noise.imag = rng.standard_normal((3, k, n_bins), dtype=f32)
+    noise *= f32(math.sqrt(n_fft / 2))
+    noise[..., 0] = noise[..., 0].real * f32(math.sqrt(2))
+    if n_fft % 2 == 0:
+        noise[..., -1] = noise[..., -1].real * f32(math.sqrt(2))
     noise[0] *= _band_mask(p.click_lo_hz, p.click_hi_hz, fs, n_fft).astype(f32)
     noise[1] *= _band_mask(p.scuff_lo_hz, p.scuff_hi_hz, fs, n_fft).astype(f32)
     noise[2] *= _band_mask(40.0, 400.0, fs, n_fft).astype(f32)
@@ -153,7 +164,7 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     x = np.zeros((k, n), f32)
     for c, db in parts:
         r = np.sqrt(np.mean(c * c, axis=1, keepdims=True, dtype=np.float64))
-        x += np.divide(c, r, out=np.zeros_like(c), where=r > 0).astype(f32) * (10 ** (db / 20)).astype(f32)
+        x += c * np.where(r > 0, 10 ** (db / 20) / np.where(r > 0, r, 1.0), 0.0).astype(f32)
     m = min(n, int(0.01 * fs))
     x[:, n - m:] *= np.linspace(1, 0, m, dtype=f32)
     x = x.astype(np.float64)

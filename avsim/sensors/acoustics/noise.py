@@ -113,20 +113,65 @@ BLOCK = 1 << 16  # samples per block of the block-wise passes over a session (fi
 
 
 class Tiled:
-    """A loop (M, L) read as its periodic continuation: ``tiled[s, n]`` is samples [s, s + n) (n <= BLOCK)."""
+    """A loop (M, L) read as its periodic continuation, or (L >= n_total) a signal as long as the session.
+
+    ``block(s, n)`` is samples [s, s + n) of every channel (n <= BLOCK); ``rows(m, starts, win)`` is the
+    (k, win) windows of channel m starting at ``starts`` (each inside the session).
+    """
 
     def __init__(self, x: np.ndarray, n_total: int):
         self.L = x.shape[1]
-        # Extended by one block, so any block is one contiguous slice; a signal as long as the session
-        # is not a loop and is read as it is.
         if self.L >= n_total:
             self.x = x
-        else:
+        else:  # extended by one block, so any block or window is one contiguous slice
             self.x = np.concatenate([x] * (1 + -(-BLOCK // self.L)), axis=1)[:, : self.L + BLOCK]
 
     def block(self, s: int, n: int) -> np.ndarray:
         o = s % self.L
         return self.x[:, o: o + n]
+
+    def rows(self, m: int, starts: np.ndarray, win: int) -> np.ndarray:
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        return sliding_window_view(self.x[m], win)[starts % self.L]
+
+
+class Machinery:
+    """The machines at the mics: per machine, loops (:class:`Tiled`) times its slow drift gain.
+
+    Evaluated block by block where it is used (mix, power, level windows): never a full-length buffer.
+    """
+
+    def __init__(self, parts: list):
+        self.parts = parts  # [(list of Tiled, gain (n_total,) float32 or None)]
+
+    def block(self, s: int, n: int) -> np.ndarray:
+        out = None
+        for loops, gain in self.parts:
+            b = sum(t.block(s, n) for t in loops)
+            if gain is not None:
+                b = b * gain[s: s + n]
+            out = b if out is None else out + b
+        return out
+
+    def rows(self, m: int, starts: np.ndarray, win: int) -> np.ndarray:
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        out = None
+        for loops, gain in self.parts:
+            b = sum(t.rows(m, starts, win) for t in loops)
+            if gain is not None:
+                b = b * sliding_window_view(gain, win)[starts]
+            out = b if out is None else out + b
+        return out
+
+    def power(self, n_total: int) -> float:
+        """Mean square over the session and the channels."""
+        acc = 0.0
+        for s in range(0, n_total, BLOCK):
+            b = self.block(s, min(BLOCK, n_total - s)).ravel()
+            acc += float(np.dot(b, b))
+        return acc / (n_total * self.parts[0][0][0].x.shape[0])
 
 
 def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 480) -> np.ndarray:
@@ -141,30 +186,28 @@ def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 
 
 
 def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: int,
-                    loops: tuple[int, ...], fs: int, slope: float, drift_db: float, rng) -> np.ndarray:
-    """(4, n_total) float32 pascal: every machine through the engine's RIR, with slow drift."""
+                    loops: tuple[int, ...], fs: int, slope: float, drift_db: float, rng) -> Machinery:
+    """Every machine through the engine's RIR, with slow drift: pascal at the mics (see :class:`Machinery`).
+
+    Each loop is the circular convolution of the periodic source with the RIR folded to the loop
+    length: the exact steady-state response.
+    """
     import scipy.fft as sfft
 
-    out = np.zeros((len(mics_world), n_total), np.float32)
+    parts = []
     for m in machines:
         specs = _machine_spectra(m, loops, fs, slope, rng)
         h = engine.rir(np.asarray(m["position_m"]), mics_world, np.asarray(clock_s))
         h = np.roll(h, -engine.delay_samples, axis=1)  # sample k at k / fs after emission
         h[:, -engine.delay_samples:] = 0.0
-        parts = []
+        tiled = []
         for n, X in zip(loops, specs):
             pad = -(-h.shape[1] // n) * n
             hf = np.pad(h, ((0, 0), (0, pad - h.shape[1]))).reshape(len(h), -1, n).sum(1)
             yl = sfft.irfft(sfft.rfft(hf, axis=1, workers=-1) * X[None], n, axis=1, workers=-1)
-            parts.append(Tiled(yl.astype(np.float32), n_total))
-        gain = drift_gain(m["drift"], n_total, fs, drift_db) if drift_db > 0 else None
-        for s in range(0, n_total, BLOCK):
-            n = min(BLOCK, n_total - s)
-            blk = sum(p.block(s, n) for p in parts)
-            if gain is not None:
-                blk = blk * gain[s: s + n]
-            out[:, s: s + n] += blk
-    return out
+            tiled.append(Tiled(yl.astype(np.float32), n_total))
+        parts.append((tiled, drift_gain(m["drift"], n_total, fs, drift_db) if drift_db > 0 else None))
+    return Machinery(parts)
 
 
 def diffuse_loops(mics_world, loops: tuple[int, ...], fs: int, c: float, slope: float, rng) -> list:

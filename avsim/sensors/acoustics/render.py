@@ -166,25 +166,24 @@ def _contacts_early(eng, sounds, pos, t_s, mics, clock, win_start, win, rng, n_o
 
 
 def _ambient(cfg, eng, mics, clock, n_total: int, win_start, win: int, rng) -> dict:
-    """Machinery (full length), diffuse-field and self-noise loops, their powers and window energies."""
+    """Machinery, diffuse-field and self-noise loops, their powers and their level-window energies."""
     a = cfg.audio
     fs, c = eng.fs, eng.c
     loops = loop_lengths(n_total, fs, a.noise_loop_s)
     machines = draw_machines(cfg, rng)
-    # Machinery: one full-length buffer (it drifts); the diffuse field and the self-noise stay as loops
-    # until the final mix, so the session is touched only a few times.
+    # Every part stays a loop (machinery: loops times a slow drift gain) until the final mix.
     mach = (render_machines(eng, machines, mics, clock, n_total, loops, fs, a.machine_slope_db_per_oct,
                             a.drift_db, rng) if machines else None)
     dif = diffuse_loops(eng.mics_nominal, loops, fs, c, a.diffuse_slope_db_per_oct, rng)
     p_self = P_REF * 10 ** (cfg.mics.self_noise_db_spl / 20)
     selfl = self_noise_loops(4, loops, rng)
-    p_mach = _power(mach) if mach is not None else 0.0
+    p_mach = mach.power(n_total) if mach is not None else 0.0
     s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
     starts = np.clip(win_start, 0, n_total)
-    amb_e = _window_energy([(s_d, x) for x in dif] + ([(1.0, mach)] if mach is not None else []),
+    amb_e = _window_energy([(s_d, Tiled(x, n_total)) for x in dif] + ([(1.0, mach)] if mach is not None else []),
                            starts, win, n_total)
-    self_e = _window_energy([(p_self, x) for x in selfl], starts, win, n_total)
-    p_amb = p_mach + s_d**2 * float(np.mean([np.mean(x.astype(np.float64) ** 2) for x in dif]) * len(dif))
+    self_e = _window_energy([(p_self, Tiled(x, n_total)) for x in selfl], starts, win, n_total)
+    p_amb = p_mach + s_d**2 * float(np.mean([np.mean(np.square(x), dtype=np.float64) for x in dif]) * len(dif))
     return dict(loops=loops, machines=machines, mach=mach, dif=dif, selfl=selfl, p_self=p_self, s_d=s_d,
                 amb_e=amb_e, self_e=self_e, p_amb=p_amb)
 
@@ -221,11 +220,11 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     win_start = np.round(arr * fs).astype(np.int64).reshape(n_ev, 4)
     rng_tail, rng_noise, rng_fault = rng_for("audio.tail"), rng_for("audio.noise"), rng_for("audio.mic_fault")
     with ThreadPoolExecutor(max_workers=2) as pool:
-        eng_job = pool.submit(engine_for, room_spec(cfg))
-        sounds = _contact_sounds(world, fs, rng_for("audio.footsteps"))
-        eng = eng_job.result()
+        sounds_job = pool.submit(_contact_sounds, world, fs, rng_for("audio.footsteps"))
+        eng = engine_for(room_spec(cfg))
         noise_job = (pool.submit(_ambient, cfg, eng, mics, clock, n_total, win_start, win, rng_noise)
                      if a.noise_enabled else None)
+        sounds = sounds_job.result()
         d0 = eng.delay_samples
         n_out = n_total + d0 + eng.n_head + max((len(s) for s in sounds), default=0) + 8
         i0 = np.floor(t_s * fs).astype(np.int64)
@@ -264,7 +263,7 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         extra = rng_fault.standard_normal(n_total, dtype=np.float32) * np.float32(
             P_REF * 10 ** (fault["noise_db_spl"] / 20))
         starts_f = np.clip(win_start[:, m_f: m_f + 1], 0, n_total)
-        noise_e[:, m_f] += _window_energy([(1.0, extra[None])], starts_f, win, n_total)[:, 0]
+        noise_e[:, m_f] += _window_energy([(1.0, Tiled(extra[None], n_total))], starts_f, win, n_total)[:, 0]
     gains = 10 ** (err["gain_db"] / 20)
     q, clipped = _mix(sig, amb, g, fault, extra, (gains * 32767.0 / full_scale_pa(cfg)).astype(np.float32))
     del out, sig, amb, extra
@@ -299,87 +298,82 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     return q, meta
 
 
-def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray):
+def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads: int = 2):
     """The final mix, block by block: footsteps + g x ambient + self-noise, the mic fault, the mic gains,
-    int16 rounding and clipping. Returns (int16 (n, 4) frames, clipped samples per mic)."""
+    int16 rounding and clipping. Returns (int16 (n, 4) frames, clipped samples per mic).
+
+    The blocks are independent: ``threads`` contiguous runs of them are mixed side by side.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     n_m, n_total = sig.shape
     q = np.empty((n_total, n_m), np.int16)
-    clipped = np.zeros(n_m, np.int64)
-    fault_clipped = 0
-    loops = []
+    loops, self_only = [], []
     if amb is not None:
         sc_d, sc_s = np.float32(g * amb["s_d"]), np.float32(amb["p_self"])
         loops = [Tiled(d * sc_d + s * sc_s, n_total) for d, s in zip(amb["dif"], amb["selfl"])]
         if fault["kind"] == "dead":
             self_only = [Tiled(s * sc_s, n_total) for s in amb["selfl"]]
-        g_mach = np.float32(g)
     m_f = fault.get("mic")
-    for s in range(0, n_total, BLOCK):
-        n = min(BLOCK, n_total - s)
-        x = sig[:, s: s + n]  # in place: the footsteps' buffer is not needed after the mix
-        if amb is not None:
-            if amb["mach"] is not None:
-                x += g_mach * amb["mach"][:, s: s + n]
-            for t in loops:
-                x += t.block(s, n)
-        if fault["kind"] == "dead":
-            x[m_f] = 0.0
-            for t in (self_only if amb is not None else ()):
-                x[m_f] += t.block(s, n)[m_f]
-        elif fault["kind"] == "noisy":
-            x[m_f] += extra[s: s + n]
-        x *= lsb_per_pa[:, None]
-        np.rint(x, out=x)
-        for m in range(n_m):
-            if x[m].max() > 32767 or x[m].min() < -32768:  # (rare: count only then)
-                clipped[m] += np.count_nonzero(x[m] > 32767) + np.count_nonzero(x[m] < -32768)
-        np.clip(x, -32768, 32767, out=x)
-        if fault["kind"] == "clipped":  # the faulty mic's count is of its own (lower) clip level
-            lvl = fault["clip_level_lsb"]
-            fault_clipped += np.count_nonzero(np.abs(x[m_f]) > lvl)
-            np.clip(x[m_f], -lvl, lvl, out=x[m_f])
-        for m in range(n_m):  # column by column: faster than one transposed copy
-            q[s: s + n, m] = x[m]
+
+    def run(b0: int, b1: int):
+        clipped = np.zeros(n_m, np.int64)
+        fault_clipped = 0
+        for s in range(b0, b1, BLOCK):
+            n = min(BLOCK, n_total - s)
+            x = sig[:, s: s + n]  # in place: the footsteps' buffer is not needed after the mix
+            if amb is not None:
+                if amb["mach"] is not None:
+                    x += np.float32(g) * amb["mach"].block(s, n)
+                for t in loops:
+                    x += t.block(s, n)
+            if fault["kind"] == "dead":
+                x[m_f] = 0.0
+                for t in self_only:
+                    x[m_f] += t.block(s, n)[m_f]
+            elif fault["kind"] == "noisy":
+                x[m_f] += extra[s: s + n]
+            x *= lsb_per_pa[:, None]
+            np.rint(x, out=x)
+            for m in range(n_m):
+                if x[m].max() > 32767 or x[m].min() < -32768:  # (rare: count only then)
+                    clipped[m] += np.count_nonzero(x[m] > 32767) + np.count_nonzero(x[m] < -32768)
+            np.clip(x, -32768, 32767, out=x)
+            if fault["kind"] == "clipped":  # the faulty mic's count is of its own (lower) clip level
+                lvl = fault["clip_level_lsb"]
+                fault_clipped += np.count_nonzero(np.abs(x[m_f]) > lvl)
+                np.clip(x[m_f], -lvl, lvl, out=x[m_f])
+            for m in range(n_m):  # column by column: faster than one transposed copy
+                q[s: s + n, m] = x[m]
+        return clipped, fault_clipped
+
+    n_blocks = -(-n_total // BLOCK)
+    edges = [BLOCK * (n_blocks * i // threads) for i in range(threads)] + [n_total]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        parts = list(pool.map(run, edges[:-1], edges[1:]))
+    clipped = sum(p[0] for p in parts)
     if fault["kind"] == "clipped":
-        clipped[m_f] = fault_clipped
+        clipped[m_f] = sum(p[1] for p in parts)
     return q, [int(v) for v in clipped]
-
-
-def _power(x: np.ndarray) -> float:
-    """Mean square of x (any shape), accumulated in float64 without a temporary copy."""
-    x = x.reshape(len(x), -1) if x.ndim > 1 else x[None]
-    return float(sum(np.dot(r, r) for r in x.astype(np.float32, copy=False))) / x.size
 
 
 def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, chunk: int = 2048) -> np.ndarray:
     """(n_ev, M) energy over [starts[e, m], starts[e, m] + win) within [0, n_total) of a sum of parts.
 
-    parts : list of (scale, x (M, L)); x repeats with period L (a noise loop, or L >= n_total).
+    parts : list of (scale, signal), signal a :class:`~.noise.Tiled` or :class:`~.noise.Machinery`.
     """
-    from numpy.lib.stride_tricks import sliding_window_view
-
     n_ev, n_m = starts.shape
     out = np.zeros((n_ev, n_m))
     for m in range(n_m):
-        # A loop extended by one window, so that every window is one row of its sliding-window view.
-        views = []
-        for scale, x in parts:
-            L = x.shape[1] if x.shape[1] < n_total else 0  # 0: a full-length signal, not a loop
-            views.append((np.float32(scale), L, x[m, np.arange(L + win) % L] if L else x[m, :n_total]))
         s_all = np.asarray(starts[:, m], np.int64)
         inside = np.flatnonzero(s_all + win <= n_total)
         for e0 in range(0, len(inside), chunk):
             rows = inside[e0: e0 + chunk]
-            seg = np.zeros((len(rows), win), np.float32)
-            for scale, L, xe in views:
-                seg += scale * sliding_window_view(xe, win)[s_all[rows] % L if L else s_all[rows]]
+            seg = sum(np.float32(scale) * x.rows(m, s_all[rows], win) for scale, x in parts)
             out[rows, m] = np.einsum("kw,kw->k", seg, seg, dtype=np.float64)
-        for e in np.flatnonzero(s_all + win > n_total):  # windows cut by the session's end
-            s, n = int(s_all[e]), max(0, n_total - int(s_all[e]))
-            seg = np.zeros(n, np.float32)
-            for scale, L, xe in views:
-                o = s % L if L else s
-                seg += scale * xe[o: o + n]
+        for e in np.flatnonzero((s_all + win > n_total) & (s_all < n_total)):  # cut by the session's end
+            s = int(s_all[e])
+            seg = sum(np.float32(scale) * x.block(s, n_total - s)[m] for scale, x in parts)
             out[e, m] = np.dot(seg.astype(np.float64), seg)
     return out
 
