@@ -476,3 +476,56 @@ def test_randomized_rooms_reverberation_range():
         t30[int(i)] = eng_rt60(engine_for(room_spec(c, calibration_sources=1)))["broadband_t30_s"]
     assert all(0.15 <= v <= 1.0 for v in t30.values()), t30
     assert max(t30.values()) > 1.5 * min(t30.values())  # the range is really spanned
+
+
+def test_level_window_energy_of_loops_and_machinery_equals_the_explicit_sum():
+    """_window_energy reads loops, drifting machinery and a full-length signal without building the
+    session: against the energy of the explicitly tiled sum, windows that wrap a loop and windows cut
+    by the session's end included."""
+    from avsim.sensors.acoustics.noise import Machinery, Tiled
+    from avsim.sensors.acoustics.render import _window_energy
+
+    rng = np.random.default_rng(5)
+    n_total, win = 250_000, 700
+    loop_a = rng.standard_normal((4, 31_013)).astype(np.float32)
+    loop_b = rng.standard_normal((4, 70_001)).astype(np.float32)
+    full = rng.standard_normal((4, n_total)).astype(np.float32)
+    gain = (1 + 0.5 * np.sin(np.arange(n_total) / 9000.0)).astype(np.float32)
+    mach = Machinery([([Tiled(loop_a, n_total), Tiled(loop_b, n_total)], gain)])
+    starts = np.concatenate([rng.integers(0, n_total - win, (40, 4)),
+                             [[31_000, 62_020, 70_000, 0], [n_total - 5, n_total - win, n_total, n_total - 1]]])
+    got = _window_energy([(0.5, Tiled(loop_a, n_total)), (2.0, mach), (1.5, Tiled(full, n_total))],
+                         starts, win, n_total)
+    t = np.arange(n_total)
+    explicit = (0.5 * loop_a[:, t % loop_a.shape[1]]
+                + 2.0 * gain * (loop_a[:, t % loop_a.shape[1]] + loop_b[:, t % loop_b.shape[1]])
+                + 1.5 * full).astype(np.float64)
+    want = np.array([[np.sum(explicit[m, s: min(s + win, n_total)] ** 2) for m, s in enumerate(row)]
+                     for row in starts])
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert got[-1, 2] == 0.0 and got[-1, 0] > 0  # a window starting at the end is empty
+
+
+def test_mix_in_threads_equals_one_thread():
+    """The final mix's blocks are independent: two threads give the same int16 frames and clip counts."""
+    from avsim.sensors.acoustics.noise import Machinery, Tiled
+    from avsim.sensors.acoustics.render import _mix
+
+    rng = np.random.default_rng(2)
+    n_total = 400_123
+    sig = (rng.standard_normal((4, n_total)) * 0.3).astype(np.float32)
+    sig[1, 1000:1100] = 40.0  # clips
+    loops = [rng.standard_normal((4, 90_001)).astype(np.float32) for _ in range(2)]
+    amb = {"s_d": 0.2, "p_self": 0.01, "dif": loops, "selfl": loops[::-1],
+           "mach": Machinery([([Tiled(loops[0], n_total)], None)])}
+    lsb = np.full(4, 1000.0, np.float32)
+    for fault in ({"kind": "none"}, {"kind": "clipped", "mic": 2, "clip_level_lsb": 300}):
+        q1, c1 = _mix(sig.copy(), amb, 0.7, fault, None, lsb, threads=1)
+        q2, c2 = _mix(sig.copy(), amb, 0.7, fault, None, lsb, threads=2)
+        assert np.array_equal(q1, q2) and c1 == c2
+        assert c1[1] == 100 and (fault["kind"] == "none" or c1[2] > 0)
+        # Independent sum: footsteps + g machinery + g s_d diffuse + self-noise, each loop tiled.
+        t = np.arange(n_total) % 90_001
+        a, b = loops[0][0, t].astype(float), loops[1][0, t].astype(float)
+        want = np.clip(np.rint(1000 * (sig[0] + 0.7 * a + 0.14 * (a + b) + 0.01 * (b + a))), -32768, 32767)
+        assert np.abs(q1[:, 0] - want).max() <= 1
