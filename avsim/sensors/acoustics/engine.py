@@ -83,7 +83,7 @@ class RoomSpec:
     mic_positions_m: tuple = ()  # (4, 3) nominal positions, world frame: the tail's coherence
     tail_seed: int = 0
     source_height_m: float = 0.005  # typical source height (footsteps): sets the tail's floor coherence
-    calibration_sources: int = 4  # footstep spots the late tail is calibrated on (one mic each)
+    calibration_sources: int = 6  # footstep spots the late tail is calibrated on (one mic each)
     walk_annulus_m: tuple = (0.9, 0.55)  # where footsteps are: rig keep-out radius, walkers' wall margin
     calib_max_s: float = 1.2  # longest time the tail's exact image sum runs to (then extrapolated)
     calib_stop_db: float = 40.0  # ... or until every band is this far below its peak
@@ -276,7 +276,7 @@ class RoomEngine:
     def calibration_sources(self) -> np.ndarray:
         """(S, 3) world: footstep spots the tail is calibrated on (see :meth:`calibration_pairs`).
 
-        Where walkers walk: at azimuths 30 + 90 i degrees round the rig (the mics' centre), midway
+        Where walkers walk: at azimuths 30 + 360 i / S degrees round the rig (the mics' centre), midway
         between the rig's keep-out radius and the walls less the walkers' wall margin
         (``walk_annulus_m``), so the calibration sees sources near and far from each wall.
         """
@@ -285,19 +285,26 @@ class RoomEngine:
         rig = self.mics_nominal[:, :2].mean(0)
         lo, hi = self.origin[:2] + margin, self.origin[:2] + self.size[:2] - margin
         out = []
-        for i in range(max(1, int(sp.calibration_sources))):
-            u = np.array([math.cos(math.radians(30 + 90 * i)), math.sin(math.radians(30 + 90 * i))])
+        n = max(1, int(sp.calibration_sources))
+        for i in range(n):
+            az = math.radians(30 + 360 * i / n)
+            u = np.array([math.cos(az), math.sin(az)])
             with np.errstate(divide="ignore"):
                 reach = np.where(u > 0, (hi - rig) / u, np.where(u < 0, (lo - rig) / u, np.inf)).min()
-            r = 0.5 * (r_in + reach) if reach > r_in else max(reach, 0.0)
+            # Alternately 30 % and 70 % across the annulus, and opposite spots on different radii (a
+            # room symmetric about the rig would otherwise give them the same response).
+            flip = int(n % 4 == 0 and i >= n // 2)
+            w = 0.5 if n == 1 else (0.3, 0.7)[(i + flip) % 2]
+            r = r_in + w * (reach - r_in) if reach > r_in else max(reach, 0.0)
             out.append([*(rig + r * u), float(sp.source_height_m)])
         return np.asarray(out)
 
     def calibration_pairs(self) -> list:
-        """[(source (3,), mic (3,))] world: source i with the mic on its side (i even) or across the rig
-        (i odd), so the calibration sees receivers near and far from the footstep."""
+        """[(source (3,), mic (3,))] world: source i with the mic nearest to it (i even) or farthest from
+        it (i odd), so the calibration sees receivers near and far from the footstep."""
         srcs, mics = self.calibration_sources(), self.mics_nominal
-        return [(srcs[i], mics[(i + 2 * (i % 2)) % len(mics)]) for i in range(len(srcs))]
+        d = np.linalg.norm(srcs[:, None] - mics[None], axis=-1)
+        return [(srcs[i], mics[int(np.argmax(d[i]) if i % 2 else np.argmin(d[i]))]) for i in range(len(srcs))]
 
     def late_image_trains(self, src, mic, t_max_s: float, t_min_s: float = 0.0, out=None) -> np.ndarray:
         """(B, n) octave-band impulse trains of every ISM image of order > N arriving in [t_min, t_max).
@@ -334,18 +341,20 @@ class RoomEngine:
         order = np.argsort(dyz2, kind="stable")
         dyz2 = dyz2[order]
         oyz = (oy[:, None] + oz[None]).ravel()[order]
-        ayz = np.ascontiguousarray((ay[:, :, None] * az[:, None, :]).reshape(n_b, -1)[:, order].T)  # (N, B)
+        # (N, B) float32: 7 significant digits of a reflection amplitude are plenty for band energies.
+        ayz = np.ascontiguousarray((ay[:, :, None] * az[:, None, :]).reshape(n_b, -1)[:, order].T, np.float32)
+        ax_x = ax_x.astype(np.float32)
         n_ord = self.spec.order
         acc = np.zeros((n_b, n_len))
         chunk = 1 << 19
         buf_i = np.empty(chunk + len(dyz2), np.intp)  # arrival sample of each image
-        buf_w = np.empty((chunk + len(dyz2), n_b))  # ... and its band reflection amplitudes
+        buf_w = np.empty((chunk + len(dyz2), n_b), np.float32)  # ... and its band reflection amplitudes
         count = 0
 
         def flush(k):
             # Reflection amplitudes summed per arrival sample: a one-hot (n_len, k) sparse matrix times
             # the (k, B) amplitudes, one pass over the images.
-            hot = csc_matrix((np.ones(k), buf_i[:k], np.arange(k + 1)), shape=(n_len, k))
+            hot = csc_matrix((np.ones(k, np.float32), buf_i[:k], np.arange(k + 1)), shape=(n_len, k))
             acc[:] += (hot @ buf_w[:k]).T
 
         for i in np.nonzero(np.abs(X) < r_hi)[0]:

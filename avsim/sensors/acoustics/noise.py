@@ -204,8 +204,9 @@ def render_machines(engine, machines: list[dict], mics_world, clock_s, n_total: 
         for n, X in zip(loops, specs):
             pad = -(-h.shape[1] // n) * n
             hf = np.pad(h, ((0, 0), (0, pad - h.shape[1]))).reshape(len(h), -1, n).sum(1)
-            yl = sfft.irfft(sfft.rfft(hf, axis=1, workers=-1) * X[None], n, axis=1, workers=-1)
-            tiled.append(Tiled(yl.astype(np.float32), n_total))
+            yl = sfft.irfft(sfft.rfft(hf.astype(np.float32), axis=1, workers=-1) * X.astype(np.complex64)[None],
+                            n, axis=1, workers=-1)
+            tiled.append(Tiled(yl, n_total))
         parts.append((tiled, drift_gain(m["drift"], n_total, fs, drift_db) if drift_db > 0 else None))
     return Machinery(parts)
 
