@@ -1,6 +1,6 @@
 """Fidelity and speed of avsim's room engine against pyroomacoustics, and a TDOA-error table.
 
-    .venv/bin/python bench/bench_acoustics.py            # fidelity + speed (about 2 minutes)
+    .venv/bin/python bench/bench_acoustics.py            # fidelity + speed (about 5 minutes)
     .venv/bin/python bench/bench_acoustics.py --table    # also the TDOA error vs RT60 x SNR table
     .venv/bin/python bench/bench_acoustics.py --session  # also time a 6-minute one-walker session
 
@@ -45,7 +45,7 @@ ROOMS = {  # (walls, floor, ceiling) of the 4.5 x 3.5 x 3 m lab; full-ISM T30 25
 }
 TABLE_ROOMS = {"short": ROOMS["short"], "rt0.4": ("curtains_cotton_0.5", "carpet_thin", "plasterboard"),
                "lab": None}  # engine T30 at 1 kHz about 0.14 / 0.43 / 0.67 s
-POSITIONS = [(1.13, 0.41), (-0.92, 1.07), (0.35, -1.38)]
+POSITIONS = [(1.13, 0.41), (-0.92, 1.07), (0.35, -1.38), (-1.5, -0.6), (1.6, -0.9), (0.2, 1.25)]
 BANDS = (1, 2, 3, 4, 5)  # 250 Hz .. 4 kHz
 
 

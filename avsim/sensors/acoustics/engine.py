@@ -291,11 +291,7 @@ class RoomEngine:
             u = np.array([math.cos(az), math.sin(az)])
             with np.errstate(divide="ignore"):
                 reach = np.where(u > 0, (hi - rig) / u, np.where(u < 0, (lo - rig) / u, np.inf)).min()
-            # Alternately 30 % and 70 % across the annulus, and opposite spots on different radii (a
-            # room symmetric about the rig would otherwise give them the same response).
-            flip = int(n % 4 == 0 and i >= n // 2)
-            w = 0.5 if n == 1 else (0.3, 0.7)[(i + flip) % 2]
-            r = r_in + w * (reach - r_in) if reach > r_in else max(reach, 0.0)
+            r = 0.5 * (r_in + reach) if reach > r_in else max(reach, 0.0)
             out.append([*(rig + r * u), float(sp.source_height_m)])
         return np.asarray(out)
 
