@@ -274,12 +274,13 @@ def session_timing():
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
-    ap.add_argument("--rooms", nargs="*", default=list(ROOMS))
+    ap.add_argument("--rooms", nargs="*", default=list(ROOMS), help="rooms of the fidelity/speed table (none: skip it)")
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--session", action="store_true")
     ap.add_argument("--minutes", type=float, default=1.0)
     args = ap.parse_args()
-    fidelity_and_speed(args.rooms)
+    if args.rooms:
+        fidelity_and_speed(args.rooms)
     if args.session:
         session_timing()
     if args.table:
