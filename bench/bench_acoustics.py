@@ -215,7 +215,7 @@ def pipeline_per_contact(cfg, n=200, duration_s=60.0):
     return (time.perf_counter() - t0) / n
 
 
-def tdoa_table(minutes=1.0):
+def tdoa_table(minutes=1.0, overrides=()):
     import tempfile
 
     import soundfile as sf
@@ -227,10 +227,13 @@ def tdoa_table(minutes=1.0):
 
     print("\nGCC-PHAT TDOA error on generated sessions (one walker, %.0f s each; onset window from the "
           "labels: 1 ms before the first arrival to max TDOA + 4.5 ms after; band 200 Hz-12 kHz)" % (60 * minutes))
+    print(f"SNR: median over contacts and mics of the energy ratio in each contact's level window "
+          f"({scene('lab', *overrides).audio.level_window_s * 1e3:.0f} ms from its direct arrival)"
+          + (f"; overrides {list(overrides)}" if overrides else ""))
     print("RT60 (T30 1k, s)  SNR dB   all contacts: median us / >100us    heels: median us / >100us")
     for name in TABLE_ROOMS:
-        for snr in (30, 10, 0):
-            cfg = scene(name, f"audio.snr_db={snr}")
+        for snr in (30, 20, 10, 0):
+            cfg = scene(name, f"audio.snr_db={snr}", *overrides)
             t30 = eng_rt60(engine_for(room_spec(cfg)))["t30_s"][3]
             errs, kinds = [], []
             for person in range(2):
@@ -278,10 +281,11 @@ if __name__ == "__main__":
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--session", action="store_true")
     ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--set", nargs="*", default=[], help="scene overrides for the table, e.g. audio.level_window_s=0.006")
     args = ap.parse_args()
     if args.rooms:
         fidelity_and_speed(args.rooms)
     if args.session:
         session_timing()
     if args.table:
-        tdoa_table(args.minutes)
+        tdoa_table(args.minutes, args.set)

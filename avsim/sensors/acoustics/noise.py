@@ -167,11 +167,12 @@ class Machinery:
 
     def power(self, n_total: int) -> float:
         """Mean square over the session and the channels."""
-        acc = 0.0
+        acc, count = 0.0, 0
         for s in range(0, n_total, BLOCK):
             b = self.block(s, min(BLOCK, n_total - s)).ravel()
             acc += float(np.dot(b, b))
-        return acc / (n_total * self.parts[0][0][0].x.shape[0])
+            count += b.size
+        return acc / count
 
 
 def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 480) -> np.ndarray:
