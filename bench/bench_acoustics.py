@@ -36,6 +36,7 @@ from avsim.features import PAIRS, gcc_phat_tdoa
 from avsim.geometry import mic_positions
 from avsim.sensors.acoustics import engine_for, room_spec
 from avsim.sensors.acoustics.analysis import band_t30, drr_db
+from avsim.sensors.acoustics.engine import WALL_NAMES
 from avsim.sensors.acoustics.footsteps import load_preset, synth_contacts
 
 ROOMS = {  # (walls, floor, ceiling) of the 4.5 x 3.5 x 3 m lab; full-ISM T30 250 Hz-4 kHz in the comment
@@ -62,8 +63,7 @@ def scene(name, *extra):
 def pra_room(cfg, eng, order, src, hybrid=False):
     (x0, y0, _), _ = cfg.room.bounds_m
     origin = np.array([x0, y0, 0.0])
-    mats = pra.make_materials(**dict(zip(("west", "east", "south", "north", "floor", "ceiling"),
-                                         eng.spec.materials)))
+    mats = pra.make_materials(**dict(zip(WALL_NAMES, eng.spec.materials)))
     room = pra.ShoeBox(list(eng.size), fs=eng.fs, materials=mats, max_order=order, air_absorption=True,
                        ray_tracing=hybrid)
     room.add_source(np.asarray(src) - origin)

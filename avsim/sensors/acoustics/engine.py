@@ -48,7 +48,6 @@ from functools import lru_cache
 import numpy as np
 
 WALL_NAMES = ("west", "east", "south", "north", "floor", "ceiling")  # x0, x1, y0, y1, z0, z1
-BASE_FREQ_HZ = 125.0
 
 
 def _pra():
@@ -132,15 +131,6 @@ def _lattice(order: int):
     return sign, off, counts, tot
 
 
-def _fibonacci_octant(n: int) -> np.ndarray:
-    """(n, 3) unit vectors, uniform on the sphere, folded into the positive octant (|u|)."""
-    k = np.arange(n) + 0.5
-    z = 1 - 2 * k / n
-    phi = k * math.pi * (3 - math.sqrt(5))
-    r = np.sqrt(1 - z * z)
-    return np.abs(np.stack([r * np.cos(phi), r * np.sin(phi), z], 1))
-
-
 def diffuse_mixing(positions_m: np.ndarray, n_fft: int, fs_hz: float, c_mps: float,
                    n_grid: int = 4097) -> np.ndarray:
     """(F, M, M) matrices C(f) = Gamma(f)^(1/2) (symmetric root), Gamma_ij = sinc(2 pi f d_ij / c).
@@ -163,6 +153,19 @@ def diffuse_mixing(positions_m: np.ndarray, n_fft: int, fs_hz: float, c_mps: flo
     return (1 - t) * root[i] + t * root[i + 1]
 
 
+def gaussian_spectrum(rng: np.random.Generator, shape: tuple, n: int) -> np.ndarray:
+    """(*shape, n // 2 + 1) complex64: the rfft of unit-variance white Gaussian noise of length n, drawn
+    directly (complex Gaussian bins of variance n, real at DC and, for even n, at Nyquist)."""
+    bins = np.empty((*shape, n // 2 + 1), np.complex64)
+    bins.real = rng.standard_normal(bins.shape, dtype=np.float32)
+    bins.imag = rng.standard_normal(bins.shape, dtype=np.float32)
+    bins *= np.float32(math.sqrt(n / 2))
+    bins[..., 0] = bins[..., 0].real * np.float32(math.sqrt(2))
+    if n % 2 == 0:
+        bins[..., -1] = bins[..., -1].real * np.float32(math.sqrt(2))
+    return bins
+
+
 def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, c_mps: float,
                    shape=None) -> np.ndarray:
     """(M, n) float32 diffuse-field noise, unit variance per channel before ``shape``, circular in n.
@@ -177,13 +180,8 @@ def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, 
     pos = np.asarray(positions_m, float)
     m = len(pos)
     f = np.fft.rfftfreq(n, 1 / fs_hz)
-    spec = np.empty((m, len(f)), np.complex64)  # unit-variance complex bins, real at DC and Nyquist
-    spec.real = rng.standard_normal((m, len(f)), dtype=np.float32)
-    spec.imag = rng.standard_normal((m, len(f)), dtype=np.float32)
-    spec[:, 0] = spec[:, 0].real * np.float32(math.sqrt(2))
-    if n % 2 == 0:
-        spec[:, -1] = spec[:, -1].real * np.float32(math.sqrt(2))
-    gain = np.full(len(f), math.sqrt(n / 2)) * (1.0 if shape is None else shape(f))  # (F,)
+    spec = gaussian_spectrum(rng, (m,), n)
+    gain = np.ones(len(f)) if shape is None else np.asarray(shape(f), float)  # (F,)
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     probe = np.sinc(2 * np.array([97.0, 613.0, 1877.0])[:, None, None] * d[None] / c_mps)
     _, v = np.linalg.eigh(probe[1] + 0.37 * probe[0])
@@ -379,7 +377,7 @@ class RoomEngine:
         return out
 
     def band_energy(self, trains: np.ndarray) -> np.ndarray:
-        """(P, B, n) squared band signals of :meth:`late_band_energy` trains (P, B, n)."""
+        """(P, B, n) squared band signals of :meth:`late_image_trains` trains (P, B, n)."""
         import scipy.fft as sfft
 
         n = trains.shape[-1]
@@ -636,13 +634,6 @@ class RoomEngine:
         """(M, n_head) float64: one contact's RIR head (see :meth:`heads`)."""
         return self.heads(np.asarray(src_world, float)[None], mics_world,
                           np.asarray(extra_delay_s, float)[None], [realization], [symmetry])[0].astype(float)
-
-    def first_late_arrival_s(self, src_world, mics_world) -> np.ndarray:
-        """(M,) s: earliest order-(N+1) image arrival at each microphone (where the tail starts)."""
-        s = np.asarray(src_world, float) - self.origin
-        img = self.gate_sign * s + self.gate_off + self.origin
-        d = np.linalg.norm(img[None] - np.asarray(mics_world)[:, None], axis=-1)
-        return d.min(1) / self.c
 
     def rir(self, src_world, mics_world, extra_delay_s=0.0, realization: int = 0, symmetry: int = 0):
         """(M, n) float64: the full engine RIR (head + shared late part), pyroomacoustics' time axis."""

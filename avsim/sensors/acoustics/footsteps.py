@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .engine import gaussian_spectrum
+
 P_REF = 20e-6  # Pa
 
 FOOTWEARS = ("hard", "sneaker", "soft")
@@ -136,17 +138,9 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     f0 = p.thump_hz * jit(0.04)
     thump = decay(p.thump_decay_s) * np.sin(2 * np.pi * f0 * t + rng.uniform(-0.3, 0.3, (k, 1)).astype(f32))
     thump += 0.35 * decay(p.thump_decay_s * 0.6) * np.sin(2 * np.pi * 2.3 * f0 * t)
-    # White Gaussian noise drawn in the frequency domain (its rfft: complex Gaussian bins of variance n,
-    # real at DC and Nyquist), band-limited there, then one inverse FFT.
+    # White Gaussian noise drawn in the frequency domain, band-limited there, then one inverse FFT.
     n_fft = sfft.next_fast_len(n, real=True)
-    n_bins = n_fft // 2 + 1
-    noise = np.empty((3, k, n_bins), np.complex64)
-    noise.real = rng.standard_normal((3, k, n_bins), dtype=f32)
-    noise.imag = rng.standard_normal((3, k, n_bins), dtype=f32)
-    noise *= f32(math.sqrt(n_fft / 2))
-    noise[..., 0] = noise[..., 0].real * f32(math.sqrt(2))
-    if n_fft % 2 == 0:
-        noise[..., -1] = noise[..., -1].real * f32(math.sqrt(2))
+    noise = gaussian_spectrum(rng, (3, k), n_fft)
     noise[0] *= _band_mask(p.click_lo_hz, p.click_hi_hz, fs, n_fft).astype(f32)
     noise[1] *= _band_mask(p.scuff_lo_hz, p.scuff_hi_hz, fs, n_fft).astype(f32)
     noise[2] *= _band_mask(40.0, 400.0, fs, n_fft).astype(f32)

@@ -145,25 +145,22 @@ class Machinery:
     def __init__(self, parts: list):
         self.parts = parts  # [(list of Tiled, gain (n_total,) float32 or None)]
 
-    def block(self, s: int, n: int) -> np.ndarray:
+    def _sum(self, loop_part, gain_part) -> np.ndarray:
         out = None
         for loops, gain in self.parts:
-            b = sum(t.block(s, n) for t in loops)
+            b = sum(loop_part(t) for t in loops)
             if gain is not None:
-                b = b * gain[s: s + n]
+                b = b * gain_part(gain)
             out = b if out is None else out + b
         return out
+
+    def block(self, s: int, n: int) -> np.ndarray:
+        return self._sum(lambda t: t.block(s, n), lambda g: g[s: s + n])
 
     def rows(self, m: int, starts: np.ndarray, win: int) -> np.ndarray:
         from numpy.lib.stride_tricks import sliding_window_view
 
-        out = None
-        for loops, gain in self.parts:
-            b = sum(t.rows(m, starts, win) for t in loops)
-            if gain is not None:
-                b = b * sliding_window_view(gain, win)[starts]
-            out = b if out is None else out + b
-        return out
+        return self._sum(lambda t: t.rows(m, starts, win), lambda g: sliding_window_view(g, win)[starts])
 
     def power(self, n_total: int) -> float:
         """Mean square over the session and the channels."""

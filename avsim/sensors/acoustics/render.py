@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import engine_for, room_spec
+from .engine import WALL_NAMES, engine_for, room_spec
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
 from .noise import (
     BLOCK,
@@ -265,13 +265,13 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         starts_f = np.clip(win_start[:, m_f: m_f + 1], 0, n_total)
         noise_e[:, m_f] += _window_energy([(1.0, Tiled(extra[None], n_total))], starts_f, win, n_total)[:, 0]
     gains = 10 ** (err["gain_db"] / 20)
-    q, clipped = _mix(sig, amb, g, fault, extra, (gains * 32767.0 / full_scale_pa(cfg)).astype(np.float32))
+    fs_pa = full_scale_pa(cfg)
+    q, clipped = _mix(sig, amb, g, fault, extra, (gains * 32767.0 / fs_pa).astype(np.float32))
     del out, sig, amb, extra
     with np.errstate(divide="ignore"):
         snr = 10 * np.log10(sig_e / noise_e) if a.noise_enabled else np.full((n_ev, 4), np.inf)
     if a.noise_enabled and n_ev:
         meta_noise["snr_db_median_achieved"] = float(np.median(snr))  # a dead mic's -inf included
-    fs_pa = full_scale_pa(cfg)
     meta = {
         "file": "audio.wav", "channels": 4, "fs_hz": fs, "subtype": "PCM_16", "samples": n_total,
         "time_origin": "sample k is at k / fs seconds from the session start",
@@ -282,8 +282,7 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         "mic_fault": fault,
         "engine": engine_meta(eng),
         "rt60_s": eng_rt60(eng),
-        "materials": {w: m for w, m in zip(("west", "east", "south", "north", "floor", "ceiling"),
-                                           eng.spec.materials)},
+        "materials": dict(zip(WALL_NAMES, eng.spec.materials)),
         "noise": meta_noise,
         "mic_errors": {"gain_db": err["gain_db"].tolist(), "position_error_m": err["position_error_m"].tolist(),
                        "clock_offset_s": clock.tolist(), "true_positions_m": mics.tolist()},
