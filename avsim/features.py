@@ -158,6 +158,23 @@ def mel_filterbank(fs_hz: float, n_fft: int, n_mels: int, fmin_hz: float = 0.0,
     return w * (2.0 / (pts[2:] - pts[:-2]))[:, None]
 
 
+def stft_frames(signals, n_fft: int, hop: int, center: bool = True) -> np.ndarray:
+    """(..., frames, n_fft): periodic-Hann-windowed frames of signals (..., n), hop ``hop``.
+
+    ``center`` pads n_fft / 2 on each side (reflect, or zeros when the signal is too short to reflect);
+    a signal still shorter than n_fft is zero-padded to one frame.
+    """
+    x = np.asarray(signals, dtype=float)
+    if center:
+        pad = [(0, 0)] * (x.ndim - 1) + [(n_fft // 2, n_fft // 2)]
+        x = np.pad(x, pad, mode="reflect" if x.shape[-1] > n_fft // 2 else "constant")
+    if x.shape[-1] < n_fft:
+        x = np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, n_fft - x.shape[-1])])
+    n_frames = 1 + (x.shape[-1] - n_fft) // hop
+    idx = np.arange(n_fft)[None] + hop * np.arange(n_frames)[:, None]
+    return x[..., idx] * np.hanning(n_fft + 1)[:-1]
+
+
 def log_mel(signals, fs_hz: float = 48000, *, n_fft: int = 2048, hop: int = 1024, n_mels: int = 64,
             fmin_hz: float = 0.0, fmax_hz: float | None = None, power: float = 2.0,
             log: bool = True, floor: float = 1e-10, center: bool = True) -> np.ndarray:
@@ -170,15 +187,6 @@ def log_mel(signals, fs_hz: float = 48000, *, n_fft: int = 2048, hop: int = 1024
     ``1 + n // hop`` of them. The released code used 200 mels, no log and min-max scaling; pass
     ``n_mels=200, log=False`` for that.
     """
-    x = np.asarray(signals, dtype=float)
-    if center:
-        pad = [(0, 0)] * (x.ndim - 1) + [(n_fft // 2, n_fft // 2)]
-        x = np.pad(x, pad, mode="reflect" if x.shape[-1] > n_fft // 2 else "constant")
-    if x.shape[-1] < n_fft:
-        x = np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, n_fft - x.shape[-1])])
-    n_frames = 1 + (x.shape[-1] - n_fft) // hop
-    idx = np.arange(n_fft)[None] + hop * np.arange(n_frames)[:, None]
-    frames = x[..., idx] * np.hanning(n_fft + 1)[:-1]  # periodic Hann
-    spec = np.abs(np.fft.rfft(frames, axis=-1)) ** power  # (..., frames, F)
+    spec = np.abs(np.fft.rfft(stft_frames(signals, n_fft, hop, center), axis=-1)) ** power  # (..., frames, F)
     mel = np.einsum("mf,...tf->...mt", mel_filterbank(fs_hz, n_fft, n_mels, fmin_hz, fmax_hz), spec)
     return 10 * np.log10(np.maximum(mel, floor)) if log else mel

@@ -36,10 +36,11 @@ import torch.nn.functional as F
 
 import avsim
 from avsim.config import ConfigError
-from avsim.features import log_mel
+from avsim.features import log_mel, stft_frames
 
 # Raw log-mels shared by every AVSamples of this process (several runs over one dataset compute each
-# segment's spectrogram once): (session folder, row, mics, n_mels) → (M, n_mels, frames) float32.
+# segment's spectrogram once): (session folder, row, mics, n_mels) → (M, n_mels, frames) float32; the
+# same key + ("gcc",) → the GCC-PHAT maps (P, n_mels, frames).
 _SPEC_MEMO: dict[tuple, np.ndarray] = {}
 _SPEC_MEMO_MAX = 200_000
 
@@ -85,12 +86,8 @@ def gcc_phat_frames(signals: np.ndarray, fs_hz: float, max_lag: int, rows: int, 
     import itertools
 
     x = np.asarray(signals, float)
-    x = np.pad(x, [(0, 0), (n_fft // 2, n_fft // 2)], mode="reflect" if x.shape[-1] > n_fft // 2 else "constant")
-    if x.shape[-1] < n_fft:
-        x = np.pad(x, [(0, 0), (0, n_fft - x.shape[-1])])
-    n_frames = 1 + (x.shape[-1] - n_fft) // hop
-    idx = np.arange(n_fft)[None] + hop * np.arange(n_frames)[:, None]
-    spec = np.fft.rfft(x[:, idx] * np.hanning(n_fft + 1)[:-1], 2 * n_fft, axis=-1)  # (M, T, F)
+    spec = np.fft.rfft(stft_frames(x, n_fft, hop), 2 * n_fft, axis=-1)  # (M, T, F)
+    n_frames = spec.shape[1]
     lags = np.arange(-max_lag, max_lag + 1) % (2 * n_fft)
     out = []
     for i, j in itertools.combinations(range(len(x)), 2):
@@ -238,17 +235,26 @@ class AVSamples(torch.utils.data.Dataset):
             si, r = self.rows[i]
             s = self.ds.sessions[si]
             c = self.cfg
-            key = (str(s.dir.resolve()), r, tuple(c.mics), int(c.n_mels), bool(c.gcc))
-            spec = _SPEC_MEMO.get(key)
-            if spec is None:
-                seg = s.audio_segment(r).T[list(c.mics)]  # (M, n) in [-1, 1)
-                fs = float(s.meta["mics"]["fs_hz"])
-                spec = log_mel(seg, fs, n_fft=2048, hop=1024, n_mels=c.n_mels).astype(np.float32)
-                if c.gcc:
-                    g = gcc_phat_frames(seg, fs, max_lag_samples(s.meta, c.mics), c.n_mels)
-                    spec = np.concatenate([spec, g], 0)
-                if len(_SPEC_MEMO) < _SPEC_MEMO_MAX:
-                    _SPEC_MEMO[key] = spec
+            key = (str(s.dir.resolve()), r, tuple(c.mics), int(c.n_mels))
+            fs = float(s.meta["mics"]["fs_hz"])
+            seg = []  # the audio segment (M, n) in [-1, 1), read once when first needed
+
+            def memo(k, make):
+                # Log-mels and GCC maps are memoised apart: runs with and without gcc share the log-mels.
+                v = _SPEC_MEMO.get(k)
+                if v is None:
+                    if not seg:
+                        seg.append(s.audio_segment(r).T[list(c.mics)])
+                    v = make(seg[0])
+                    if len(_SPEC_MEMO) < _SPEC_MEMO_MAX:
+                        _SPEC_MEMO[k] = v
+                return v
+
+            spec = memo(key, lambda x: log_mel(x, fs, n_fft=2048, hop=1024, n_mels=c.n_mels).astype(np.float32))
+            if c.gcc:
+                g = memo(key + ("gcc",),
+                         lambda x: gcc_phat_frames(x, fs, max_lag_samples(s.meta, c.mics), c.n_mels))
+                spec = np.concatenate([spec, g], 0)
             self._spec[i] = spec
         return self._spec[i]
 
@@ -256,8 +262,7 @@ class AVSamples(torch.utils.data.Dataset):
         """(mean, std) in dB over (up to ``limit`` evenly spaced) items' raw spectrograms: floats
         ("global") or (M, n_mels) nested lists ("row", over items and frames)."""
         mode = mode or self.cfg.spec_norm
-        idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
-        vals = np.stack([self.raw_spec(int(i)) for i in idx])[:, :len(self.cfg.mics)]  # (N, M, F, T)
+        vals = self._stat_channels(limit, slice(None, len(self.cfg.mics)))  # (N, M, F, T)
         if mode == "global":
             return float(vals.mean()), float(max(vals.std(), 1e-3))
         if mode != "row":
@@ -266,9 +271,13 @@ class AVSamples(torch.utils.data.Dataset):
 
     def gcc_stats(self, limit: int = 2000) -> tuple[float, float]:
         """(mean, std) of the GCC-PHAT channels over (up to ``limit``) items (``gcc`` on)."""
-        idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
-        vals = np.stack([self.raw_spec(int(i))[len(self.cfg.mics):] for i in idx])
+        vals = self._stat_channels(limit, slice(len(self.cfg.mics), None))
         return float(vals.mean()), float(max(vals.std(), 1e-6))
+
+    def _stat_channels(self, limit: int, channels: slice) -> np.ndarray:
+        """(N, C, F, T): those channels of the raw spectrograms of up to ``limit`` evenly spaced items."""
+        idx = np.unique(np.linspace(0, len(self) - 1, min(limit, len(self))).round().astype(int))
+        return np.stack([self.raw_spec(int(i))[channels] for i in idx])
 
     def image_key(self, i: int) -> tuple[int, str]:
         si, r = self.rows[i]

@@ -74,7 +74,7 @@ def runs(gcc: bool = False) -> list[tuple[str, str, dict]]:
             ("avpedaware-noattn", "avpedaware", {"attention": False}),
             ("avpedaware-noseg", "avpedaware", {"seg": False})]
     if gcc:
-        out += [("audionet-gcc", "audionet", {"gcc": True}), ("avpedaware-gcc", "avpedaware", {"gcc": True})]
+        out += [(rid, rid.removesuffix("-gcc"), {"gcc": True}) for rid in GCC_RUNS]
     out += [("vssdl", "vssdl", {})]
     return out
 
@@ -92,8 +92,9 @@ def audio_baselines(data, max_samples: int | None = None, lam: float = 30.0) -> 
         ds = AVSamples(data, split, DataConfig(), need_image=False, need_mask=False, max_samples=max_samples)
         feats = np.stack([np.concatenate([(r := ds.raw_spec(i)).mean(-1).ravel(), r.std(-1).ravel()])
                           for i in range(len(ds))])
-        xy = np.stack([ds[i]["box"][:2].numpy() for i in range(len(ds))])
-        fov = np.array([bool(ds[i]["in_fov"]) for i in range(len(ds))])
+        items = [ds[i] for i in range(len(ds))]
+        xy = np.stack([it["box"][:2].numpy() for it in items])
+        fov = np.array([bool(it["in_fov"]) for it in items])
         splits[split] = (feats, xy, fov)
     (xt, yt, _), (xv, yv, fv) = splits["train"], splits["val"]
     mu, sd = xt.mean(0), xt.std(0) + 1e-6

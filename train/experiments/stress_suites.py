@@ -16,7 +16,6 @@ not a known preset is an error before anything runs (never skipped). ``stress-cr
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

@@ -4,9 +4,10 @@
 
 A held-out **target domain** (``scenes/holdout-hall.toml``: another room, materials, noise, footwear,
 rig pose and lighting) stands in for a real recording: its training sessions are labelled only by the
-LIDAR teacher (``avsim label``), and a teacher-labelled copy of them (:func:`teacher_copy`: boxes, D and
-masks from ``teacher.csv``, no exact label left) is what the student sees. Its test sessions (other
-people, other seed) are scored against their **exact** labels. Compared, all AV-PedAware at one setting:
+LIDAR teacher (``avsim label``), and a teacher-labelled copy of them
+(:func:`avsim.teacher.teacher_copy`: boxes, D and masks from ``teacher.csv``, no exact label left) is
+what the student sees. Its test sessions (other people, other seed) are scored against their **exact**
+labels. Compared, all AV-PedAware at one setting:
 
 * (a) ``target`` — trained on the target's teacher-labelled sessions alone;
 * (b) ``lab`` — trained on ``pedaware-lab`` simulation alone (exact labels), never sees the target;
@@ -166,8 +167,6 @@ def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | 
     avsim(*args, log=log)
     return json.loads(out_json.read_text())
 
-
-# --- teacher labels as the student's labels ------------------------------------------------------------
 
 # --- the experiment ---------------------------------------------------------------------------------
 
