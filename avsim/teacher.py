@@ -720,17 +720,23 @@ LABEL_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
 TEACHER_COPY_MARKER = ".teacher-copy"
 
 
-def _link_tree(src: Path, dst: Path, skip) -> None:
-    """Hard-link (else copy) every file of ``src`` into ``dst`` except those ``skip(rel)`` names."""
+def _link_tree(src: Path, dst: Path, skip) -> list[Path]:
+    """Hard-link (else copy) every file of ``src`` into ``dst`` except those ``skip(rel)`` names;
+    returns the skipped files (relative to ``src``)."""
+    skipped = []
     for f in sorted(src.rglob("*")):
         rel = f.relative_to(src)
-        if f.is_dir() or skip(rel):
+        if f.is_dir():
+            continue
+        if skip(rel):
+            skipped.append(rel)
             continue
         (dst / rel).parent.mkdir(parents=True, exist_ok=True)
         try:
             os.link(f, dst / rel)
         except OSError:
             shutil.copy2(f, dst / rel)
+    return skipped
 
 
 def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> dict:
@@ -757,12 +763,16 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
     dst.mkdir(parents=True)
     counts = {"samples": 0, "kept_exact": 0, "kept_teacher": 0}
     exact_only = {"samples.csv", "camera.csv", "trajectory.csv", "footsteps.csv"}
+    touched: list[str] = []
     for s in data.sessions:
         rel = s.dir.relative_to(src)
         if not (s.dir / "teacher.csv").is_file():
             raise ConfigError(f"{s.dir}: no teacher.csv; run `avsim label {src}` first")
         out = dst / rel
-        _link_tree(s.dir, out, lambda r: str(r) in exact_only or r.name.endswith("_mask.png"))
+        skipped = _link_tree(s.dir, out, lambda r: str(r) in exact_only or r.name.endswith("_mask.png"))
+        # The linked files keep the source manifest's checksums; what was left out or is rewritten below
+        # is re-hashed or dropped.
+        touched += [(rel / f).as_posix() for f in (*skipped, "samples.csv", "camera.csv")]
         S, T, C = s.samples, read_csv(s.dir / "teacher.csv"), s.frames
         first = np.unique(S["sample"], return_index=True)[1]  # one row per sample (the student's unit)
         S = {k: v[first] for k, v in S.items()}
@@ -770,8 +780,9 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
         box = np.full((n, 7), np.nan)
         walker, in_fov, has = np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool)
         mask_of = {}
+        t_sample = T["sample"].astype(int)
         for i, sid in enumerate(S["sample"].astype(int)):
-            rows = np.flatnonzero(T["sample"].astype(int) == sid)
+            rows = np.flatnonzero(t_sample == sid)
             if not len(rows):
                 continue
             mask_of.setdefault(int(S["frame"][i]), str(T["mask_file"][rows[0]]))
@@ -799,7 +810,7 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
     manifest["labels"] = {"source": "teacher", "teacher_copy_of": str(src)}
     write_json(dst / "dataset.json", manifest)
     (dst / TEACHER_COPY_MARKER).write_text(str(src) + "\n")
-    refresh_checksums(dst)
+    refresh_checksums(dst, touched)
     replace_dir(dst, final)
     return counts
 
@@ -841,11 +852,13 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
         S = session.samples
         if "x" not in S:
             raise ConfigError(f"{session.dir}/samples.csv: no exact labels (x..yaw) to evaluate against")
-        for sid in np.unique(np.asarray(S["sample"], int)):
-            g = np.flatnonzero(np.asarray(S["sample"], int) == sid)
-            gt = np.stack([S[c][g] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1).astype(float)
-            r = np.flatnonzero((np.asarray(T["sample"], int) == sid) & (np.asarray(T["det"], int) >= 0))
-            pred = np.stack([T[c][r] for c in ("x", "y", "z", "l", "w", "h", "yaw")], axis=1).astype(float)
+        s_sample, t_sample = np.asarray(S["sample"], int), np.asarray(T["sample"], int)
+        t_det = np.asarray(T["det"], int) >= 0
+        for sid in np.unique(s_sample):
+            g = np.flatnonzero(s_sample == sid)
+            gt = np.stack([S[c][g] for c in LABEL_COLUMNS], axis=1).astype(float)
+            r = np.flatnonzero((t_sample == sid) & t_det)
+            pred = np.stack([T[c][r] for c in LABEL_COLUMNS], axis=1).astype(float)
             sc = np.asarray(T["score"][r], float)
             n_gt += len(g)
             iou = np.array([[metrics.iou_3d(pb, gb) for gb in gt] for pb in pred]).reshape(len(r), len(g))

@@ -171,12 +171,12 @@ class SceneSpec:
                 values[name] = _draw(fields[name], value, rng) if isinstance(value, dict) else value
             parts[section] = build(cls, values, section)
         cfg = SceneConfig(**parts)
-        from .checks import check_occluders, check_scene  # noqa: PLC0415  (geometry needs the config classes)
+        from .checks import check_scene  # noqa: PLC0415  (geometry needs the config classes)
         check_scene(cfg)
         if cfg.occluders.count:  # the session's occluders, from a child of the config stream
             drawn = draw_occluders(cfg, rng.spawn(1)[0])
+            # (each drawn one already passed occluder_conflict against the placed and earlier drawn ones)
             cfg = dataclasses.replace(cfg, occluders=dataclasses.replace(cfg.occluders, drawn=drawn))
-            check_occluders(cfg)
         return cfg
 
 

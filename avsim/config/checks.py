@@ -6,8 +6,6 @@ import math
 
 from .core import ConfigError
 
-ROUTE_EXTRA_M = 0.2  # walkers keep this much further off the keep-out (and occluders) where they can
-
 
 def check_scene(cfg) -> None:
     """Raise :class:`ConfigError` naming the field when the scene cannot be simulated."""

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import ConfigError, param
+from .core import ConfigError, _check_scalar, param
 
 KINDS = ("box", "table", "cabinet", "shelf")
 REGIONS = ("walking", "near_rig", "any")
@@ -37,10 +37,6 @@ class Occluder:
     height_m: float
     rgb: tuple = (0.5, 0.4, 0.3)
     reflectivity: float = 0.3
-
-    @property
-    def half_diagonal_m(self) -> float:
-        return math.hypot(self.length_m, self.width_m) / 2
 
     def corners(self) -> np.ndarray:
         """(4, 2) footprint corners, counter-clockwise."""
@@ -88,22 +84,15 @@ def check_placed(name: str, value) -> tuple:
         missing = sorted({"kind", "x_m", "y_m", "length_m", "width_m", "height_m"} - set(item))
         if missing:
             raise ConfigError(f"{at}: missing {', '.join(missing)}")
-        if item["kind"] not in KINDS:
-            raise ConfigError(f"{at}.kind: {item['kind']!r} is not allowed; choose one of "
-                              + ", ".join(repr(k) for k in KINDS))
-        vals = {}
-        for key, (lo, hi) in _RANGES.items():
-            v = item.get(key, {"yaw_deg": 0.0, "reflectivity": 0.3}.get(key))
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ConfigError(f"{at}.{key}: expected a number, got {v!r}")
-            if not lo <= v <= hi:
-                raise ConfigError(f"{at}.{key}: {v!r} is out of range; allowed [{lo}, {hi}]")
-            vals[key] = float(v)
+        kind = _check_scalar(f"{at}.kind", item["kind"], str, {"choices": KINDS})
+        defaults = {"yaw_deg": 0.0, "reflectivity": 0.3}
+        vals = {key: _check_scalar(f"{at}.{key}", item.get(key, defaults.get(key)), float, {"lo": lo, "hi": hi})
+                for key, (lo, hi) in _RANGES.items()}
         rgb = item.get("rgb", (0.5, 0.4, 0.3))
         if not isinstance(rgb, (list, tuple)) or len(rgb) != 3 or not all(
                 isinstance(c, (int, float)) and not isinstance(c, bool) and 0 <= c <= 1 for c in rgb):
             raise ConfigError(f"{at}.rgb: expected three numbers in [0, 1], got {rgb!r}")
-        out.append(Occluder(item["kind"], rgb=tuple(float(c) for c in rgb), **vals))
+        out.append(Occluder(kind, rgb=tuple(float(c) for c in rgb), **vals))
     return tuple(out)
 
 

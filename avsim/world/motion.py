@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import SceneConfig
-from ..config.checks import ROUTE_EXTRA_M, occluder_is_inner
+from ..config.checks import occluder_is_inner
 from .individuals import Individual
 
+ROUTE_EXTRA_M = 0.2    # walkers keep this much further off the keep-out (and occluders) where they can
 TAU_S = 0.5            # relaxation time toward the desired velocity
 ARRIVE_M = 0.35        # a pass-through goal counts as reached inside this radius
 STUCK_S = 25.0         # a goal not reached in this time is dropped
@@ -128,10 +129,10 @@ class Navigator:
         j = min(max(int(round((p[1] - self.y[0]) / self.hy)), 0), len(self.y) - 1)
         return i, j
 
-    def reachable(self, p, margin_m: float = ROUTE_EXTRA_M) -> bool:
-        """True where a goal or a start may be: connected to the rest, ``margin_m`` off every wall."""
+    def reachable(self, p) -> bool:
+        """True where a goal or a start may be: connected to the rest, ROUTE_EXTRA_M off every wall."""
         c = self._cell(p)
-        return bool(self.main[c] and self.gap[c] >= margin_m)
+        return bool(self.main[c] and self.gap[c] >= ROUTE_EXTRA_M)
 
     def field_from(self, cell) -> np.ndarray:
         """Geodesic distance (cost-weighted, m) of every cell from ``cell``; inf where walled off."""
@@ -154,8 +155,9 @@ class Navigator:
                 return d
 
     def field(self, goal) -> dict:
-        """The goal's geodesic distance field, and a cache of which cells see the goal straight."""
-        return {"goal": np.asarray(goal, float), "d": self.field_from(self._cell(goal)), "seen": {}}
+        """The goal's geodesic distance field (computed when first needed: a goal seen straight from
+        everywhere the walker goes never needs it), and a cache of which cells see the goal straight."""
+        return {"goal": np.asarray(goal, float), "d": None, "seen": {}}  # "d": made on first use
 
     def _sees(self, cell: tuple, goal: np.ndarray) -> bool:
         """The segment from ``cell`` to ``goal`` keeps ROUTE_EXTRA_M off every wall (sampled every half
@@ -179,6 +181,8 @@ class Navigator:
             seen = field["seen"][cell] = self._sees(cell, field["goal"])
         if seen:
             return to_goal / dist
+        if field["d"] is None:
+            field["d"] = self.field_from(self._cell(field["goal"]))
         field = field["d"]
         # descend the field: its gradient over the 2 x 2 cells round p (walls count as the worst + a step)
         fi = min(max(float(p[0] - self.x[0]) / self.hx, 0.0), len(self.x) - 1.001)
@@ -298,9 +302,9 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
     v_pref = np.array([p.speed_mps for p in people])
     v_max = np.minimum(2.0, 1.3 * v_pref)
 
-    def _brake(vec: np.ndarray, p: np.ndarray, i: int) -> np.ndarray:
-        """Limit the velocity toward each wall, the rig and the other walkers so that a bounded
-        deceleration stops walker ``i`` in time."""
+    def _limits(p: np.ndarray, i: int) -> list:
+        """(normal, speed limit) toward each wall, the rig, the occluders and the other walkers: the
+        speed at which a bounded deceleration still stops walker ``i`` in time."""
         rho = float(np.hypot(*p))
         obstacles = [(np.array([1.0, 0.0]), p[0] - xa), (np.array([-1.0, 0.0]), xb - p[0]),
                      (np.array([0.0, 1.0]), p[1] - ya), (np.array([0.0, -1.0]), yb - p[1]),
@@ -316,8 +320,11 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
                 if dn < 2.0:
                     # each of the two walkers brakes for half of the gap
                     obstacles.append((d / max(dn, 1e-9), (dn - MIN_GAP_M) / 2))
-        for normal, off in obstacles:
-            limit = math.sqrt(2 * BRAKE * a_max * max(off, 0.0))
+        return [(normal, math.sqrt(2 * BRAKE * a_max * max(off, 0.0))) for normal, off in obstacles]
+
+    def _brake(vec: np.ndarray, limits: list) -> np.ndarray:
+        """``vec`` with its component toward each limit's normal cut to that limit."""
+        for normal, limit in limits:
             toward = -float(vec @ normal)
             if toward > limit:
                 vec = vec + (toward - limit) * normal
@@ -346,7 +353,8 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
             if stop_at_goal[i]:
                 speed_d = min(speed_d, math.sqrt(2 * BRAKE * a_max * dist))
             way = nav.direction(p, goal[i], fields[i]) if nav else _route(p, goal[i], r_route)
-            force = (_brake(way * speed_d, p, i) - v) / TAU_S
+            limits = _limits(p, i)
+            force = (_brake(way * speed_d, limits) - v) / TAU_S
             for j in range(k):  # other walkers
                 if j != i:
                     d = p - pos[j]
@@ -360,7 +368,7 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
             vn = float(np.hypot(*v))
             if vn > v_max[i]:
                 v *= v_max[i] / vn
-            v = _brake(v, p, i)
+            v = _brake(v, limits)
             p = p + v * dt
             # hard limits (rarely active: the pushes above keep walkers inside)
             if not (xa <= p[0] <= xb):
