@@ -16,6 +16,7 @@ from avsim.features import PAIRS, gcc_phat_tdoa
 from avsim.geometry import mic_positions
 from avsim.rng import stream
 from avsim.sensors.acoustics import engine_for, room_spec, write_audio, write_rir
+from avsim.sensors.acoustics.engine import WALL_NAMES
 from avsim.sensors.acoustics.footsteps import FLOORS, FOOTWEARS, P_REF, load_preset, synth_contacts
 
 QUIET = ["audio.noise_enabled=false", "mics.gain_sd_db=0", "mics.position_sd_m=0",
@@ -237,7 +238,7 @@ def test_engine_early_part_equals_pyroomacoustics_order3():
     eng = engine_for(room_spec(cfg, late_tail=False))
     (x0, y0, _), _ = cfg.room.bounds_m
     origin = np.array([x0, y0, 0.0])
-    mats = dict(zip(("west", "east", "south", "north", "floor", "ceiling"), eng.spec.materials))
+    mats = dict(zip(WALL_NAMES, eng.spec.materials))
     old = pra.constants.get("rir_hpf_enable")
     pra.constants.set("rir_hpf_enable", False)
     try:
@@ -269,8 +270,7 @@ def test_tail_calibration_equals_pyroomacoustics_ism_band_energy(materials):
     eng = engine_for(room_spec(cfg, late_tail=False))
     (x0, y0, _), _ = cfg.room.bounds_m
     origin = np.array([x0, y0, 0.0])
-    mats = pra.make_materials(**dict(zip(("west", "east", "south", "north", "floor", "ceiling"),
-                                         eng.spec.materials)))
+    mats = pra.make_materials(**dict(zip(WALL_NAMES, eng.spec.materials)))
     src, mic = np.array([0.9, 1.1, 0.005]), mic_positions(cfg)[0]
     old = pra.constants.get("rir_hpf_enable")
     pra.constants.set("rir_hpf_enable", False)

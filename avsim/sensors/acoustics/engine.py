@@ -487,11 +487,6 @@ class RoomEngine:
         self.late = late.astype(np.float32)  # (4, n_tail), zero before the split
 
     # -- per contact ---------------------------------------------------------------------------------
-    def images(self, src_world: np.ndarray) -> np.ndarray:
-        """(n, 3) early image positions (world frame) of a source (3,) world."""
-        s = np.asarray(src_world, float) - self.origin
-        return self.sign * s + self.off + self.origin
-
     def _frac_taps(self, times_s: np.ndarray):
         """pyroomacoustics' windowed-sinc fractional delays (its LUT and linear interpolation).
 

@@ -131,8 +131,10 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     env_rise = np.ones((k, n), f32)
     env_rise[:, :n_r] = 0.5 - 0.5 * np.cos(np.pi * np.minimum(t[:n_r] / rise, 1.0))
 
+    after = np.maximum(t - rise, 0)  # time since the rise ended (k, n)
+
     def decay(tau):
-        return env_rise * np.exp(-np.maximum(t - rise, 0) / (tau * jit(0.08)))
+        return env_rise * np.exp(-after / (tau * jit(0.08)))
 
     tilt = np.where(toe, p.toe_tilt_db, 0.0).astype(f32)
     f0 = p.thump_hz * jit(0.04)
@@ -158,7 +160,7 @@ def synth_contacts(preset: FootstepPreset, kinds, levels_db, fs: int, rng: np.ra
     x = np.zeros((k, n), f32)
     for c, db in parts:
         r = np.sqrt(np.mean(c * c, axis=1, keepdims=True, dtype=np.float64))
-        x += c * np.where(r > 0, 10 ** (db / 20) / np.where(r > 0, r, 1.0), 0.0).astype(f32)
+        x += c * np.divide(10 ** (db / 20), r, out=np.zeros_like(r), where=r > 0).astype(f32)
     m = min(n, int(0.01 * fs))
     x[:, n - m:] *= np.linspace(1, 0, m, dtype=f32)
     x = x.astype(np.float64)

@@ -122,8 +122,10 @@ def _excitation(sounds, i0: np.ndarray, n: int) -> np.ndarray:
     return x
 
 
-def _contacts_early(eng, sounds, pos, t_s, mics, clock, win_start, win, rng, n_out, n_total, progress):
-    """Every contact through its own RIR head, added at its start: ((4, n_out) float32, sig_e (n_ev, 4)).
+def _contacts_early(eng, sounds, pos, t_s, i0_all, mics, clock, win_start, win, rng, n_out, n_total,
+                    progress):
+    """Every contact through its own RIR head, added at its start sample ``i0_all`` (floor(t_s fs)):
+    ((4, n_out) float32, sig_e (n_ev, 4)).
 
     Output index j is time (j - delay_samples) / fs. sig_e is each contact's own energy in its level
     window at each mic.
@@ -138,7 +140,7 @@ def _contacts_early(eng, sounds, pos, t_s, mics, clock, win_start, win, rng, n_o
     sig_e = np.zeros((n_ev, 4))
     for b0 in range(0, n_ev, BATCH):
         idx = np.arange(b0, min(n_ev, b0 + BATCH))
-        i0 = np.floor(t_s[idx] * fs).astype(np.int64)
+        i0 = i0_all[idx]
         extra = (t_s[idx] * fs - i0)[:, None] / fs + clock[None]
         heads = eng.heads(pos[idx], mics, extra, real[idx], sym[idx])  # (K, 4, n_head)
         ls = max(len(sounds[i]) for i in idx)
@@ -179,10 +181,9 @@ def _ambient(cfg, eng, mics, clock, n_total: int, win_start, win: int, rng) -> d
     selfl = self_noise_loops(4, loops, rng)
     p_mach = mach.power(n_total) if mach is not None else 0.0
     s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
-    starts = np.clip(win_start, 0, n_total)
     amb_e = _window_energy([(s_d, Tiled(x, n_total)) for x in dif] + ([(1.0, mach)] if mach is not None else []),
-                           starts, win, n_total)
-    self_e = _window_energy([(p_self, Tiled(x, n_total)) for x in selfl], starts, win, n_total)
+                           win_start, win, n_total)
+    self_e = _window_energy([(p_self, Tiled(x, n_total)) for x in selfl], win_start, win, n_total)
     p_amb = p_mach + s_d**2 * float(np.mean([np.mean(np.square(x), dtype=np.float64) for x in dif]) * len(dif))
     return dict(loops=loops, machines=machines, mach=mach, dif=dif, selfl=selfl, p_self=p_self, s_d=s_d,
                 amb_e=amb_e, self_e=self_e, p_amb=p_amb)
@@ -217,7 +218,7 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     win = max(1, int(round(a.level_window_s * fs)))
     # Each contact's level window starts at its direct arrival at each mic.
     arr = t_s[:, None] + np.linalg.norm(pos[:, None] - mics[None], axis=-1) / c + clock[None]
-    win_start = np.round(arr * fs).astype(np.int64).reshape(n_ev, 4)
+    win_start = np.round(arr * fs).astype(np.int64)
     rng_tail, rng_noise, rng_fault = rng_for("audio.tail"), rng_for("audio.noise"), rng_for("audio.mic_fault")
     with ThreadPoolExecutor(max_workers=2) as pool:
         sounds_job = pool.submit(_contact_sounds, world, fs, rng_for("audio.footsteps"))
@@ -230,8 +231,8 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         i0 = np.floor(t_s * fs).astype(np.int64)
         late_job = (pool.submit(lambda: _block_convolve(_excitation(sounds, i0, n_out), eng.late, n_out))
                     if eng.late is not None and n_ev else None)
-        out, sig_e = _contacts_early(eng, sounds, pos, t_s, mics, clock, win_start, win, rng_tail, n_out,
-                                     n_total, progress)
+        out, sig_e = _contacts_early(eng, sounds, pos, t_s, i0, mics, clock, win_start, win, rng_tail,
+                                     n_out, n_total, progress)
         if late_job is not None:
             out += late_job.result()
         amb = noise_job.result() if noise_job is not None else None
@@ -262,8 +263,8 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
         m_f = fault["mic"]
         extra = rng_fault.standard_normal(n_total, dtype=np.float32) * np.float32(
             P_REF * 10 ** (fault["noise_db_spl"] / 20))
-        starts_f = np.clip(win_start[:, m_f: m_f + 1], 0, n_total)
-        noise_e[:, m_f] += _window_energy([(1.0, Tiled(extra[None], n_total))], starts_f, win, n_total)[:, 0]
+        noisy = [(1.0, Tiled(extra[None], n_total))]
+        noise_e[:, m_f] += _window_energy(noisy, win_start[:, m_f: m_f + 1], win, n_total)[:, 0]
     gains = 10 ** (err["gain_db"] / 20)
     fs_pa = full_scale_pa(cfg)
     q, clipped = _mix(sig, amb, g, fault, extra, (gains * 32767.0 / fs_pa).astype(np.float32))
@@ -307,13 +308,13 @@ def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads
 
     n_m, n_total = sig.shape
     q = np.empty((n_total, n_m), np.int16)
+    m_f = fault.get("mic")
     loops, self_only = [], []
     if amb is not None:
         sc_d, sc_s = np.float32(g * amb["s_d"]), np.float32(amb["p_self"])
         loops = [Tiled(d * sc_d + s * sc_s, n_total) for d, s in zip(amb["dif"], amb["selfl"])]
-        if fault["kind"] == "dead":
-            self_only = [Tiled(s * sc_s, n_total) for s in amb["selfl"]]
-    m_f = fault.get("mic")
+        if fault["kind"] == "dead":  # the dead mic keeps only its own self-noise
+            self_only = [Tiled(s[m_f: m_f + 1] * sc_s, n_total) for s in amb["selfl"]]
 
     def run(b0: int, b1: int):
         clipped = np.zeros(n_m, np.int64)
@@ -329,7 +330,7 @@ def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads
             if fault["kind"] == "dead":
                 x[m_f] = 0.0
                 for t in self_only:
-                    x[m_f] += t.block(s, n)[m_f]
+                    x[m_f] += t.block(s, n)[0]
             elif fault["kind"] == "noisy":
                 x[m_f] += extra[s: s + n]
             x *= lsb_per_pa[:, None]
@@ -360,7 +361,9 @@ def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, chunk: int
     """(n_ev, M) energy over [starts[e, m], starts[e, m] + win) within [0, n_total) of a sum of parts.
 
     parts : list of (scale, signal), signal a :class:`~.noise.Tiled` or :class:`~.noise.Machinery`.
+    Starts outside the session count from its nearer end (before 0: from 0; at or after n_total: 0).
     """
+    starts = np.clip(starts, 0, n_total)
     n_ev, n_m = starts.shape
     out = np.zeros((n_ev, n_m))
     for m in range(n_m):
