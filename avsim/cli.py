@@ -107,13 +107,10 @@ def _rir(args: argparse.Namespace) -> int:
 
 
 def _label(args: argparse.Namespace) -> int:
-    from .teacher import evaluate_teacher, label_dataset, teacher_copy  # noqa: PLC0415
+    from .teacher import check_copy_target, evaluate_teacher, label_dataset, teacher_copy  # noqa: PLC0415
 
     if args.copy_to:  # check the target before the (long) labelling
-        from .io.files import check_output_dir  # noqa: PLC0415
-        from .teacher import TEACHER_COPY_MARKER  # noqa: PLC0415
-
-        check_output_dir(Path(args.copy_to), args.overwrite, TEACHER_COPY_MARKER, "a teacher-labelled copy")
+        check_copy_target(Path(args.dir), Path(args.copy_to), args.overwrite)
     label_dataset(Path(args.dir))
     print(f"teacher labels written into {args.dir} (teacher.csv, teacher_masks/ per session)")
     if args.copy_to:

@@ -24,8 +24,8 @@ from .config import ConfigError, SceneConfig, SceneSpec, load_scene
 from .geometry import camera_matrix, mic_positions, world_from_camera, world_from_lidar
 from .io.files import sha256, write_csv, write_json
 from .rng import draw_root_seed, stream
+from .samples import BOX_COLUMNS, covering_scans, nearest_frames, sample_columns, sample_times
 from .samples import FORMATS as SAMPLE_FORMATS
-from .samples import covering_scans, nearest_frames, sample_columns, sample_times
 from .world import World, build_world, draw_individual
 
 SCHEMA_VERSION = 1
@@ -140,8 +140,8 @@ def trajectory_columns(world: World) -> dict[str, np.ndarray]:
     point (the walker's smooth position) and whether it is walking."""
     rate = world.cfg.walkers.trajectory_rate_hz
     t = np.arange(int(math.floor(world.duration_s * rate + 1e-9)) + 1) / rate
-    cols: dict[str, list] = {k: [] for k in ("walker", "t_s", "x", "y", "z", "l", "w", "h", "yaw",
-                                              "pelvis_x", "pelvis_y", "walking")}
+    names = ("walker", "t_s", *BOX_COLUMNS, "pelvis_x", "pelvis_y", "walking")
+    cols: dict[str, list] = {k: [] for k in names}
     for w in world.walkers:
         box = w.box(t)
         pelvis = w.pelvis(t)[0]
@@ -149,7 +149,7 @@ def trajectory_columns(world: World) -> dict[str, np.ndarray]:
         cols["pelvis_y"].append(pelvis[:, 1])
         cols["walker"].append(np.full(len(t), w.index))
         cols["t_s"].append(t)
-        for j, name in enumerate(("x", "y", "z", "l", "w", "h", "yaw")):
+        for j, name in enumerate(BOX_COLUMNS):
             cols[name].append(box[:, j])
         cols["walking"].append(np.interp(t, w.track.t_s, w.track.walking.astype(float)) > 0.5)
     return {k: np.concatenate(v) for k, v in cols.items()}

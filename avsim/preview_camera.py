@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .samples import BOX_COLUMNS
+
 COLORS = ((255, 64, 64), (64, 200, 255), (255, 210, 0), (120, 255, 90), (255, 90, 255), (255, 150, 40))
 _CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
 _EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if (i ^ j).bit_count() == 1]
@@ -32,7 +34,7 @@ def _boxes_at(traj: list[dict], t: float) -> dict[int, np.ndarray]:
         by.setdefault(int(r["walker"]), []).append(r)
     for k, rows in by.items():
         ts = np.array([float(r["t_s"]) for r in rows])
-        vals = np.array([[float(r[c]) for c in ("x", "y", "z", "l", "w", "h", "yaw")] for r in rows])
+        vals = np.array([[float(r[c]) for c in BOX_COLUMNS] for r in rows])
         i = int(np.clip(np.searchsorted(ts, t), 1, len(ts) - 1))
         a = (t - ts[i - 1]) / max(ts[i] - ts[i - 1], 1e-12)
         box = vals[i - 1] + np.clip(a, 0, 1) * (vals[i] - vals[i - 1])

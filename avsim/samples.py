@@ -15,6 +15,12 @@ import numpy as np
 from .config import SceneConfig
 from .geometry import in_view, invert, transform, world_from_lidar
 
+#: A 3D box's columns (centre x, y, z; size l, w, h; yaw) in samples.csv, teacher.csv and trajectory.csv.
+BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
+#: samples.csv's columns, in order.
+SAMPLE_COLUMNS = ("sample", "walker", "t_start_s", "t_center_s", "energy", "kept", "split", "frame", "scan",
+                  "in_fov", *BOX_COLUMNS)
+
 
 def segment_starts(duration_s: float, segment_s: float) -> np.ndarray:
     """(n,) start times of the whole segments [j·L, (j+1)·L) inside the session."""
@@ -75,9 +81,7 @@ def sample_columns(world, audio: np.ndarray | None, fs: int, rng: np.random.Gene
     scans = covering_scans(centres, cfg.lidar.rate_hz, world.duration_s)
     lidar_from_world = invert(world_from_lidar(cfg))
     lidar_yaw = math.radians(cfg.lidar.yaw_deg)
-    cols: dict[str, list] = {k: [] for k in (
-        "sample", "walker", "t_start_s", "t_center_s", "energy", "kept", "split", "frame", "scan",
-        "in_fov", "x", "y", "z", "l", "w", "h", "yaw")}
+    cols: dict[str, list] = {k: [] for k in SAMPLE_COLUMNS}
     n = len(starts)
     for w in world.walkers:
         box = w.box(centres) if n else np.zeros((0, 7))

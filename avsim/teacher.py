@@ -41,10 +41,11 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError
+from .samples import BOX_COLUMNS
 
 #: Columns of ``teacher.csv`` (one row per detection per sample; a sample without one gets det = -1).
-TEACHER_COLUMNS = ("sample", "det", "scan", "frame", "t_center_s", "x", "y", "z", "l", "w", "h", "yaw",
-                   "score", "points", "in_fov", "mask_file")
+TEACHER_COLUMNS = ("sample", "det", "scan", "frame", "t_center_s", *BOX_COLUMNS, "score", "points", "in_fov",
+                   "mask_file")
 TEACHER_FORMATS = {"t_center_s": "%.4f", "score": "%.4f"}
 #: image (H, W, 3) uint8 RGB -> (in_view, person mask (H, W) bool), e.g. YOLOv4 + PSPNet
 Detector = Callable[[np.ndarray], tuple[bool, np.ndarray]]
@@ -715,8 +716,7 @@ def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
     return summary
 
 
-#: Box columns of samples.csv / teacher.csv, and the marker file of a teacher-labelled copy.
-LABEL_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
+#: The marker file of a teacher-labelled copy.
 TEACHER_COPY_MARKER = ".teacher-copy"
 
 
@@ -739,6 +739,17 @@ def _link_tree(src: Path, dst: Path, skip) -> list[Path]:
     return skipped
 
 
+def check_copy_target(src: str | Path, dst: str | Path, overwrite: bool = False) -> None:
+    """Refuse a teacher-copy target inside (or around) the labelled dataset, or one that is not empty
+    and not an earlier teacher copy (unless ``overwrite``)."""
+    from .io.files import check_output_dir  # noqa: PLC0415
+
+    src, final = Path(src).resolve(), Path(dst).resolve()
+    if final.is_relative_to(src) or src.is_relative_to(final):
+        raise ConfigError(f"--copy-to {final}: must lie outside the labelled dataset {src}")
+    check_output_dir(final, overwrite, TEACHER_COPY_MARKER, "a teacher-labelled copy")
+
+
 def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> dict:
     """A copy of a teacher-labelled dataset (``avsim label`` run on it) whose labels are the teacher's,
     for ``avsim train`` (``avsim label DIR --copy-to OUT``): how real recordings become training data.
@@ -750,29 +761,33 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
     the per-walker camera columns are left out. Files are hard links where possible. Returns counts.
     """
     from .dataset import open as open_dataset  # noqa: PLC0415
-    from .io.files import check_output_dir, read_csv, replace_dir, write_csv, write_json  # noqa: PLC0415
-    from .samples import FORMATS  # noqa: PLC0415
+    from .io.files import staged_dir  # noqa: PLC0415
 
-    src, final = Path(src).resolve(), Path(dst).resolve()
     data = open_dataset(src)
-    if final == src or final.is_relative_to(src) or src.is_relative_to(final):
-        raise ConfigError(f"--copy-to {final}: must lie outside the labelled dataset {src}")
-    check_output_dir(final, overwrite, TEACHER_COPY_MARKER, "a teacher-labelled copy")
-    dst = final.parent / f".{final.name}.partial"
-    shutil.rmtree(dst, ignore_errors=True)
-    dst.mkdir(parents=True)
+    check_copy_target(data.root, dst, overwrite)
+    with staged_dir(Path(dst).resolve()) as tmp:
+        return _write_teacher_copy(data, tmp)
+
+
+def _write_teacher_copy(data, dst: Path) -> dict:
+    """:func:`teacher_copy`'s files, written into the staging folder ``dst``."""
+    from .io.files import read_csv, sha256, write_csv, write_json  # noqa: PLC0415
+    from .samples import FORMATS, SAMPLE_COLUMNS  # noqa: PLC0415
+
+    src = data.root
     counts = {"samples": 0, "kept_exact": 0, "kept_teacher": 0}
     exact_only = {"samples.csv", "camera.csv", "trajectory.csv", "footsteps.csv"}
-    touched: list[str] = []
+    # The linked files keep the source manifest's checksums; what is left out is dropped from it and
+    # the two rewritten tables are re-hashed.
+    files = dict(data.manifest.get("files", {}))
     for s in data.sessions:
         rel = s.dir.relative_to(src)
         if not (s.dir / "teacher.csv").is_file():
             raise ConfigError(f"{s.dir}: no teacher.csv; run `avsim label {src}` first")
         out = dst / rel
         skipped = _link_tree(s.dir, out, lambda r: str(r) in exact_only or r.name.endswith("_mask.png"))
-        # The linked files keep the source manifest's checksums; what was left out or is rewritten below
-        # is re-hashed or dropped.
-        touched += [(rel / f).as_posix() for f in (*skipped, "samples.csv", "camera.csv")]
+        for f in skipped:
+            files.pop((rel / f).as_posix(), None)
         S, T, C = s.samples, read_csv(s.dir / "teacher.csv"), s.frames
         first = np.unique(S["sample"], return_index=True)[1]  # one row per sample (the student's unit)
         S = {k: v[first] for k, v in S.items()}
@@ -789,7 +804,7 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
             dets = rows[T["det"][rows] >= 0]
             if len(dets):
                 best = dets[np.argmax(T["score"][dets])]
-                box[i] = [T[c][best] for c in LABEL_COLUMNS]
+                box[i] = [T[c][best] for c in BOX_COLUMNS]
                 walker[i], in_fov[i], has[i] = int(T["det"][best]), int(T["in_fov"][best]), True
             else:
                 in_fov[i] = int(T["in_fov"][rows[0]])
@@ -797,21 +812,22 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
         counts["samples"] += n
         counts["kept_exact"] += int(np.sum(S["kept"] > 0.5))
         counts["kept_teacher"] += int(kept.sum())
-        new = {"sample": S["sample"].astype(int), "walker": walker, "t_start_s": S["t_start_s"],
-               "t_center_s": S["t_center_s"], "energy": S["energy"], "kept": kept.astype(int),
-               "split": S["split"], "frame": S["frame"].astype(int), "scan": S["scan"].astype(int),
-               "in_fov": in_fov, **{c: box[:, j] for j, c in enumerate(LABEL_COLUMNS)}}
+        new = {**S, "sample": S["sample"].astype(int), "walker": walker, "kept": kept.astype(int),
+               "frame": S["frame"].astype(int), "scan": S["scan"].astype(int), "in_fov": in_fov,
+               **{c: box[:, j] for j, c in enumerate(BOX_COLUMNS)}}
+        new = {c: new[c] for c in SAMPLE_COLUMNS}
         write_csv(out / "samples.csv", new, FORMATS)
         frames = C["frame"].astype(int)
         use = np.array([f in mask_of for f in frames], bool)
         write_csv(out / "camera.csv", {"frame": frames[use], "t_s": C["t_s"][use], "file": C["file"][use],
                                        "mask_file": np.array([mask_of[f] for f in frames[use]], str)})
+        for name in ("samples.csv", "camera.csv"):
+            files[(rel / name).as_posix()] = sha256(out / name)
     manifest = dict(data.manifest)
     manifest["labels"] = {"source": "teacher", "teacher_copy_of": str(src)}
+    manifest["files"] = dict(sorted(files.items()))
     write_json(dst / "dataset.json", manifest)
     (dst / TEACHER_COPY_MARKER).write_text(str(src) + "\n")
-    refresh_checksums(dst, touched)
-    replace_dir(dst, final)
     return counts
 
 
@@ -856,9 +872,9 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
         t_det = np.asarray(T["det"], int) >= 0
         for sid in np.unique(s_sample):
             g = np.flatnonzero(s_sample == sid)
-            gt = np.stack([S[c][g] for c in LABEL_COLUMNS], axis=1).astype(float)
+            gt = np.stack([S[c][g] for c in BOX_COLUMNS], axis=1).astype(float)
             r = np.flatnonzero((t_sample == sid) & t_det)
-            pred = np.stack([T[c][r] for c in LABEL_COLUMNS], axis=1).astype(float)
+            pred = np.stack([T[c][r] for c in BOX_COLUMNS], axis=1).astype(float)
             sc = np.asarray(T["score"][r], float)
             n_gt += len(g)
             iou = np.array([[metrics.iou_3d(pb, gb) for gb in gt] for pb in pred]).reshape(len(r), len(g))

@@ -14,6 +14,7 @@ from avsim import dataset, teacher  # noqa: E402
 from conftest import run_cli  # noqa: E402
 from avsim.config import ConfigError  # noqa: E402
 from avsim.io.files import read_csv  # noqa: E402
+from avsim.samples import BOX_COLUMNS  # noqa: E402
 from avsim.train.experiments import stress_suites, value_of_sim  # noqa: E402
 
 
@@ -136,8 +137,8 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
                 assert S["kept"][i] == 0
                 continue
             best = rows[np.argmax(T["score"][rows])]
-            np.testing.assert_allclose([S[c][i] for c in teacher.LABEL_COLUMNS],
-                                       [T[c][best] for c in teacher.LABEL_COLUMNS], atol=1e-5)
+            np.testing.assert_allclose([S[c][i] for c in BOX_COLUMNS],
+                                       [T[c][best] for c in BOX_COLUMNS], atol=1e-5)
             assert S["in_fov"][i] == T["in_fov"][best] and S["walker"][i] == T["det"][best]
             kept_total += int(S["kept"][i])
     assert kept_total == counts["kept_teacher"] <= counts["kept_exact"]
@@ -163,4 +164,4 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
     before = {p.relative_to(dst): p.read_bytes() for p in dst.rglob("*") if p.is_file()}
     run_cli("label", str(src), "--copy-to", str(dst), "--overwrite")  # the user's command, same copy
     assert {p.relative_to(dst): p.read_bytes() for p in dst.rglob("*") if p.is_file()} == before
-    assert not list(tmp_path.glob(".*partial"))
+    assert not list(tmp_path.glob(".*partial*"))

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 import avsim
 from avsim.config import ConfigError
 from avsim.features import log_mel, stft_frames
+from avsim.samples import BOX_COLUMNS
 
 # Raw log-mels shared by every AVSamples of this process (several runs over one dataset compute each
 # segment's spectrogram once): (session folder, row, mics, n_mels) → (M, n_mels, frames) float32; the
@@ -210,7 +211,7 @@ class AVSamples(torch.utils.data.Dataset):
         self.seed, self.epoch = int(seed), 0
         self._spec: dict[int, np.ndarray] = {}
         for s in self.ds.sessions:
-            if s.samples and not {"x", "y", "z", "l", "w", "h", "yaw"} <= set(s.samples):
+            if s.samples and not set(BOX_COLUMNS) <= set(s.samples):
                 raise ConfigError(f"{s.dir}: samples.csv has no box columns (x … yaw); label it first")
         bad = [m for m in self.cfg.mics if m > 3 or m < 0]
         if bad:
@@ -317,7 +318,7 @@ class AVSamples(torch.utils.data.Dataset):
             spec = torch.cat([spec, gcc], 0)
         spec = F.interpolate(spec[None], size=tuple(c.spec_size), mode="bilinear", align_corners=False)[0]
         in_fov = bool(t["in_fov"][r] > 0.5) if "in_fov" in t else False
-        box = np.array([t[k][r] for k in ("x", "y", "z", "l", "w", "h", "yaw")], np.float32)
+        box = np.array([t[k][r] for k in BOX_COLUMNS], np.float32)
         factor = self.factor(i)
         item = {"spec": spec, "box": torch.from_numpy(box), "d": torch.tensor(float(in_fov)),
                 "in_fov": torch.tensor(in_fov), "index": torch.tensor(i),

@@ -33,18 +33,16 @@ onto it when complete. Errors raise :class:`avsim.config.ConfigError` naming the
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ConfigError
-from .files import check_output_dir, replace_dir, write_csv, write_json
+from ..samples import BOX_COLUMNS
+from .files import check_output_dir, staged_dir, write_csv, write_json
 
 TRAIN_LIST = "annotation/anotation_train_all/trainval.txt"
 VAL_LIST = "annotation/anotation_test_all/trainval.txt"
-BOX = ("x", "y", "z", "l", "w", "h", "yaw")
 
 
 def _save_npy(path: Path, arr: np.ndarray) -> None:
@@ -87,8 +85,8 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
             if not (where / name).is_file():
                 raise ConfigError(f"{where / name}: missing; AV-PedAware needs {why}")
         smp = s.samples
-        missing = [c for c in ("sample", "t_start_s", "t_center_s", "kept", "split", "frame", "in_fov", *BOX)
-                   if c not in smp]
+        need = ("sample", "t_start_s", "t_center_s", "kept", "split", "frame", "in_fov", *BOX_COLUMNS)
+        missing = [c for c in need if c not in smp]
         if missing:
             raise ConfigError(f"{where / 'samples.csv'}: missing column(s) {', '.join(missing)}")
         if "file" not in s.frames or "mask_file" not in s.frames:
@@ -97,17 +95,13 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
         if not isinstance(seg, (int, float)):
             raise ConfigError(f"{where / 'meta.json'}: config.samples.segment_s: missing")
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
-        summary = _write(ds, tmp, kept_only, history, Image, flat_points)
-        replace_dir(tmp, out)
+        with staged_dir(out) as tmp:
+            summary = _write(ds, tmp, kept_only, history, Image, flat_points)
     except (OSError, KeyError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{src}: cannot be exported ({type(exc).__name__}: {exc})") from None
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return summary
 
 
@@ -156,7 +150,7 @@ def _write(ds, tmp: Path, kept_only: bool, history: int, Image, flat_points) -> 
                 path.parent.mkdir(parents=True, exist_ok=True)
                 Image.fromarray(rgb).save(path, compress_level=1)
                 _save_npy(tmp / "image_semantic" / f"{name}.npy", (mask > 0).astype(np.uint8))
-            gt = np.array([[float(smp[c][r]) for c in BOX] for r in rows], np.float32)
+            gt = np.array([[float(smp[c][r]) for c in BOX_COLUMNS] for r in rows], np.float32)
             _save_npy(tmp / "gt" / f"{name}.npy", gt)
             _save_npy(tmp / "image_detection" / f"{name}.npy",
                       np.array([int(smp["in_fov"][r] > 0.5) for r in rows], np.int64))

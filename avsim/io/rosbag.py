@@ -65,7 +65,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import ConfigError
-from .files import check_output_dir, replace_dir, safe_join, read_csv, sha256, write_csv, write_json
+from .files import check_output_dir, read_csv, safe_join, sha256, staged_dir, write_csv, write_json
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
 EPOCH_NS = 1_700_000_000 * 10**9
@@ -771,21 +771,17 @@ def ingest(bag_path: str | Path, out_dir: str | Path, *, topics: dict[str, str] 
         raise ConfigError(f"require: unknown stream(s) {', '.join(bad)}; streams are audio, camera, lidar")
     check_output_dir(out, overwrite, "dataset.json", "an avsim dataset")
     reader, fmt = _open_reader(bag)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
-        try:
-            manifest = _ingest(reader, bag, fmt, tmp, topics, tuple(require), images, intensity)
-        finally:
-            reader.close()
-        replace_dir(tmp, out)
+        with staged_dir(out) as tmp:
+            try:
+                manifest = _ingest(reader, bag, fmt, tmp, topics, tuple(require), images, intensity)
+            finally:
+                reader.close()
     except ConfigError:
         raise
     except Exception as exc:  # noqa: BLE001  (a corrupt message deep in the bag)
         raise ConfigError(f"{bag}: cannot be ingested — truncated or malformed "
                           f"({type(exc).__name__}: {exc})") from None
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return manifest
 
 

@@ -90,12 +90,13 @@ def audio_baselines(data, max_samples: int | None = None, lam: float = 30.0) -> 
     splits = {}
     for split in ("train", "val"):
         ds = AVSamples(data, split, DataConfig(), need_image=False, need_mask=False, max_samples=max_samples)
-        feats = np.stack([np.concatenate([(r := ds.raw_spec(i)).mean(-1).ravel(), r.std(-1).ravel()])
-                          for i in range(len(ds))])
-        items = [ds[i] for i in range(len(ds))]
-        xy = np.stack([it["box"][:2].numpy() for it in items])
-        fov = np.array([bool(it["in_fov"]) for it in items])
-        splits[split] = (feats, xy, fov)
+        feats, xy, fov = [], [], []
+        for i in range(len(ds)):  # one item at a time: only its features and box centre are kept
+            r, it = ds.raw_spec(i), ds[i]
+            feats.append(np.concatenate([r.mean(-1).ravel(), r.std(-1).ravel()]))
+            xy.append(it["box"][:2].numpy())
+            fov.append(bool(it["in_fov"]))
+        splits[split] = (np.stack(feats), np.stack(xy), np.array(fov))
     (xt, yt, _), (xv, yv, fv) = splits["train"], splits["val"]
     mu, sd = xt.mean(0), xt.std(0) + 1e-6
     a, b = (xt - mu) / sd, (xv - mu) / sd
