@@ -215,8 +215,17 @@ def run_session(req: Request, index: int) -> dict:
     write_json(tmp / "meta.json", meta)
     final = req.out / name
     os.replace(tmp, final)
+    # Hashed here, in the worker, while the files are still in the page cache (a 6-minute session is
+    # ~7 GB: hashing every session at the end re-read them from disk, one after another).
     return {"id": name, "dir": name, "walkers": len(persons), "persons": persons,
-            "duration_s": req.duration_s}
+            "duration_s": req.duration_s, "files": session_files(req.out, name)}
+
+
+def session_files(out: Path, name: str) -> dict[str, str]:
+    """sha256 of every file of session folder ``out / name``, keyed by its path in the dataset, sorted."""
+    root = out / name
+    paths = sorted(p for p in root.rglob("*") if p.is_file())
+    return {p.relative_to(out).as_posix(): sha256(p) for p in paths}
 
 
 # Bytes per pixel of a frame's files, a little above what the default scene writes (JPEG q90 ≈ 0.09,
@@ -308,12 +317,7 @@ def _jsonable(obj):
     return json.loads(json.dumps(obj))
 
 
-def manifest(req: Request, sessions: list[dict], command: str) -> dict:
-    files = {}
-    for s in sessions:
-        root = req.out / s["dir"]
-        for path in sorted(p for p in root.rglob("*") if p.is_file()):
-            files[path.relative_to(req.out).as_posix()] = sha256(path)
+def manifest(req: Request, sessions: list[dict], command: str, files: dict[str, str]) -> dict:
     versions = {"python": sys.version.split()[0], "numpy": np.__version__}
     for mod in ("pyroomacoustics", "mujoco", "trimesh", "embreex", "soundfile", "PIL"):
         try:
@@ -363,7 +367,10 @@ def generate(req: Request, overwrite: bool = False, resume: bool = False, comman
                     results[futures[fut]] = fut.result()
                     advance()
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
-    data = manifest(req, [results[i] for i in range(n)], command)
+    files: dict[str, str] = {}
+    for i in range(n):  # sessions finished by an earlier run (--resume) are hashed now
+        files.update(results[i].pop("files", None) or session_files(out, results[i]["dir"]))
+    data = manifest(req, [results[i] for i in range(n)], command, files)
     write_json(out / "dataset.json", data)
     return data
 
