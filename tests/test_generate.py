@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-from conftest import SENSORS_OFF, run_cli
+from conftest import SENSORS_OFF, TINY, run_cli
 
 from avsim.io.files import read_csv, sha256
 
@@ -167,3 +170,31 @@ def test_a_run_that_cannot_fit_on_the_disk_is_refused(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "GB free" in proc.stderr and "samples.sensors=samples" in proc.stderr
     assert not out.exists()
+
+
+# Records every module imported for the first time off the main thread, then runs the real command line.
+_IMPORT_WATCH = """
+import sys, threading
+seen = set()
+class Watch:
+    def find_spec(self, name, path=None, target=None):
+        if threading.current_thread() is not threading.main_thread():
+            seen.add(name.split(".")[0])
+sys.meta_path.insert(0, Watch())
+from avsim.cli import main
+rc = main(sys.argv[1:])
+print(sorted(seen))
+sys.exit(rc)
+"""
+
+
+def test_libraries_are_imported_before_the_sensor_threads_start(tmp_path):
+    """Two threads importing scipy for the first time at once can get a half-initialised module
+    (ImportError: cannot import name 'PytestTester' from partially initialized module ...): it failed a
+    CI run. The audio and camera threads must find every library already imported."""
+    proc = subprocess.run([sys.executable, "-c", _IMPORT_WATCH, "generate", "--people", "1", "--minutes",
+                           "0.1", "--seed", "3", "--out", str(tmp_path / "ds"), "--quiet", *TINY,
+                           "--workers", "1"], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    first_imported_in_threads = ast.literal_eval(proc.stdout.strip().splitlines()[-1])
+    assert set(first_imported_in_threads) <= {"avsim"}, first_imported_in_threads

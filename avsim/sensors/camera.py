@@ -585,6 +585,7 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
     if n_w > 254:
         raise ValueError(f"write_camera: {n_w} walkers do not fit a uint8 mask (at most 254)")
     rows = []
+    Image.preinit()  # the encoders' plugins, imported here rather than by two saving threads at once
     pool = ThreadPoolExecutor(max_workers=2)
     pending: list = []
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import WALL_NAMES, engine_for, room_spec
+from .engine import WALL_NAMES, _pra, engine_for, room_spec
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
 from .noise import (
     BLOCK,
@@ -220,6 +220,10 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     arr = t_s[:, None] + np.linalg.norm(pos[:, None] - mics[None], axis=-1) / c + clock[None]
     win_start = np.round(arr * fs).astype(np.int64)
     rng_tail, rng_noise, rng_fault = rng_for("audio.tail"), rng_for("audio.noise"), rng_for("audio.mic_fault")
+    # pyroomacoustics (and with it every scipy module the threads use) is imported here, before they
+    # start: two threads importing scipy for the first time at once can get a half-initialised module
+    # (ImportError: cannot import name 'PytestTester' from partially initialized module ...).
+    _pra()
     with ThreadPoolExecutor(max_workers=2) as pool:
         sounds_job = pool.submit(_contact_sounds, world, fs, rng_for("audio.footsteps"))
         eng = engine_for(room_spec(cfg))
