@@ -389,6 +389,30 @@ def test_quality_path_has_the_same_masks(world, session):
     assert np.abs(out["fast"]["rgb"].astype(int) - out["quality"]["rgb"]).mean() > 0.1  # shadows, MSAA
 
 
+def test_walkers_rectangle_alone_equals_the_full_render():
+    """The fast path renders only the walkers' projected rectangle over the empty room: RGB, depth and
+    mask must equal a render of the whole picture (but for the odd pixel whose centre is on an edge)."""
+    w = make_world(["camera.width_px=320", "camera.height_px=180"], people=2, duration=40.0)
+    t = np.arange(0, 40, 0.5)
+    compared = 0
+    with CameraRenderer(w, "normal", np.random.default_rng(0)) as r:
+        posed, rects = r.pose(t), r.geometry_labels(t)["rect"]
+        for j in range(len(t)):
+            roi = r._roi(rects[j])
+            if roi is None or (roi[2] - roi[0] + 1) * (roi[3] - roi[1] + 1) > 0.6 * r.rw * r.rh:
+                continue  # nobody in the picture, or the rectangle is nearly all of it
+            r.place(posed, j)
+            cut, full = r.render(depth=True, rects=rects[j]), r.render(depth=True, rects=None)
+            walker_px = np.count_nonzero(full["mask"])  # (0 where a walker's rectangle is seen, not he)
+            assert np.count_nonzero(cut["mask"] != full["mask"]) <= 1e-3 * walker_px + 1
+            assert np.count_nonzero(np.any(cut["rgb"] != full["rgb"], axis=-1)) <= 1e-3 * walker_px + 1
+            both = np.isfinite(full["depth"])
+            assert np.array_equal(both, np.isfinite(cut["depth"]))
+            assert np.percentile(np.abs(cut["depth"][both] - full["depth"][both]), 99.9) < 1e-3
+            compared += walker_px > 0
+    assert compared >= 10
+
+
 def test_mask_png_and_contact_sheet(session, world, tmp_path):
     import json
 

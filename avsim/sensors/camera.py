@@ -176,9 +176,7 @@ class CameraRenderer:
         self.rect = mujoco.MjrRect(0, 0, self.rw, self.rh)
         self.rect_sil = mujoco.MjrRect(0, 0, max(1, self.rw // self.ds), max(1, self.rh // self.ds))
         self._rgb = np.empty((self.rh, self.rw, 3), np.uint8)
-        self._seg = np.empty((self.rh, self.rw, 3), np.uint8)
         self._sil = np.empty((self.rect_sil.height, self.rect_sil.width, 3), np.uint8)
-        self._depth = np.empty((self.rh, self.rw), np.float32)
         self._luts: dict = {}
         self._parked = {}
         self.n_walkers = len(world.walkers)
@@ -195,9 +193,10 @@ class CameraRenderer:
         rig = sorted(i for i, nm in enumerate(self.index.geom_part) if nm in self.index.rig_parts)
         self._park_others([])
         mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
-        self._seg_pass(self.rect, self._seg)
+        seg = np.empty((self.rh, self.rw, 3), np.uint8)
+        self._seg_pass(self.rect, seg)
         lut_geom, _ = self._lut("rig")
-        hit = np.isin(np.take(lut_geom, self._decode(self._seg[::-1], self.scn.ngeom)), rig)
+        hit = np.isin(np.take(lut_geom, self._decode(seg[::-1], self.scn.ngeom)), rig)
         self._unpark()
         grown = hit.copy()
         grown[1:] |= hit[:-1]
@@ -286,34 +285,40 @@ class CameraRenderer:
         ``pixels`` where nothing can occlude the walker; 0 where it is not seen), optionally ``depth``
         (Hr, Wr) float32 metres along the optical axis (inf: nothing) and ``geom`` (Hr, Wr) int32 geom ids
         (-1: none). Rows run top to bottom. ``rects`` (n_walkers, 4): each walker's projected 3D box
-        x0, y0, x1, y1 in render pixels (from :meth:`geometry_labels`), used to skip the silhouette pass
-        where no occluder can overlap; None renders it for every seen walker.
+        x0, y0, x1, y1 in render pixels (from :meth:`geometry_labels`): on the fast path only their
+        union is rendered, over the empty room (rendered once), and the silhouette pass is skipped where
+        no occluder can overlap; None renders the whole picture, and the silhouette of every seen walker.
         """
         mj = self.mj
         roi = self._roi(rects)
         if roi is None and not geom_ids:
             # No walker can be in the picture: the empty room, rendered once and reused.
-            if self._static is None or (depth and "depth" not in self._static):
-                self._park_others([])
-                self._static = self._render_rgb(depth)
-                self._unpark()
-            out = dict(self._static)
+            out = dict(self._empty_room(depth))
             out["mask"] = np.zeros((self.rh, self.rw), np.uint8)
             out["pixels"] = np.zeros(self.n_walkers, int)
             out["silhouette"] = np.zeros(self.n_walkers)
             return out
-        out = self._render_rgb(depth)
+        if geom_ids:
+            roi = (0, 0, self.rw - 1, self.rh - 1)
+        x0, y0, x1, y1 = roi
+        if self.quality:  # shadows: a walker changes pixels outside its rectangle
+            out = self._render_rgb(depth)
+        else:  # no shadows or reflections: outside the walkers' rectangle the picture is the empty room
+            room = self._empty_room(depth)
+            out = {k: room[k].copy() for k in (("rgb", "depth") if depth else ("rgb",))}
+            for k, v in self._render_rgb(depth, roi).items():
+                out[k][y0:y1 + 1, x0:x1 + 1] = v
         if not geom_ids:
             mj.mjv_updateScene(self.model, self.data, self.opt_seg, self.pert, self.cam,
                                mj.mjtCatBit.mjCAT_ALL, self.scn)
-        self._seg_pass(self.rect, self._seg)
+        seg = np.empty((y1 - y0 + 1, x1 - x0 + 1, 3), np.uint8)
+        self._seg_pass(self._view(roi), seg)
         lut_geom, lut_walker = self._lut("main" if geom_ids else "seg")
-        ids = self._decode(self._seg[::-1], self.scn.ngeom)
+        ids = self._decode(seg[::-1], self.scn.ngeom)
         if geom_ids:
             out["geom"] = np.take(lut_geom, ids)
         mask = np.zeros((self.rh, self.rw), np.uint8)
-        x0, y0, x1, y1 = roi if roi is not None else (0, 0, self.rw - 1, self.rh - 1)
-        mask[y0:y1 + 1, x0:x1 + 1] = np.take(lut_walker, ids[y0:y1 + 1, x0:x1 + 1])
+        mask[y0:y1 + 1, x0:x1 + 1] = np.take(lut_walker, ids)
         out["mask"] = mask
         counts = np.array([np.count_nonzero(mask == k + 1) for k in range(self.n_walkers)])
         out["pixels"] = counts
@@ -335,16 +340,46 @@ class CameraRenderer:
         out["silhouette"] = sil
         return out
 
-    def _render_rgb(self, depth: bool) -> dict:
+    def _empty_room(self, depth: bool) -> dict:
+        """The render with every walker parked away (rgb, and depth if asked), made once."""
+        if self._static is None or (depth and "depth" not in self._static):
+            self._park_others([])
+            self._static = self._render_rgb(depth)
+            self._unpark()
+        return self._static
+
+    def _render_rgb(self, depth: bool, roi: tuple | None = None) -> dict:
+        """RGB (and metric depth) of the render pixels ``roi`` (x0, y0, x1, y1; None: all), rows top to
+        bottom."""
         mj = self.mj
         mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
-        mj.mjr_render(self.rect, self.scn, self.con)
-        rgb = np.empty((self.rh, self.rw, 3), np.uint8)  # fresh: a writer thread may still hold the last
-        mj.mjr_readPixels(rgb, self._depth if depth else None, self.rect, self.con)
+        rect = self._view(roi or (0, 0, self.rw - 1, self.rh - 1))
+        mj.mjr_render(rect, self.scn, self.con)
+        rgb = np.empty((rect.height, rect.width, 3), np.uint8)  # fresh: a writer thread may hold the last
+        buf = np.empty((rect.height, rect.width), np.float32) if depth else None
+        mj.mjr_readPixels(rgb, buf, rect, self.con)
         out = {"rgb": rgb[::-1]}
         if depth:
-            out["depth"] = self._metric_depth(self._depth[::-1])
+            out["depth"] = self._metric_depth(buf[::-1])
         return out
+
+    def _view(self, roi: tuple):
+        """The viewport that renders just the render pixels ``roi`` (x0, y0, x1, y1, rows top to bottom)
+        of the full picture: the scene's camera frustum (set by the last ``mjv_updateScene``) is cut to
+        their part of the near plane, so they come out as in a full render (up to the rounding of the
+        odd pixel whose centre lies on an edge), at the cost of their share of the picture."""
+        x0, y0, x1, y1 = roi
+        if (x0, y0, x1, y1) == (0, 0, self.rw - 1, self.rh - 1):
+            return self.rect
+        for g in self.scn.camera:  # both eyes of the (mono) scene camera
+            top, bottom = g.frustum_top, g.frustum_bottom
+            half = g.frustum_width or 0.5 * self.rw / self.rh * (top - bottom)  # 0: from the aspect
+            left = g.frustum_center - half
+            g.frustum_center = left + half * (x0 + x1 + 1) / self.rw
+            g.frustum_width = half * (x1 - x0 + 1) / self.rw
+            g.frustum_top = top - (top - bottom) * y0 / self.rh
+            g.frustum_bottom = top - (top - bottom) * (y1 + 1) / self.rh
+        return self.mj.MjrRect(0, 0, x1 - x0 + 1, y1 - y0 + 1)
 
     def _roi(self, rects: np.ndarray | None):
         """Integer x0, y0, x1, y1 of the union of the walkers' rects clipped to the render; None when
