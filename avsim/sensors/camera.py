@@ -175,7 +175,6 @@ class CameraRenderer:
         self.pert = mujoco.MjvPerturb()
         self.rect = mujoco.MjrRect(0, 0, self.rw, self.rh)
         self.rect_sil = mujoco.MjrRect(0, 0, max(1, self.rw // self.ds), max(1, self.rh // self.ds))
-        self._rgb = np.empty((self.rh, self.rw, 3), np.uint8)
         self._sil = np.empty((self.rect_sil.height, self.rect_sil.width, 3), np.uint8)
         self._luts: dict = {}
         self._parked = {}
@@ -285,9 +284,10 @@ class CameraRenderer:
         ``pixels`` where nothing can occlude the walker; 0 where it is not seen), optionally ``depth``
         (Hr, Wr) float32 metres along the optical axis (inf: nothing) and ``geom`` (Hr, Wr) int32 geom ids
         (-1: none). Rows run top to bottom. ``rects`` (n_walkers, 4): each walker's projected 3D box
-        x0, y0, x1, y1 in render pixels (from :meth:`geometry_labels`): on the fast path only their
-        union is rendered, over the empty room (rendered once), and the silhouette pass is skipped where
-        no occluder can overlap; None renders the whole picture, and the silhouette of every seen walker.
+        x0, y0, x1, y1 in render pixels (from :meth:`geometry_labels`): only their union is rendered —
+        over the empty room, rendered once (the quality path's RGB is whole: shadows reach beyond it) —
+        and the silhouette pass is skipped where no occluder can overlap; None renders the whole
+        picture, and the silhouette of every seen walker.
         """
         mj = self.mj
         roi = self._roi(rects)
