@@ -353,7 +353,7 @@ class CameraRenderer:
         bottom."""
         mj = self.mj
         mj.mjv_updateScene(self.model, self.data, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scn)
-        rect = self._view(roi or (0, 0, self.rw - 1, self.rh - 1))
+        rect = self._view(roi)
         mj.mjr_render(rect, self.scn, self.con)
         rgb = np.empty((rect.height, rect.width, 3), np.uint8)  # fresh: a writer thread may hold the last
         buf = np.empty((rect.height, rect.width), np.float32) if depth else None
@@ -363,14 +363,14 @@ class CameraRenderer:
             out["depth"] = self._metric_depth(buf[::-1])
         return out
 
-    def _view(self, roi: tuple):
-        """The viewport that renders just the render pixels ``roi`` (x0, y0, x1, y1, rows top to bottom)
-        of the full picture: the scene's camera frustum (set by the last ``mjv_updateScene``) is cut to
+    def _view(self, roi: tuple | None):
+        """The viewport that renders just the render pixels ``roi`` (x0, y0, x1, y1, rows top to bottom;
+        None: all) of the full picture: the scene's camera frustum (set by the last ``mjv_updateScene``) is cut to
         their part of the near plane, so they come out as in a full render (up to the rounding of the
         odd pixel whose centre lies on an edge), at the cost of their share of the picture."""
-        x0, y0, x1, y1 = roi
-        if (x0, y0, x1, y1) == (0, 0, self.rw - 1, self.rh - 1):
+        if roi is None or tuple(roi) == (0, 0, self.rw - 1, self.rh - 1):
             return self.rect
+        x0, y0, x1, y1 = roi
         for g in self.scn.camera:  # both eyes of the (mono) scene camera
             top, bottom = g.frustum_top, g.frustum_bottom
             half = g.frustum_width or 0.5 * self.rw / self.rh * (top - bottom)  # 0: from the aspect
