@@ -17,9 +17,13 @@ from .geometry import in_view, invert, transform, world_from_lidar
 
 #: A 3D box's columns (centre x, y, z; size l, w, h; yaw) in samples.csv, teacher.csv and trajectory.csv.
 BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
+#: The pedestrian box's columns (:meth:`avsim.world.Walker.pedestrian_box`), beside the tight box.
+PED_COLUMNS = tuple(f"ped_{c}" for c in BOX_COLUMNS)
+#: The label boxes a student can train on: name → samples.csv columns.
+LABEL_BOXES = {"tight": BOX_COLUMNS, "pedestrian": PED_COLUMNS}
 #: samples.csv's columns, in order.
 SAMPLE_COLUMNS = ("sample", "walker", "t_start_s", "t_center_s", "energy", "kept", "split", "frame", "scan",
-                  "in_fov", *BOX_COLUMNS)
+                  "in_fov", *BOX_COLUMNS, *PED_COLUMNS)
 
 
 def segment_starts(duration_s: float, segment_s: float) -> np.ndarray:
@@ -83,15 +87,18 @@ def sample_columns(world, audio: np.ndarray | None, fs: int, rng: np.random.Gene
     lidar_yaw = math.radians(cfg.lidar.yaw_deg)
     cols: dict[str, list] = {k: [] for k in SAMPLE_COLUMNS}
     n = len(starts)
+
+    def lidar_box(b: np.ndarray) -> np.ndarray:  # world-frame boxes (n, 7) → LIDAR frame
+        return np.c_[transform(lidar_from_world, b[:, :3]), b[:, 3:6],
+                     np.angle(np.exp(1j * (b[:, 6] - lidar_yaw)))]
+
     for w in world.walkers:
         box = w.box(centres) if n else np.zeros((0, 7))
-        centre = transform(lidar_from_world, box[:, :3])
+        ped = w.pedestrian_box(centres) if n else np.zeros((0, 7))
         for name, v in (("sample", np.arange(n)), ("walker", np.full(n, w.index)), ("t_start_s", starts),
                         ("t_center_s", centres), ("energy", energy), ("kept", kept), ("split", split),
                         ("frame", frames), ("scan", scans), ("in_fov", in_view(cfg, box[:, :3])),
-                        ("x", centre[:, 0]), ("y", centre[:, 1]), ("z", centre[:, 2]),
-                        ("l", box[:, 3]), ("w", box[:, 4]), ("h", box[:, 5]),
-                        ("yaw", np.angle(np.exp(1j * (box[:, 6] - lidar_yaw))))):
+                        *zip(BOX_COLUMNS, lidar_box(box).T), *zip(PED_COLUMNS, lidar_box(ped).T)):
             cols[name].append(v)
     out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
     order = np.lexsort((out["walker"], out["sample"]))

@@ -772,7 +772,7 @@ def teacher_copy(src: str | Path, dst: str | Path, overwrite: bool = False) -> d
 def _write_teacher_copy(data, dst: Path) -> dict:
     """:func:`teacher_copy`'s files, written into the staging folder ``dst``."""
     from .io.files import read_csv, sha256, write_csv, write_json  # noqa: PLC0415
-    from .samples import FORMATS, SAMPLE_COLUMNS  # noqa: PLC0415
+    from .samples import FORMATS, PED_COLUMNS, SAMPLE_COLUMNS  # noqa: PLC0415
 
     src = data.root
     counts = {"samples": 0, "kept_exact": 0, "kept_teacher": 0}
@@ -814,7 +814,9 @@ def _write_teacher_copy(data, dst: Path) -> dict:
         counts["kept_teacher"] += int(kept.sum())
         new = {**S, "sample": S["sample"].astype(int), "walker": walker, "kept": kept.astype(int),
                "frame": S["frame"].astype(int), "scan": S["scan"].astype(int), "in_fov": in_fov,
-               **{c: box[:, j] for j, c in enumerate(BOX_COLUMNS)}}
+               **{c: box[:, j] for j, c in enumerate(BOX_COLUMNS)},
+               # the teacher's box is a pedestrian box (size prior, the track's heading): both labels
+               **{c: box[:, j] for j, c in enumerate(PED_COLUMNS)}}
         new = {c: new[c] for c in SAMPLE_COLUMNS}
         write_csv(out / "samples.csv", new, FORMATS)
         frames = C["frame"].astype(int)

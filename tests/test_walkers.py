@@ -195,3 +195,51 @@ def test_legs_keep_their_length(world):
         assert seg.min() > 0.999 * length
         assert np.median(seg) < 1.001 * length  # stretched only at the extremes of a stride
         assert seg.max() < 1.08 * length
+
+
+def test_pedestrian_box_is_smooth_inside_the_room_and_on_the_pelvis(lab_cfg):
+    """The pedestrian label box: centred on the pelvis ground point, bottom on the floor, inside the room,
+    bounded acceleration (the tight box's centre jumps with the swing foot), size changing slowly."""
+    people = [draw_individual(k, lab_cfg.walkers, stream(3, "person", k, "body")) for k in range(2)]
+    world = build_world(lab_cfg, 3, 0, people, 120.0)
+    (x0, y0, _), (x1, y1, z1) = lab_cfg.room.bounds_m
+    dt = 0.05
+    t = np.arange(0, 120.0, dt)
+    for w in world.walkers:
+        ped, tight = w.pedestrian_box(t), w.box(t)
+        pelvis, heading = w.pelvis(t)
+        np.testing.assert_allclose(ped[:, :2], pelvis, atol=1e-12)   # on the pelvis ground point
+        np.testing.assert_allclose(ped[:, 2], ped[:, 5] / 2)          # bottom on the floor
+        # it encloses the pelvis itself (about half the body height above the floor)
+        assert (ped[:, 5] > 0.6 * w.individual.height_m).all()
+        corners = box_corners({"x": ped[:, 0], "y": ped[:, 1], "l": ped[:, 3], "w": ped[:, 4], "yaw": ped[:, 6]},
+                              slice(None))
+        assert (corners[..., 0] > x0).all() and (corners[..., 0] < x1).all()
+        assert (corners[..., 1] > y0).all() and (corners[..., 1] < y1).all()
+        assert (ped[:, 5] < z1).all()
+        acc = lambda c: np.hypot(*(np.diff(c[:, :2], 2, axis=0) / dt ** 2).T)  # noqa: E731
+        assert acc(ped).max() <= 3.0, acc(ped).max()          # as the walker (test above)
+        assert acc(tight).max() > 2 * acc(ped).max()           # the tight box follows the swing foot
+        size_rate = np.abs(np.diff(ped[:, 3:6], axis=0)).max(0) / dt
+        tight_rate = np.abs(np.diff(tight[:, 3:6], axis=0)).max(0) / dt
+        assert size_rate[0] < 0.5 * tight_rate[0] and size_rate[0] < 1.5, (size_rate, tight_rate)
+        # the same time gives the same box whatever else is asked for
+        np.testing.assert_allclose(w.pedestrian_box(t[100:101]), ped[100:101], atol=1e-12)
+
+
+def test_samples_carry_both_boxes_in_the_lidar_frame(motion_dataset):
+    from avsim.geometry import transform
+
+    for entry in json.loads((motion_dataset / "dataset.json").read_text())["sessions"]:
+        d = motion_dataset / entry["dir"]
+        meta = json.loads((d / "meta.json").read_text())
+        smp, tr = read_csv(d / "samples.csv"), read_csv(d / "trajectory.csv")
+        wfl = np.array(meta["lidar"]["world_from_lidar"], float)
+        for prefix in ("", "ped_"):
+            xyz = transform(wfl, np.c_[smp[prefix + "x"], smp[prefix + "y"], smp[prefix + "z"]])
+            assert (xyz[:, 2] - smp[prefix + "h"] / 2 > -1e-3).all()   # bottom on (not under) the floor
+        # the pedestrian box's centre is the pelvis (trajectory.csv) at the segment centre
+        ped = transform(wfl, np.c_[smp["ped_x"], smp["ped_y"], smp["ped_z"]])
+        px = np.interp(smp["t_center_s"], tr["t_s"], tr["pelvis_x"])
+        py = np.interp(smp["t_center_s"], tr["t_s"], tr["pelvis_y"])
+        assert np.abs(ped[:, 0] - px).max() < 0.03 and np.abs(ped[:, 1] - py).max() < 0.03

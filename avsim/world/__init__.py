@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,8 @@ __all__ = ["Individual", "Walker", "World", "build_world", "draw_individual"]
 FOREFOOT = 0.75  # forefoot contact point, as a share of the foot length from the heel
 FOOT_WALL_M = 0.3  # closest a foot's centre comes to a wall
 FOOT_RIG_M = 0.2   # closest a foot's centre comes to the mic circle, radially
+PED_SIZE_SIGMA_S = 0.5  # the pedestrian box's size: the tight box's, Gaussian-smoothed over this time
+PED_GRID_HZ = 20.0      # ... on a grid at this rate (fixed origin t = 0: the same t gives the same box)
 
 
 @dataclass
@@ -47,6 +50,33 @@ class Walker:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         out = enclosing_box(self.body(t), self.pelvis(t)[1])
         out[:, 6] = np.angle(np.exp(1j * out[:, 6]))
+        return out
+
+    def pedestrian_box(self, t) -> np.ndarray:
+        """(T, 7) world-frame *pedestrian* boxes (x, y, z, l, w, h, yaw): centred on the pelvis ground point
+        (the track: bounded acceleration, no step-to-step jitter), yaw the heading, size (l, w, h) the
+        tight box's Gaussian-smoothed over ``PED_SIZE_SIGMA_S`` (it shrinks slowly when the walker stops,
+        not with every stride), bottom on the floor. The tight :meth:`box` follows the swing foot; this one
+        is what a detector (or the LIDAR teacher, whose box has a size prior and the track's heading) can
+        be expected to output from one frame or 0.4 s of sound."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.zeros((len(t), 7))
+        if not len(t):
+            return out
+        half = int(math.ceil(3 * PED_SIZE_SIGMA_S * PED_GRID_HZ))
+        k0 = int(math.floor(t.min() * PED_GRID_HZ)) - half
+        k1 = int(math.ceil(t.max() * PED_GRID_HZ)) + half
+        grid = np.arange(k0, k1 + 1) / PED_GRID_HZ
+        size = self.box(grid)[:, 3:6]
+        kern = np.exp(-0.5 * (np.arange(-half, half + 1) / (PED_SIZE_SIGMA_S * PED_GRID_HZ)) ** 2)
+        kern /= kern.sum()
+        smooth = np.stack([np.convolve(size[:, j], kern, mode="same") for j in range(3)], axis=1)
+        xy, heading = self.pelvis(t)
+        for j in range(3):
+            out[:, 3 + j] = np.interp(t, grid, smooth[:, j])
+        out[:, :2] = xy
+        out[:, 2] = out[:, 5] / 2
+        out[:, 6] = np.angle(np.exp(1j * heading))
         return out
 
 
