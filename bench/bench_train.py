@@ -4,7 +4,8 @@
 
 Settings: the student on cached backbone features (ResNet50 / ResNet18) without the segmentation head
 and with it at several resolutions and upsampling modes; a trainable backbone with and without the
-head; the audio-only baselines; and the backbone's inference rate (what filling the feature cache
+head; the cpu setting's from-scratch backbones (smallcnn against ResNet18 at 96 × 160); the audio-only
+baselines; and the backbone's inference rate (what filling the feature cache
 costs per image). Each setting runs one warm-up step, then ``--steps`` timed Adam steps (forward,
 loss, backward, update); wall-clock and CPU-time rates are both printed (the machine may be shared:
 CPU time per sample is what dedicated cores would spend).
@@ -39,6 +40,10 @@ SETTINGS = {
     "vssdl spec 64, seg 64": ("vssdl", "resnet50", 256, False, True, 64, "nearest", 64),
     "vssdl spec 64, seg 32": ("vssdl", "resnet50", 256, False, True, 32, "nearest", 64),
     "vssdl spec 64, no seg": ("vssdl", "resnet50", 256, False, False, 32, "nearest", 64),
+    # the cpu setting (avsim train --settings cpu --gcc): a backbone trained from scratch on 96x160 px
+    "cpu: smallcnn from scratch 96x160, gcc": ("avpedaware", "smallcnn", (96, 160), True, True, 32, "nearest", 64,
+                                               True),
+    "cpu: r18 from scratch 96x160, gcc": ("avpedaware", "resnet18", (96, 160), True, True, 32, "nearest", 64, True),
 }
 
 
@@ -53,7 +58,8 @@ def _rate(fn, n_items: int, steps: int) -> tuple[float, float]:
 
 def bench_setting(spec, batch: int, steps: int, device) -> tuple[float, float]:
     name, backbone, px, trainable, seg, seg_px, up, spec_px, *rest = spec
-    cfg = paper_defaults(name, backbone=backbone, backbone_weights="none", image_size=(px, px),
+    hw = tuple(px) if isinstance(px, tuple) else (px, px)
+    cfg = paper_defaults(name, backbone=backbone, backbone_weights="none", image_size=hw,
                          finetune_backbone=trainable, seg=seg, seg_size=seg_px, seg_upsample=up,
                          spec_size=(spec_px, spec_px), gcc=bool(rest and rest[0]))
     model = build_model(cfg).to(device).train()
@@ -63,10 +69,9 @@ def bench_setting(spec, batch: int, steps: int, device) -> tuple[float, float]:
          "mask": (torch.rand(batch, seg_px, seg_px, generator=g) > 0.9).long()}
     if cfg.uses_image:
         if trainable:
-            b["image"] = torch.randn(batch, 3, px, px, generator=g)
+            b["image"] = torch.randn(batch, 3, *hw, generator=g)
         else:
-            h = -(-px // 32)
-            b["feat"] = torch.randn(batch, BACKBONES[backbone], h, h, generator=g)
+            b["feat"] = torch.randn(batch, BACKBONES[backbone], -(-hw[0] // 32), -(-hw[1] // 32), generator=g)
     b = {k: v.to(device) for k, v in b.items()}
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
 

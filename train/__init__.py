@@ -4,7 +4,10 @@ Modules: ``data`` (torch Dataset over avsim samples, feature cache), ``models`` 
 AudioNet, SpectrogramNet, VSSDL-style), ``losses`` (L = Lr + λ1·Ld + λ2·Ls), ``metrics`` (3D rotated
 IoU, precision–recall AP, the released code's rate above IoU; numpy only), ``loop`` (training,
 checkpoints), ``evaluate`` (light/dark × in/out of view), ``cli`` (``avsim train`` / ``avsim eval``),
-``experiments.paper_tables`` (Tables I–III on simulated data). Needs the ``train`` extra (torch).
+``settings`` (``--settings cpu|paper|tiny``), ``stats`` (intervals over seeds × a cluster bootstrap, the
+"holds / not shown" rule; numpy only), ``scores`` (per-sample scores kept for intervals),
+``experiments.paper_tables`` (Tables I–III on simulated data with intervals). Needs the ``train`` extra
+(torch) except ``metrics``, ``stats`` and ``scores``.
 """
 
 import sys as _sys

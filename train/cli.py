@@ -9,6 +9,8 @@ from pathlib import Path
 
 from avsim.config import ConfigError
 
+from .settings import BACKBONE_NAMES, SCHEDULES, SETTINGS, settings
+
 MODEL_NAMES = ("avpedaware", "visualnet", "audionet", "spectrogramnet", "vssdl")
 
 
@@ -43,9 +45,22 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
     t.add_argument("--data", required=True, help="avsim dataset folder")
     t.add_argument("--model", default="avpedaware", choices=MODEL_NAMES)
     t.add_argument("--out", default=None, help="run folder for checkpoints (default runs/MODEL)")
-    t.add_argument("--epochs", type=int, default=50)
-    t.add_argument("--batch-size", type=int, default=16)
-    t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--settings", default="paper", choices=tuple(SETTINGS),
+                   help="defaults for everything below (paper: ResNet50 ImageNet frozen, 256 px, 50 epochs, "
+                        "for a GPU; cpu: a small CNN trained from scratch, 96x160 px, 12 epochs, cosine "
+                        "schedule, for 2 CPU cores; tiny: a smoke test); flags given override them")
+    t.add_argument("--label", choices=("pedestrian", "tight"), default="pedestrian",
+                   help="the box to learn: pedestrian (pelvis-centred, slowly changing size; samples.csv "
+                        "ped_*) or tight (the body's instantaneous tight box, x … yaw)")
+    t.add_argument("--epochs", type=int, default=None)
+    t.add_argument("--batch-size", type=int, default=None)
+    t.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    t.add_argument("--schedule", choices=SCHEDULES, default=None,
+                   help="constant (the paper's) or cosine (linear warm-up, cosine decay)")
+    t.add_argument("--warmup-epochs", type=float, default=None)
+    t.add_argument("--weight-decay", type=float, default=0.0, help="AdamW weight decay (0: Adam)")
+    t.add_argument("--amp", action="store_const", const=True, default=None,
+                   help="bfloat16 autocast on a GPU (the paper setting's default there)")
     t.add_argument("--lambda-det", type=float, default=0.3, help="λ1, weight of the in-view loss Ld")
     t.add_argument("--lambda-seg", type=float, default=0.3, help="λ2, weight of the segmentation loss Ls")
     t.add_argument("--box-loss", choices=("mse", "l1"), default="mse", help="mse (paper) or l1 (released code)")
@@ -62,18 +77,21 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
     t.add_argument("--n-mels", type=int, default=64)
     t.add_argument("--spec-norm", choices=("global", "row"), default="global",
                    help="spectrogram standardisation: one mean/std (global) or per mic and mel row")
-    t.add_argument("--spec-size", type=_size, default=(256, 256), help="spectrogram input size (default 256)")
-    t.add_argument("--image-size", type=_size, default=(256, 256), help="image input size (default 256)")
-    t.add_argument("--seg-size", type=int, default=256, help="segmentation output resolution px (default 256)")
-    t.add_argument("--seg-upsample", choices=("nearest", "bilinear"), default="nearest")
-    t.add_argument("--kernels", type=int, default=16, help="filters per time/frequency kernel scale")
+    t.add_argument("--spec-size", type=_size, default=None, help="spectrogram input size (paper 256)")
+    t.add_argument("--image-size", type=_size, default=None, help="image input size, H or HxW (paper 256)")
+    t.add_argument("--seg-size", type=int, default=None, help="segmentation output resolution px (paper 256)")
+    t.add_argument("--seg-upsample", choices=("nearest", "bilinear"), default=None)
+    t.add_argument("--kernels", type=int, default=None, help="filters per time/frequency kernel scale")
     t.add_argument("--scales", type=_ints, default=(3, 5), help="time/frequency kernel extents (default 3,5)")
-    t.add_argument("--feature-dim", type=int, default=512)
-    t.add_argument("--backbone", choices=("resnet50", "resnet18"), default="resnet50")
-    t.add_argument("--backbone-weights", default="imagenet", choices=("imagenet", "none"),
-                   help="imagenet: torchvision's ImageNet weights; none: random init (train from scratch)")
+    t.add_argument("--feature-dim", type=int, default=None)
+    t.add_argument("--backbone", choices=BACKBONE_NAMES, default=None)
+    t.add_argument("--backbone-weights", default=None, choices=("imagenet", "none"),
+                   help="imagenet: torchvision's ImageNet weights (ResNets); none: random init (train from scratch)")
     t.add_argument("--weights", default=None, metavar="PATH", help="backbone state dict file instead")
-    t.add_argument("--finetune-backbone", action="store_true", help="train the backbone (default: frozen)")
+    t.add_argument("--finetune-backbone", action="store_const", const=True, default=None,
+                   help="train the backbone (paper: frozen; cpu: trained)")
+    t.add_argument("--freeze-backbone", dest="finetune_backbone", action="store_const", const=False,
+                   help="keep the backbone frozen (cached features)")
     t.add_argument("--no-cache", action="store_true", help="do not cache frozen-backbone features")
     t.add_argument("--cache-dir", default=None, help="feature cache (default DATA/.cache/train-features)")
     t.add_argument("--dark-prob", type=float, default=0.5, help="probability of darkening a training image")
@@ -92,38 +110,56 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
+    """A :class:`TrainConfig` from the parsed flags: the ``--settings`` preset, then the flags given."""
     from .data import DataConfig
     from .loop import TrainConfig
     from .models import paper_defaults
 
-    for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536), ("n_mels", 8, 512),
-                         ("seg_size", 8, 1024), ("kernels", 1, 1024), ("feature_dim", 8, 8192)):
+    preset = settings(args.settings)
+
+    def pick(name: str, section: str, default=None):
         v = getattr(args, name)
+        return v if v is not None else preset[section].get(name, default)
+
+    model_keys = ("spec_size", "image_size", "seg_size", "seg_upsample", "kernels", "feature_dim", "backbone",
+                  "backbone_weights", "finetune_backbone")
+    model_defaults = {"kernels": 16, "feature_dim": 512}
+    over = {k: pick(k, "model", model_defaults.get(k)) for k in model_keys}
+    over = {k: v for k, v in over.items() if v is not None}
+    if args.weights:
+        over["backbone_weights"] = args.weights
+    train_kw = {k: pick(k, "train", d) for k, d in (("epochs", 50), ("batch_size", 16), ("lr", 1e-4),
+                                                     ("schedule", "constant"), ("warmup_epochs", 0.0),
+                                                     ("amp", False))}
+    for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536)):
+        if not lo <= train_kw[name] <= hi:
+            raise ConfigError(f"--{name.replace('_', '-')}: {train_kw[name]} is outside {lo} … {hi}")
+    for name, v, lo, hi in (("n_mels", args.n_mels, 8, 512), ("seg_size", over.get("seg_size", 256), 8, 1024),
+                            ("kernels", over["kernels"], 1, 1024), ("feature_dim", over["feature_dim"], 8, 8192)):
         if not lo <= v <= hi:
             raise ConfigError(f"--{name.replace('_', '-')}: {v} is outside {lo} … {hi}")
-    if not args.lr > 0:
-        raise ConfigError(f"--lr: {args.lr} must be positive")
+    if not train_kw["lr"] > 0:
+        raise ConfigError(f"--lr: {train_kw['lr']} must be positive")
+    if not 0 <= train_kw["warmup_epochs"] <= train_kw["epochs"]:
+        raise ConfigError(f"--warmup-epochs: {train_kw['warmup_epochs']} is outside 0 … --epochs")
+    if not args.weight_decay >= 0:
+        raise ConfigError(f"--weight-decay: {args.weight_decay} must be ≥ 0")
     if not 0 <= args.dark_prob <= 1:
         raise ConfigError(f"--dark-prob: {args.dark_prob} is outside 0 … 1")
     if not all(0 < v <= 1 for v in (*args.dark_levels, args.dark_min, args.eval_dark_factor)):
         raise ConfigError("--dark-levels / --dark-min / --eval-dark-factor: factors must be in (0, 1]")
     if args.data and not Path(args.data).is_dir():
         raise ConfigError(f"--data: {args.data} is not a folder")
-    over = {"spec_size": args.spec_size, "image_size": args.image_size, "seg_size": args.seg_size,
-                "seg_upsample": args.seg_upsample, "kernels": args.kernels, "scales": args.scales,
-                "feature_dim": args.feature_dim, "backbone": args.backbone,
-                "backbone_weights": args.weights or args.backbone_weights,
-                "finetune_backbone": args.finetune_backbone, "attention": not args.no_attention,
-            "gcc": args.gcc, "audio_bn": not args.no_audio_bn}
+    over.update(attention=not args.no_attention, gcc=args.gcc, audio_bn=not args.no_audio_bn)
     if args.no_seg:
         over["seg"] = False
     if args.mics is not None:
         over["mics"] = args.mics
     mcfg = paper_defaults(args.model, **over)
-    dcfg = DataConfig(n_mels=args.n_mels, spec_norm=args.spec_norm, dark_prob=args.dark_prob, dark_min=args.dark_min,
-                      dark_levels=args.dark_levels)
-    return TrainConfig(data=args.data, out=args.out or f"runs/{args.model}", epochs=args.epochs,
-                       batch_size=args.batch_size, lr=args.lr, lambda_det=args.lambda_det,
+    dcfg = DataConfig(**{**preset["data"], "label": args.label, "n_mels": args.n_mels, "spec_norm": args.spec_norm,
+                         "dark_prob": args.dark_prob, "dark_min": args.dark_min, "dark_levels": args.dark_levels})
+    return TrainConfig(data=args.data, out=args.out or f"runs/{args.model}", **train_kw,
+                       weight_decay=args.weight_decay, lambda_det=args.lambda_det,
                        lambda_seg=args.lambda_seg, box_loss=args.box_loss,
                        seg_class_weights=args.seg_class_weights, seed=args.seed, cache=not args.no_cache,
                        cache_dir=args.cache_dir, eval_dark_factor=args.eval_dark_factor,
@@ -208,7 +244,15 @@ def _eval(args: argparse.Namespace) -> int:
     for name, (_, path) in zip(names, suites):
         res = evaluate(args.checkpoint, path, split=None if args.split == "all" else args.split,
                        dark_factor=args.dark_factor, batch_size=args.batch_size, cache=not args.no_cache,
-                       cache_dir=args.cache_dir, max_samples=args.max_samples, device=args.device)
+                       cache_dir=args.cache_dir, max_samples=args.max_samples, device=args.device,
+                       label=args.label, keep_predictions=bool(args.scores))
+        if args.scores:
+            import avsim
+
+            from . import scores
+
+            scores.save(Path(args.scores) / f"{name}.npz",
+                        scores.from_evaluation(res.pop("predictions"), avsim.open(path).sessions))
         res["suite"] = name
         if res["split"] is None:
             res["split"] = "all"
@@ -241,6 +285,11 @@ def add_parsers(subparsers) -> None:
                    help="print JSON (or write it to PATH and print the table)")
     e.add_argument("--dark-factor", type=float, default=0.02,
                    help="synthetic darkness when the dataset has no dark sessions")
+    e.add_argument("--label", choices=("pedestrian", "tight"), default=None,
+                   help="score against this box (default: the one the checkpoint learned)")
+    e.add_argument("--scores", default=None, metavar="DIR",
+                   help="also write each suite's per-sample scores (both label boxes) to DIR/SUITE.npz, "
+                        "for intervals (avsim.train.scores, avsim.train.stats)")
     e.add_argument("--batch-size", type=int, default=32)
     e.add_argument("--no-cache", action="store_true")
     e.add_argument("--cache-dir", default=None)

@@ -11,7 +11,8 @@ One item per ``samples.csv`` row (by default only ``kept`` rows of one split):
   ImageNet-normalised; or ``feat`` : (C, h, w) float32 — the frozen backbone's output for that image at
   that darkening level, read from a :class:`FeatureCache`.
 * ``box``   : (7,) float32 — x, y, z (m, LIDAR frame), l, w, h (m), yaw (rad): the walker's box at the
-  segment centre.
+  segment centre — the *pedestrian* box (``ped_*`` columns: pelvis-centred, slowly changing size) or,
+  with ``label = "tight"``, the tight box around the body (``x … yaw``).
 * ``d``     : () float32 — the in-view label D (1 when the walker's centre is in the camera's view).
 * ``mask``  : (S, S) int64 — the person mask S (1 where the instance mask shows this walker), nearest-
   resized; zeros when out of view.
@@ -37,13 +38,29 @@ import torch.nn.functional as F
 import avsim
 from avsim.config import ConfigError
 from avsim.features import log_mel, stft_frames
-from avsim.samples import BOX_COLUMNS
+from avsim.samples import LABEL_BOXES
 
 # Raw log-mels shared by every AVSamples of this process (several runs over one dataset compute each
 # segment's spectrogram once): (session folder, row, mics, n_mels) → (M, n_mels, frames) float32; the
 # same key + ("gcc",) → the GCC-PHAT maps (P, n_mels, frames).
 _SPEC_MEMO: dict[tuple, np.ndarray] = {}
 _SPEC_MEMO_MAX = 200_000
+# Decoded, resized images (uint8) and person masks shared the same way, so that a backbone trained from
+# scratch does not decode every JPEG again each epoch: (session folder, frame, size) → array.
+_IMAGE_MEMO: dict[tuple, np.ndarray] = {}
+_IMAGE_MEMO_MAX_BYTES = 4 << 30
+_image_memo_bytes = 0
+
+
+def _memo_image(key: tuple, make) -> np.ndarray:
+    global _image_memo_bytes
+    v = _IMAGE_MEMO.get(key)
+    if v is None:
+        v = make()
+        if _image_memo_bytes + v.nbytes <= _IMAGE_MEMO_MAX_BYTES:
+            _IMAGE_MEMO[key] = v
+            _image_memo_bytes += v.nbytes
+    return v
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
@@ -54,6 +71,8 @@ class DataConfig:
     """How samples become tensors (stored in checkpoints)."""
 
     mics: tuple[int, ...] = (0, 1, 2, 3)
+    # the box a sample is labelled with: "pedestrian" (samples.csv ped_*) or "tight" (x … yaw)
+    label: str = "pedestrian"
     n_mels: int = 64
     spec_size: tuple[int, int] = (256, 256)
     image_size: tuple[int, int] = (256, 256)
@@ -169,12 +188,18 @@ class FeatureCache:
         tmp.replace(p)
 
 
-def image_tensor(img: np.ndarray, size, factor: float = 1.0) -> torch.Tensor:
-    """(H0, W0, 3) uint8 → (3, H, W) float32: bilinear resize, × factor (darkening), ImageNet-normalised."""
+def resize_image(img: np.ndarray, size) -> np.ndarray:
+    """(H0, W0, 3) uint8 → (H, W, 3) uint8, bilinear."""
     from PIL import Image
 
     h, w = size
-    im = Image.fromarray(img).resize((w, h), Image.BILINEAR)
+    return np.asarray(Image.fromarray(img).resize((w, h), Image.BILINEAR))
+
+
+def image_tensor(img: np.ndarray, size, factor: float = 1.0, *, resized: bool = False) -> torch.Tensor:
+    """(H0, W0, 3) uint8 → (3, H, W) float32: bilinear resize (unless ``resized``), × factor (darkening),
+    ImageNet-normalised."""
+    im = img if resized else resize_image(img, size)
     x = np.asarray(im, np.float32) / 255.0 * float(factor)
     x = (x - IMAGENET_MEAN) / IMAGENET_STD
     return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
@@ -210,9 +235,16 @@ class AVSamples(torch.utils.data.Dataset):
         self.cache = cache
         self.seed, self.epoch = int(seed), 0
         self._spec: dict[int, np.ndarray] = {}
+        if self.cfg.label not in LABEL_BOXES:
+            raise ConfigError(f"label: {self.cfg.label!r} is not one of {', '.join(LABEL_BOXES)}")
+        self.box_columns = LABEL_BOXES[self.cfg.label]
         for s in self.ds.sessions:
-            if s.samples and not set(BOX_COLUMNS) <= set(s.samples):
-                raise ConfigError(f"{s.dir}: samples.csv has no box columns (x … yaw); label it first")
+            if s.samples and not set(self.box_columns) <= set(s.samples):
+                hint = ("label it first (avsim label)" if self.cfg.label == "tight" else
+                        "it was written before pedestrian boxes (ped_x … ped_yaw) existed: "
+                        "regenerate it or use --label tight")
+                raise ConfigError(f"{s.dir}: samples.csv has no {self.cfg.label} box columns "
+                                  f"({self.box_columns[0]} … {self.box_columns[-1]}); {hint}")
         bad = [m for m in self.cfg.mics if m > 3 or m < 0]
         if bad:
             raise ConfigError(f"mics: {bad} are not microphone indices 0 … 3")
@@ -318,7 +350,7 @@ class AVSamples(torch.utils.data.Dataset):
             spec = torch.cat([spec, gcc], 0)
         spec = F.interpolate(spec[None], size=tuple(c.spec_size), mode="bilinear", align_corners=False)[0]
         in_fov = bool(t["in_fov"][r] > 0.5) if "in_fov" in t else False
-        box = np.array([t[k][r] for k in BOX_COLUMNS], np.float32)
+        box = np.array([t[k][r] for k in self.box_columns], np.float32)
         factor = self.factor(i)
         item = {"spec": spec, "box": torch.from_numpy(box), "d": torch.tensor(float(in_fov)),
                 "in_fov": torch.tensor(in_fov), "index": torch.tensor(i),
@@ -333,7 +365,10 @@ class AVSamples(torch.utils.data.Dataset):
                                       f"fill the cache first (avsim.train.features.fill_cache)")
                 item["feat"] = torch.from_numpy(self.cache.load(key, level))
             else:
-                item["image"] = image_tensor(s.image(int(t["frame"][r])), c.image_size, factor)
+                frame = int(t["frame"][r])
+                img = _memo_image((str(s.dir), frame, tuple(c.image_size)),
+                                  lambda: resize_image(s.image(frame), c.image_size))
+                item["image"] = image_tensor(img, c.image_size, factor, resized=True)
         if self.need_mask:
             item["mask"] = self.mask(i)
         return item
@@ -349,6 +384,10 @@ class AVSamples(torch.utils.data.Dataset):
         in_fov = "in_fov" in t and t["in_fov"][r] > 0.5
         if not in_fov or "mask_file" not in s.frames:
             return torch.zeros((S, S), dtype=torch.int64)
-        m = s.mask(int(t["frame"][r])) == int(t["walker"][r]) + 1
-        m = np.asarray(Image.fromarray(m.astype(np.uint8)).resize((S, S), Image.NEAREST))
-        return torch.from_numpy(m.astype(np.int64))
+        frame, walker = int(t["frame"][r]), int(t["walker"][r])
+
+        def make():
+            m = (s.mask(frame) == walker + 1).astype(np.uint8)
+            return np.asarray(Image.fromarray(m).resize((S, S), Image.NEAREST))
+
+        return torch.from_numpy(_memo_image((str(s.dir), frame, S, "mask", walker), make).astype(np.int64))

@@ -8,6 +8,7 @@ Audio-only models give the same numbers in both (their input does not change).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -21,7 +22,9 @@ from .metrics import IOU_THRESHOLDS, detection_metrics
 
 @torch.no_grad()
 def predict(model, ds: AVSamples, device, batch_size: int = 32) -> dict[str, np.ndarray]:
-    """Per-sample arrays: pred (N, 7), gt (N, 7), score (N,), d_prob (N,) or NaN, in_fov, dark (N,) bool."""
+    """Per-sample arrays: pred (N, 7), gt (N, 7), score (N,), d_prob (N,) or NaN, in_fov, dark (N,) bool,
+    session (N,) int (index into the dataset's sessions), row (N,) its samples.csv row, t_s (N,) segment
+    centre time."""
     model.eval().to(device)
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False)
     parts: dict[str, list] = {k: [] for k in ("pred", "gt", "score", "d_prob", "in_fov", "dark")}
@@ -36,7 +39,11 @@ def predict(model, ds: AVSamples, device, batch_size: int = 32) -> dict[str, np.
         parts["d_prob"].append(dp.float().cpu().numpy())
         parts["in_fov"].append(batch["in_fov"].cpu().numpy())
         parts["dark"].append(batch["dark"].cpu().numpy())
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    out = {k: np.concatenate(v) for k, v in parts.items()}
+    out["session"] = np.array([si for si, _ in ds.rows], int)
+    out["row"] = np.array([r for _, r in ds.rows], int)
+    out["t_s"] = np.array([ds.ds.sessions[si].samples["t_center_s"][r] for si, r in ds.rows], float)
+    return out
 
 
 def _metrics(p: dict, sel: np.ndarray) -> dict:
@@ -49,10 +56,16 @@ def _metrics(p: dict, sel: np.ndarray) -> dict:
 
 def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "val", dark_factor: float = 0.02,
              batch_size: int = 32, cache: bool = True, cache_dir: str | None = None,
-             max_samples: int | None = None, device: str = "auto", progress=None) -> dict:
-    """Metrics per condition: {"conditions": {name: metrics}, "dark_source", "checkpoint", "model"}."""
+             max_samples: int | None = None, device: str = "auto", progress=None, label: str | None = None,
+             keep_predictions: bool = False) -> dict:
+    """Metrics per condition: {"conditions": {name: metrics}, "dark_source", "checkpoint", "model",
+    "label"}; ``label`` scores against that box ("pedestrian" / "tight"; default: the one trained on);
+    ``keep_predictions`` adds "predictions": {"light": per-sample arrays (:func:`predict`),
+    "dark": the same for the dark condition's samples, "dark_sel": which of those are dark}."""
     ck = load_checkpoint(checkpoint)
     model, mcfg, dcfg = model_from_checkpoint(ck)
+    if label is not None:
+        dcfg = dataclasses.replace(dcfg, label=label)
     dev = pick_device(device)
     need_img, need_mask = mcfg.uses_image, False
     base = AVSamples(data, split, dcfg, need_image=need_img, need_mask=need_mask, max_samples=max_samples)
@@ -88,8 +101,11 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "val", da
     qfov = q["in_fov"].astype(bool)
     for name, sel in (("dark", dsel), ("dark in view", dsel & qfov), ("dark out of view", dsel & ~qfov)):
         conds[name] = _metrics(q, sel)
-    return {"checkpoint": str(checkpoint), "data": str(data), "split": split, "model": mcfg.to_dict(),
-            "dark_source": source, "iou_thresholds": list(IOU_THRESHOLDS), "conditions": conds}
+    res = {"checkpoint": str(checkpoint), "data": str(data), "split": split, "model": mcfg.to_dict(),
+           "label": dcfg.label, "dark_source": source, "iou_thresholds": list(IOU_THRESHOLDS), "conditions": conds}
+    if keep_predictions:
+        res["predictions"] = {"light": {**p, "light_sel": light}, "dark": {**q, "dark_sel": dsel}}
+    return res
 
 
 COLUMNS = (("n", "N", "{:d}"), ("Dx", "Dx m", "{:.3f}"), ("Dy", "Dy m", "{:.3f}"),

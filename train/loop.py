@@ -25,6 +25,7 @@ from avsim.config import ConfigError
 from .data import AVSamples, DataConfig, FeatureCache
 from .losses import student_loss
 from .models import ModelConfig, build_model, trainable_parameters
+from .settings import SCHEDULES
 
 CHECKPOINT_VERSION = 1
 
@@ -38,6 +39,10 @@ class TrainConfig:
     epochs: int = 50
     batch_size: int = 16
     lr: float = 1e-4
+    schedule: str = "constant"           # "constant" (the paper's) | "cosine": linear warm-up, cosine decay
+    warmup_epochs: float = 0.0           # cosine: epochs of linear warm-up from lr / 10
+    weight_decay: float = 0.0            # AdamW's decoupled weight decay (0: plain Adam, the paper's)
+    amp: bool = False                    # bfloat16 autocast on a GPU (ignored on a CPU)
     lambda_det: float = 0.3
     lambda_seg: float = 0.3
     box_loss: str = "mse"
@@ -66,7 +71,23 @@ def _tuplify(d: dict) -> dict:
 
 def data_config_from(d: dict) -> DataConfig:
     names = {f.name for f in dataclasses.fields(DataConfig)}
+    d = {"label": "tight", **d}  # checkpoints from before pedestrian boxes were trained on the tight box
     return DataConfig(**{k: v for k, v in _tuplify(d).items() if k in names})
+
+
+def lr_factor(schedule: str, step: int, total: int, warmup: int = 0) -> float:
+    """The learning rate at optimiser step ``step`` of ``total``, as a share of the peak rate.
+
+    ``cosine``: linear from 0.1 to 1 over ``warmup`` steps, then half a cosine down to 0.01 at ``total``.
+    A pure function of the step, so a resumed run continues on the same curve."""
+    if schedule == "constant":
+        return 1.0
+    if schedule != "cosine":
+        raise ConfigError(f"schedule: {schedule!r} is not one of {', '.join(SCHEDULES)}")
+    if step < warmup:
+        return 0.1 + 0.9 * step / warmup
+    frac = min(1.0, (step - warmup) / max(1, total - warmup))
+    return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * frac))
 
 
 def pick_device(name: str = "auto") -> torch.device:
@@ -234,7 +255,8 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
 
     # --- optimiser ---------------------------------------------------------------------------------
     params = trainable_parameters(model)
-    opt = torch.optim.Adam(params, lr=tc.lr)
+    opt = (torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay) if tc.weight_decay > 0
+           else torch.optim.Adam(params, lr=tc.lr))
     if ck is not None and "optimizer" in ck:
         opt.load_state_dict(ck["optimizer"])
     net = model
@@ -248,7 +270,10 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                                          drop_last=len(train_ds) > tc.batch_size,
                                          pin_memory=device.type == "cuda")
     loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "box_loss": tc.box_loss,
-                   "seg_class_weights": tc.seg_class_weights}
+               "seg_class_weights": tc.seg_class_weights}
+    amp = bool(tc.amp and device.type == "cuda")
+    total_steps = tc.epochs * len(loader)
+    warmup_steps = int(round(tc.warmup_epochs * len(loader)))
 
     # --- loop --------------------------------------------------------------------------------------
     bar = _progress_bar(progress and rank == 0)
@@ -263,10 +288,14 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             sums: dict[str, float] = {}
             n_seen, t0 = 0, time.perf_counter()
             task = bar.add_task(f"epoch {epoch + 1}/{tc.epochs}", total=len(loader), info="") if bar else None
-            for batch in loader:
+            for step, batch in enumerate(loader, start=epoch * len(loader)):
+                for group in opt.param_groups:
+                    group["lr"] = tc.lr * lr_factor(tc.schedule, step, total_steps, warmup_steps)
                 batch = to_device(batch, device)
-                outd = net(batch)
-                losses = student_loss(outd, batch, **loss_kw)
+                with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+                    outd = net(batch)
+                losses = student_loss({k: v.float() if torch.is_tensor(v) else v for k, v in outd.items()},
+                                      batch, **loss_kw)
                 opt.zero_grad(set_to_none=True)
                 losses["total"].backward()
                 opt.step()
@@ -277,7 +306,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                 if bar:
                     bar.update(task, advance=1, info=f"loss {sums['paper'] / n_seen:.4f}")
             dt = time.perf_counter() - t0
-            rec = {"epoch": epoch + 1, "samples_per_s": n_seen / max(dt, 1e-9),
+            rec = {"epoch": epoch + 1, "samples_per_s": n_seen / max(dt, 1e-9), "lr": opt.param_groups[0]["lr"],
                    **{f"train_{k}": v / max(n_seen, 1) for k, v in sums.items()}}
             if val_ds is not None and rank == 0:
                 rec.update(validate(model, val_ds, device, tc.batch_size, loss_kw))

@@ -28,7 +28,9 @@ from torch import nn
 from avsim.config import ConfigError
 
 MODELS = ("avpedaware", "visualnet", "audionet", "spectrogramnet", "vssdl")
-BACKBONES = {"resnet50": 2048, "resnet18": 512}
+BACKBONES = {"resnet50": 2048, "resnet18": 512, "smallcnn": 256}
+#: Backbones torchvision has ImageNet weights for (``smallcnn`` is ours: from scratch or a weights file).
+TORCHVISION_BACKBONES = ("resnet50", "resnet18")
 
 
 @dataclass
@@ -135,6 +137,9 @@ def load_backbone_state(name: str, weights: str) -> dict | None:
     """The backbone's state dict: torchvision's ImageNet weights, a file, or None ("none")."""
     if weights in ("none", "", None):
         return None
+    if weights == "imagenet" and name not in TORCHVISION_BACKBONES:
+        raise ConfigError(f"backbone weights: {name} has no ImageNet weights; train it from scratch "
+                          f"(--backbone-weights none --finetune-backbone) or pass --weights PATH")
     if weights != "imagenet":
         path = Path(weights)
         if not path.is_file():
@@ -159,23 +164,40 @@ def load_backbone_state(name: str, weights: str) -> dict | None:
         ) from None
 
 
+def small_cnn() -> nn.Sequential:
+    """``smallcnn``: five stride-2 stages of two 3×3 conv + BatchNorm + ReLU (32, 48, 64, 128, 256
+    channels): (B, 3, H, W) → (B, 256, H/32, W/32), ≈ 1.3 M parameters, ~1/5 of ResNet18's multiply-adds
+    at the same input size — a backbone that trains from scratch on 2 CPU cores."""
+    layers, c_in = [], 3
+    for c in (32, 48, 64, 128, 256):
+        layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True),
+                   nn.Conv2d(c, c, 3, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True)]
+        c_in = c
+    return nn.Sequential(*layers)
+
+
 class Backbone(nn.Module):
-    """A ResNet truncated before its average pool: (B, 3, H, W) → (B, C, H/32, W/32)."""
+    """A ResNet truncated before its average pool, or :func:`small_cnn`: (B, 3, H, W) → (B, C, H/32, W/32)."""
 
     def __init__(self, name: str = "resnet50", weights: str = "imagenet", trainable: bool = False,
                  seed: int = 0):
         super().__init__()
-        ctor, _ = _torchvision_backbone(name)
         with torch.random.fork_rng(devices=[]):  # a random backbone depends on ``seed`` only
             torch.manual_seed(seed)
-            net = ctor(weights=None)
+            if name in TORCHVISION_BACKBONES:
+                net = _torchvision_backbone(name)[0](weights=None)
+                body = nn.Sequential(*list(net.children())[:-2])
+            else:
+                net = body = small_cnn()
         state = load_backbone_state(name, weights)
         if state is not None:
+            if name not in TORCHVISION_BACKBONES:  # a file saved from Backbone.body.state_dict()
+                state = {k.removeprefix("body."): v for k, v in state.items()}
             missing, _unexpected = net.load_state_dict(state, strict=False)
             bad = [k for k in missing if not k.startswith("fc.")]
             if bad:
                 raise ConfigError(f"backbone weights: {len(bad)} {name} tensors missing (e.g. {bad[0]})")
-        self.body = nn.Sequential(*list(net.children())[:-2])
+        self.body = body
         self.channels = BACKBONES[name]
         self.trainable = trainable
         for p in self.body.parameters():

@@ -1,0 +1,74 @@
+"""Per-sample scores of one evaluation, kept so that tables can carry intervals (:mod:`avsim.train.stats`).
+
+An evaluation (:func:`avsim.train.evaluate.evaluate` with ``keep_predictions``) becomes flat numpy arrays
+keyed ``"LABEL|GROUP|FIELD"``: LABEL the box scored against (``pedestrian`` / ``tight``: the network ran
+once, the other box reuses its predictions), GROUP ``L`` (the light condition's predictions) or ``D``
+(the dark condition's: the same arrays for real dark sessions, re-run on darkened images otherwise), FIELD
+one of :func:`avsim.train.stats.per_sample`'s (iou, score, dx, dy) or in_fov, sel (in that condition),
+session, t_s. ``avsim eval --scores PATH`` writes them as ``.npz``; the experiments read them back.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .stats import clusters_of, per_sample
+
+LABELS = ("pedestrian", "tight")
+CONDITIONS = ("light in view", "dark in view", "light", "light out of view", "dark", "dark out of view")
+
+
+def from_evaluation(predictions: dict, sessions, labels=LABELS) -> dict[str, np.ndarray]:
+    """The flat arrays of an ``evaluate(..., keep_predictions=True)`` result's ``predictions``;
+    ``sessions``: the evaluated dataset's sessions (their samples.csv gives each label's boxes)."""
+    from avsim.samples import LABEL_BOXES
+
+    out = {}
+    for label in labels:
+        for group, p in (("L", predictions["light"]), ("D", predictions["dark"])):
+            gt = np.array([[sessions[si].samples[c][r] for c in LABEL_BOXES[label]]
+                           for si, r in zip(p["session"], p["row"])], float).reshape(-1, 7)
+            sel = p["light_sel"] if group == "L" else p["dark_sel"]
+            for k, v in {**per_sample(p["pred"], gt, p["score"]), "in_fov": p["in_fov"], "sel": sel,
+                         "session": p["session"], "t_s": p["t_s"]}.items():
+                out[f"{label}|{group}|{k}"] = np.asarray(v)
+    return out
+
+
+def save(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` (atomically: a finished file or none)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    tmp.replace(path)
+
+
+def load(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a scores file (no pickles: plain numeric and string arrays only)."""
+    with np.load(Path(path), allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def group(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    """The fields under ``prefix`` (e.g. ``"pedestrian|L|"``), the prefix removed."""
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+
+def condition_runs(runs: list[dict], label: str, cond: str, prefix: str = "") -> list[dict]:
+    """Each run's arrays for a condition's group (dark conditions: group D), under ``prefix``."""
+    return [group(a, f"{prefix}{label}|{'D' if cond.startswith('dark') else 'L'}|") for a in runs]
+
+
+def selection(arrays: dict[str, np.ndarray], cond: str) -> tuple[np.ndarray, np.ndarray]:
+    """(the condition's samples, their bootstrap clusters) in one group's arrays."""
+    sel = arrays["sel"].astype(bool)
+    fov = arrays["in_fov"].astype(bool)
+    if cond.endswith("out of view"):
+        sel = sel & ~fov
+    elif cond.endswith("in view"):
+        sel = sel & fov
+    return sel, clusters_of(arrays["session"], arrays["t_s"])

@@ -1,0 +1,55 @@
+"""Named training settings (``avsim train --settings NAME``, the experiments' ``--settings``).
+
+Each is a dict of :class:`avsim.train.models.ModelConfig` fields (``model``), :class:`TrainConfig`
+fields (``train``) and :class:`avsim.train.data.DataConfig` fields (``data``); flags given on the
+command line override them.
+
+* ``cpu`` — learns on a 2-core machine in minutes per run: the backbone (``smallcnn``, or ResNet18 with
+  ``--backbone resnet18``) trains from scratch on 96 × 160 images (the 320 × 180 frames of a cheap
+  sample-mode dataset, aspect kept within 7 %), spectrograms 64 × 64, segmentation at 32 px, Adam 1e-3
+  with a half-epoch warm-up and cosine decay, batch 32, 12 epochs, continuous random darkening (no
+  feature cache: the backbone learns). Chosen by measurement (``train/experiments/cpu_settings_*.md``).
+* ``paper`` — the paper's: ResNet50 with ImageNet weights, frozen (cached features), 256 × 256 images
+  and spectrograms, segmentation at 256 px, Adam 1e-4 constant, batch 16, 50 epochs. For a GPU (mixed
+  precision there, DataLoader workers).
+* ``tiny`` — a smoke test of the pipeline (seconds on a CPU), not an experiment.
+"""
+
+from __future__ import annotations
+
+from avsim.config import ConfigError
+
+#: Learning-rate schedules (:func:`avsim.train.loop.lr_factor`) and backbones (:mod:`avsim.train.models`),
+#: named here so that the command line can list them without importing torch.
+SCHEDULES = ("constant", "cosine")
+BACKBONE_NAMES = ("resnet50", "resnet18", "smallcnn")
+
+SETTINGS: dict[str, dict[str, dict]] = {
+    "cpu": {
+        "model": {"backbone": "smallcnn", "backbone_weights": "none", "finetune_backbone": True,
+                  "image_size": (96, 160), "spec_size": (64, 64), "seg_size": 32, "seg_upsample": "nearest"},
+        "train": {"epochs": 12, "lr": 1e-3, "schedule": "cosine", "warmup_epochs": 0.5, "batch_size": 32},
+        "data": {},
+    },
+    "paper": {
+        "model": {"backbone": "resnet50", "backbone_weights": "imagenet", "finetune_backbone": False,
+                  "image_size": (256, 256), "spec_size": (256, 256), "seg_size": 256, "seg_upsample": "nearest"},
+        "train": {"epochs": 50, "lr": 1e-4, "schedule": "constant", "warmup_epochs": 0.0, "batch_size": 16,
+                  "amp": True},
+        "data": {},
+    },
+    "tiny": {
+        "model": {"backbone": "smallcnn", "backbone_weights": "none", "finetune_backbone": True,
+                  "image_size": (32, 64), "spec_size": (32, 32), "seg_size": 16, "seg_upsample": "nearest",
+                  "kernels": 4, "feature_dim": 32},
+        "train": {"epochs": 1, "lr": 1e-3, "schedule": "cosine", "warmup_epochs": 0.0, "batch_size": 16},
+        "data": {},
+    },
+}
+
+
+def settings(name: str) -> dict[str, dict]:
+    """A copy of the named setting's three dicts."""
+    if name not in SETTINGS:
+        raise ConfigError(f"--settings: {name!r} is not one of {', '.join(SETTINGS)}")
+    return {k: dict(v) for k, v in SETTINGS[name].items()}

@@ -1,0 +1,140 @@
+"""Error bars for the student's tables: seeds × a cluster bootstrap over evaluation samples, and the rule
+that decides whether a claimed difference "holds".
+
+numpy only. A run's predictions are reduced once to per-sample arrays (:func:`per_sample`): the 3D IoU of
+the predicted with the true box, the score that ranks predictions for AP, and the centre errors. Every
+metric of a table row is then a function of an index set, so a bootstrap draw costs a few sorts.
+
+The bootstrap is hierarchical: each draw resamples the training seeds (with replacement) and the
+evaluation clusters (with replacement; a cluster = one session's ``cluster_s`` stretch, since neighbouring
+0.4 s segments of one walk are not independent), and evaluates the metric on the drawn samples, averaged
+over the drawn seeds. A comparison of two rows draws the *same* clusters for both (paired), and its seeds
+independently per row.
+
+Rule (:func:`verdict`): a claimed "A > B" **holds** when the 95 % interval of mean(A) − mean(B) lies above
+zero, is **contradicted** when it lies below, and is otherwise **not shown** — whatever the means say.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .metrics import IOU_THRESHOLDS, average_precision, iou_3d_pairs
+
+CLUSTER_S = 10.0   # default bootstrap cluster: one session's 10 s of samples
+N_BOOT = 1000
+LEVEL = 0.95
+
+
+def per_sample(pred, gt, score) -> dict[str, np.ndarray]:
+    """(N,) arrays of one run on one evaluation set: iou, score, dx, dy (absolute centre errors, m)."""
+    pred = np.asarray(pred, float).reshape(-1, 7)
+    gt = np.asarray(gt, float).reshape(-1, 7)
+    return {"iou": iou_3d_pairs(pred, gt), "score": np.asarray(score, float).reshape(-1),
+            "dx": np.abs(pred[:, 0] - gt[:, 0]), "dy": np.abs(pred[:, 1] - gt[:, 1])}
+
+
+def metric(arrays: dict[str, np.ndarray], idx: np.ndarray, key: str) -> float:
+    """One metric on the samples ``idx`` (repeats allowed): "AP@avg", "AP@0.30" …, "Dx", "Dy"."""
+    if len(idx) == 0:
+        return float("nan")
+    if key in ("Dx", "Dy"):
+        return float(arrays[key.lower()][idx].mean())
+    iou, score = arrays["iou"][idx], arrays["score"][idx]
+    if key == "AP@avg":
+        return float(np.mean([average_precision(score, iou >= t) for t in IOU_THRESHOLDS]))
+    if key.startswith("AP@"):
+        return average_precision(score, iou >= float(key[3:]))
+    raise KeyError(f"metric: {key!r} is not AP@avg, AP@<iou>, Dx or Dy")
+
+
+def clusters_of(session: np.ndarray, t_s: np.ndarray, cluster_s: float = CLUSTER_S) -> np.ndarray:
+    """(N,) cluster id per sample: (session, floor(t / cluster_s)) numbered 0 … K−1."""
+    key = np.c_[np.asarray(session, int), np.floor(np.asarray(t_s, float) / cluster_s).astype(int)]
+    return np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+
+
+def _draw_index(members: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    pick = rng.integers(0, len(members), len(members))
+    return np.concatenate([members[k] for k in pick]) if len(members) else np.zeros(0, int)
+
+
+def _members(sel: np.ndarray, clusters: np.ndarray) -> list[np.ndarray]:
+    idx = np.flatnonzero(sel)
+    c = clusters[idx]
+    return [idx[c == k] for k in np.unique(c)]
+
+
+def _seed_mean(runs: list[dict], idx: np.ndarray, key: str, seeds: np.ndarray) -> float:
+    return float(np.mean([metric(runs[s], idx, key) for s in seeds]))
+
+
+def summarize(runs: list[dict], sel: np.ndarray, clusters: np.ndarray, key: str, *, n_boot: int = N_BOOT,
+              level: float = LEVEL, seed: int = 0) -> dict:
+    """A row's metric over seeds: {"mean", "seeds" (per seed), "sd" (over seeds), "lo", "hi" (interval)}.
+
+    runs : one :func:`per_sample` dict per training seed (same evaluation samples); sel : (N,) bool, the
+    condition's samples; clusters : (N,) ids (:func:`clusters_of`)."""
+    sel = np.asarray(sel, bool)
+    all_idx = np.flatnonzero(sel)
+    per_seed = [metric(r, all_idx, key) for r in runs]
+    out = {"mean": float(np.mean(per_seed)), "seeds": per_seed,
+           "sd": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else 0.0, "n": int(sel.sum())}
+    members = _members(sel, clusters)
+    rng = np.random.default_rng(seed)
+    boots = np.array([_seed_mean(runs, _draw_index(members, rng), key, rng.integers(0, len(runs), len(runs)))
+                      for _ in range(n_boot)])
+    out["lo"], out["hi"] = _interval(boots, level)
+    return out
+
+
+def compare(a: list[dict], b: list[dict], sel: np.ndarray, clusters: np.ndarray, key: str, *,
+            sel_b: np.ndarray | None = None, clusters_b: np.ndarray | None = None,
+            higher_is_better: bool | None = None, n_boot: int = N_BOOT, level: float = LEVEL,
+            seed: int = 0) -> dict:
+    """mean(A) − mean(B) of ``key`` with its bootstrap interval and :func:`verdict` for "A better than B"
+    (higher AP, lower Dx/Dy unless ``higher_is_better`` says otherwise).
+
+    Paired (the same clusters drawn for both) when both are scored on the same samples ``sel``; with
+    ``sel_b`` (and ``clusters_b``), B is scored on other samples (e.g. one model in light vs in the dark)
+    and its clusters are drawn independently."""
+    sel = np.asarray(sel, bool)
+    paired = sel_b is None
+    sel_b = sel if paired else np.asarray(sel_b, bool)
+    clusters_b = clusters if clusters_b is None else clusters_b
+    diff = (_seed_mean(a, np.flatnonzero(sel), key, np.arange(len(a)))
+            - _seed_mean(b, np.flatnonzero(sel_b), key, np.arange(len(b))))
+    members_a, members_b = _members(sel, clusters), _members(sel_b, clusters_b)
+    rng = np.random.default_rng(seed)
+    boots = []
+    for _ in range(n_boot):
+        da = _draw_index(members_a, rng)
+        db = da if paired else _draw_index(members_b, rng)
+        boots.append(_seed_mean(a, da, key, rng.integers(0, len(a), len(a)))
+                     - _seed_mean(b, db, key, rng.integers(0, len(b), len(b))))
+    lo, hi = _interval(np.array(boots), level)
+    hib = key.startswith("AP") if higher_is_better is None else higher_is_better
+    return {"key": key, "diff": float(diff), "lo": lo, "hi": hi, "n": int(sel.sum()), "n_b": int(sel_b.sum()),
+            "paired": paired, "verdict": verdict(lo, hi, hib)}
+
+
+def verdict(lo: float, hi: float, higher_is_better: bool = True) -> str:
+    """"holds" when the interval of A − B lies wholly on A's better side of zero, "contradicted" when
+    wholly on the other, "not shown" when it contains zero (or is undefined)."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "not shown"
+    if not higher_is_better:
+        lo, hi = -hi, -lo
+    if lo > 0:
+        return "holds"
+    if hi < 0:
+        return "contradicted"
+    return "not shown"
+
+
+def _interval(boots: np.ndarray, level: float) -> tuple[float, float]:
+    b = boots[np.isfinite(boots)]
+    if not len(b):
+        return float("nan"), float("nan")
+    q = (1 - level) / 2
+    return float(np.quantile(b, q)), float(np.quantile(b, 1 - q))
