@@ -207,7 +207,7 @@ def test_pedestrian_box_is_smooth_inside_the_room_and_on_the_pelvis(lab_cfg):
     t = np.arange(0, 120.0, dt)
     for w in world.walkers:
         ped, tight = w.pedestrian_box(t), w.box(t)
-        pelvis, heading = w.pelvis(t)
+        pelvis = w.pelvis(t)[0]
         np.testing.assert_allclose(ped[:, :2], pelvis, atol=1e-12)   # on the pelvis ground point
         np.testing.assert_allclose(ped[:, 2], ped[:, 5] / 2)          # bottom on the floor
         # it encloses the pelvis itself (about half the body height above the floor)

@@ -48,7 +48,7 @@ _SPEC_MEMO_MAX = 200_000
 # Decoded, resized images (uint8) and person masks shared the same way, so that a backbone trained from
 # scratch does not decode every JPEG again each epoch: (session folder, frame, size) → array.
 _IMAGE_MEMO: dict[tuple, np.ndarray] = {}
-_IMAGE_MEMO_MAX_BYTES = 4 << 30
+_IMAGE_MEMO_MAX_BYTES = 2 << 30  # per process (DataLoader workers each hold their own)
 _image_memo_bytes = 0
 
 

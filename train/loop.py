@@ -273,7 +273,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                "seg_class_weights": tc.seg_class_weights}
     amp = bool(tc.amp and device.type == "cuda")
     total_steps = tc.epochs * len(loader)
-    warmup_steps = int(round(tc.warmup_epochs * len(loader)))
+    warmup_steps = round(tc.warmup_epochs * len(loader))
 
     # --- loop --------------------------------------------------------------------------------------
     bar = _progress_bar(progress and rank == 0)

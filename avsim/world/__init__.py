@@ -63,9 +63,9 @@ class Walker:
         out = np.zeros((len(t), 7))
         if not len(t):
             return out
-        half = int(math.ceil(3 * PED_SIZE_SIGMA_S * PED_GRID_HZ))
-        k0 = int(math.floor(t.min() * PED_GRID_HZ)) - half
-        k1 = int(math.ceil(t.max() * PED_GRID_HZ)) + half
+        half = math.ceil(3 * PED_SIZE_SIGMA_S * PED_GRID_HZ)
+        k0 = math.floor(t.min() * PED_GRID_HZ) - half
+        k1 = math.ceil(t.max() * PED_GRID_HZ) + half
         grid = np.arange(k0, k1 + 1) / PED_GRID_HZ
         size = self.box(grid)[:, 3:6]
         kern = np.exp(-0.5 * (np.arange(-half, half + 1) / (PED_SIZE_SIGMA_S * PED_GRID_HZ)) ** 2)
