@@ -85,15 +85,34 @@ def _fake(c_aps, a_aps, b_ap=0.01):
             "runs": {"target": runs(a_aps, 0.8), "rand+target": runs(c_aps, 0.4), "lab": runs([b_ap], 0.9)}}
 
 
-def test_verdict_says_helped_hurt_or_no_difference_with_the_numbers():
+def _scores(rng, n, hit_rate):
+    """A run's per-sample scores in avsim.train.scores' layout (pedestrian box, light group)."""
+    hit = rng.uniform(size=n) < hit_rate
+    return {"pedestrian|L|iou": np.where(hit, 0.6, 0.05), "pedestrian|L|score": hit + 0.3 * rng.standard_normal(n),
+            "pedestrian|L|dx": np.where(hit, 0.1, 1.0), "pedestrian|L|dy": np.where(hit, 0.1, 1.0),
+            "pedestrian|L|in_fov": np.zeros(n, bool), "pedestrian|L|sel": np.ones(n, bool),
+            "pedestrian|L|session": np.repeat(np.arange(4), n // 4), "pedestrian|L|t_s": np.tile(np.arange(n // 4) * 0.4, 4)}
+
+
+def test_value_of_sim_verdict_follows_the_significance_rule(tmp_path):
+    from avsim.train import scores
+
+    rng = np.random.default_rng(0)
+    for s in (0, 1):
+        scores.save(tmp_path / f"rand+target-s{s}.npz", _scores(rng, 400, 0.7))
+        scores.save(tmp_path / f"target-s{s}.npz", _scores(rng, 400, 0.2))
+        scores.save(tmp_path / f"same-s{s}.npz", _scores(rng, 400, 0.2))
     res = _fake([0.30, 0.34], [0.10, 0.12])
+    res["comparison"] = value_of_sim.compare_runs(tmp_path, "rand+target", "target", [0, 1], n_boot=200)
     v = value_of_sim.verdict(res)
-    assert v.startswith("Pretraining on randomised simulation helped in AP@avg")
-    assert "32.0% with pretraining (c) vs 11.0% without (a), +21.0 points" in v
-    assert "Dx 0.40 vs 0.80 m (-0.40)" in v and "(b): 1.0%" in v
-    assert value_of_sim.verdict(_fake([0.05], [0.20])).startswith("Pretraining on randomised simulation hurt")
-    # a difference inside the seeds' spread is no difference
-    assert "no clear difference" in value_of_sim.verdict(_fake([0.20, 0.30], [0.18, 0.26]))
+    assert v.startswith("Pretraining on randomised simulation helped in AP@avg"), v
+    assert res["comparison"]["Dx"]["verdict"] == "holds" and "32.0 vs 11.0%" in v
+    res["comparison"] = value_of_sim.compare_runs(tmp_path, "same", "target", [0, 1], n_boot=200)
+    assert value_of_sim.verdict(res).startswith("A benefit of pretraining on randomised simulation is not shown")
+    res["comparison"] = value_of_sim.compare_runs(tmp_path, "target", "rand+target", [0, 1], n_boot=200)
+    assert value_of_sim.verdict(res).startswith("Pretraining on randomised simulation hurt")
+    del res["comparison"]
+    assert value_of_sim.verdict(res).startswith("No verdict")
 
 
 def test_report_tables_hold_every_run_and_condition():
@@ -112,8 +131,8 @@ def test_stress_report_uses_dark_sessions_when_a_suite_has_no_light_ones():
                                        "conditions": {"light": _cond(0.4, n=50), "dark": _cond(0.1, n=50)}},
                       "stress-dark": {"scene": "stress-dark", "concurrent": 1, "conditions": dark_only}}}
     text = stress_suites.report(res)
-    assert "| stress-dark | 1 | dark | 30 | 25.0% | 20.0% | 0.50 | 0.60 |" in text
-    assert "| pedaware-lab | 1 | light | 50 | 45.0% | 40.0% |" in text
+    assert "| stress-dark | 1 | dark | 30 | – | – | 25.0% | 20.0% | 0.50 | 0.60 |" in text
+    assert "| pedaware-lab | 1 | light | 50 | – | – | 45.0% | 40.0% |" in text
     assert "## pedaware-lab (baseline)" in text and "| light | 0 |" not in text
 
 
@@ -138,6 +157,9 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
                 continue
             best = rows[np.argmax(T["score"][rows])]
             np.testing.assert_allclose([S[c][i] for c in BOX_COLUMNS],
+                                       [T[c][best] for c in BOX_COLUMNS], atol=1e-5)
+            # the teacher's box is a pedestrian box: both label columns carry it
+            np.testing.assert_allclose([S[f"ped_{c}"][i] for c in BOX_COLUMNS],
                                        [T[c][best] for c in BOX_COLUMNS], atol=1e-5)
             assert S["in_fov"][i] == T["in_fov"][best] and S["walker"][i] == T["det"][best]
             kept_total += int(S["kept"][i])
@@ -165,3 +187,24 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
     run_cli("label", str(src), "--copy-to", str(dst), "--overwrite")  # the user's command, same copy
     assert {p.relative_to(dst): p.read_bytes() for p in dst.rglob("*") if p.is_file()} == before
     assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_stress_drop_is_shown_only_outside_its_interval(tmp_path):
+    from avsim.train import scores
+
+    rng = np.random.default_rng(1)
+    for i in (0, 1):
+        scores.save(tmp_path / f"pedaware-lab-c{i}.npz", _scores(rng, 400, 0.7))
+        scores.save(tmp_path / f"stress-dark-c{i}.npz", _scores(rng, 400, 0.2))
+        scores.save(tmp_path / f"stress-noisy-c{i}.npz", _scores(rng, 400, 0.7))
+    light = {"light": _cond(0.4, n=400)}
+    res = {"checkpoints": ["a", "b"], "sessions": [2, 1.0], "seed": 7, "gen_sets": ["lidar.enabled=false"],
+           "suites": {t: {"scene": t, "concurrent": 1, "conditions": light}
+                      for t in ("pedaware-lab", "stress-dark", "stress-noisy")}}
+    stress_suites.intervals(res, tmp_path, 2, n_boot=200)
+    assert res["suites"]["stress-dark"]["drop"]["verdict"] == "holds"
+    assert res["suites"]["stress-noisy"]["drop"]["verdict"] == "not shown"
+    text = stress_suites.report(res)
+    dark = next(line for line in text.splitlines() if line.startswith("| stress-dark"))
+    noisy = next(line for line in text.splitlines() if line.startswith("| stress-noisy"))
+    assert "→ shown" in dark and "→ not shown" in noisy and "| baseline |" in text

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import urllib.error
@@ -263,7 +264,6 @@ def test_gcc_phat_frames_peak_at_the_delay():
 
 def test_tiny_model_overfits_eight_samples(student_data):
     from avsim.train.data import AVSamples, DataConfig
-    from avsim.train.losses import student_loss
     from avsim.train.models import build_model
 
     torch.manual_seed(0)
@@ -276,7 +276,15 @@ def test_tiny_model_overfits_eight_samples(student_data):
     model = build_model(cfg)
     with torch.no_grad():
         batch["feat"] = model.visual.backbone.eval()(batch.pop("image"))
-    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=2e-3)
+    before, after = _overfit(model, batch, 2e-3, 200)
+    assert after <= 0.1 * before, (before, after)
+
+
+def _overfit(model, batch, lr: float, steps: int) -> tuple[float, float]:
+    """(paper loss before, after) ``steps`` Adam steps on one batch, both in eval mode."""
+    from avsim.train.losses import student_loss
+
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
 
     def paper_loss():
         model.eval()
@@ -284,14 +292,85 @@ def test_tiny_model_overfits_eight_samples(student_data):
             return float(student_loss(model(batch), batch)["paper"])
 
     before = paper_loss()
-    for _ in range(200):
+    for _ in range(steps):
         model.train()
         loss = student_loss(model(batch), batch)
         opt.zero_grad()
         loss["total"].backward()
         opt.step()
-    after = paper_loss()
-    assert after <= 0.1 * before, (before, after)
+    return before, paper_loss()
+
+
+def test_small_cnn_trains_from_scratch_and_its_loss_falls(student_data):
+    """The cpu setting's path: a from-scratch small CNN, trained end to end on images (no cache), overfits
+    eight samples, and its backbone's weights move."""
+    from avsim.train.data import AVSamples, DataConfig
+    from avsim.train.models import build_model
+
+    torch.manual_seed(0)
+    cfg = _tiny_cfg("visualnet", backbone="smallcnn", finetune_backbone=True, image_size=(64, 96), dropout=0.0)
+    ds = AVSamples(student_data, "train", DataConfig(spec_size=(32, 24), image_size=(64, 96), seg_size=32),
+                   max_samples=8, need_mask=False)
+    m, s = ds.spec_stats()
+    ds.cfg.spec_mean_db, ds.cfg.spec_std_db = m, s
+    batch = {k: torch.stack([ds[i][k] for i in range(8)]) for k in ("spec", "image", "box", "d")}
+    model = build_model(cfg)
+    assert all(p.requires_grad for p in model.visual.backbone.parameters())
+    w0 = model.visual.backbone.body[0].weight.detach().clone()
+    before, after = _overfit(model, batch, 1e-3, 150)
+    assert after <= 0.2 * before, (before, after)
+    assert not torch.allclose(model.visual.backbone.body[0].weight, w0)
+
+
+def test_lr_schedule_warms_up_and_decays():
+    from avsim.config import ConfigError
+    from avsim.train.loop import lr_factor
+
+    assert lr_factor("constant", 7, 10) == 1.0
+    assert lr_factor("cosine", 0, 100, 10) == pytest.approx(0.1)
+    assert lr_factor("cosine", 5, 100, 10) == pytest.approx(0.55)
+    assert lr_factor("cosine", 10, 100, 10) == pytest.approx(1.0)
+    assert lr_factor("cosine", 55, 100, 10) == pytest.approx(0.01 + 0.99 * 0.5)
+    assert lr_factor("cosine", 100, 100, 10) == pytest.approx(0.01)
+    steps = [lr_factor("cosine", k, 100, 10) for k in range(10, 101)]
+    assert all(b <= a for a, b in zip(steps, steps[1:]))
+    with pytest.raises(ConfigError, match="schedule"):
+        lr_factor("linear", 0, 10)
+
+
+def test_cli_cpu_settings_and_flags_over_them(student_data, tmp_path):
+    """--settings gives the defaults, flags given override them; the label box is stored and used."""
+    from avsim.train.cli import add_train_arguments, config_from_args
+
+    ap = argparse.ArgumentParser()
+    add_train_arguments(ap)
+    tc = config_from_args(ap.parse_args(["--data", str(student_data), "--settings", "cpu"]))
+    assert tc.model.backbone == "smallcnn" and tc.model.finetune_backbone and tc.schedule == "cosine"
+    assert tc.model.image_size == (96, 160) and tc.epochs == 12 and tc.data_cfg.label == "pedestrian"
+    tc = config_from_args(ap.parse_args(["--data", str(student_data), "--settings", "cpu", "--epochs", "3",
+                                         "--freeze-backbone", "--label", "tight", "--image-size", "64"]))
+    assert tc.epochs == 3 and not tc.model.finetune_backbone and tc.data_cfg.label == "tight"
+    assert tc.model.image_size == (64, 64)
+    tc = config_from_args(ap.parse_args(["--data", str(student_data)]))  # the paper's, as before
+    assert tc.model.backbone == "resnet50" and tc.epochs == 50 and tc.lr == 1e-4 and tc.schedule == "constant"
+    p = _cli("train", "--data", str(student_data), "--settings", "gpu")
+    assert p.returncode == 2 and "--settings" in p.stderr
+    p = _cli("train", "--data", str(student_data), "--backbone", "smallcnn", "--backbone-weights", "imagenet",
+             "--epochs", "1", "--out", str(tmp_path / "x"), "--quiet")
+    assert p.returncode == 2 and "smallcnn has no ImageNet weights" in p.stderr
+    # tiny: trains end to end from the command line, and eval scores either box
+    run = tmp_path / "tiny"
+    p = _cli("train", "--data", str(student_data), "--settings", "tiny", "--model", "avpedaware", "--out", str(run),
+             "--quiet", "--threads", "1")
+    assert p.returncode == 0, p.stderr
+    ck = torch.load(run / "last.pt", weights_only=True)
+    assert ck["data_config"]["label"] == "pedestrian" and ck["model_config"]["backbone"] == "smallcnn"
+    from avsim.train.evaluate import evaluate
+
+    ped = evaluate(run / "last.pt", student_data, split="val")
+    tight = evaluate(run / "last.pt", student_data, split="val", label="tight")
+    assert ped["label"] == "pedestrian" and tight["label"] == "tight"
+    assert ped["conditions"]["light"]["Dx"] != tight["conditions"]["light"]["Dx"]
 
 
 def test_cli_train_resume_eval_smoke(student_data, tmp_path):
@@ -345,14 +424,16 @@ def test_cli_bad_input_exits_2(student_data, tmp_path):
     assert p.returncode == 2 and "checkpoint" in p.stderr
 
 
-def test_add_parsers_registers_train_and_eval():
-    from avsim.train.cli import add_parsers
+def test_add_parsers_registers_train_and_eval(tmp_path):
+    from avsim.train.cli import add_parsers, config_from_args
 
     parser = argparse.ArgumentParser()
     add_parsers(parser.add_subparsers(dest="command"))
-    a = parser.parse_args(["train", "--data", "x", "--no-seg", "--no-attention", "--seg-size", "64"])
+    a = parser.parse_args(["train", "--data", str(tmp_path), "--no-seg", "--no-attention", "--seg-size", "64"])
     assert a.no_seg and a.no_attention and a.seg_size == 64 and callable(a.func)
-    assert a.epochs == 50 and a.batch_size == 16 and a.lr == 1e-4 and a.lambda_det == a.lambda_seg == 0.3
+    tc = config_from_args(a)  # the paper's settings by default
+    assert tc.epochs == 50 and tc.batch_size == 16 and tc.lr == 1e-4 and tc.lambda_det == tc.lambda_seg == 0.3
+    assert not tc.model.seg and not tc.model.attention and tc.model.seg_size == 64
     e = parser.parse_args(["eval", "--checkpoint", "c.pt", "--data", "x", "--json"])
     assert e.json == "-" and callable(e.func)
 
@@ -374,10 +455,33 @@ def test_paper_tables_script_runs_at_tiny_settings(student_data, tmp_path):
     from avsim.train.experiments.paper_tables import main
 
     out = tmp_path / "tables"
-    assert main(["--data", str(student_data), "--out", str(out), "--settings", "tiny", "--threads", "1",
-                 "--quiet", "--only", "visualnet,audionet,avpedaware"]) == 0
+    args = ["--data", str(student_data), "--out", str(out), "--settings", "tiny", "--threads", "1", "--quiet",
+            "--seeds", "0,1", "--bootstrap", "50", "--only", "visualnet,audionet,avpedaware"]
+    assert main(args) == 0
     text = (out / "report.md").read_text()
     assert "Table I" in text and "Table II" in text and "Table III" in text
-    assert "| AV-PedAware |" in text and "49.8%" in text  # ours beside the paper's
+    assert "| AV-PedAware (+GCC) |" in text and "42.7" in text  # ours beside the paper's
+    fusion = next(line for line in text.splitlines() if line.startswith("- Fusion beats"))
+    assert any(f"**{v}**" in fusion for v in ("holds", "not shown", "contradicted")), fusion
+    assert "[" in fusion  # the difference's interval is printed
     res = json.loads((out / "results.json").read_text())
     assert set(res["runs"]) == {"visualnet", "audionet", "avpedaware"}
+    assert all(len(v) == 2 for v in res["runs"].values())  # two seeds each
+    row = res["rows"]["same walkers"]["pedestrian"]["avpedaware"]["light"]["AP@avg"]
+    assert len(row["seeds"]) == 2 and row["lo"] <= row["hi"]
+    assert "tight" in res["rows"]["same walkers"]
+    # resumable: a second call trains nothing again
+    stamp = (out / "runs" / "avpedaware" / "seed1" / "job.json").stat().st_mtime_ns
+    assert main(args) == 0
+    assert (out / "runs" / "avpedaware" / "seed1" / "job.json").stat().st_mtime_ns == stamp
+    assert main([*args[:-2], "--part", "2/2"]) == 2  # K must be < N
+
+
+def test_gpu_script_checks_on_a_cpu_with_tiny_settings(tmp_path):
+    script = Path(__file__).resolve().parents[1] / "train" / "experiments" / "gpu_paper_tables.sh"
+    p = subprocess.run(["bash", str(script), str(tmp_path / "g"), "tiny", "--only", "audionet,visualnet"],
+                       capture_output=True, text=True, env={**os.environ, "PYTHON": sys.executable}, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads((tmp_path / "g" / "results.json").read_text())
+    assert set(res["runs"]) == {"audionet", "visualnet"} and res["heldout"]
+    assert "held-out" in res["rows"] and "same walkers" in res["rows"]

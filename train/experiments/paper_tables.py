@@ -1,26 +1,31 @@
-"""The paper's Tables I–III on simulated data: five methods and the four ablation rows, trained and
-evaluated here, written as a markdown report beside the paper's own numbers.
+"""The paper's Tables I–III on simulated data: five methods, the ablation rows and the paper's input
+beside ours, each trained with several seeds and scored with intervals, beside the paper's own numbers.
 
-    python -m avsim.train.experiments.paper_tables --data DIR --out REPORT_DIR [--settings cpu|paper]
-    python -m avsim.train.experiments.paper_tables --generate --people 9 --minutes 6 --out REPORT_DIR
+    python -m avsim.train.experiments.paper_tables --data TRAIN_DIR --heldout TEST_DIR --out REPORT_DIR \\
+        [--settings cpu|paper|tiny] [--seeds 0,1,2] [--part K/N] [--report-only]
 
-Settings (stated in the report):
+Settings (:mod:`avsim.train.settings`, stated in the report): ``cpu`` — a small CNN trained from scratch
+(no ImageNet weights can be had offline; simulation is the backbone's pretraining), 96 × 160 images,
+64 × 64 spectrograms, cosine schedule, 12 epochs, for a 2-core machine; ``paper`` — ResNet50 ImageNet
+frozen, 256 px, 50 epochs, for a GPU; ``tiny`` — a smoke test of the script.
 
-* ``paper`` — the paper's: ResNet50 (ImageNet) frozen, 256 × 256 spectrograms and images, segmentation
-  at 256 px, Adam 1e-4, batch 16, 50 epochs. For a GPU.
-* ``cpu`` — fits ≤ 1 h on a shared 2-core machine at 1 thread (9 people × 6 min, ~3,200 kept
-  segments): ResNet18 frozen with cached features at 128 × 128 px, spectrograms 64 × 64,
-  segmentation at 32 px (nearest), 5 epochs, Adam 3e-4 (the paper's 1e-4 leaves the audio branch
-  on its plateau at the mean predictor for most of so short a schedule), batch 16, random darkening
-  to two cached levels (0.2, 0.02; the paper's continuum costs a backbone pass per level). Without network
-  access torchvision's ImageNet weights cannot be had; the backbone is then a *random* frozen
-  ResNet18 (``--backbone-weights none``), which the report says — VisualNet is weakest there.
+Audio input: the cpu and tiny settings give every model with more than one microphone the opt-in
+GCC-PHAT channels of its mic pairs (``--gcc``; chosen by measurement: on log-mels alone the audio branch
+sits at the mean predictor for 4+ epochs, see the report) and keep the paper's log-mel-only input as two
+extra rows (``audionet-logmel``, ``avpedaware-logmel``); ``--no-gcc`` trains every row on log-mels.
+Every run learns the pedestrian box and is scored against both boxes; ``--tight-row`` adds
+``avpedaware-tight``, trained on the tight box.
 
-Both settings use the audio branch with BatchNorm after its time/frequency convs (``audio_bn``, see
-:class:`avsim.train.models.AudioBranch`). ``--gcc`` adds two opt-in runs that are *not* the paper's
-method — AudioNet and AV-PedAware with GCC-PHAT channels of the 6 mic pairs — reported in their own
-table. The report also has a sanity row: the training-set mean and a ridge regression on each mic's
-time-averaged log-mel levels (mean and spread per mel row), which a working audio network must beat.
+Scoring: every run is evaluated on two sets — **held-out sessions** (``--heldout``: other walkers, other
+seed; all its samples) and the **val blocks** of the training sessions (the same walkers) — against both
+label boxes. A row is the mean over seeds with the seeds' spread and a 95 % hierarchical bootstrap
+interval (seeds × 10 s clusters of samples, :mod:`avsim.train.stats`); a finding "holds" only when the
+interval of its difference excludes zero.
+
+Resumable and splittable: each (run, seed) is trained into ``OUT/runs/RUN/seedS`` (a finished one is
+skipped, an interrupted one resumed) and its per-sample scores are saved beside it (``eval.npz``);
+``--part K/N`` takes every N-th job from the K-th (N processes side by side), and every process writes
+``OUT/results.json`` and ``OUT/report.md`` from all the jobs finished so far.
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
+from avsim.train.scores import CONDITIONS, LABELS
 
 from avsim.config import ConfigError
 from avsim.io.files import write_text
@@ -50,33 +58,6 @@ PAPER_ABLATION = {(False, False): (0.67, 0.74, 34.8), (False, True): (0.45, 0.46
 NAMES = {"visualnet": "VisualNet", "audionet": "AudioNet", "spectrogramnet": "SpectrogramNet",
          "vssdl": "VSSDL", "avpedaware": "AV-PedAware"}
 
-SETTINGS = {
-    "cpu": {"backbone": "resnet18", "backbone_weights": "imagenet", "image_size": (128, 128), "spec_size": (64, 64),
-                "seg_size": 32, "seg_upsample": "nearest", "epochs": 5, "lr": 3e-4, "dark_levels": (0.2, 0.02)},
-    "paper": {"backbone": "resnet50", "backbone_weights": "imagenet", "image_size": (256, 256),
-                  "spec_size": (256, 256), "seg_size": 256, "seg_upsample": "nearest", "epochs": 50, "lr": 1e-4},
-    # a smoke test of the script itself (minutes on a CPU), not an experiment
-    "tiny": {"backbone": "resnet18", "backbone_weights": "none", "image_size": (64, 64), "spec_size": (32, 32),
-                 "seg_size": 16, "seg_upsample": "nearest", "kernels": 4, "feature_dim": 32, "epochs": 1,
-                 "lr": 1e-4},
-}
-
-
-GCC_RUNS = ("audionet-gcc", "avpedaware-gcc")
-
-
-def runs(gcc: bool = False) -> list[tuple[str, str, dict]]:
-    """(run id, model name, overrides): the five methods and the three other ablation rows, the
-    slowest (VSSDL's deep conv stack) last so that a time-limited run has the rest first; with
-    ``gcc`` the two opt-in GCC-PHAT runs (not the paper's method) before VSSDL."""
-    out = [(m, m, {}) for m in ("avpedaware", "visualnet", "audionet", "spectrogramnet")]
-    out += [("avpedaware-noattn-noseg", "avpedaware", {"attention": False, "seg": False}),
-            ("avpedaware-noattn", "avpedaware", {"attention": False}),
-            ("avpedaware-noseg", "avpedaware", {"seg": False})]
-    if gcc:
-        out += [(rid, rid.removesuffix("-gcc"), {"gcc": True}) for rid in GCC_RUNS]
-    out += [("vssdl", "vssdl", {})]
-    return out
 
 
 def audio_baselines(data, max_samples: int | None = None, lam: float = 30.0) -> dict:
@@ -109,250 +90,423 @@ def audio_baselines(data, max_samples: int | None = None, lam: float = 30.0) -> 
     return out
 
 
-def _weights_available(backbone: str) -> bool:
-    from avsim.train.models import WeightsUnavailable, load_backbone_state
+KEYS = ("AP@avg", "AP@0.30", "Dx", "Dy")
+EVAL_SETS = ("held-out", "same walkers")
 
-    try:
-        load_backbone_state(backbone, "imagenet")
-        return True
-    except WeightsUnavailable:
-        return False
+#: The issue's targets on simulated data: (row, condition, AP@avg at least / below).
+GOALS = (("avpedaware", "light in view", ">=", 0.45), ("visualnet", "light in view", ">=", 0.35),
+         ("visualnet", "dark in view", "<", 0.05), ("avpedaware", "dark in view", ">=", 0.25),
+         ("audionet", "light out of view", ">=", 0.15))
 
 
-def run_all(data: Path, out: Path, settings: str = "cpu", *, epochs: int | None = None,
-            backbone_weights: str | None = None, max_samples: int | None = None, threads: int | None = None,
-            finetune_visualnet: bool = False, only: list[str] | None = None, seed: int = 0,
-            lr: float | None = None, gcc: bool = False, progress: bool = True, log=print) -> dict:
-    """Train and evaluate every run; write ``out/report.md`` and ``out/results.json``."""
-    import torch
+def runs(gcc: bool = True, tight: bool = False) -> list[tuple[str, str, dict, dict]]:
+    """(run id, model name, model overrides, data overrides): the five methods, the three other ablation
+    rows, (with ``gcc``) the paper's log-mel-only input for AudioNet and AV-PedAware, and (with ``tight``)
+    AV-PedAware trained on the tight box. Models with one microphone (SpectrogramNet) have no mic pair, so
+    no GCC. Every run is scored against both boxes whichever it learned."""
+    g = {"gcc": True} if gcc else {}
+    out = [("avpedaware", "avpedaware", dict(g), {}), ("visualnet", "visualnet", {}, {}),
+           ("audionet", "audionet", dict(g), {}), ("spectrogramnet", "spectrogramnet", {}, {}),
+           ("avpedaware-noattn-noseg", "avpedaware", {**g, "attention": False, "seg": False}, {}),
+           ("avpedaware-noattn", "avpedaware", {**g, "attention": False}, {}),
+           ("avpedaware-noseg", "avpedaware", {**g, "seg": False}, {})]
+    if gcc:
+        out += [("audionet-logmel", "audionet", {}, {}), ("avpedaware-logmel", "avpedaware", {}, {})]
+    out += [("vssdl", "vssdl", dict(g), {})]
+    if tight:
+        out.insert(-1, ("avpedaware-tight", "avpedaware", dict(g), {"label": "tight"}))
+    return out
+
+
+def jobs(run_list, seeds) -> list[tuple[int, tuple]]:
+    """(seed, run) in the order they are trained: all runs of the first seed, then the next seed's."""
+    return [(s, r) for s in seeds for r in run_list]
+
+
+def _train_config(data: Path, out: Path, setting: str, name: str, mover: dict, dover: dict, seed: int,
+                  threads, epochs, max_samples, workers: int = 0, device: str = "auto"):
     from avsim.train.data import DataConfig
-    from avsim.train.evaluate import evaluate
-    from avsim.train.loop import TrainConfig, load_checkpoint, train
+    from avsim.train.loop import TrainConfig
     from avsim.train.models import paper_defaults
+    from avsim.train.settings import settings
+
+    s = settings(setting)
+    mcfg = paper_defaults(name, **{**s["model"], **mover})
+    tkw = dict(s["train"])
+    if epochs:
+        tkw["epochs"] = int(epochs)
+    return TrainConfig(data=str(data), out=str(out), seed=seed, threads=threads, max_samples=max_samples,
+                       workers=workers, device=device,
+                       cache_dir=str(out.parent.parent.parent / "feature-cache"), model=mcfg,
+                       data_cfg=DataConfig(**{**s["data"], **dover}), **tkw)
+
+
+def _evaluate_run(last: Path, eval_sets: dict, max_samples, device: str = "auto") -> tuple[dict, dict]:
+    """(metrics {set: {label: conditions}}, scores {f"{set}|{label}|{group}|{field}": array}): the network
+    runs once per set; the other label box is scored on the same predictions (:mod:`avsim.train.scores`)."""
+    from avsim.train import scores
+    from avsim.train.evaluate import evaluate
+
+    import avsim
+
+    metrics, arrays = {}, {}
+    for set_name, (folder, split) in eval_sets.items():
+        ev = evaluate(last, folder, split=split, max_samples=max_samples, keep_predictions=True, device=device,
+                      cache_dir=str(last.parent.parent.parent.parent / "feature-cache"))
+        sc = scores.from_evaluation(ev["predictions"], avsim.open(folder).sessions, LABELS)
+        arrays.update({f"{set_name}|{k}": v for k, v in sc.items()})
+        metrics[set_name] = {label: _conditions(sc, label) for label in LABELS}
+    return metrics, arrays
+
+
+def _conditions(sc: dict, label: str) -> dict:
+    """Point metrics per condition from one evaluation's scores (no interval)."""
+    from avsim.train import scores
+    from avsim.train.stats import metric
+
+    out = {}
+    for cond in CONDITIONS:
+        (g,) = scores.condition_runs([sc], label, cond)
+        sel, _ = scores.selection(g, cond)
+        idx = np.flatnonzero(sel)
+        out[cond] = {"n": int(len(idx)), **{k: metric(g, idx, k) for k in KEYS}}
+    return out
+
+
+def run_job(data: Path, eval_sets: dict, out: Path, setting: str, run, seed: int, *, threads=None, epochs=None,
+            max_samples=None, workers: int = 0, device: str = "auto", progress=True, log=print) -> dict:
+    """Train (or resume) one (run, seed) and score it; returns its record (also ``job.json`` beside it)."""
+    from avsim.train import scores
+    from avsim.train.loop import load_checkpoint, train
+
+    from avsim.io.files import write_json
+
+    rid, name, mover, dover = run
+    job_dir = out / "runs" / rid / f"seed{seed}"
+    rec_path = job_dir / "job.json"
+    if rec_path.is_file() and (job_dir / "eval.npz").is_file():
+        return json.loads(rec_path.read_text())
+    tc = _train_config(data, job_dir, setting, name, mover, dover, seed, threads, epochs, max_samples, workers,
+                       device)
+    last = job_dir / "last.pt"
+    t0 = time.perf_counter()
+    if not (last.is_file() and int(load_checkpoint(last)["epoch"]) >= tc.epochs):
+        tc.resume = last.is_file()
+        log(f"{rid} seed {seed}: training {name} {mover or ''}{dover or ''} for {tc.epochs} epochs")
+        train(tc, progress=progress, log=log)
+    t_train = time.perf_counter() - t0
+    metrics, arrays = _evaluate_run(last, eval_sets, max_samples, device)
+    scores.save(job_dir / "eval.npz", arrays)
+    hist = load_checkpoint(last).get("history", [])
+    rec = {"run": rid, "model": name, "overrides": {**mover, **dover}, "seed": seed, "train_s": t_train,
+           "epochs": tc.epochs, "samples_per_s": [h.get("samples_per_s") for h in hist], "metrics": metrics}
+    write_json(rec_path, rec)
+    return rec
+
+
+# ----------------------------------------------------------------------------------------------
+# Analysis: rows with intervals, the paper's findings by the significance rule
+
+def _load_arrays(out: Path, rid: str, seeds) -> list[dict] | None:
+    from avsim.train import scores
+
+    paths = [out / "runs" / rid / f"seed{s}" / "eval.npz" for s in seeds]
+    return [scores.load(p) for p in paths if p.is_file()] or None
+
+
+def _scored(arrs: list[dict], set_name: str, label: str, cond: str):
+    """(each seed's arrays, the condition's samples, clusters) of one run on one set and label."""
+    from avsim.train import scores
+
+    rs = scores.condition_runs(arrs, label, cond, prefix=f"{set_name}|")
+    sel, cl = scores.selection(rs[0], cond)
+    return rs, sel, cl
+
+
+def analyse(out: Path, run_list, seeds, *, n_boot: int = 1000) -> dict:
+    """{set: {label: {run: {condition: {key: summarize()}}}}} and the findings, from the saved arrays."""
+    from avsim.train.stats import summarize
+
+    arrays = {rid: _load_arrays(out, rid, seeds) for rid, *_ in run_list}
+    table: dict = {}
+    for set_name in EVAL_SETS:
+        for label in LABELS:
+            for rid, arrs in arrays.items():
+                if not arrs or not any(k.startswith(f"{set_name}|") for k in arrs[0]):
+                    continue
+                row = {}
+                for cond in CONDITIONS:
+                    rs, sel, cl = _scored(arrs, set_name, label, cond)
+                    row[cond] = {k: summarize(rs, sel, cl, k, n_boot=n_boot) for k in KEYS}
+                table.setdefault(set_name, {}).setdefault(label, {})[rid] = row
+    return {"rows": table, "findings": {s: findings(arrays, s, n_boot=n_boot) for s in EVAL_SETS
+                                        if s in table}}
+
+
+def findings(arrays: dict, set_name: str, label: str = "pedestrian", *, n_boot: int = 1000) -> list[dict]:
+    """The paper's five claims on AP@avg, each from paired bootstrap comparisons (:func:`stats.compare`):
+    a claim made of several comparisons holds when every one holds."""
+    from avsim.train.stats import compare
+
+    def cmp(a, b, cond, cond_b=None):
+        if not arrays.get(a) or not arrays.get(b):
+            return None
+        ra, sa, ca = _scored(arrays[a], set_name, label, cond)
+        rb, sb, cb = _scored(arrays[b], set_name, label, cond_b or cond)
+        res = compare(ra, rb, sa, ca, "AP@avg", sel_b=None if cond_b is None else sb,
+                      clusters_b=None if cond_b is None else cb, n_boot=n_boot)
+        return {"a": a, "b": b, "condition": cond if cond_b is None else f"{cond} vs {cond_b}", **res}
+
+    audio_many = "audionet-logmel" if arrays.get("audionet-logmel") else "audionet"
+    claims = [
+        ("Fusion beats each single modality in light (AV-PedAware > VisualNet and > AudioNet, light in view)",
+         [cmp("avpedaware", "visualnet", "light in view"), cmp("avpedaware", "audionet", "light in view")]),
+        ("VisualNet collapses in the dark while audio-based models do not (VisualNet light > dark in view; "
+         "AudioNet and AV-PedAware > VisualNet dark in view)",
+         [cmp("visualnet", "visualnet", "light in view", "dark in view"),
+          cmp("audionet", "visualnet", "dark in view"), cmp("avpedaware", "visualnet", "dark in view")]),
+        (f"Several microphones beat one ({audio_many} > SpectrogramNet, all light samples, both on log-mels)",
+         [cmp(audio_many, "spectrogramnet", "light")]),
+        ("Attention helps (with segmentation: attention > concatenation, light in view)",
+         [cmp("avpedaware", "avpedaware-noattn", "light in view")]),
+        ("The auxiliary segmentation task helps (with attention: seg > no seg, light in view)",
+         [cmp("avpedaware", "avpedaware-noseg", "light in view")]),
+    ]
+    out = []
+    for text, parts in claims:
+        if any(p is None for p in parts):
+            out.append({"claim": text, "verdict": "not run", "parts": [p for p in parts if p]})
+            continue
+        verdicts = {p["verdict"] for p in parts}
+        v = "holds" if verdicts == {"holds"} else "contradicted" if "contradicted" in verdicts else "not shown"
+        out.append({"claim": text, "verdict": v, "parts": parts})
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The whole experiment
+
+def run_all(data: Path, out: Path, settings: str = "cpu", *, heldout: Path | None = None, seeds=(0, 1, 2),
+            epochs: int | None = None, max_samples: int | None = None, threads: int | None = None,
+            only: list[str] | None = None, gcc: bool = True, tight: bool = False, part: tuple[int, int] = (0, 1),
+            report_only: bool = False, n_boot: int = 1000, workers: int = 0, device: str = "auto",
+            progress: bool = True, log=print) -> dict:
+    """Train and score this process's share of the jobs, then write ``out/results.json`` and
+    ``out/report.md`` from every job finished so far."""
+    import torch
+    from avsim.train.settings import settings as get_settings
 
     if threads:
         torch.set_num_threads(threads)
-    s = dict(SETTINGS[settings])
-    n_epochs = int(epochs or s.pop("epochs"))
-    s.pop("epochs", None)
-    lr = float(lr or s.pop("lr"))
-    s.pop("lr", None)
-    dcfg = DataConfig(**({"dark_levels": tuple(s.pop("dark_levels"))} if "dark_levels" in s else {}))
-    if backbone_weights:
-        s["backbone_weights"] = backbone_weights
-    notes = []
-    if s["backbone_weights"] == "imagenet" and not _weights_available(s["backbone"]):
-        s["backbone_weights"] = "none"
-        notes.append(f"torchvision's ImageNet {s['backbone']} weights could not be had (offline): the frozen "
-                     f"backbone is randomly initialised (seed {seed}); visual features are random projections.")
+    s = get_settings(settings)
+    run_list = [r for r in runs(gcc, tight) if not only or r[0] in only]
+    if not run_list:
+        raise ConfigError(f"--only: none of {only} is a run id ({', '.join(r[0] for r in runs(gcc, True))})")
+    eval_sets = {"same walkers": (data, "val")}
+    if heldout is not None:
+        eval_sets = {"held-out": (heldout, None), **eval_sets}
     out.mkdir(parents=True, exist_ok=True)
-    results: dict = {"settings": settings, "epochs": n_epochs, "lr": lr, "model_settings": s,
-                     "dark_levels": list(dcfg.dark_levels), "notes": notes,
-                     "data": str(data), "max_samples": max_samples, "runs": {}}
-    cache_dir = out / "feature-cache"
-    results["audio_baselines"] = audio_baselines(data, max_samples)
-    for run_id, name, over in runs(gcc):
-        if only and run_id not in only:
-            continue
-        mover = dict(s)
-        mover.update(over)
-        if name == "visualnet" and finetune_visualnet:
-            mover["finetune_backbone"] = True
-        mcfg = paper_defaults(name, **mover)
-        tc = TrainConfig(data=str(data), out=str(out / "runs" / run_id), epochs=n_epochs, seed=seed, lr=lr,
-                         cache_dir=str(cache_dir), max_samples=max_samples, threads=threads, model=mcfg,
-                         data_cfg=dcfg)
-        last = Path(tc.out) / "last.pt"
-        t0 = time.perf_counter()
-        if last.is_file() and int(load_checkpoint(last)["epoch"]) >= n_epochs:
-            log(f"{run_id}: done already ({last})")
-        else:
-            tc.resume = last.is_file()
-            log(f"{run_id}: training {name} {over or ''} for {n_epochs} epochs")
-            train(tc, progress=progress, log=log)
-        t_train = time.perf_counter() - t0
-        ev = evaluate(last, data, split="val", cache_dir=str(cache_dir), max_samples=max_samples)
-        hist = load_checkpoint(last).get("history", [])
-        results["runs"][run_id] = {"model": name, "overrides": over, "train_s": t_train,
-                                   "samples_per_s": [h.get("samples_per_s") for h in hist],
-                                   "conditions": ev["conditions"], "dark_source": ev["dark_source"]}
-        write_text(out / "results.json", json.dumps(results, indent=1, default=str) + "\n")
+    k, n = part
+    if not report_only:
+        for j, (seed, run) in enumerate(jobs(run_list, seeds)):
+            if j % n == k:
+                run_job(data, eval_sets, out, settings, run, seed, threads=threads, epochs=epochs,
+                        max_samples=max_samples, workers=workers, device=device, progress=progress, log=log)
+    records = {}
+    for seed, (rid, *_rest) in jobs(run_list, seeds):
+        p = out / "runs" / rid / f"seed{seed}" / "job.json"
+        if p.is_file():
+            records.setdefault(rid, []).append(json.loads(p.read_text()))
+    results = {"settings": settings, "setting": s, "seeds": list(seeds), "gcc": gcc, "data": str(data),
+               "heldout": str(heldout) if heldout else None, "max_samples": max_samples,
+               "runs": records, "audio_baselines": audio_baselines(data, max_samples)}
+    results.update(analyse(out, [r for r in run_list if r[0] in records], seeds, n_boot=n_boot))
+    write_text(out / "results.json", json.dumps(results, indent=1, default=str) + "\n")
     write_text(out / "report.md", report(results))
     return results
 
 
-def _fmt(m: dict | None, keys=("Dx", "Dy", "AP@0.3", "AP@avg")) -> list[str]:
-    cells = []
-    for k in keys:
-        v = None if m is None else m.get(k)
-        if v is None:
-            cells.append("–")
-        elif k.startswith(("AP", "rate")):
-            cells.append(f"{100 * v:.1f}%")
-        else:
-            cells.append(f"{v:.2f}")
-    return cells
+# ----------------------------------------------------------------------------------------------
+# The report
+
+def _cell(row: dict | None, key: str) -> str:
+    """mean ± seeds' sd [interval] of one metric, or "–"."""
+    if not row or key not in row or not np.isfinite(row[key]["mean"]):
+        return "–"
+    m = row[key]
+    if key.startswith("AP"):
+        return f"{100 * m['mean']:.1f} ± {100 * m['sd']:.1f} [{100 * m['lo']:.1f}, {100 * m['hi']:.1f}]"
+    return f"{m['mean']:.2f} ± {m['sd']:.2f}"
+
+
+def _table(rows: dict, rids, cond: str, paper: dict | None, names: dict) -> list[str]:
+    head = "| run | N | Dx m | Dy m | AP@0.3 % | AP@avg % |" + (" paper Dx | Dy | AP@avg |" if paper else "")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for rid in rids:
+        row = rows.get(rid, {}).get(cond)
+        if row is None:
+            continue
+        cells = [names.get(rid, rid), str(row["AP@avg"]["n"]), _cell(row, "Dx"), _cell(row, "Dy"),
+                 _cell(row, "AP@0.30"), _cell(row, "AP@avg")]
+        if paper:
+            p = paper.get(rid)
+            cells += [f"{p[0]:.2f}", f"{p[1]:.2f}", f"{p[-1]:.1f}"] if p else ["", "", ""]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def report(res: dict) -> str:
-    """Markdown with Tables I–III (simulation | paper) and which of the paper's findings hold."""
-    runs_ = res["runs"]
+    """Markdown: Tables I–III per evaluation set (mean ± seeds' sd [95 % interval]), the paper's findings
+    by the significance rule, the issue's goals, both label boxes, the sanity rows and run times."""
+    s = res["setting"]
     lines = ["# AV-PedAware's tables on simulated data", "",
-             f"Settings: **{res['settings']}** — {json.dumps(res['model_settings'])}, {res['epochs']} epochs, "
-             f"Adam {res.get('lr', 1e-4):g}, batch 16, audio BatchNorm, λ1 = λ2 = 0.3, training darkening p 0.5 "
-             f"to {res.get('dark_levels')}; data `{res['data']}`"
-             + (f", at most {res['max_samples']} samples per split" if res.get("max_samples") else "") + ".",
-             ("AP: precision–recall AP over predictions ranked by each model's score head (3D rotated-box IoU),"
-             " AP@avg over IoU 0.20 … 0.50 step 0.05; rate: the released code's share of samples above IoU;"
-             " Dx, Dy: mean absolute centre error (m), LIDAR frame."), ""]
-    lines += [f"Note: {n}" for n in res.get("notes", [])]
-    any_run = next(iter(runs_.values()), None)
-    if any_run:
-        lines.append(f"Dark condition: {any_run['dark_source']}.")
-    lines.append("")
-    for title, cond, paper in (("Table I — light, in view", "light in view", PAPER_LIGHT),
-                               ("Table II — dark, in view", "dark in view", PAPER_DARK)):
-        lines += [f"## {title}", "",
-                  "| method | Dx | Dy | AP@0.3 | AP@avg | rate@0.3 | paper Dx | paper Dy | paper AP@0.3 | paper AP@avg |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for m in PAPER_LIGHT:
-            r = runs_.get(m)
-            c = r["conditions"].get(cond) if r else None
-            p = paper[m]
-            lines.append(f"| {NAMES[m]} | " + " | ".join(_fmt(c) + _fmt(c, ("rate@0.3",)))
-                         + f" | {p[0]:.2f} | {p[1]:.2f} | {p[2]:.1f}% | {p[3]:.1f}% |")
+             f"Settings **{res['settings']}**: model {json.dumps(s['model'])}; training {json.dumps(s['train'])}; "
+             f"seeds {res['seeds']}; GCC-PHAT channels for multi-mic models: {'yes' if res['gcc'] else 'no'}.",
+             f"Training data `{res['data']}` (train split); held-out sessions `{res.get('heldout')}` (all samples).",
+             "",
+             "Cells: mean over seeds ± the seeds' standard deviation [95 % bootstrap interval over seeds and 10 s "
+             "clusters of samples]. AP: precision–recall AP over predictions ranked by each model's score head "
+             "(3D rotated-box IoU), AP@avg over IoU 0.20 … 0.50 step 0.05. Dx, Dy: mean absolute centre error "
+             "(m), LIDAR frame. Label: the pedestrian box unless a table says tight.", ""]
+    rows_all = res.get("rows", {})
+    names = {**NAMES, "audionet": "AudioNet" + (" (+GCC)" if res["gcc"] else ""),
+             "avpedaware": "AV-PedAware" + (" (+GCC)" if res["gcc"] else ""),
+             "vssdl": "VSSDL" + (" (+GCC)" if res["gcc"] else ""),
+             "audionet-logmel": "AudioNet, log-mel only (paper input)",
+             "avpedaware-logmel": "AV-PedAware, log-mel only (paper input)",
+             "avpedaware-tight": "AV-PedAware trained on the tight box"}
+    main_ids = ["visualnet", "audionet", "spectrogramnet", "vssdl", "avpedaware", "audionet-logmel",
+                "avpedaware-logmel", "avpedaware-tight"]
+    for set_name in EVAL_SETS:
+        rows = rows_all.get(set_name, {}).get("pedestrian")
+        if not rows:
+            continue
+        lines += [f"## {set_name}", ""]
+        for title, cond, paper in (("Table I — light, in view", "light in view", PAPER_LIGHT),
+                                   ("Table II — dark, in view", "dark in view", PAPER_DARK),
+                                   ("Light, out of view", "light out of view", None),
+                                   ("All light samples", "light", None)):
+            lines += [f"### {title} ({set_name})", ""] + _table(rows, main_ids, cond, paper, names) + [""]
+        abl = {"avpedaware-noattn-noseg": (False, False), "avpedaware-noattn": (False, True),
+               "avpedaware-noseg": (True, False), "avpedaware": (True, True)}
+        lines += [f"### Table III — ablation, light in view ({set_name})", "",
+                  "| attention | segmentation | Dx m | Dy m | AP@avg % | paper Dx | Dy | AP@avg |", "|---|---|---|---|---|---|---|---|"]
+        for rid, key in abl.items():
+            row = rows.get(rid, {}).get("light in view")
+            if row is None:
+                continue
+            p = PAPER_ABLATION[key]
+            lines.append(f"| {'✓' if key[0] else '×'} | {'✓' if key[1] else '×'} | {_cell(row, 'Dx')} | "
+                         f"{_cell(row, 'Dy')} | {_cell(row, 'AP@avg')} | {p[0]:.2f} | {p[1]:.2f} | {p[2]:.1f} |")
+        tight = rows_all.get(set_name, {}).get("tight")
+        if tight:
+            lines += ["", f"### The same models scored against the tight box ({set_name}), light in view", ""]
+            lines += _table(tight, main_ids, "light in view", None, names)
+        lines += ["", f"### The paper's findings ({set_name}; AP@avg, pedestrian box)", ""]
+        for f in res.get("findings", {}).get(set_name, []):
+            parts = "; ".join(f"{p['a']} − {p['b']} ({p['condition']}): {100 * p['diff']:+.1f} "
+                              f"[{100 * p['lo']:+.1f}, {100 * p['hi']:+.1f}] → {p['verdict']}" for p in f["parts"])
+            lines.append(f"- {f['claim']}: **{f['verdict']}** — {parts}")
+        lines += ["", f"### Goals ({set_name})", ""]
+        for rid, cond, op, thr in GOALS:
+            row = rows.get(rid, {}).get(cond)
+            if row is None:
+                lines.append(f"- {names.get(rid, rid)} {cond} AP@avg {op} {100 * thr:.0f} %: not run")
+                continue
+            m = row["AP@avg"]
+            ok = m["mean"] >= thr if op == ">=" else m["mean"] < thr
+            lines.append(f"- {names.get(rid, rid)} {cond} AP@avg {op} {100 * thr:.0f} %: "
+                         f"{'met' if ok else 'missed'} ({_cell(row, 'AP@avg')})")
         lines.append("")
-        if cond == "light in view":
-            lines += ["All light samples (in and out of view):", "",
-                      "| method | Dx | Dy | AP@0.3 | AP@avg | out-of-view AP@avg |", "|---|---|---|---|---|---|"]
-            for m in PAPER_LIGHT:
-                r = runs_.get(m)
-                c = r["conditions"].get("light") if r else None
-                o = r["conditions"].get("light out of view") if r else None
-                lines.append(f"| {NAMES[m]} | " + " | ".join(_fmt(c) + _fmt(o, ("AP@avg",))) + " |")
-            lines.append("")
-    lines += ["## Table III — ablation (light, in view)", "",
-              "| attention | segmentation | Dx | Dy | AP@avg | paper Dx | paper Dy | paper AP@avg |",
-              "|---|---|---|---|---|---|---|---|"]
-    ab_ids = {(False, False): "avpedaware-noattn-noseg", (False, True): "avpedaware-noattn",
-              (True, False): "avpedaware-noseg", (True, True): "avpedaware"}
-    for key, rid in ab_ids.items():
-        r = runs_.get(rid)
-        c = r["conditions"].get("light in view") if r else None
-        p = PAPER_ABLATION[key]
-        lines.append(f"| {'✓' if key[0] else '×'} | {'✓' if key[1] else '×'} | "
-                     + " | ".join(_fmt(c, ("Dx", "Dy", "AP@avg")))
-                     + f" | {p[0]:.2f} | {p[1]:.2f} | {p[2]:.1f}% |")
     base = res.get("audio_baselines")
     if base:
-        lines += ["", "## Sanity rows — no network (val, light and dark: audio only)", "",
+        lines += ["## Sanity rows — no network (val blocks of the training sessions, light and dark)", "",
                   "| predictor | Dx in view | Dy in view | Dx all | Dy all |", "|---|---|---|---|---|"]
         for name, label in (("mean", "training-set mean"), ("ridge", "ridge on per-mic log-mel levels")):
             b = base[name]
-            lines.append(f"| {label} | " + " | ".join(_fmt(b.get("in view"), ("Dx", "Dy")) + _fmt(b["all"], ("Dx", "Dy")))
-                         + " |")
-    gcc_rows = [(rid, runs_[rid]) for rid in GCC_RUNS if rid in runs_]
-    if gcc_rows:
-        lines += ["", "## Opt-in GCC-PHAT channels (not the paper's input)", "",
-                  "| run | light in view Dx | Dy | AP@avg | dark in view Dx | Dy | AP@avg | all light Dx | Dy |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        for rid, r in gcc_rows:
-            c = r["conditions"]
-            lines.append(f"| {rid} | " + " | ".join(_fmt(c.get("light in view"), ("Dx", "Dy", "AP@avg"))
-                                                    + _fmt(c.get("dark in view"), ("Dx", "Dy", "AP@avg"))
-                                                    + _fmt(c.get("light"), ("Dx", "Dy"))) + " |")
-    lines += ["", "## The paper's findings on simulated data", ""]
-    lines += [f"- {f}" for f in findings(res)]
-    lines += ["", "## Run times", "", "| run | train s | samples/s (last epoch) |", "|---|---|---|"]
-    for rid, r in runs_.items():
-        sps = [v for v in r.get("samples_per_s", []) if v]
-        lines.append(f"| {rid} | {r['train_s']:.0f} | {sps[-1]:.1f} |" if sps else f"| {rid} | {r['train_s']:.0f} | – |")
+            iv = b.get("in view") or {}
+            lines.append(f"| {label} | {iv.get('Dx', float('nan')):.2f} | {iv.get('Dy', float('nan')):.2f} | "
+                         f"{b['all']['Dx']:.2f} | {b['all']['Dy']:.2f} |")
+        lines.append("")
+    lines += ["## Run times", "", "| run | seeds | train s (mean) | samples/s (last epoch, mean) |", "|---|---|---|---|"]
+    for rid, recs in res.get("runs", {}).items():
+        sps = [r["samples_per_s"][-1] for r in recs if r.get("samples_per_s") and r["samples_per_s"][-1]]
+        lines.append(f"| {rid} | {len(recs)} | {np.mean([r['train_s'] for r in recs]):.0f} | "
+                     + (f"{np.mean(sps):.1f} |" if sps else "– |"))
     return "\n".join(lines) + "\n"
 
 
-def findings(res: dict) -> list[str]:
-    """Each of the paper's claims, checked on these numbers (AP@avg; light = light in view)."""
-    runs_ = res["runs"]
-
-    def ap(rid, cond):
-        r = runs_.get(rid)
-        return None if r is None else r["conditions"].get(cond, {}).get("AP@avg")
-
-    out = []
-
-    def claim(text, ok):
-        out.append(f"{text}: {'holds' if ok else 'does not hold'}" if ok is not None else f"{text}: not run")
-
-    f, v, a = ap("avpedaware", "light in view"), ap("visualnet", "light in view"), ap("audionet", "light in view")
-    claim("Fusion beats each single modality in light (AV-PedAware > VisualNet and > AudioNet)",
-          None if None in (f, v, a) else (f > v and f > a))
-    vd, ad, fd = (ap("visualnet", "dark in view"), ap("audionet", "dark in view"),
-                  ap("avpedaware", "dark in view"))
-    claim("VisualNet collapses in the dark while audio-based models do not (VisualNet dark AP < half of "
-          "its light AP, AudioNet and AV-PedAware dark AP above VisualNet's)",
-          None if None in (vd, v, ad, fd) else (vd < 0.5 * v and ad > vd and fd > vd))
-    s1 = ap("spectrogramnet", "light")
-    a4 = ap("audionet", "light")
-    claim("Several microphones beat one (AudioNet > SpectrogramNet, all light samples)",
-          None if None in (s1, a4) else a4 > s1)
-    na, full = ap("avpedaware-noattn", "light in view"), f
-    claim("Attention helps (with segmentation: attention > concatenation)",
-          None if None in (na, full) else full > na)
-    ns = ap("avpedaware-noseg", "light in view")
-    claim("The auxiliary segmentation task helps (with attention: seg > no seg)",
-          None if None in (ns, full) else full > ns)
-    return out
+def _part(text: str) -> tuple[int, int]:
+    try:
+        k, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"--part: {text!r} is not K/N (e.g. 0/2)") from None
+    if not 0 <= k < n:
+        raise ConfigError(f"--part: {text!r} needs 0 <= K < N")
+    return k, n
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", default=None, help="an avsim dataset (or --generate)")
-    ap.add_argument("--generate", action="store_true", help="generate the dataset into OUT/data first")
-    ap.add_argument("--people", type=int, default=9)
-    ap.add_argument("--minutes", type=float, default=6.0)
+    ap.add_argument("--data", default=None, help="the training dataset (or --generate)")
+    ap.add_argument("--heldout", default=None, help="a dataset of other walkers (other seed), scored on all its samples")
+    ap.add_argument("--generate", action="store_true", help="generate the datasets into OUT/data, OUT/heldout first")
+    ap.add_argument("--people", type=int, default=12)
+    ap.add_argument("--heldout-people", type=int, default=6)
+    ap.add_argument("--minutes", type=float, default=3.0)
     ap.add_argument("--gen-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                    help="extra avsim generate --set overrides (default: only the frames samples use, "
-                         "camera 640x360, LIDAR off)")
-    ap.add_argument("--out", required=True, help="report folder (runs, feature cache, report.md)")
-    ap.add_argument("--settings", choices=sorted(SETTINGS), default="cpu")
-    ap.add_argument("--epochs", type=int, default=None)
-    ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default per settings; paper 1e-4)")
-    ap.add_argument("--gcc", action="store_true", help="also the opt-in GCC-PHAT runs (not the paper's)")
-    ap.add_argument("--backbone-weights", default=None, help="imagenet | none | PATH (default per settings)")
+                    help="avsim generate --set overrides (default: only the frames samples use, camera "
+                         "320x180, random lighting, LIDAR off)")
+    ap.add_argument("--out", required=True, help="report folder (runs, report.md, results.json)")
+    ap.add_argument("--settings", default="cpu", help="cpu | paper | tiny")
+    ap.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
+    ap.add_argument("--epochs", type=int, default=None, help="override the setting's epochs")
+    ap.add_argument("--no-gcc", action="store_true", help="every model on log-mels only (the paper's input)")
+    ap.add_argument("--tight-row", action="store_true", help="also AV-PedAware trained on the tight box")
     ap.add_argument("--max-samples", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--finetune-visualnet", action="store_true")
+    ap.add_argument("--workers", type=int, default=0, help="DataLoader worker processes per training run")
+    ap.add_argument("--device", default="auto", help="auto (a GPU when present), cpu, cuda …")
     ap.add_argument("--only", default=None, help="comma-separated run ids")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--part", default="0/1", help="K/N: this process trains every N-th job from the K-th")
+    ap.add_argument("--report-only", action="store_true", help="write the report from the finished jobs")
+    ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap draws per interval")
+    ap.add_argument("--seed", type=int, default=2026, help="the generated training data's seed (--generate)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
     try:
+        seeds = tuple(int(v) for v in args.seeds.split(",") if v.strip())
+        if not seeds:
+            raise ConfigError("--seeds: give at least one seed")
         data = Path(args.data) if args.data else None
+        heldout = Path(args.heldout) if args.heldout else None
         if args.generate:
-            data = out / "data"
-            sets = args.gen_set or ["samples.sensors=samples", "camera.width_px=640", "camera.height_px=360",
-                                    "lidar.enabled=false"]
-            cmd = [sys.executable, "-m", "avsim", "generate", "--people", str(args.people), "--minutes",
-                   str(args.minutes), "--seed", str(args.seed), "--out", str(data),
-                   *(["--resume"] if data.exists() else []), *functools.reduce(operator.iadd, (["--set", s] for s in sets), [])]
-            if subprocess.run(cmd, check=False).returncode != 0:
-                raise ConfigError("dataset generation failed (see above)")
+            sets = args.gen_set or ["samples.sensors=samples", "camera.width_px=320", "camera.height_px=180",
+                                    "camera.lighting=random", "lidar.enabled=false"]
+            data, heldout = out / "data", out / "heldout"
+            for folder, people, seed in ((data, args.people, args.seed), (heldout, args.heldout_people, args.seed + 1)):
+                cmd = [sys.executable, "-m", "avsim", "generate", "--people", str(people), "--minutes",
+                       str(args.minutes), "--seed", str(seed), "--out", str(folder),
+                       *(["--resume"] if folder.exists() else []),
+                       *functools.reduce(operator.iadd, (["--set", s] for s in sets), [])]
+                if subprocess.run(cmd, check=False).returncode != 0:
+                    raise ConfigError("dataset generation failed (see above)")
         if data is None:
             raise ConfigError("--data DIR or --generate is required")
-        res = run_all(data, out, args.settings, epochs=args.epochs, backbone_weights=args.backbone_weights,
+        res = run_all(data, out, args.settings, heldout=heldout, seeds=seeds, epochs=args.epochs,
                       max_samples=args.max_samples, threads=args.threads,
-                      finetune_visualnet=args.finetune_visualnet,
-                      only=args.only.split(",") if args.only else None, seed=args.seed, lr=args.lr, gcc=args.gcc,
-                      progress=not args.quiet)
-    except ConfigError as exc:
+                      only=args.only.split(",") if args.only else None, gcc=not args.no_gcc, tight=args.tight_row,
+                      part=_part(args.part), report_only=args.report_only, n_boot=args.bootstrap,
+                      workers=args.workers, device=args.device, progress=not args.quiet)
+    except (ConfigError, ValueError) as exc:
         print(f"paper_tables: error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {out / 'report.md'} ({len(res['runs'])} runs)")
+    print(f"wrote {out / 'report.md'} ({sum(len(v) for v in res['runs'].values())} jobs)")
     return 0
 
 
-__all__ = ["findings", "main", "report", "run_all", "runs"]
+__all__ = ["analyse", "findings", "jobs", "main", "report", "run_all", "run_job", "runs"]
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,13 +1,16 @@
-"""Stress-suite tables: one checkpoint evaluated on a short dataset of each stress preset and the lab.
+"""Stress-suite tables: checkpoints (e.g. one per training seed) evaluated on a dataset of each stress
+preset and the lab, each suite's AP with its interval and its drop from the lab with the drop's.
 
-    python -m avsim.train.experiments.stress_suites --checkpoint CK --out DIR \
-        [--suites stress-dark,stress-noisy,...] [--sessions 2x1]
+    python -m avsim.train.experiments.stress_suites --checkpoint CK [--checkpoint CK2 ...] --out DIR \
+        [--suites stress-dark,stress-noisy,...] [--sessions 6x2]
 
 For each suite (a scene preset, or a .toml path) the script generates ``--sessions`` (sessions x
 minutes, through ``avsim generate`` with only the frames the samples use and no LIDAR — the student does
 not read it), evaluates the checkpoint on all its kept samples with ``avsim eval --split all --json``
-and writes ``DIR/report.md``: a summary row per suite and a table per suite (AP@0.3, mean AP, Dx, Dy in
-light / dark, in / out of view). ``pedaware-lab`` is always evaluated as the baseline. A suite that is
+and writes ``DIR/report.md``: a summary row per suite — mean AP over the checkpoints with its 95 %
+bootstrap interval (checkpoints × 10 s sample clusters, :mod:`avsim.train.stats`), and the drop from the
+lab baseline with the drop's interval: "shown" only when that interval excludes zero — and a table per suite
+(AP@0.3, mean AP, Dx, Dy in light / dark, in / out of view; the first checkpoint's). ``pedaware-lab`` is always evaluated as the baseline. A suite that is
 not a known preset is an error before anything runs (never skipped). ``stress-crowd`` runs with
 ``--concurrent 3`` (its description: the number of walkers at once is a request of the run);
 ``--concurrent SUITE=N`` sets it for any suite. Datasets and evaluations already in DIR are reused.
@@ -66,50 +69,91 @@ def main_condition(conds: dict) -> str:
     return "light" if (light.get("n") or 0) > 0 else "dark"
 
 
-def run(checkpoint: Path, out: Path, suites: list[str], *, sessions: str = "2x1", seed: int = 7,
+def run(checkpoints: list[Path], out: Path, suites: list[str], *, sessions: str = "6x2", seed: int = 7,
         concurrent: dict[str, int] | None = None, workers: int = 1, gen_settings: str = "cpu",
-        log=print) -> dict:
+        n_boot: int = 1000, log=print) -> dict:
     """Generate and evaluate every suite; write ``out/results.json`` and ``out/report.md``."""
-    checkpoint = Path(checkpoint).resolve()
-    if not checkpoint.is_file():
-        raise ConfigError(f"--checkpoint: {checkpoint} is not a file")
+    checkpoints = [Path(c).resolve() for c in checkpoints]
+    for ck in checkpoints:
+        if not ck.is_file():
+            raise ConfigError(f"--checkpoint: {ck} is not a file")
     check_scenes(suites)  # every suite exists before anything runs
     n, minutes = parse_sessions(sessions, "--sessions")
     concurrent = dict(CONCURRENT if concurrent is None else concurrent)
     sets = SETTINGS[gen_settings]["gen"] + ["lidar.enabled=false"]
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    res: dict = {"checkpoint": str(checkpoint), "sessions": [n, minutes], "seed": seed, "gen_sets": sets,
-                 "suites": {}}
+    res: dict = {"checkpoints": [str(c) for c in checkpoints], "sessions": [n, minutes], "seed": seed,
+                 "gen_sets": sets, "suites": {}}
     t0 = time.perf_counter()
     for suite in suites:
         k = int(concurrent.get(suite, 1))
         tag = Path(suite).stem if suite.endswith(".toml") else suite
         data = generate(out / "data" / tag, suite, (n * k, minutes), seed, sets, concurrent=k, workers=workers,
                         log=log)
-        ev = evaluate(checkpoint, data, out / "evals" / f"{tag}.json", log=log)
-        res["suites"][tag] = {"scene": suite, "concurrent": k, "conditions": ev["conditions"],
-                              "dark_source": ev.get("dark_source")}
+        evs = [evaluate(ck, data, out / "evals" / f"{tag}-c{i}.json", log=log) for i, ck in enumerate(checkpoints)]
+        res["suites"][tag] = {"scene": suite, "concurrent": k, "conditions": evs[0]["conditions"],
+                              "dark_source": evs[0].get("dark_source")}
         write_json(out / "results.json", res)
+    intervals(res, out / "evals", len(checkpoints), n_boot=n_boot)
     res["wall_s"] = time.perf_counter() - t0
     write_json(out / "results.json", res)
     write_text(out / "report.md", report(res))
     return res
 
 
+def intervals(res: dict, evals_dir: Path, n_checkpoints: int, label: str = "pedestrian",
+              n_boot: int = 1000) -> None:
+    """Add to each suite of ``res``: ``summary`` (its main condition's AP@avg over the checkpoints with its
+    interval) and ``drop`` (baseline − suite, unpaired: other samples) with the drop's interval and verdict."""
+    from avsim.train import scores
+    from avsim.train.stats import compare, summarize
+
+    loaded = {}
+    for tag, s in res["suites"].items():
+        cond = main_condition(s["conditions"])
+        runs = scores.condition_runs([scores.load(evals_dir / f"{tag}-c{i}.npz") for i in range(n_checkpoints)],
+                                     label, cond)
+        loaded[tag] = (cond, runs, *scores.selection(runs[0], cond))
+    for tag, (cond, runs, sel, cl) in loaded.items():
+        s = res["suites"][tag]
+        s["summary"] = {"condition": cond, "AP@avg": summarize(runs, sel, cl, "AP@avg", n_boot=n_boot)}
+        if tag != BASELINE and BASELINE in loaded:
+            _, bruns, bsel, bcl = loaded[BASELINE]
+            s["drop"] = compare(bruns, runs, bsel, bcl, "AP@avg", sel_b=sel, clusters_b=cl, n_boot=n_boot)
+
+
+def _interval_cells(s: dict) -> str:
+    m = s.get("summary", {}).get("AP@avg")
+    if not m:
+        return "– | – |"
+    cell = f"{100 * m['mean']:.1f} [{100 * m['lo']:.1f}, {100 * m['hi']:.1f}] (±{50 * (m['hi'] - m['lo']):.1f})"
+    d = s.get("drop")
+    drop = (f"{100 * d['diff']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}] → "
+            f"{'shown' if d['verdict'] == 'holds' else 'a gain' if d['verdict'] == 'contradicted' else 'not shown'}"
+            if d else "baseline")
+    return f"{cell} | {drop} |"
+
+
 def report(res: dict) -> str:
-    """Markdown: a summary row per suite, then one table per suite (condition rows)."""
+    """Markdown: a summary row per suite (AP with its interval, the drop from the baseline with its
+    interval), then one table per suite (condition rows, the first checkpoint)."""
     n, minutes = res["sessions"]
+    cks = res.get("checkpoints") or [res.get("checkpoint")]
     L = ["# Stress suites", "",
-         f"Checkpoint `{res['checkpoint']}`, evaluated on {n} session(s) × {minutes:g} min of each suite "
-         f"(data seed {res['seed']}; `--set {' --set '.join(res['gen_sets'])}`), all kept samples "
+         f"Checkpoints {', '.join(f'`{c}`' for c in cks)}, evaluated on {n} session(s) × {minutes:g} min of each "
+         f"suite (data seed {res['seed']}; `--set {' --set '.join(res['gen_sets'])}`), all kept samples "
          "(`avsim eval --split all`), exact labels.", "",
-         "| suite | walkers at once | condition | n | " + " | ".join(h for _, h in METRICS) + " |",
-         "|---|---|---|---|" + "---|" * len(METRICS)]
+         "Mean AP: over the checkpoints [95 % bootstrap interval over checkpoints and 10 s sample clusters] "
+         "(± its half-width). Drop: baseline − suite with its interval; a drop is shown only when the "
+         "interval excludes zero.", "",
+         "| suite | walkers at once | condition | n | mean AP % | drop from the lab, points | "
+         + " | ".join(h for _, h in METRICS) + " |",
+         "|---|---|---|---|---|---|" + "---|" * len(METRICS)]
     for tag, s in res["suites"].items():
         c = main_condition(s["conditions"])
         m = s["conditions"].get(c, {})
-        L.append(f"| {tag} | {s['concurrent']} | {c} | {m.get('n', 0)} | "
+        L.append(f"| {tag} | {s['concurrent']} | {c} | {m.get('n', 0)} | {_interval_cells(s)} "
                  + " | ".join(fmt(m.get(k), k) for k, _ in METRICS) + " |")
     base = res["suites"].get(BASELINE)
     L += ["", "Condition: the suite's light samples, or its dark sessions where it has only dark ones.", ""]
@@ -134,12 +178,14 @@ def report(res: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", required=True, help="a student checkpoint (last.pt), e.g. trained on pedaware-lab")
+    ap.add_argument("--checkpoint", required=True, action="append",
+                    help="a student checkpoint (last.pt), e.g. trained on pedaware-lab; repeat it for "
+                         "several training seeds (the intervals then cover them)")
     ap.add_argument("--out", required=True, help="folder for the suites' datasets, evaluations and report.md")
     ap.add_argument("--suites", default=",".join(SUITES),
                     help=f"comma-separated presets or .toml paths (default {','.join(SUITES)}); "
                          f"{BASELINE} is always added as the baseline")
-    ap.add_argument("--sessions", default="2x1", help="sessions x minutes per suite (default 2x1)")
+    ap.add_argument("--sessions", default="6x2", help="sessions x minutes per suite (default 6x2)")
     ap.add_argument("--concurrent", action="append", default=[], metavar="SUITE=N",
                     help="walkers at once for a suite (default stress-crowd=3)")
     ap.add_argument("--seed", type=int, default=7, help="data seed of every suite (default 7)")
@@ -149,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", default=None, help="also copy report.md here")
     args = ap.parse_args(argv)
     try:
-        res = run(Path(args.checkpoint), Path(args.out), parse_suites(args.suites), sessions=args.sessions,
+        res = run([Path(c) for c in args.checkpoint], Path(args.out), parse_suites(args.suites), sessions=args.sessions,
                   seed=args.seed, concurrent=parse_concurrent(args.concurrent), workers=args.workers,
                   gen_settings=args.gen_settings)
     except ConfigError as exc:

@@ -38,18 +38,13 @@ from avsim.config import ConfigError
 from avsim.io.files import write_json, write_text
 from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 
-# Student settings (flags of `avsim train`): AV-PedAware, frozen random ResNet18 (no ImageNet weights
-# offline), cached backbone features. "cpu" fits ~45 min for the whole experiment on 2 shared cores
-# at one thread; "tiny" is a smoke test of the script, not an experiment.
+# Student settings (flags of `avsim train`): AV-PedAware at `avsim train --settings cpu` (a small CNN
+# trained from scratch, cosine schedule) with GCC-PHAT channels; "tiny" is a smoke test of the script.
+# The generation settings are shared with the stress suites.
 SETTINGS = {
-    "cpu": {"train": ["--backbone", "resnet18", "--backbone-weights", "none", "--image-size", "128",
-                      "--spec-size", "64", "--seg-size", "32", "--seg-upsample", "nearest", "--lr", "3e-4"],
-            "sim_epochs": 15, "target_epochs": 15,
+    "cpu": {"train": ["--settings", "cpu", "--gcc"], "sim_epochs": 12, "target_epochs": 12,
             "gen": ["samples.sensors=samples", "camera.width_px=320", "camera.height_px=180"]},
-    "tiny": {"train": ["--backbone", "resnet18", "--backbone-weights", "none", "--image-size", "32",
-                       "--spec-size", "16", "--seg-size", "8", "--kernels", "2", "--feature-dim", "16",
-                       "--lr", "3e-4"],
-             "sim_epochs": 1, "target_epochs": 1,
+    "tiny": {"train": ["--settings", "tiny", "--gcc"], "sim_epochs": 1, "target_epochs": 1,
              "gen": ["samples.sensors=samples", "camera.width_px=96", "camera.height_px=54", "camera.fps=10",
                      "lidar.columns=512", "mics.fs_hz=16000"]},
 }
@@ -155,13 +150,15 @@ def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, in
 
 def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | None = None,
              split: str = "all", log=print) -> dict:
-    """``avsim eval --json`` on ``data`` (its exact labels); kept when ``out_json`` is newer than the
-    checkpoint."""
-    if out_json.is_file() and out_json.stat().st_mtime >= checkpoint.stat().st_mtime:
+    """``avsim eval --json`` on ``data`` (its exact labels), with its per-sample scores beside ``out_json``
+    (``<stem>.npz``, :mod:`avsim.train.scores`); kept when both are newer than the checkpoint."""
+    npz = out_json.with_suffix(".npz")
+    if (out_json.is_file() and npz.is_file()
+            and min(out_json.stat().st_mtime, npz.stat().st_mtime) >= checkpoint.stat().st_mtime):
         return json.loads(out_json.read_text())
     out_json.parent.mkdir(parents=True, exist_ok=True)
-    args = ["eval", "--checkpoint", checkpoint, "--data", data, "--split", split, "--threads", 1,
-            "--json", out_json]
+    args = ["eval", "--checkpoint", checkpoint, "--data", f"{out_json.stem}={data}", "--split", split,
+            "--threads", 1, "--json", out_json, "--scores", out_json.parent]
     if cache_dir is not None:
         args += ["--cache-dir", cache_dir]
     avsim(*args, log=log)
@@ -241,10 +238,25 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         one("rand+target", seed, tcopy, target_epochs, init=pre)
         one("target", seed, tcopy, target_epochs)
         one("target-exact", seed, tt, target_epochs)
+    results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
     results["timings_s"] = {**timings, "total": time.perf_counter() - t_start}
     write_json(out / "results.json", results)
     write_text(out / "report.md", report(results))
     return results
+
+
+def compare_runs(evals_dir: Path, a: str, b: str, seeds, cond: str = "light", label: str = "pedestrian",
+                 n_boot: int = 1000) -> dict:
+    """{key: :func:`avsim.train.stats.compare` of run ``a`` against run ``b``} on the held-out target
+    (their seeds' per-sample scores, paired samples), for AP@avg, AP@0.30, Dx and Dy."""
+    from avsim.train import scores
+    from avsim.train.stats import compare
+
+    ra = [scores.load(evals_dir / f"{a}-s{s}.npz") for s in seeds]
+    rb = [scores.load(evals_dir / f"{b}-s{s}.npz") for s in seeds]
+    ga, gb = scores.condition_runs(ra, label, cond), scores.condition_runs(rb, label, cond)
+    sel, cl = scores.selection(ga[0], cond)
+    return {k: compare(ga, gb, sel, cl, k, n_boot=n_boot) for k in ("AP@avg", "AP@0.30", "Dx", "Dy")}
 
 
 def dataset_summary(path: Path) -> dict:
@@ -287,37 +299,32 @@ def fmt(v: float | None, key: str, spread: float | None = None) -> str:
 
 
 def verdict(res: dict, cond: str = "light", key: str = "AP@avg") -> str:
-    """Plain sentences: did (c) beat (a) on the held-out target, in ``key`` and in centre error?"""
+    """Plain sentences by the significance rule (:func:`avsim.train.stats.verdict`): does (c) beat (a) on
+    the held-out target? "not shown" unless the 95 % interval of the difference excludes zero."""
     runs = res["runs"]
     if "rand+target" not in runs or "target" not in runs:
         return "Not run: (a) and (c) are both needed for a verdict."
-    c, cs = mean_metric(runs["rand+target"], cond, key)
-    a, as_ = mean_metric(runs["target"], cond, key)
-    if None in (a, c):
-        return "No verdict: a metric is missing."
-    diff = c - a
-    noise = max(cs or 0.0, as_ or 0.0) / 2
-    if abs(diff) <= noise or abs(diff) < 0.005:
-        head = "Pretraining on randomised simulation made no clear difference"
-    elif diff > 0:
-        head = "Pretraining on randomised simulation helped"
-    else:
-        head = "Pretraining on randomised simulation hurt"
-    text = (f"{head} in {key} on the held-out target ({cond}): {100 * c:.1f}% with pretraining (c) vs "
-            f"{100 * a:.1f}% without (a), {100 * diff:+.1f} points")
-    b, _ = mean_metric(runs.get("lab", {}), cond, key)
-    if b is not None:
-        text += f"; the lab simulation alone (b): {100 * b:.1f}%"
-    if len(res.get("seeds", [])) > 1:
-        text += f" (means over seeds {res['seeds']}; ± = half the range; noise ≈ {100 * noise:.1f} points)"
-    errs = []
-    for k in ("Dx", "Dy"):
-        (ck, cks), (ak, aks) = mean_metric(runs["rand+target"], cond, k), mean_metric(runs["target"], cond, k)
-        if None not in (ck, ak):
-            spread = max(cks or 0.0, aks or 0.0) / 2
-            errs.append(f"{k} {ck:.2f} vs {ak:.2f} m ({ck - ak:+.2f}{'' if abs(ck - ak) > spread else ', within noise'})")
+    comp = res.get("comparison")
+    if not comp or key not in comp:
+        return "No verdict: these results carry no per-sample scores (written before intervals were kept)."
+    pct = key.startswith("AP")
+    scale, unit = (100, " points") if pct else (1, " m")
+
+    def diff(k):
+        c = comp[k]
+        return f"{scale * c['diff']:+.2f}{unit} [{scale * c['lo']:+.2f}, {scale * c['hi']:+.2f}]"
+
+    c, a = mean_metric(runs["rand+target"], cond, key)[0], mean_metric(runs["target"], cond, key)[0]
+    head = {"holds": "Pretraining on randomised simulation helped",
+            "contradicted": "Pretraining on randomised simulation hurt",
+            "not shown": "A benefit of pretraining on randomised simulation is not shown"}[comp[key]["verdict"]]
+    text = (f"{head} in {key} on the held-out target ({cond}): (c) − (a) = {diff(key)} "
+            f"(95 % interval over seeds {res['seeds']} and 10 s sample clusters)")
+    if None not in (a, c):
+        text += f"; {scale * c:.1f} vs {scale * a:.1f}{'%' if pct else ' m'}"
+    errs = [f"{k} {diff(k)} → {comp[k]['verdict']}" for k in ("Dx", "Dy") if k in comp]
     if errs:
-        text += ". Centre error with vs without pretraining: " + ", ".join(errs)
+        text += ". Centre error (c) − (a): " + ", ".join(errs)
     return text + "."
 
 
@@ -328,10 +335,9 @@ def report(res: dict) -> str:
           f"scored on its held-out sessions (other people, other seed) against the simulator's exact labels "
           f"(`avsim eval --split all`, kept samples).", "",
           f"Student: AV-PedAware, settings **{res['settings']}** — `avsim train {' '.join(res['train_flags'])}`, "
-          f"batch 16, λ1 = λ2 = 0.3, one torch thread; simulation runs {res['sim_epochs']} epochs, target runs "
+          f"λ1 = λ2 = 0.3, one torch thread; simulation runs {res['sim_epochs']} epochs, target runs "
           f"(and the fine-tune) {res['target_epochs']} epochs; the simulation runs use seed {res['seeds'][0]}, the "
-          f"target-side runs (a), (c) and the oracle each seed of {res['seeds']}. The frozen ResNet18 is "
-          "randomly initialised (no ImageNet weights offline): its features are random projections.",
+          f"target-side runs (a), (c) and the oracle each seed of {res['seeds']}.",
           f"Generation: `--set {' --set '.join(res['gen_sets'])}` (sim and target-test: LIDAR off); data seed "
           f"{res['data_seed']} (+1 target-train, +2 target-test, +3 lab, +4 randomized).",
           f"Dark: {res.get('dark_source', '–')}.", "", "## Datasets", "",
@@ -368,7 +374,7 @@ def report(res: dict) -> str:
         L.append(f"| {label} | " + " | ".join(cells) + " |")
     L += ["", "AP: precision–recall AP over predictions ranked by the score head, 3D rotated-box IoU; mean AP over "
           "IoU 0.20 … 0.50 step 0.05; Dx, Dy: mean absolute centre error (m), LIDAR frame.", "",
-          "## Verdict", "", verdict(res), "", verdict(res, key="AP@0.3"), ""]
+          "## Verdict", "", verdict(res), "", verdict(res, key="AP@0.30"), ""]
     if res.get("timings_s"):
         L += ["## Wall time", "", " · ".join(f"{k} {v / 60:.1f} min" for k, v in res["timings_s"].items()), ""]
     return "\n".join(L)
