@@ -95,14 +95,24 @@ def average_precision(scores, tp, n_gt: int | None = None) -> float:
     n_gt : number of ground-truth objects (default N: one object per sample, one prediction each).
     Returns the area under the precision envelope over recall, in [0, 1].
     """
-    scores = np.asarray(scores, float)
     tp = np.asarray(tp, bool)
-    n_gt = len(tp) if n_gt is None else int(n_gt)
+    order = np.argsort(-np.asarray(scores, float), kind="stable")
+    return _ap_ranked(tp[order], len(tp) if n_gt is None else int(n_gt))
+
+
+def average_precisions(scores, iou, thresholds=IOU_THRESHOLDS, n_gt: int | None = None) -> list[float]:
+    """:func:`average_precision` at each IoU threshold (a match: ``iou >= t``), ranking once."""
+    iou = np.asarray(iou, float)
+    ranked = iou[np.argsort(-np.asarray(scores, float), kind="stable")]
+    n = len(iou) if n_gt is None else int(n_gt)
+    return [_ap_ranked(ranked >= t, n) for t in thresholds]
+
+
+def _ap_ranked(hits: np.ndarray, n_gt: int) -> float:
+    """AP of predictions already ranked by confidence; ``hits`` (N,) bool."""
     if n_gt == 0:
         return float("nan")
-    order = np.argsort(-scores, kind="stable")
-    hits = tp[order].astype(float)
-    ctp = np.cumsum(hits)
+    ctp = np.cumsum(hits, dtype=float)
     precision = ctp / np.arange(1, len(hits) + 1)
     recall = ctp / n_gt
     # precision envelope: max precision at any recall ≥ r
@@ -136,14 +146,11 @@ def detection_metrics(pred, gt, scores=None, thresholds=IOU_THRESHOLDS) -> dict:
     out["Dx"] = float(np.mean(np.abs(pred[:, 0] - gt[:, 0])))
     out["Dy"] = float(np.mean(np.abs(pred[:, 1] - gt[:, 1])))
     out["mean_iou"] = float(np.mean(iou))
-    aps, rates = [], []
-    for t in thresholds:
-        ap = average_precision(scores, iou >= t)
-        rate = rate_above(iou, t)
+    aps = average_precisions(scores, iou, thresholds)
+    rates = [rate_above(iou, t) for t in thresholds]
+    for t, ap, rate in zip(thresholds, aps, rates):
         out[f"AP@{t:.2f}"] = ap
         out[f"rate@{t:.2f}"] = rate
-        aps.append(ap)
-        rates.append(rate)
     out["AP@0.3"] = out.get("AP@0.30", float("nan"))
     out["AP@avg"] = float(np.mean(aps))
     out["rate@0.3"] = out.get("rate@0.30", float("nan"))

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import IOU_THRESHOLDS, average_precision, iou_3d_pairs
+from .metrics import average_precision, average_precisions, iou_3d_pairs
 
 CLUSTER_S = 10.0   # default bootstrap cluster: one session's 10 s of samples
 N_BOOT = 1000
@@ -42,7 +42,7 @@ def metric(arrays: dict[str, np.ndarray], idx: np.ndarray, key: str) -> float:
         return float(arrays[key.lower()][idx].mean())
     iou, score = arrays["iou"][idx], arrays["score"][idx]
     if key == "AP@avg":
-        return float(np.mean([average_precision(score, iou >= t) for t in IOU_THRESHOLDS]))
+        return float(np.mean(average_precisions(score, iou)))
     if key.startswith("AP@"):
         return average_precision(score, iou >= float(key[3:]))
     raise KeyError(f"metric: {key!r} is not AP@avg, AP@<iou>, Dx or Dy")
