@@ -208,3 +208,35 @@ def test_stress_drop_is_shown_only_outside_its_interval(tmp_path):
     dark = next(line for line in text.splitlines() if line.startswith("| stress-dark"))
     noisy = next(line for line in text.splitlines() if line.startswith("| stress-noisy"))
     assert "→ shown" in dark and "→ not shown" in noisy and "| baseline |" in text
+
+
+def test_data_saving_curve_points_headline_and_plot(tmp_path):
+    from avsim.train import scores
+
+    assert value_of_sim.curve_points([2, 0.5, 1], 16, 0.5) == {0.5: 1, 1.0: 2, 2.0: 4}
+    for bad in ([0.75], [16]):  # not whole sessions; more than target-train holds
+        with pytest.raises(ConfigError, match="--curve"):
+            value_of_sim.curve_points(bad, 16, 0.5)
+    with pytest.raises(ConfigError, match="--curve"):
+        value_of_sim.parse_minutes("1,-2")
+    rng = np.random.default_rng(2)
+    rates = {("target", 1): 0.2, ("target", 2): 0.4, ("target", 4): 0.6,
+             ("rand+target", 1): 0.45, ("rand+target", 2): 0.62, ("rand+target", 4): 0.7}
+    ids = {}
+    for (arm, m), rate in rates.items():
+        ids.setdefault(float(m), {})[arm] = value_of_sim.curve_run(arm, m)
+        for s in (0, 1):
+            scores.save(tmp_path / f"{value_of_sim.curve_run(arm, m)}-s{s}.npz", _scores(rng, 400, rate))
+    curve = value_of_sim.curve_results(tmp_path, ids, [0, 1], n_boot=100)
+    head = curve["headline"]
+    assert head["reference_minutes"] == 4 and head["minutes"] == 2 and head["saving"] == 2
+    assert curve["points"]["1"]["difference"]["verdict"] == "holds"
+    text = value_of_sim.curve_headline(curve)
+    assert "with 2 minutes of target data (a 2× saving" in text
+    value_of_sim.plot_curve(curve, tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = value_of_sim.report({**_fake([0.3], [0.1]), "curve": curve})
+    assert "## How much target data pretraining saves" in report and "| 4 |" in report
+    # nothing learned: no saving claimed
+    zero = {**curve, "headline": {**head, "reference_ap": 0.0, "minutes": None}}
+    assert value_of_sim.curve_headline(zero).startswith("No headline")

@@ -100,6 +100,8 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
                    help="darkening factors cached for a frozen backbone")
     t.add_argument("--eval-dark-factor", type=float, default=0.02)
     t.add_argument("--max-samples", type=int, default=None, help="use at most N samples per split")
+    t.add_argument("--sessions", type=int, default=None, metavar="N",
+                   help="use only the dataset's first N sessions (e.g. how much target data is needed)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -163,8 +165,8 @@ def config_from_args(args: argparse.Namespace):
                        lambda_seg=args.lambda_seg, box_loss=args.box_loss,
                        seg_class_weights=args.seg_class_weights, seed=args.seed, cache=not args.no_cache,
                        cache_dir=args.cache_dir, eval_dark_factor=args.eval_dark_factor,
-                       max_samples=args.max_samples, workers=args.workers, device=args.device,
-                       resume=args.resume, init=args.init, threads=args.threads, model=mcfg, data_cfg=dcfg)
+                       max_samples=args.max_samples, sessions=args.sessions, workers=args.workers,
+                       device=args.device, resume=args.resume, init=args.init, threads=args.threads, model=mcfg, data_cfg=dcfg)
 
 
 def _need_torch() -> None:

@@ -132,9 +132,9 @@ def max_lag_samples(meta: dict, mics) -> int:
     return int(math.ceil(d / c * fs)) + 1
 
 
-def _rows(ds, split: str | None, kept_only: bool) -> list[tuple[int, int]]:
+def _rows(ds, split: str | None, kept_only: bool, sessions: int | None = None) -> list[tuple[int, int]]:
     out = []
-    for si, s in enumerate(ds.sessions):
+    for si, s in enumerate(ds.sessions[:sessions]):
         t = s.samples
         if not t:
             continue
@@ -214,16 +214,20 @@ class AVSamples(torch.utils.data.Dataset):
     augment : random darkening on (training). fixed_factor : every image darkened by this factor
         (evaluation in synthetic darkness). cache : a :class:`FeatureCache` (then items carry ``feat``).
     max_samples : keep an evenly spaced subset of at most this many rows (small experiments, tests).
+    sessions : use only the dataset's first N sessions (e.g. N minutes of a recording split into 1-minute
+        sessions: how much target data a model needs).
     """
 
     def __init__(self, data, split: str | None = "train", cfg: DataConfig | None = None, *,
                  kept_only: bool = True, need_image: bool = True, need_mask: bool = True,
                  augment: bool = False, fixed_factor: float | None = None, cache: FeatureCache | None = None,
-                 seed: int = 0, max_samples: int | None = None):
+                 seed: int = 0, max_samples: int | None = None, sessions: int | None = None):
         self.ds = avsim.open(data) if isinstance(data, (str, Path)) else data
         self.files = self.ds.manifest.get("files", {})  # relative path → sha256
         self.cfg = cfg or DataConfig()
-        self.rows = _rows(self.ds, split, kept_only)
+        if sessions is not None and not 1 <= sessions <= len(self.ds.sessions):
+            raise ConfigError(f"sessions: {sessions} is outside 1 … {len(self.ds.sessions)} (the dataset's sessions)")
+        self.rows = _rows(self.ds, split, kept_only, sessions)
         if max_samples is not None and len(self.rows) > max_samples:
             pick = np.linspace(0, len(self.rows) - 1, int(max_samples)).round().astype(int)
             self.rows = [self.rows[i] for i in pick]

@@ -52,6 +52,7 @@ class TrainConfig:
     cache_dir: str | None = None         # default: <data>/.cache/train-features
     eval_dark_factor: float = 0.02       # synthetic darkness for evaluation (also cached)
     max_samples: int | None = None
+    sessions: int | None = None          # train and validate on the dataset's first N sessions only
     val: bool = True                     # validation loss after each epoch
     workers: int = 0
     device: str = "auto"
@@ -198,7 +199,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     # --- data ------------------------------------------------------------------------------------
     need_img, need_mask = mcfg.uses_image, mcfg.uses_seg
     train_ds = AVSamples(root, "train", dcfg, need_image=need_img, need_mask=need_mask, augment=True,
-                         seed=tc.seed, max_samples=tc.max_samples)
+                         seed=tc.seed, max_samples=tc.max_samples, sessions=tc.sessions)
     if dcfg.spec_mean_db is None:
         m, s = train_ds.spec_stats()
         dcfg = dataclasses.replace(dcfg, spec_mean_db=m, spec_std_db=s)
@@ -211,7 +212,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     if tc.val:
         try:
             val_ds = AVSamples(train_ds.ds, "val", dcfg, need_image=need_img, need_mask=need_mask,
-                               max_samples=tc.max_samples)
+                               max_samples=tc.max_samples, sessions=tc.sessions)
         except ConfigError:
             val_ds = None
 

@@ -1,6 +1,7 @@
 """The value of simulation, measured: does pretraining on randomised simulation help on a held-out domain?
 
     python -m avsim.train.experiments.value_of_sim --out DIR [--settings cpu|tiny] [--seeds 0,1,2]
+    python -m avsim.train.experiments.value_of_sim --out DIR --target-train 16x0.5 --curve 0.5,1,2,4,8
 
 A held-out **target domain** (``scenes/holdout-hall.toml``: another room, materials, noise, footwear,
 rig pose and lighting) stands in for a real recording: its training sessions are labelled only by the
@@ -16,6 +17,11 @@ labels. Compared, all AV-PedAware at one setting:
 * references: ``rand`` (the pretrained model as it is) and ``target-exact`` (as (a) but with the
   target's exact labels: what the teacher's label noise costs).
 
+``--curve`` adds the data-saving curve: (a) and (c) again at each amount of target data (the first
+sessions of target-train, at least ``min_steps`` optimiser steps each), AP@avg with intervals per point,
+a plot (``curve.png``) and the headline "pretraining reaches the target-only model's largest-amount AP with
+N minutes". Verdicts follow :mod:`avsim.train.stats`: a difference "holds" only outside its interval.
+
 Everything goes through the ``avsim`` CLI in subprocesses (generate, label, train, eval), and is
 resumable: a dataset, checkpoint or evaluation already in ``--out`` is reused. Writes
 ``OUT/results.json`` and ``OUT/report.md`` (``--report`` also copies it elsewhere).
@@ -25,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -42,9 +49,9 @@ from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 # trained from scratch, cosine schedule) with GCC-PHAT channels; "tiny" is a smoke test of the script.
 # The generation settings are shared with the stress suites.
 SETTINGS = {
-    "cpu": {"train": ["--settings", "cpu", "--gcc"], "sim_epochs": 12, "target_epochs": 12,
+    "cpu": {"train": ["--settings", "cpu", "--gcc"], "sim_epochs": 12, "target_epochs": 12, "min_steps": 300,
             "gen": ["samples.sensors=samples", "camera.width_px=320", "camera.height_px=180"]},
-    "tiny": {"train": ["--settings", "tiny", "--gcc"], "sim_epochs": 1, "target_epochs": 1,
+    "tiny": {"train": ["--settings", "tiny", "--gcc"], "sim_epochs": 1, "target_epochs": 1, "min_steps": 2,
              "gen": ["samples.sensors=samples", "camera.width_px=96", "camera.height_px=54", "camera.fps=10",
                      "lidar.columns=512", "mics.fs_hz=16000"]},
 }
@@ -76,6 +83,16 @@ def check_scenes(names) -> None:
 
     for name in names:
         load_scene(name)
+
+
+def parse_minutes(text: str) -> list[float]:
+    try:
+        out = [float(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--curve: {text!r} is not a comma-separated list of minutes") from None
+    if not out or min(out) <= 0:
+        raise ConfigError(f"--curve: {text!r} needs positive minutes, e.g. 0.5,1,2,4,8")
+    return out
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -127,7 +144,7 @@ def generate(out: Path, scene: str, sessions: tuple[int, float], seed: int, sets
 
 
 def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, init: Path | None = None,
-          cache_dir: Path | None = None, log=print) -> Path:
+          cache_dir: Path | None = None, extra: list | None = None, log=print) -> Path:
     """``avsim train`` (AV-PedAware); a finished run (``last.pt`` at ``epochs``) is kept."""
     last = out / "last.pt"
     state = out / "done.json"
@@ -137,7 +154,7 @@ def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, in
     if out.exists():
         shutil.rmtree(out)
     args = ["train", "--data", data, "--out", out, "--model", "avpedaware", "--epochs", epochs, "--seed", seed,
-            "--threads", 1, "--quiet", *flags]
+            "--threads", 1, "--quiet", *flags, *(extra or [])]
     if cache_dir is not None:
         args += ["--cache-dir", cache_dir]
     if init is not None:
@@ -169,8 +186,13 @@ def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | 
 
 def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall", target_train: str = "4x2",
         target_test: str = "2x2", sim: str = "8x2", seeds: list[int] | None = None, sim_epochs: int | None = None,
-        target_epochs: int | None = None, workers: int = 1, data_seed: int = 2026, log=print) -> dict:
-    """Generate, label, train and evaluate everything; write ``out/results.json`` and ``out/report.md``."""
+        target_epochs: int | None = None, workers: int = 1, data_seed: int = 2026,
+        curve: list[float] | None = None, log=print) -> dict:
+    """Generate, label, train and evaluate everything; write ``out/results.json`` and ``out/report.md``.
+
+    ``curve``: target-data minutes (e.g. 0.5, 1, 2, 4, 8) at which (a) and (c) are also trained on the
+    first sessions of target-train only (each a whole number of its sessions; at least ``min_steps``
+    optimiser steps, so that a small set is not also a short schedule): the data-saving curve."""
     if settings not in SETTINGS:
         raise ConfigError(f"--settings: {settings!r} is not one of {', '.join(SETTINGS)}")
     s = SETTINGS[settings]
@@ -180,6 +202,7 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
     target_epochs = int(target_epochs or s["target_epochs"])
     sizes = {"target-train": parse_sessions(target_train, "--target-train"),
              "target-test": parse_sessions(target_test, "--target-test"), "sim": parse_sessions(sim, "--sim")}
+    curve_sessions = curve_points(curve or [], *sizes["target-train"])
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -222,9 +245,9 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
     for name, path in (("target-train", tt), ("target-test", te), ("sim-lab", lab), ("sim-randomized", rnd)):
         results["datasets"][name] = dataset_summary(path)
 
-    def one(run_id, seed, data, epochs, init=None):
+    def one(run_id, seed, data, epochs, init=None, extra=None):
         ck = timed("train", train, data, runs_dir / f"{run_id}-s{seed}", flags, epochs, seed, init=init,
-                   cache_dir=cache, log=log)
+                   cache_dir=cache, extra=extra, log=log)
         ev = timed("eval", evaluate, ck, te, evals_dir / f"{run_id}-s{seed}.json", cache_dir=cache, log=log)
         results["runs"].setdefault(run_id, {})[str(seed)] = ev["conditions"]
         results["dark_source"] = ev.get("dark_source")
@@ -239,23 +262,145 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         one("target", seed, tcopy, target_epochs)
         one("target-exact", seed, tt, target_epochs)
     results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
+    if curve_sessions:
+        batch = settings_batch(flags)
+        ids = {}  # minutes → {arm: run id}; all of target-train at the usual epochs is the (a) / (c) run
+        for minutes, k in curve_sessions.items():
+            epochs = max(target_epochs, math.ceil(s["min_steps"] * batch / max(train_samples(tcopy, k), 1)))
+            whole = k == sizes["target-train"][0] and epochs == target_epochs
+            ids[minutes] = {arm: arm if whole else curve_run(arm, minutes) for arm in ("target", "rand+target")}
+            for seed in seeds:
+                for arm, init in (("target", None), ("rand+target", pre)):
+                    if not whole:
+                        one(ids[minutes][arm], seed, tcopy, epochs, init=init, extra=["--sessions", k])
+        results["curve"] = curve_results(evals_dir, ids, seeds)
+        plot_curve(results["curve"], out / "curve.png")
     results["timings_s"] = {**timings, "total": time.perf_counter() - t_start}
     write_json(out / "results.json", results)
     write_text(out / "report.md", report(results))
     return results
 
 
+def curve_points(minutes: list[float], n_sessions: int, session_min: float) -> dict[float, int]:
+    """{minutes: first sessions of target-train that hold them}; each a whole number of sessions."""
+    out = {}
+    for m in minutes:
+        k = m / session_min
+        if not (abs(k - round(k)) < 1e-9 and 1 <= round(k) <= n_sessions):
+            raise ConfigError(f"--curve: {m:g} min is not a whole number of the {n_sessions} target-train "
+                              f"sessions of {session_min:g} min (e.g. --target-train 16x0.5 for 0.5 … 8)")
+        out[float(m)] = round(k)
+    return dict(sorted(out.items()))
+
+
+def curve_run(arm: str, minutes: float) -> str:
+    return f"curve-{arm}-{minutes:g}min"
+
+
+def settings_batch(flags: list[str]) -> int:
+    """The batch size the ``avsim train`` flags give (--batch-size, else their --settings' default)."""
+    from avsim.train.settings import settings
+
+    if "--batch-size" in flags:
+        return int(flags[flags.index("--batch-size") + 1])
+    name = flags[flags.index("--settings") + 1] if "--settings" in flags else "paper"
+    return int(settings(name)["train"]["batch_size"])
+
+
+def train_samples(data: Path, sessions: int) -> int:
+    """Kept training samples in the first ``sessions`` sessions."""
+    from avsim import open as open_dataset
+
+    n = 0
+    for sess in open_dataset(data).sessions[:sessions]:
+        t = sess.samples
+        n += int(np.sum((t["kept"] > 0.5) & (t["split"] == "train")))
+    return n
+
+
+def _load_runs(evals_dir: Path, rid: str, seeds, cond: str, label: str = "pedestrian"):
+    from avsim.train import scores
+
+    runs = scores.condition_runs([scores.load(evals_dir / f"{rid}-s{s}.npz") for s in seeds], label, cond)
+    return (runs, *scores.selection(runs[0], cond))
+
+
+def curve_results(evals_dir: Path, ids: dict[float, dict[str, str]], seeds, cond: str = "light",
+                  n_boot: int = 1000) -> dict:
+    """Per point (minutes → {arm: run id}): AP@avg, Dx, Dy of each arm over seeds with intervals, and
+    (c) − (a); the headline: the fewest target minutes with which (c) reaches (a)'s AP at the most minutes,
+    with the interval of that difference."""
+    from avsim.train.stats import compare, summarize
+
+    points = {}
+    for m, arms in ids.items():
+        row = {}
+        for arm, rid in arms.items():
+            runs, sel, cl = _load_runs(evals_dir, rid, seeds, cond)
+            row[arm] = {k: summarize(runs, sel, cl, k, n_boot=n_boot) for k in ("AP@avg", "Dx", "Dy")}
+        row["difference"] = compare_runs(evals_dir, arms["rand+target"], arms["target"], seeds, cond=cond,
+                                         n_boot=n_boot)["AP@avg"]
+        points[f"{m:g}"] = row
+    top = max(ids)
+    ref = points[f"{top:g}"]["target"]["AP@avg"]["mean"]
+    reach = None if not ref > 0 else next(
+        (m for m in ids if points[f"{m:g}"]["rand+target"]["AP@avg"]["mean"] >= ref), None)
+    head = {"reference_minutes": top, "reference_ap": ref, "minutes": reach}
+    if reach is not None:
+        ra, sa, ca = _load_runs(evals_dir, ids[reach]["rand+target"], seeds, cond)
+        rb = _load_runs(evals_dir, ids[top]["target"], seeds, cond)[0]
+        head["difference"] = compare(ra, rb, sa, ca, "AP@avg", n_boot=n_boot)
+        head["saving"] = top / reach
+    return {"condition": cond, "points": points, "headline": head}
+
+
+def curve_headline(curve: dict) -> str:
+    """The data-saving sentence of the report."""
+    h = curve["headline"]
+    ref = f"the target-only model's {h['reference_minutes']:g}-minute AP@avg ({100 * h['reference_ap']:.1f} %)"
+    if not h["reference_ap"] > 0:
+        return f"No headline: {ref} is zero, so there is nothing to reach."
+    if h["minutes"] is None:
+        return f"Pretraining on randomized simulation does not reach {ref} at any measured amount of target data."
+    d = h["difference"]
+    return (f"Pretraining on randomized simulation reaches {ref} with {h['minutes']:g} minutes of target data "
+            f"(a {h['saving']:g}× saving; (c) at {h['minutes']:g} min − (a) at {h['reference_minutes']:g} min = "
+            f"{100 * d['diff']:+.1f} points [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}], by means over seeds).")
+
+
+def plot_curve(curve: dict, path: Path) -> None:
+    """AP@avg against target minutes (log scale), with and without pretraining, 95 % intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mins = [float(m) for m in curve["points"]]
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for arm, label in (("target", "(a) target alone"), ("rand+target", "(c) randomized sim → target")):
+        m = [curve["points"][f"{x:g}"][arm]["AP@avg"] for x in mins]
+        mean = np.array([v["mean"] for v in m]) * 100
+        err = np.array([[v["mean"] - v["lo"], v["hi"] - v["mean"]] for v in m]).T * 100
+        ax.errorbar(mins, mean, yerr=err, marker="o", capsize=3, label=label)
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(mins, [f"{x:g}" for x in mins])
+    ax.set_xlabel("target training data (minutes, teacher labels)")
+    ax.set_ylabel(f"AP@avg % ({curve['condition']}, held-out target)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def compare_runs(evals_dir: Path, a: str, b: str, seeds, cond: str = "light", label: str = "pedestrian",
                  n_boot: int = 1000) -> dict:
     """{key: :func:`avsim.train.stats.compare` of run ``a`` against run ``b``} on the held-out target
     (their seeds' per-sample scores, paired samples), for AP@avg, AP@0.30, Dx and Dy."""
-    from avsim.train import scores
     from avsim.train.stats import compare
 
-    ra = [scores.load(evals_dir / f"{a}-s{s}.npz") for s in seeds]
-    rb = [scores.load(evals_dir / f"{b}-s{s}.npz") for s in seeds]
-    ga, gb = scores.condition_runs(ra, label, cond), scores.condition_runs(rb, label, cond)
-    sel, cl = scores.selection(ga[0], cond)
+    ga, sel, cl = _load_runs(evals_dir, a, seeds, cond, label)
+    gb = _load_runs(evals_dir, b, seeds, cond, label)[0]
     return {k: compare(ga, gb, sel, cl, k, n_boot=n_boot) for k in ("AP@avg", "AP@0.30", "Dx", "Dy")}
 
 
@@ -375,6 +520,27 @@ def report(res: dict) -> str:
     L += ["", "AP: precision–recall AP over predictions ranked by the score head, 3D rotated-box IoU; mean AP over "
           "IoU 0.20 … 0.50 step 0.05; Dx, Dy: mean absolute centre error (m), LIDAR frame.", "",
           "## Verdict", "", verdict(res), "", verdict(res, key="AP@0.30"), ""]
+    curve = res.get("curve")
+    if curve:
+        L += ["## How much target data pretraining saves", "", curve_headline(curve), "",
+              f"Held-out target, {curve['condition']} samples; mean over seeds [95 % interval]; each point trains (a) "
+              "and (c) on that many minutes of teacher-labelled target data (the first sessions of target-train). "
+              "Plot: `curve.png`.", "",
+              "| target minutes | (a) AP@avg % | (c) AP@avg % | (c) − (a) points | (a) Dx / Dy m | (c) Dx / Dy m |",
+              "|---|---|---|---|---|---|"]
+        for m, row in curve["points"].items():
+            def ap(arm, row=row):
+                v = row[arm]["AP@avg"]
+                return f"{100 * v['mean']:.1f} [{100 * v['lo']:.1f}, {100 * v['hi']:.1f}]"
+
+            def dxy(arm, row=row):
+                return f"{row[arm]['Dx']['mean']:.2f} / {row[arm]['Dy']['mean']:.2f}"
+
+            d = row["difference"]
+            L.append(f"| {m} | {ap('target')} | {ap('rand+target')} | {100 * d['diff']:+.1f} "
+                     f"[{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}] → {d['verdict']} | {dxy('target')} | "
+                     f"{dxy('rand+target')} |")
+        L.append("")
     if res.get("timings_s"):
         L += ["## Wall time", "", " · ".join(f"{k} {v / 60:.1f} min" for k, v in res["timings_s"].items()), ""]
     return "\n".join(L)
@@ -400,6 +566,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target-epochs", type=int, default=None)
     ap.add_argument("--workers", type=int, default=1, help="avsim generate --workers")
     ap.add_argument("--data-seed", type=int, default=2026)
+    ap.add_argument("--curve", default=None, metavar="MINUTES",
+                    help="target-data minutes of the data-saving curve, e.g. 0.5,1,2,4,8 (with --target-train "
+                         "16x0.5); each point trains (a) and (c) on that many minutes")
     ap.add_argument("--report", default=None, help="also copy report.md here")
     args = ap.parse_args(argv)
     try:
@@ -410,7 +579,7 @@ def main(argv: list[str] | None = None) -> int:
         res = run(Path(args.out), args.settings, target_scene=args.target_scene, target_train=args.target_train,
                   target_test=args.target_test, sim=args.sim, seeds=parse_seeds(args.seeds),
                   sim_epochs=args.sim_epochs, target_epochs=args.target_epochs, workers=args.workers,
-                  data_seed=args.data_seed)
+                  data_seed=args.data_seed, curve=parse_minutes(args.curve) if args.curve else None)
     except ConfigError as exc:
         print(f"value_of_sim: error: {exc}", file=sys.stderr)
         return 2
