@@ -322,6 +322,17 @@ def test_small_cnn_trains_from_scratch_and_its_loss_falls(student_data):
     assert not torch.allclose(model.visual.backbone.body[0].weight, w0)
 
 
+def test_first_sessions_only(student_data):
+    from avsim.config import ConfigError
+    from avsim.train.data import AVSamples, DataConfig
+
+    every = AVSamples(student_data, None, DataConfig(), need_image=False, need_mask=False)
+    first = AVSamples(student_data, None, DataConfig(), need_image=False, need_mask=False, sessions=1)
+    assert first.rows == [r for r in every.rows if r[0] == 0] and first.rows
+    with pytest.raises(ConfigError, match="sessions: 2 is outside 1"):
+        AVSamples(student_data, None, DataConfig(), need_image=False, need_mask=False, sessions=2)
+
+
 def test_lr_schedule_warms_up_and_decays():
     from avsim.config import ConfigError
     from avsim.train.loop import lr_factor
