@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from avsim.train.metrics import average_precision
-from avsim.train.stats import clusters_of, compare, metric, summarize, verdict
+from avsim.train.stats import clusters_of, compare, metric, summarize, verdict, weighted
 
 
 def _run(rng, n, hit_rate, noise=0.0):
@@ -33,6 +33,19 @@ def test_metric_equals_the_direct_computation():
     assert metric(r, idx, "Dx") == pytest.approx(r["dx"].mean())
     # resampling with repeats: a sample drawn twice counts twice
     assert metric(r, np.r_[idx, idx[:1]], "Dx") == pytest.approx(np.r_[r["dx"], r["dx"][:1]].mean())
+
+
+def test_weighted_draws_equal_the_expanded_index_sets():
+    """A resample given as counts per sample scores as the index set with each sample repeated."""
+    rng = np.random.default_rng(5)
+    r = _run(rng, 120, 0.5, noise=0.7)
+    r["iou"] = rng.uniform(0, 0.7, 120)  # every threshold matters
+    w = rng.integers(0, 3, (20, 120))
+    for key in ("AP@avg", "AP@0.30", "AP@0.45", "Dx"):
+        got = weighted(r, w, key)
+        for b in range(20):
+            idx = np.repeat(np.arange(120), w[b])
+            assert got[b] == pytest.approx(metric(r, idx, key), abs=1e-12), (key, b)
 
 
 def test_clusters_are_session_stretches():

@@ -8,7 +8,7 @@ metric of a table row is then a function of an index set, so a bootstrap draw co
 The bootstrap is hierarchical: each draw resamples the training seeds (with replacement) and the
 evaluation clusters (with replacement; a cluster = one session's ``cluster_s`` stretch, since neighbouring
 0.4 s segments of one walk are not independent), and evaluates the metric on the drawn samples, averaged
-over the drawn seeds. A comparison of two rows draws the *same* clusters for both (paired), and its seeds
+over the drawn seeds. All draws are scored at once (:func:`weighted`: each draw as sample weights). A comparison of two rows draws the *same* clusters for both (paired), and its seeds
 independently per row.
 
 Rule (:func:`verdict`): a claimed "A > B" **holds** when the 95 % interval of mean(A) − mean(B) lies above
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import average_precision, average_precisions, iou_3d_pairs
+from .metrics import IOU_THRESHOLDS, average_precision, average_precisions, iou_3d_pairs
 
 CLUSTER_S = 10.0   # default bootstrap cluster: one session's 10 s of samples
 N_BOOT = 1000
@@ -54,19 +54,51 @@ def clusters_of(session: np.ndarray, t_s: np.ndarray, cluster_s: float = CLUSTER
     return np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
 
 
-def _draw_index(members: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
-    pick = rng.integers(0, len(members), len(members))
-    return np.concatenate([members[k] for k in pick]) if len(members) else np.zeros(0, int)
+def weighted(arrays: dict[str, np.ndarray], w: np.ndarray, key: str) -> np.ndarray:
+    """:func:`metric` for many resamples at once: ``w`` (B, N) holds how often each sample is drawn in
+    each resample (the expanded index sets' metrics, without expanding). AP ranks the samples once by
+    score; a sample drawn k times is k consecutive equal predictions, whose precision envelope is the one
+    at the last of them, so the AP of a draw is Σ w·hit·envelope / Σ w. Returns (B,) values."""
+    w = np.asarray(w, float)
+    n = w.sum(1)
+    if key in ("Dx", "Dy"):
+        return (w @ arrays[key.lower()]) / np.maximum(n, 1e-12)
+    order = np.argsort(-np.asarray(arrays["score"], float), kind="stable")
+    wr, iou = w[:, order], np.asarray(arrays["iou"], float)[order]
+    cnt = np.cumsum(wr, axis=1)
+    if key == "AP@avg":
+        thresholds = IOU_THRESHOLDS
+    elif key.startswith("AP@"):
+        thresholds = (float(key[3:]),)
+    else:
+        raise KeyError(f"metric: {key!r} is not AP@avg, AP@<iou>, Dx or Dy")
+    aps = []
+    for t in thresholds:
+        wh = wr * (iou >= t)
+        ctp = np.cumsum(wh, axis=1)
+        prec = np.divide(ctp, cnt, out=np.zeros_like(ctp), where=cnt > 0)
+        env = np.maximum.accumulate(prec[:, ::-1], axis=1)[:, ::-1]
+        aps.append((wh * env).sum(1) / np.maximum(n, 1e-12))
+    return np.mean(aps, axis=0)
 
 
-def _members(sel: np.ndarray, clusters: np.ndarray) -> list[np.ndarray]:
-    idx = np.flatnonzero(sel)
-    c = clusters[idx]
-    return [idx[c == k] for k in np.unique(c)]
+def _cluster_weights(sel: np.ndarray, clusters: np.ndarray, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """(n_boot, n_sel): how often each selected sample is drawn when its clusters are drawn with replacement."""
+    _, cl = np.unique(clusters[sel], return_inverse=True)
+    k = int(cl.max()) + 1 if len(cl) else 0
+    counts = np.zeros((n_boot, k))
+    if k:
+        draws = rng.integers(0, k, (n_boot, k))
+        np.add.at(counts, (np.repeat(np.arange(n_boot), k), draws.ravel()), 1)
+    return counts[:, cl.reshape(-1)]
 
 
-def _seed_mean(runs: list[dict], idx: np.ndarray, key: str, seeds: np.ndarray) -> float:
-    return float(np.mean([metric(runs[s], idx, key) for s in seeds]))
+def _boot_means(runs: list[dict], sel: np.ndarray, w: np.ndarray, key: str, rng: np.random.Generator) -> np.ndarray:
+    """(B,) resampled row metric: each draw's samples (``w``) scored per seed, averaged over seeds drawn
+    with replacement."""
+    per_seed = np.stack([weighted({k: v[sel] for k, v in r.items()}, w, key) for r in runs])  # (S, B)
+    pick = rng.integers(0, len(runs), (w.shape[0], len(runs)))
+    return per_seed[pick, np.arange(w.shape[0])[:, None]].mean(1)
 
 
 def summarize(runs: list[dict], sel: np.ndarray, clusters: np.ndarray, key: str, *, n_boot: int = N_BOOT,
@@ -76,14 +108,12 @@ def summarize(runs: list[dict], sel: np.ndarray, clusters: np.ndarray, key: str,
     runs : one :func:`per_sample` dict per training seed (same evaluation samples); sel : (N,) bool, the
     condition's samples; clusters : (N,) ids (:func:`clusters_of`)."""
     sel = np.asarray(sel, bool)
-    all_idx = np.flatnonzero(sel)
-    per_seed = [metric(r, all_idx, key) for r in runs]
+    per_seed = [metric(r, np.flatnonzero(sel), key) for r in runs]
     out = {"mean": float(np.mean(per_seed)), "seeds": per_seed,
            "sd": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else 0.0, "n": int(sel.sum())}
-    members = _members(sel, clusters)
     rng = np.random.default_rng(seed)
-    boots = np.array([_seed_mean(runs, _draw_index(members, rng), key, rng.integers(0, len(runs), len(runs)))
-                      for _ in range(n_boot)])
+    boots = _boot_means(runs, sel, _cluster_weights(sel, clusters, n_boot, rng), key, rng) if sel.any() \
+        else np.full(n_boot, np.nan)
     out["lo"], out["hi"] = _interval(boots, level)
     return out
 
@@ -97,22 +127,21 @@ def compare(a: list[dict], b: list[dict], sel: np.ndarray, clusters: np.ndarray,
 
     Paired (the same clusters drawn for both) when both are scored on the same samples ``sel``; with
     ``sel_b`` (and ``clusters_b``), B is scored on other samples (e.g. one model in light vs in the dark)
-    and its clusters are drawn independently."""
+    and its clusters are drawn independently. Seeds are drawn independently per row."""
     sel = np.asarray(sel, bool)
     paired = sel_b is None
     sel_b = sel if paired else np.asarray(sel_b, bool)
     clusters_b = clusters if clusters_b is None else clusters_b
-    diff = (_seed_mean(a, np.flatnonzero(sel), key, np.arange(len(a)))
-            - _seed_mean(b, np.flatnonzero(sel_b), key, np.arange(len(b))))
-    members_a, members_b = _members(sel, clusters), _members(sel_b, clusters_b)
+    mean = lambda runs, s: float(np.mean([metric(r, np.flatnonzero(s), key) for r in runs]))  # noqa: E731
+    diff = mean(a, sel) - mean(b, sel_b)
     rng = np.random.default_rng(seed)
-    boots = []
-    for _ in range(n_boot):
-        da = _draw_index(members_a, rng)
-        db = da if paired else _draw_index(members_b, rng)
-        boots.append(_seed_mean(a, da, key, rng.integers(0, len(a), len(a)))
-                     - _seed_mean(b, db, key, rng.integers(0, len(b), len(b))))
-    lo, hi = _interval(np.array(boots), level)
+    if sel.any() and sel_b.any():
+        wa = _cluster_weights(sel, clusters, n_boot, rng)
+        wb = wa if paired else _cluster_weights(sel_b, clusters_b, n_boot, rng)
+        boots = _boot_means(a, sel, wa, key, rng) - _boot_means(b, sel_b, wb, key, rng)
+    else:
+        boots = np.full(n_boot, np.nan)
+    lo, hi = _interval(boots, level)
     hib = key.startswith("AP") if higher_is_better is None else higher_is_better
     return {"key": key, "diff": float(diff), "lo": lo, "hi": hi, "n": int(sel.sum()), "n_b": int(sel_b.sum()),
             "paired": paired, "verdict": verdict(lo, hi, hib)}
