@@ -132,7 +132,10 @@ def compare(a: list[dict], b: list[dict], sel: np.ndarray, clusters: np.ndarray,
     paired = sel_b is None
     sel_b = sel if paired else np.asarray(sel_b, bool)
     clusters_b = clusters if clusters_b is None else clusters_b
-    mean = lambda runs, s: float(np.mean([metric(r, np.flatnonzero(s), key) for r in runs]))  # noqa: E731
+
+    def mean(runs, s):
+        return float(np.mean([metric(r, np.flatnonzero(s), key) for r in runs]))
+
     diff = mean(a, sel) - mean(b, sel_b)
     rng = np.random.default_rng(seed)
     if sel.any() and sel_b.any():
