@@ -146,7 +146,7 @@ def report(res: dict) -> str:
          "(`avsim eval --split all`), exact labels.", "",
          "Mean AP: over the checkpoints [95 % bootstrap interval over checkpoints and 10 s sample clusters] "
          "(± its half-width). Drop: baseline − suite with its interval; a drop is shown only when the "
-         "interval excludes zero.", "",
+         "interval excludes zero. The last four columns and the per-suite tables: the first checkpoint.", "",
          "| suite | walkers at once | condition | n | mean AP % | drop from the lab, points | "
          + " | ".join(h for _, h in METRICS) + " |",
          "|---|---|---|---|---|---|" + "---|" * len(METRICS)]
