@@ -94,14 +94,18 @@ def _scores(rng, n, hit_rate):
             "pedestrian|L|session": np.repeat(np.arange(4), n // 4), "pedestrian|L|t_s": np.tile(np.arange(n // 4) * 0.4, 4)}
 
 
-def test_value_of_sim_verdict_follows_the_significance_rule(tmp_path):
+def _save_runs(folder, hit_rates: dict[str, float], name: str, seed: int) -> None:
+    """Two seeds' fake scores per run id, saved as ``name.format(run=…, i=…)``.npz."""
     from avsim.train import scores
 
-    rng = np.random.default_rng(0)
-    for s in (0, 1):
-        scores.save(tmp_path / f"rand+target-s{s}.npz", _scores(rng, 400, 0.7))
-        scores.save(tmp_path / f"target-s{s}.npz", _scores(rng, 400, 0.2))
-        scores.save(tmp_path / f"same-s{s}.npz", _scores(rng, 400, 0.2))
+    rng = np.random.default_rng(seed)
+    for i in (0, 1):
+        for run, rate in hit_rates.items():
+            scores.save(folder / (name.format(run=run, i=i) + ".npz"), _scores(rng, 400, rate))
+
+
+def test_value_of_sim_verdict_follows_the_significance_rule(tmp_path):
+    _save_runs(tmp_path, {"rand+target": 0.7, "target": 0.2, "same": 0.2}, "{run}-s{i}", 0)
     res = _fake([0.30, 0.34], [0.10, 0.12])
     res["comparison"] = value_of_sim.compare_runs(tmp_path, "rand+target", "target", [0, 1], n_boot=200)
     v = value_of_sim.verdict(res)
@@ -190,13 +194,7 @@ def test_teacher_copy_trains_on_the_teacher_labels_only(tiny_dataset, tmp_path):
 
 
 def test_stress_drop_is_shown_only_outside_its_interval(tmp_path):
-    from avsim.train import scores
-
-    rng = np.random.default_rng(1)
-    for i in (0, 1):
-        scores.save(tmp_path / f"pedaware-lab-c{i}.npz", _scores(rng, 400, 0.7))
-        scores.save(tmp_path / f"stress-dark-c{i}.npz", _scores(rng, 400, 0.2))
-        scores.save(tmp_path / f"stress-noisy-c{i}.npz", _scores(rng, 400, 0.7))
+    _save_runs(tmp_path, {"pedaware-lab": 0.7, "stress-dark": 0.2, "stress-noisy": 0.7}, "{run}-c{i}", 1)
     light = {"light": _cond(0.4, n=400)}
     res = {"checkpoints": ["a", "b"], "sessions": [2, 1.0], "seed": 7, "gen_sets": ["lidar.enabled=false"],
            "suites": {t: {"scene": t, "concurrent": 1, "conditions": light}
