@@ -113,30 +113,29 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace):
     """A :class:`TrainConfig` from the parsed flags: the ``--settings`` preset, then the flags given."""
+    import dataclasses
+
     from .data import DataConfig
     from .loop import TrainConfig
-    from .models import paper_defaults
+    from .models import ModelConfig, paper_defaults
 
     preset = settings(args.settings)
 
-    def pick(name: str, section: str, default=None):
-        v = getattr(args, name)
-        return v if v is not None else preset[section].get(name, default)
+    def pick(names, section: str, config) -> dict:
+        """Each field: the flag when given, else the preset's value, else the config class's default."""
+        default = {f.name: f.default for f in dataclasses.fields(config)}
+        return {k: getattr(args, k) if getattr(args, k) is not None else preset[section].get(k, default[k])
+                for k in names}
 
-    model_keys = ("spec_size", "image_size", "seg_size", "seg_upsample", "kernels", "feature_dim", "backbone",
-                  "backbone_weights", "finetune_backbone")
-    model_defaults = {"kernels": 16, "feature_dim": 512}
-    over = {k: pick(k, "model", model_defaults.get(k)) for k in model_keys}
-    over = {k: v for k, v in over.items() if v is not None}
+    over = pick(("spec_size", "image_size", "seg_size", "seg_upsample", "kernels", "feature_dim", "backbone",
+                 "backbone_weights", "finetune_backbone"), "model", ModelConfig)
     if args.weights:
         over["backbone_weights"] = args.weights
-    train_kw = {k: pick(k, "train", d) for k, d in (("epochs", 50), ("batch_size", 16), ("lr", 1e-4),
-                                                     ("schedule", "constant"), ("warmup_epochs", 0.0),
-                                                     ("amp", False))}
+    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp"), "train", TrainConfig)
     for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536)):
         if not lo <= train_kw[name] <= hi:
             raise ConfigError(f"--{name.replace('_', '-')}: {train_kw[name]} is outside {lo} … {hi}")
-    for name, v, lo, hi in (("n_mels", args.n_mels, 8, 512), ("seg_size", over.get("seg_size", 256), 8, 1024),
+    for name, v, lo, hi in (("n_mels", args.n_mels, 8, 512), ("seg_size", over["seg_size"], 8, 1024),
                             ("kernels", over["kernels"], 1, 1024), ("feature_dim", over["feature_dim"], 8, 8192)):
         if not lo <= v <= hi:
             raise ConfigError(f"--{name.replace('_', '-')}: {v} is outside {lo} … {hi}")

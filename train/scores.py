@@ -58,17 +58,15 @@ def group(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
     return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
-def condition_runs(runs: list[dict], label: str, cond: str, prefix: str = "") -> list[dict]:
-    """Each run's arrays for a condition's group (dark conditions: group D), under ``prefix``."""
-    return [group(a, f"{prefix}{label}|{'D' if cond.startswith('dark') else 'L'}|") for a in runs]
-
-
-def selection(arrays: dict[str, np.ndarray], cond: str) -> tuple[np.ndarray, np.ndarray]:
-    """(the condition's samples, their bootstrap clusters) in one group's arrays."""
-    sel = arrays["sel"].astype(bool)
-    fov = arrays["in_fov"].astype(bool)
+def condition(runs: list[dict], label: str, cond: str, prefix: str = "") -> tuple[list[dict], np.ndarray, np.ndarray]:
+    """(each run's arrays of the condition's group — dark conditions: group D — the condition's samples,
+    their bootstrap clusters), for runs scored on the same samples; keys under ``prefix``."""
+    grouped = [group(a, f"{prefix}{label}|{'D' if cond.startswith('dark') else 'L'}|") for a in runs]
+    first = grouped[0]
+    sel = first["sel"].astype(bool)
+    fov = first["in_fov"].astype(bool)
     if cond.endswith("out of view"):
         sel = sel & ~fov
     elif cond.endswith("in view"):
         sel = sel & fov
-    return sel, clusters_of(arrays["session"], arrays["t_s"])
+    return grouped, sel, clusters_of(first["session"], first["t_s"])

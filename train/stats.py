@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import IOU_THRESHOLDS, average_precision, average_precisions, iou_3d_pairs
+from .metrics import IOU_THRESHOLDS, iou_3d_pairs
 
 CLUSTER_S = 10.0   # default bootstrap cluster: one session's 10 s of samples
 N_BOOT = 1000
@@ -38,14 +38,8 @@ def metric(arrays: dict[str, np.ndarray], idx: np.ndarray, key: str) -> float:
     """One metric on the samples ``idx`` (repeats allowed): "AP@avg", "AP@0.30" …, "Dx", "Dy"."""
     if len(idx) == 0:
         return float("nan")
-    if key in ("Dx", "Dy"):
-        return float(arrays[key.lower()][idx].mean())
-    iou, score = arrays["iou"][idx], arrays["score"][idx]
-    if key == "AP@avg":
-        return float(np.mean(average_precisions(score, iou)))
-    if key.startswith("AP@"):
-        return average_precision(score, iou >= float(key[3:]))
-    raise KeyError(f"metric: {key!r} is not AP@avg, AP@<iou>, Dx or Dy")
+    counts = np.bincount(np.asarray(idx, int), minlength=len(arrays["iou"]))
+    return float(weighted(arrays, counts[None], key)[0])
 
 
 def clusters_of(session: np.ndarray, t_s: np.ndarray, cluster_s: float = CLUSTER_S) -> np.ndarray:

@@ -124,7 +124,7 @@ def jobs(run_list, seeds) -> list[tuple[int, tuple]]:
 
 
 def _train_config(data: Path, out: Path, setting: str, name: str, mover: dict, dover: dict, seed: int,
-                  threads, epochs, max_samples, workers: int = 0, device: str = "auto"):
+                  threads, epochs, max_samples, cache_dir: Path, workers: int = 0, device: str = "auto"):
     from avsim.train.data import DataConfig
     from avsim.train.loop import TrainConfig
     from avsim.train.models import paper_defaults
@@ -137,11 +137,11 @@ def _train_config(data: Path, out: Path, setting: str, name: str, mover: dict, d
         tkw["epochs"] = int(epochs)
     return TrainConfig(data=str(data), out=str(out), seed=seed, threads=threads, max_samples=max_samples,
                        workers=workers, device=device,
-                       cache_dir=str(out.parent.parent.parent / "feature-cache"), model=mcfg,
+                       cache_dir=str(cache_dir), model=mcfg,
                        data_cfg=DataConfig(**{**s["data"], **dover}), **tkw)
 
 
-def _evaluate_run(last: Path, eval_sets: dict, max_samples, device: str = "auto") -> tuple[dict, dict]:
+def _evaluate_run(last: Path, eval_sets: dict, max_samples, cache_dir: Path, device: str = "auto") -> tuple[dict, dict]:
     """(metrics {set: {label: conditions}}, scores {f"{set}|{label}|{group}|{field}": array}): the network
     runs once per set; the other label box is scored on the same predictions (:mod:`avsim.train.scores`)."""
     from avsim.train import scores
@@ -152,7 +152,7 @@ def _evaluate_run(last: Path, eval_sets: dict, max_samples, device: str = "auto"
     metrics, arrays = {}, {}
     for set_name, (folder, split) in eval_sets.items():
         ev = evaluate(last, folder, split=split, max_samples=max_samples, keep_predictions=True, device=device,
-                      cache_dir=str(last.parent.parent.parent.parent / "feature-cache"))
+                      cache_dir=str(cache_dir))
         sc = scores.from_evaluation(ev["predictions"], avsim.open(folder).sessions, LABELS)
         arrays.update({f"{set_name}|{k}": v for k, v in sc.items()})
         metrics[set_name] = {label: _conditions(sc, label) for label in LABELS}
@@ -166,8 +166,7 @@ def _conditions(sc: dict, label: str) -> dict:
 
     out = {}
     for cond in CONDITIONS:
-        (g,) = scores.condition_runs([sc], label, cond)
-        sel, _ = scores.selection(g, cond)
+        (g,), sel, _ = scores.condition([sc], label, cond)
         idx = np.flatnonzero(sel)
         out[cond] = {"n": int(len(idx)), **{k: metric(g, idx, k) for k in KEYS}}
     return out
@@ -186,8 +185,9 @@ def run_job(data: Path, eval_sets: dict, out: Path, setting: str, run, seed: int
     rec_path = job_dir / "job.json"
     if rec_path.is_file() and (job_dir / "eval.npz").is_file():
         return json.loads(rec_path.read_text())
-    tc = _train_config(data, job_dir, setting, name, mover, dover, seed, threads, epochs, max_samples, workers,
-                       device)
+    cache_dir = out / "feature-cache"  # one frozen-backbone cache for every run of the experiment
+    tc = _train_config(data, job_dir, setting, name, mover, dover, seed, threads, epochs, max_samples, cache_dir,
+                       workers, device)
     last = job_dir / "last.pt"
     t0 = time.perf_counter()
     if not (last.is_file() and int(load_checkpoint(last)["epoch"]) >= tc.epochs):
@@ -195,7 +195,7 @@ def run_job(data: Path, eval_sets: dict, out: Path, setting: str, run, seed: int
         log(f"{rid} seed {seed}: training {name} {mover or ''}{dover or ''} for {tc.epochs} epochs")
         train(tc, progress=progress, log=log)
     t_train = time.perf_counter() - t0
-    metrics, arrays = _evaluate_run(last, eval_sets, max_samples, device)
+    metrics, arrays = _evaluate_run(last, eval_sets, max_samples, cache_dir, device)
     scores.save(job_dir / "eval.npz", arrays)
     hist = load_checkpoint(last).get("history", [])
     rec = {"run": rid, "model": name, "overrides": {**mover, **dover}, "seed": seed, "train_s": t_train,
@@ -218,9 +218,7 @@ def _scored(arrs: list[dict], set_name: str, label: str, cond: str):
     """(each seed's arrays, the condition's samples, clusters) of one run on one set and label."""
     from avsim.train import scores
 
-    rs = scores.condition_runs(arrs, label, cond, prefix=f"{set_name}|")
-    sel, cl = scores.selection(rs[0], cond)
-    return rs, sel, cl
+    return scores.condition(arrs, label, cond, prefix=f"{set_name}|")
 
 
 def analyse(out: Path, run_list, seeds, *, n_boot: int = 1000) -> dict:

@@ -321,8 +321,7 @@ def train_samples(data: Path, sessions: int) -> int:
 def _load_runs(evals_dir: Path, rid: str, seeds, cond: str, label: str = "pedestrian"):
     from avsim.train import scores
 
-    runs = scores.condition_runs([scores.load(evals_dir / f"{rid}-s{s}.npz") for s in seeds], label, cond)
-    return (runs, *scores.selection(runs[0], cond))
+    return scores.condition([scores.load(evals_dir / f"{rid}-s{s}.npz") for s in seeds], label, cond)
 
 
 def curve_results(evals_dir: Path, ids: dict[float, dict[str, str]], seeds, cond: str = "light",
