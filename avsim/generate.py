@@ -21,7 +21,7 @@ import numpy as np
 
 from . import __version__
 from .config import ConfigError, SceneConfig, SceneSpec, load_scene
-from .geometry import camera_matrix, mic_positions, world_from_camera, world_from_lidar
+from .geometry import arrival_times, camera_matrix, mic_positions, world_from_camera, world_from_lidar
 from .io.files import sha256, write_csv, write_json
 from .rng import draw_root_seed, stream
 from .samples import BOX_COLUMNS, covering_scans, nearest_frames, sample_columns, sample_times
@@ -162,8 +162,9 @@ def footstep_columns(world: World) -> dict[str, np.ndarray]:
     c = world.cfg.audio.speed_of_sound_mps
     cols = {"walker": fs["walker"], "foot": fs["foot"], "kind": fs["kind"], "t_s": fs["t_s"],
             "x": fs["pos_m"][:, 0], "y": fs["pos_m"][:, 1], "z": fs["pos_m"][:, 2]}
-    for m in range(4):
-        cols[f"t_arrival_mic{m}"] = fs["t_s"] + np.linalg.norm(fs["pos_m"] - mics[m], axis=1) / c
+    arrival = arrival_times(fs["t_s"], fs["pos_m"], mics, c)
+    for m in range(len(mics)):
+        cols[f"t_arrival_mic{m}"] = arrival[:, m]
     cols["level_db"] = fs["level_db"]
     return cols
 

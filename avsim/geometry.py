@@ -45,6 +45,13 @@ def mic_positions(cfg: SceneConfig) -> np.ndarray:
                      np.full(4, m.height_m)], axis=1)
 
 
+def arrival_times(t_s, sources_m, mics_m, c_mps: float) -> np.ndarray:
+    """(E, M) s: when sound emitted at ``t_s`` (E,) from ``sources_m`` (E, 3) reaches each of ``mics_m``
+    (M, 3) along the direct path: ``t + |source - mic| / c``."""
+    src, mics = np.asarray(sources_m, float), np.asarray(mics_m, float)
+    return np.asarray(t_s, float)[:, None] + np.linalg.norm(src[:, None] - mics[None], axis=-1) / c_mps
+
+
 def world_from_camera(cfg: SceneConfig) -> np.ndarray:
     """4×4: OpenCV camera frame → world."""
     c = cfg.camera

@@ -135,9 +135,21 @@ class SceneSpec:
         return any(isinstance(v, dict) for sec in self.sections.values() for v in sec.values())
 
     def with_overrides(self, overrides: list[str]) -> SceneSpec:
-        sections = copy.deepcopy(self.sections)
+        """The spec with ``--set section.field=value`` overrides (values read as TOML)."""
+        values = {}
         for text in overrides:
             section, name, value = parse_override(text)
+            values[f"{section}.{name}"] = value
+        return self.with_values(values)
+
+    def with_values(self, values: dict[str, Any]) -> SceneSpec:
+        """The spec with ``{"section.field": value}`` set (Python values: a number, a string, a list, or a
+        distribution table); a ConfigError names an unknown or bad one."""
+        sections = copy.deepcopy(self.sections)
+        for key, value in values.items():
+            section, dot, name = str(key).partition(".")
+            if not dot or not name:
+                raise ConfigError(f"{key}: expected section.field, e.g. audio.snr_db")
             sections.setdefault(section, {})[name] = value
         spec = SceneSpec(self.name, sections, self.description)
         spec.validate()

@@ -39,6 +39,11 @@ def check_scene(cfg) -> None:
     if z1 < w.height_range_m[1] + 0.1:
         raise ConfigError(f"room.height_z_m: {z1} m is too low for walkers up to "
                           f"{w.height_range_m[1]} m tall (walkers.height_range_m)")
+    rt60 = cfg.room.sabine_rt60_s
+    if rt60 > 0 and cfg.room.sabine_absorption(cfg.audio.speed_of_sound_mps) >= 1.0:
+        shortest = rt60 * cfg.room.sabine_absorption(cfg.audio.speed_of_sound_mps)
+        raise ConfigError(f"room.sabine_rt60_s: {rt60} s is shorter than this room can ring (Sabine needs an "
+                          f"absorption above 1); use at least {shortest:.3f} s, or 0 for the materials")
     check_occluders(cfg)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .core import param
@@ -31,6 +32,9 @@ class RoomConfig:
     ceiling_material: str = param("ceiling_plasterboard", choices=CEILING_MATERIALS)
     floor_surface: str = param("wood", choices=("concrete", "wood", "carpet"),
                                doc="what footsteps strike (footstep timbre)")
+    sabine_rt60_s: float = param(0.0, 0.0, 10.0,
+                                 doc="> 0: every surface gets one flat absorption, from Sabine's formula for "
+                                     "this reverberation time, instead of the materials; 0 = the materials")
 
     @property
     def bounds_m(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -38,3 +42,9 @@ class RoomConfig:
         hx, hy = self.length_x_m / 2, self.width_y_m / 2
         return ((self.center_x_m - hx, self.center_y_m - hy, 0.0),
                 (self.center_x_m + hx, self.center_y_m + hy, self.height_z_m))
+
+    def sabine_absorption(self, c_mps: float) -> float:
+        """The flat energy absorption α giving ``sabine_rt60_s`` by Sabine: RT60 = 24 ln(10) V / (c S α)."""
+        lx, ly, lz = self.length_x_m, self.width_y_m, self.height_z_m
+        volume, surface = lx * ly * lz, 2 * (lx * ly + lx * lz + ly * lz)
+        return 24 * math.log(10) * volume / (c_mps * surface * self.sabine_rt60_s)

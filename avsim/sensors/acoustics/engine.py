@@ -63,8 +63,8 @@ class RoomSpec:
     """Plain-data room description the engine is built from (hashable, so engines are cached).
 
     size_m : (3,) float, room extent along x, y, z; origin_m : (3,) float, world position of the room
-    corner (xmin, ymin, 0); materials : 6 pyroomacoustics material names (west, east, south, north,
-    floor, ceiling).
+    corner (xmin, ymin, 0); materials : 6 pyroomacoustics material names or flat energy absorptions
+    (west, east, south, north, floor, ceiling).
     """
 
     size_m: tuple
@@ -95,6 +95,8 @@ def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
     r, a = cfg.room, cfg.audio
     (x0, y0, _), _ = r.bounds_m
     mats = (r.wall_material,) * 4 + (r.floor_material, r.ceiling_material)
+    if r.sabine_rt60_s > 0:  # one flat absorption everywhere (pyroomacoustics takes a number as a material)
+        mats = (round(r.sabine_absorption(float(a.speed_of_sound_mps)), 12),) * 6
     pos = mic_positions(cfg) if positions_m is None else positions_m
     kw = dict(size_m=(r.length_x_m, r.width_y_m, r.height_z_m), origin_m=(x0, y0, 0.0), materials=mats,
               fs_hz=int(cfg.mics.fs_hz), c_mps=float(a.speed_of_sound_mps), order=int(a.ism_order),

@@ -189,8 +189,12 @@ def _ambient(cfg, eng, mics, clock, n_total: int, win_start, win: int, rng) -> d
                 amb_e=amb_e, self_e=self_e, p_amb=p_amb)
 
 
-def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
+def render_session(world, rng_for, progress=None, sounds=None) -> tuple[np.ndarray, dict]:
     """Render one session: (int16 (n, 4) samples, meta dict). See :func:`write_audio`.
+
+    ``sounds`` : one float array per contact of ``world.footsteps()`` (pascal at 1 m, sample 0 at the
+    contact's ``t_s``) instead of the synthesised footsteps: how :mod:`avsim.testing` renders its own
+    sources (an impulse, a chirp, a moving source as overlapping pieces) through the same engine and mix.
 
     Three independent parts run side by side (numpy and the FFTs release the GIL): the contacts' RIR
     heads, the shared late part, and the ambient noise. Each draws from its own random stream and the
@@ -225,7 +229,8 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
     # (ImportError: cannot import name 'PytestTester' from partially initialized module ...).
     _pra()
     with ThreadPoolExecutor(max_workers=2) as pool:
-        sounds_job = pool.submit(_contact_sounds, world, fs, rng_for("audio.footsteps"))
+        sounds_job = (pool.submit(_contact_sounds, world, fs, rng_for("audio.footsteps")) if sounds is None
+                      else pool.submit(lambda: [np.asarray(x, np.float32) for x in sounds]))
         eng = engine_for(room_spec(cfg))
         noise_job = (pool.submit(_ambient, cfg, eng, mics, clock, n_total, win_start, win, rng_noise)
                      if a.noise_enabled else None)
@@ -293,7 +298,7 @@ def render_session(world, rng_for, progress=None) -> tuple[np.ndarray, dict]:
                        "clock_offset_s": clock.tolist(), "true_positions_m": mics.tolist()},
         "filter_delay_samples": int(d0),
         "filter_delay_compensated": True,
-        "footstep_source": "bank" if a.footstep_bank_dir else "synth",
+        "footstep_source": "given" if sounds is not None else "bank" if a.footstep_bank_dir else "synth",
         "level_window_s": float(a.level_window_s),
         "footstep_columns": {f"snr_db_mic{m}": snr[:, m] for m in range(4)},
     }
