@@ -1,8 +1,17 @@
-"""Frames, rig poses and the pinhole projection.
+"""Frames, rig poses and the camera model (pinhole K + Brown–Conrady lens), in numpy only.
 
 World frame: metres, z up, origin on the floor below the rig centre, x forward (camera's optical axis
 at zero yaw), y left. Camera frame: OpenCV (x right, y down, z forward). LIDAR frame: x forward, y left,
 z up. Points are rows: ``(n, 3)``.
+
+Pixels follow OpenCV: centres at integer coordinates, ``u`` right, ``v`` down. The lens acts on
+normalised coordinates ``(x, y) = (X/Z, Y/Z)`` of the camera frame, as OpenCV's:
+``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)``,
+``y_d = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y``.
+A world point is **in view** (:func:`in_image`; the label D of samples.csv, camera.csv and the teacher)
+when it is at least :data:`MIN_DEPTH_M` in front of the camera, its distorted pixel lies inside the image
+(within half a pixel of the border centres), and that pixel really shows it: undistorting the pixel gives
+back its ray (a strong lens folds rays from far outside the field of view back into the image).
 """
 
 from __future__ import annotations
@@ -11,7 +20,9 @@ import math
 
 import numpy as np
 
-from .config import SceneConfig
+from .config import CameraConfig, SceneConfig
+
+MIN_DEPTH_M = 0.01  # a point nearer the camera plane than this is not in view
 
 
 def rot_z(yaw_rad: float) -> np.ndarray:
@@ -94,8 +105,73 @@ def project(K: np.ndarray, world_from_cam: np.ndarray, points: np.ndarray) -> tu
 
 
 def in_view(cfg: SceneConfig, points: np.ndarray) -> np.ndarray:
-    """Whether world ``points`` (n, 3) lie in front of the camera and inside its image (bool, n)."""
-    uv, z = project(camera_matrix(cfg), world_from_camera(cfg), points)
+    """(n,) bool: world ``points`` (n, 3) in view of the scene's camera, lens included (:func:`in_image`)."""
     c = cfg.camera
-    return ((z > 0) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= c.width_px - 0.5)
-            & (uv[..., 1] >= -0.5) & (uv[..., 1] <= c.height_px - 0.5))
+    return in_image(camera_matrix(cfg), world_from_camera(cfg), distortion_coeffs(c), c.width_px, c.height_px,
+                    points)
+
+
+# --- the lens ------------------------------------------------------------------------------------------
+
+def distortion_coeffs(cam: CameraConfig) -> np.ndarray:
+    """(5,) float: OpenCV order k1, k2, p1, p2, k3."""
+    return np.array([cam.k1, cam.k2, cam.p1, cam.p2, cam.k3], dtype=float)
+
+
+def has_distortion(dist: np.ndarray) -> bool:
+    return bool(np.any(np.asarray(dist) != 0.0))
+
+
+def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Distort normalised coordinates ``xy`` (..., 2) → (..., 2)."""
+    k1, k2, p1, p2, k3 = dist
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([xd, yd], axis=-1)
+
+
+def undistort(xy_d: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndarray:
+    """Invert :func:`distort` by fixed-point iteration (OpenCV's ``undistortPoints`` scheme)."""
+    k1, k2, p1, p2, k3 = dist
+    xy = np.array(xy_d, dtype=float, copy=True)
+    for _ in range(iterations):
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        xy = np.stack([(xy_d[..., 0] - dx) / radial, (xy_d[..., 1] - dy) / radial], axis=-1)
+    return xy
+
+
+def project_distorted(K: np.ndarray, world_from_cam: np.ndarray, dist: np.ndarray,
+                      points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (n, 2) of the *distorted* image and depth (n,) along the optical axis, for world
+    ``points`` (n, 3). With zero distortion this equals :func:`project`."""
+    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
+    pc = (np.asarray(points, float) - t) @ R
+    z = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = pc[..., :2] / z[..., None]
+    if has_distortion(dist):
+        xy = distort(xy, dist)
+    return xy * np.diag(K)[:2] + K[:2, 2], z
+
+
+def in_image(K: np.ndarray, world_from_cam: np.ndarray, dist: np.ndarray, width: int, height: int,
+             points: np.ndarray) -> np.ndarray:
+    """(n,) bool: world ``points`` (n, 3) in view of the camera, lens included (the rule in the module
+    docstring)."""
+    uv, z = project_distorted(K, world_from_cam, dist, points)
+    with np.errstate(invalid="ignore"):
+        ok = ((z > MIN_DEPTH_M) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= width - 0.5)
+              & (uv[..., 1] >= -0.5) & (uv[..., 1] <= height - 0.5))
+    if has_distortion(dist) and ok.any():
+        pc = (np.asarray(points, float)[ok] - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
+        xy = pc[:, :2] / pc[:, 2:3]
+        back = undistort((uv[ok] - K[:2, 2]) / np.diag(K)[:2], dist)
+        ok[np.flatnonzero(ok)] = np.max(np.abs(back - xy), axis=-1) < 1e-3
+    return ok

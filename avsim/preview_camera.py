@@ -45,7 +45,7 @@ def _boxes_at(traj: list[dict], t: float) -> dict[int, np.ndarray]:
 
 def _box_edges_2d(box: np.ndarray, K: np.ndarray, T: np.ndarray, dist: np.ndarray) -> list:
     """Pixel segments of the box's 12 edges, clipped to the camera's near plane (z > 5 cm)."""
-    from .sensors.camera_sensor import distort
+    from .geometry import distort
     x, y, z, l, w, h, yaw = box
     c, s = math.cos(yaw), math.sin(yaw)
     loc = _CORNERS * [l, w, h]

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError
+from .geometry import in_image, project_distorted, transform
 from .samples import BOX_COLUMNS
 
 #: Columns of ``teacher.csv`` (one row per detection per sample; a sample without one gets det = -1).
@@ -335,18 +336,17 @@ class Calibration:
 
     def project_lidar(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (n, 2) and camera depth (n,) of LIDAR-frame points (n, 3), through the lens."""
-        from .sensors.camera_sensor import project_distorted  # noqa: PLC0415  (numpy only)
+        return project_distorted(self.K, self.world_from_camera, self.dist, self.world(pts))
 
-        world = np.asarray(pts, float) @ self.world_from_lidar[:3, :3].T + self.world_from_lidar[:3, 3]
-        return project_distorted(self.K, self.world_from_camera, self.dist, world)
+    def world(self, pts: np.ndarray) -> np.ndarray:
+        """World points of LIDAR-frame points (n, 3)."""
+        return transform(self.world_from_lidar, np.asarray(pts, float))
 
 
 def box_in_view(box: np.ndarray, calib: Calibration) -> bool:
-    """D: the box centre lies in front of the camera and projects inside the image (the exact label's
-    rule, ``avsim.geometry.in_view`` of the centre)."""
-    uv, z = calib.project_lidar(np.asarray(box, float)[None, :3])
-    u, v = uv[0]
-    return bool(z[0] > 0 and -0.5 <= u <= calib.width - 0.5 and -0.5 <= v <= calib.height - 0.5)
+    """D: the box centre is in view, lens included (the exact label's rule, :func:`avsim.geometry.in_image`)."""
+    return bool(in_image(calib.K, calib.world_from_camera, calib.dist, calib.width, calib.height,
+                         calib.world(np.asarray(box, float)[None, :3]))[0])
 
 
 def box_silhouette(box: np.ndarray, calib: Calibration, near_m: float = 0.05) -> np.ndarray:

@@ -22,7 +22,7 @@ from avsim.geometry import camera_matrix, invert, project, transform, vfov_deg, 
 from avsim.rng import stream
 from avsim.samples import nearest_frames, sample_times
 from avsim.sensors.camera import CameraRenderer, write_camera
-from avsim.sensors.camera_sensor import distort, project_distorted, undistort
+from avsim.geometry import distort, project_distorted, undistort
 from avsim.world import build_world, draw_individual
 from avsim.world.bodies import BOXES, pose_bodies
 

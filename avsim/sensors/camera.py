@@ -38,16 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import SceneConfig
-from ..geometry import camera_matrix, world_from_camera
-from .camera_sensor import (
-    Exposure,
-    Sensor,
-    distortion_coeffs,
-    lens_map,
-    project_distorted,
-    remap_bilinear,
-    remap_nearest,
-)
+from ..geometry import camera_matrix, distortion_coeffs, in_image, world_from_camera
+from .camera_sensor import Exposure, Sensor, lens_map, remap_bilinear, remap_nearest
 
 _GL_BACKEND: str | None = None
 
@@ -511,11 +503,8 @@ class CameraRenderer:
         return np.concatenate([lo, hi], axis=1)
 
     def in_image(self, pts: np.ndarray) -> np.ndarray:
-        """(n,) bool: world points in front of the camera (z > 1 cm) that land inside the output image."""
-        uv, z = project_distorted(self.K, self.world_from_camera, self.dist, pts)
-        with np.errstate(invalid="ignore"):
-            return ((z > 0.01) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= self.width - 0.5)
-                    & (uv[:, 1] >= -0.5) & (uv[:, 1] <= self.height - 0.5))
+        """(n,) bool: world points in view of this camera (:func:`avsim.geometry.in_image`)."""
+        return in_image(self.K, self.world_from_camera, self.dist, self.width, self.height, pts)
 
     def meta(self) -> dict:
         cam = self.cfg.camera

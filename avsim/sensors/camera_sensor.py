@@ -1,10 +1,7 @@
-"""The camera's lens and image sensor, in numpy only: Brown–Conrady distortion and a photon-counting
-sensor (exposure, gain, shot and read noise, 8-bit quantisation).
-
-Pixel convention: OpenCV's — pixel centres at integer coordinates, ``u`` right, ``v`` down. Distortion
-acts on normalised image coordinates ``(x, y) = (X/Z, Y/Z)`` of the OpenCV camera frame, as in OpenCV:
-``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)``,
-``y_d = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y``.
+"""The camera's lens map and image sensor, in numpy only: the remap from the distorted output image
+to a padded pinhole render, and a photon-counting sensor (exposure, gain, shot and read noise, 8-bit
+quantisation). The lens model itself (distortion, projection, what is in view) is in
+:mod:`avsim.geometry`.
 """
 
 from __future__ import annotations
@@ -15,56 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import CameraConfig
+from ..geometry import distort, has_distortion, undistort
 
-# --- lens -------------------------------------------------------------------------------------------
-
-def distortion_coeffs(cam: CameraConfig) -> np.ndarray:
-    """(5,) float: OpenCV order k1, k2, p1, p2, k3."""
-    return np.array([cam.k1, cam.k2, cam.p1, cam.p2, cam.k3], dtype=float)
-
-
-def has_distortion(dist: np.ndarray) -> bool:
-    return bool(np.any(np.asarray(dist) != 0.0))
-
-
-def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Distort normalised coordinates ``xy`` (..., 2) → (..., 2)."""
-    k1, k2, p1, p2, k3 = dist
-    x, y = xy[..., 0], xy[..., 1]
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([xd, yd], axis=-1)
-
-
-def undistort(xy_d: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndarray:
-    """Invert :func:`distort` by fixed-point iteration (OpenCV's ``undistortPoints`` scheme)."""
-    k1, k2, p1, p2, k3 = dist
-    xy = np.array(xy_d, dtype=float, copy=True)
-    for _ in range(iterations):
-        x, y = xy[..., 0], xy[..., 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        xy = np.stack([(xy_d[..., 0] - dx) / radial, (xy_d[..., 1] - dy) / radial], axis=-1)
-    return xy
-
-
-def project_distorted(K: np.ndarray, world_from_cam: np.ndarray, dist: np.ndarray,
-                      points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (n, 2) of the *distorted* image and depth (n,) along the optical axis, for world
-    ``points`` (n, 3). With zero distortion this equals ``avsim.geometry.project``."""
-    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
-    pc = (np.asarray(points, float) - t) @ R
-    z = pc[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = pc[..., :2] / z[..., None]
-    if has_distortion(dist):
-        xy = distort(xy, dist)
-    return xy * np.diag(K)[:2] + K[:2, 2], z
-
+# --- lens map ---------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class LensMap:
