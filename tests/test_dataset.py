@@ -111,6 +111,35 @@ def test_flipped_byte_fails_verify_naming_the_file(full, tmp_path):
     assert run_cli("verify", str(copy)).returncode == 0
 
 
+def test_verify_reports_paths_that_leave_the_dataset_without_opening_them(full, tmp_path, monkeypatch):
+    import shutil
+
+    from PIL import Image
+
+    from avsim.io.verify import verify
+
+    copy = tmp_path / "ds"
+    shutil.copytree(full, copy)
+    outside = tmp_path / "outside.png"
+    Image.new("RGB", (96, 54)).save(outside)
+    cam = copy / "session_000" / "camera.csv"
+    lines = cam.read_text().splitlines()
+    lines[1] = lines[1].replace(lines[1].split(",")[2], "../../outside.png", 1)
+    cam.write_text("\n".join(lines) + "\n")
+    data = json.loads((copy / "dataset.json").read_text())
+    data["sessions"].append({**data["sessions"][0], "dir": "../.."})
+    (copy / "dataset.json").write_text(json.dumps(data))
+    opened = []
+    real_open = Image.open
+    monkeypatch.setattr(Image, "open", lambda p, *a, **k: opened.append(str(p)) or real_open(p, *a, **k))
+    problems = verify(copy)
+    assert any("session_000/camera.csv file: '../../outside.png' leaves" in p for p in problems), problems
+    assert any("dataset.json sessions[2].dir: '../..' leaves" in p for p in problems), problems
+    assert opened and not any("outside" in p for p in opened)
+    proc = run_cli("verify", str(copy), check=False)
+    assert proc.returncode != 0 and "leaves" in proc.stderr
+
+
 def test_sigkill_then_resume_equals_an_uninterrupted_run(full, tmp_path):
     out = tmp_path / "ds"
     cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.1", "--seed",

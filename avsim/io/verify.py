@@ -7,12 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.files import read_csv, sha256
+from ..config import ConfigError
+from ..io.files import read_csv, safe_join, sha256
 
 
 def verify(root: str | Path, progress=None) -> list[str]:
-    """Every problem found, as a message naming the file (empty when the dataset is intact)."""
-    root = Path(root)
+    """Every problem found, as a message naming the file (empty when the dataset is intact). Paths the
+    dataset names are untrusted: one that leaves its folder is reported, never opened."""
+    root = Path(root).resolve()
     problems: list[str] = []
     path = root / "dataset.json"
     if not path.is_file():
@@ -23,17 +25,20 @@ def verify(root: str | Path, progress=None) -> list[str]:
         return [f"{path}: not valid JSON ({exc})"]
     files = manifest.get("files", {})
     for i, (rel, digest) in enumerate(sorted(files.items())):
-        target = (root / rel).resolve()
-        if root.resolve() not in target.parents:
-            problems.append(f"dataset.json: path {rel!r} leaves the dataset folder")
+        target = _inside(root, rel, "dataset.json files", problems)
+        if target is None:
+            pass
         elif not target.is_file():
             problems.append(f"{rel}: missing")
         elif sha256(target) != digest:
             problems.append(f"{rel}: checksum mismatch (the file changed since it was written)")
         if progress:
             progress(i + 1, len(files))
-    for s in manifest.get("sessions", []):
-        d = root / str(s.get("dir", ""))
+    for k, s in enumerate(manifest.get("sessions", [])):
+        d = _inside(root, s.get("dir") if isinstance(s, dict) else None, f"dataset.json sessions[{k}].dir",
+                    problems)
+        if d is None:
+            continue
         listed = {r for r in files if r.startswith(f"{s.get('dir')}/")}
         if d.is_dir():
             for p in sorted(d.rglob("*")):
@@ -42,6 +47,15 @@ def verify(root: str | Path, progress=None) -> list[str]:
                     problems.append(f"{rel}: not in the manifest")
         problems += _check_session(root, d)
     return problems
+
+
+def _inside(root: Path, rel, what: str, out: list[str]) -> Path | None:
+    """``root / rel`` when it stays inside ``root``; else None, with the problem noted (nothing opened)."""
+    try:
+        return safe_join(root, str(rel) if isinstance(rel, str) else rel, what)  # (numpy str → str)
+    except ConfigError as exc:
+        out.append(str(exc))
+        return None
 
 
 def _table(d: Path, file: str, name: str, out: list[str]):
@@ -82,7 +96,9 @@ def _check_session(root: Path, d: Path) -> list[str]:
         w, h = meta["camera"]["width"], meta["camera"]["height"]
         for col in ("file", "mask_file"):
             for rel in frames.get(col, []):
-                p = d / str(rel)
+                p = _inside(d, rel, f"{name}/camera.csv {col}", out)
+                if p is None:
+                    continue
                 try:
                     with Image.open(p) as im:
                         if im.size != (w, h):
@@ -93,8 +109,11 @@ def _check_session(root: Path, d: Path) -> list[str]:
     if scans is not None:
         shape = (len(meta["lidar"]["beam_altitude_deg"]), meta["lidar"]["columns"])
         for rel in scans.get("file", []):
+            p = _inside(d, rel, f"{name}/lidar.csv file", out)
+            if p is None:
+                continue
             try:
-                arr = np.load(d / str(rel), mmap_mode="r", allow_pickle=False)
+                arr = np.load(p, mmap_mode="r", allow_pickle=False)
                 if arr.shape != shape or arr.dtype.names is None or "instance" not in arr.dtype.names:
                     out.append(f"{name}/{rel}: shape {arr.shape}, fields {arr.dtype.names}; "
                                f"expected {shape} with x y z range intensity ring t_offset instance")
