@@ -384,6 +384,26 @@ def test_cli_cpu_settings_and_flags_over_them(student_data, tmp_path):
     assert ped["conditions"]["light"]["Dx"] != tight["conditions"]["light"]["Dx"]
 
 
+def test_resumed_training_equals_an_uninterrupted_run(student_data, tmp_path):
+    """Stopped after epoch 1 and resumed: the same loss curve and the same weights, bit for bit (the
+    shuffle generator and the dropout RNG are in the checkpoint)."""
+    common = ["--data", str(student_data), "--settings", "tiny", "--model", "avpedaware", "--quiet",
+              "--threads", "1", "--epochs", "3"]
+    assert _cli("train", *common, "--out", str(tmp_path / "whole")).returncode == 0
+    p = _cli("train", *common[:-1], "1", "--out", str(tmp_path / "part"))
+    assert p.returncode == 0, p.stderr
+    p = _cli("train", *common, "--out", str(tmp_path / "part"), "--resume")
+    assert p.returncode == 0, p.stderr
+    whole = torch.load(tmp_path / "whole" / "last.pt", weights_only=True)
+    part = torch.load(tmp_path / "part" / "last.pt", weights_only=True)
+    drop = ("samples_per_s",)
+    assert [{k: v for k, v in h.items() if k not in drop} for h in part["history"]] == \
+        [{k: v for k, v in h.items() if k not in drop} for h in whole["history"]]
+    assert whole["state_dict"].keys() == part["state_dict"].keys()
+    for k, v in whole["state_dict"].items():
+        assert torch.equal(v, part["state_dict"][k]), k
+
+
 def test_cli_train_resume_eval_smoke(student_data, tmp_path):
     run = tmp_path / "run"
     cache = tmp_path / "cache"

@@ -265,6 +265,9 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
     g = torch.Generator().manual_seed(tc.seed)
+    if ck is not None and "rng" in ck:  # the shuffle and dropout continue where the run stopped
+        g.set_state(ck["rng"]["loader"])
+        torch.set_rng_state(ck["rng"]["torch"])
     sampler = torch.utils.data.distributed.DistributedSampler(train_ds, seed=tc.seed) if ddp else None
     loader = torch.utils.data.DataLoader(train_ds, batch_size=tc.batch_size, shuffle=sampler is None,
                                          sampler=sampler, generator=g, num_workers=tc.workers,
@@ -313,7 +316,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                 rec.update(validate(model, val_ds, device, tc.batch_size, loss_kw))
             history.append(rec)
             if rank == 0:
-                save_checkpoint(out, model, opt, mcfg, dcfg, tc, epoch + 1, history)
+                save_checkpoint(out, model, opt, mcfg, dcfg, tc, epoch + 1, history, g)
             if not bar and rank == 0:
                 log(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in rec.items()}))
     finally:
@@ -322,7 +325,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
         if ddp:
             torch.distributed.destroy_process_group()
     if rank == 0 and not last.is_file():
-        save_checkpoint(out, model, opt, mcfg, dcfg, tc, start_epoch, history)
+        save_checkpoint(out, model, opt, mcfg, dcfg, tc, start_epoch, history, g)
     return {"checkpoint": str(last), "history": history, "model": model, "data_config": dcfg}
 
 
@@ -345,8 +348,10 @@ def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> di
 
 
 def save_checkpoint(out: Path, model, opt, mcfg: ModelConfig, dcfg: DataConfig, tc: TrainConfig,
-                    epoch: int, history: list) -> Path:
-    """``out/last.pt`` (atomically replaced): weights, optimiser, the three configs, epoch, history."""
+                    epoch: int, history: list, loader_rng: torch.Generator) -> Path:
+    """``out/last.pt`` (atomically replaced): weights, optimiser, the three configs, epoch, history, and the
+    random states (the loader's shuffle generator, torch's global one for dropout), so that ``--resume``
+    continues exactly as an uninterrupted run would."""
     from avsim import __version__
 
     out.mkdir(parents=True, exist_ok=True)
@@ -356,7 +361,8 @@ def save_checkpoint(out: Path, model, opt, mcfg: ModelConfig, dcfg: DataConfig, 
     ck = {"version": CHECKPOINT_VERSION, "avsim_version": __version__, "torch_version": str(torch.__version__),
           "model_config": mcfg.to_dict(), "data_config": dataclasses.asdict(dcfg), "train_config": tcd,
           "epoch": int(epoch), "history": _plain(history), "state_dict": model.state_dict(),
-          "optimizer": opt.state_dict()}
+          "optimizer": opt.state_dict(),
+          "rng": {"loader": loader_rng.get_state(), "torch": torch.get_rng_state()}}
     path = out / "last.pt"
     tmp = out / f".last.pt.{os.getpid()}.tmp"
     torch.save(ck, tmp)
