@@ -110,7 +110,9 @@ class Session:
         idx = np.flatnonzero(self.scans.get("scan", np.zeros(0)) == scan)
         if not len(idx):
             raise KeyError(f"{self.id}: LIDAR scan {scan} was not cast")
-        return np.load(_inside(self.dir, str(self.scans["file"][int(idx[0])])), allow_pickle=False)
+        from .io.scans import read_scan  # noqa: PLC0415
+
+        return read_scan(_inside(self.dir, str(self.scans["file"][int(idx[0])])), self.meta.get("lidar"))
 
 
 class Dataset:

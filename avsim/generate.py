@@ -28,7 +28,7 @@ from .samples import BOX_COLUMNS, covering_scans, nearest_frames, sample_columns
 from .samples import FORMATS as SAMPLE_FORMATS
 from .world import World, build_world, draw_individual
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: compact LIDAR scans (lidar/NNNNNN.npz); 1: structured .npy scans
 RUN_FILE = ".avsim-run.json"
 TMP_DIR = ".partial"
 # (meta.json key, module, writer) for each sensor; each writer is write_x(world, dir, rng_for) -> dict
@@ -254,7 +254,9 @@ def estimate_bytes(cfg: SceneConfig, duration_s: float) -> int:
     if lid.enabled:
         scans = (len(np.unique(covering_scans(centres, lid.rate_hz, duration_s))) if only_samples
                  else math.floor(duration_s * lid.rate_hz + 1e-9))
-        total += scans * (lid.beams * lid.columns * 28 + 128)  # one 28-byte record per beam and column
+        # compact scans (avsim.io.scans): ≈ 1.5 bytes per beam and column with the default 2 cm range
+        # noise (measured 97 kB per 64 × 1024 scan); the 2.2 here is an upper estimate
+        total += scans * (lid.beams * lid.columns * 2.2 + 700)
     return int(total)
 
 

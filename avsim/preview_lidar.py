@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .io.kitti import ExportError, Trajectories, _inside, _read_csv, box_corners, scan_labels
+from .io.scans import read_scan
 
 BACKGROUND = (0.62, 0.62, 0.62)
 
@@ -41,13 +42,13 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
     if not rows:
         raise ValueError(f"scan_index: scan {scan_index} is not in {sdir / 'lidar.csv'}")
     row = rows[0]
-    scan = np.load(_inside(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file"), allow_pickle=False)
-    t_s = float(row["t_s"])
-    ok = scan["range"] > 0
-    x, y, inst = scan["x"][ok], scan["y"][ok], scan["instance"][ok]
     meta = {}
     if (sdir / "meta.json").is_file():
         meta = json.loads((sdir / "meta.json").read_text())
+    scan = read_scan(_inside(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file"), meta.get("lidar"))
+    t_s = float(row["t_s"])
+    ok = scan["range"] > 0
+    x, y, inst = scan["x"][ok], scan["y"][ok], scan["instance"][ok]
     T = np.asarray((meta.get("lidar") or {}).get("world_from_lidar", np.eye(4)), dtype=float)
     boxes = []
     if (sdir / "trajectory.csv").is_file():

@@ -37,6 +37,18 @@ def tiny_dataset(tmp_path_factory) -> Path:
     return out
 
 
+def load_scan(path) -> np.ndarray:
+    """A scan file of a session folder (``<session>/lidar/NNNNNN.npz`` or ``.npy``), decoded with that
+    session's meta.json."""
+    import json
+
+    from avsim.io.scans import read_scan
+
+    path = Path(path)
+    meta = path.parent.parent / "meta.json"
+    return read_scan(path, json.loads(meta.read_text())["lidar"] if meta.is_file() else None)
+
+
 def run_cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     """Run the real ``avsim`` command line in a subprocess."""
     proc = subprocess.run([sys.executable, "-m", "avsim", *args], capture_output=True, text=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import load_scan, run_cli
 from PIL import Image
 
 from avsim.config import ConfigError
@@ -98,7 +98,7 @@ def test_layout_parses_like_the_released_loader(ds, exported):
             assert item["detect"].dtype == np.int64 and item["detect"] == smp["in_fov"][k]
             # LIDAR: the covering scan's returns, N × 4 float32
             srow = int(np.flatnonzero(lid["scan"] == smp["scan"][k])[0])
-            assert np.array_equal(item["lidar"], flat_points(np.load(sdir / lid["file"][srow])))
+            assert np.array_equal(item["lidar"], flat_points(load_scan(sdir / lid["file"][srow])))
     index = read_csv(exported / "index.csv")
     assert int(index["listed"].sum()) == len(lines["train"]) + len(lines["val"])
     assert len(index["idx"]) == len(smp["sample"])                 # every sample's clip is written

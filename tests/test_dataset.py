@@ -98,7 +98,7 @@ def test_flipped_byte_fails_verify_naming_the_file(full, tmp_path):
     shutil.copytree(full, copy)
     data = json.loads((copy / "dataset.json").read_text())
     for rel in ("session_000/audio.wav", "session_001/camera/000001.jpg", "session_000/samples.csv",
-                "session_001/lidar/000000.npy"):
+                "session_001/lidar/000000.npz"):
         assert rel in data["files"]
         p = copy / rel
         b = bytearray(p.read_bytes())

@@ -33,7 +33,7 @@ def gen(out, *extra, seed="5", people="3", minutes="0.5"):
 
 def test_layout_and_manifest(motion_dataset):
     data = json.loads((motion_dataset / "dataset.json").read_text())
-    assert data["seed"] == 7 and data["schema_version"] == 1
+    assert data["seed"] == 7 and data["schema_version"] == 2
     assert [s["id"] for s in data["sessions"]] == ["session_000", "session_001"]
     assert all(s["duration_s"] == 360.0 and s["walkers"] == 1 for s in data["sessions"])
     for rel, digest in data["files"].items():
@@ -157,7 +157,7 @@ def test_space_estimate_covers_what_a_session_writes(tiny_dataset):
     for i, s in enumerate(data["sessions"]):
         root = tiny_dataset / s["dir"]
         written = sum(p.stat().st_size for p in root.rglob("*")
-                      if p.suffix in (".wav", ".jpg", ".png", ".npy"))
+                      if p.suffix in (".wav", ".jpg", ".png", ".npz"))
         est = estimate_bytes(session_config(spec, data["seed"], i), s["duration_s"])
         assert written <= est <= 2 * written
 

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import load_scan
 from test_lidar import fake_pose, fake_world, make_cfg, person_like, rng_for
 
 from avsim.geometry import camera_matrix, world_from_camera, world_from_lidar
@@ -53,7 +54,7 @@ def dataset(tmp_path_factory):
 def _expected_boxes(root, cfg, walkers, session, scan, sdir=None):
     """Independently: the walker's box at the median firing time of its points, in the LIDAR frame."""
     sdir = sdir or root / f"session_{session:03d}"
-    s = np.load(sdir / "lidar" / f"{scan:06d}.npy")
+    s = load_scan(sdir / "lidar" / f"{scan:06d}.npz")
     T = world_from_lidar(cfg)
     out = {}
     for k, w in enumerate(walkers):
@@ -180,7 +181,7 @@ def test_untrusted_paths_never_leave_the_dataset(dataset, tmp_path):
     (bad / "dataset.json").write_text(json.dumps({"sessions": [{"id": "x", "dir": "session_001"}]}))
     rows = (bad / "session_001" / "lidar.csv").read_text().splitlines()
     np.save(tmp_path / "evil.npy", np.zeros(3))
-    rows[1] = rows[1].replace("lidar/000000.npy", "../../evil.npy")
+    rows[1] = rows[1].replace("lidar/000000.npz", "../../evil.npy")
     (bad / "session_001" / "lidar.csv").write_text("\n".join(rows) + "\n")
     with pytest.raises(K.ExportError, match="lidar.csv: file"):
         K.export_openpcdet(bad, tmp_path / "o2")

@@ -18,6 +18,7 @@ import pytest
 
 from avsim.config import ConfigError, load_scene
 from avsim.geometry import transform, world_from_lidar
+from avsim.io.scans import ScanLayout, decode_scan
 from avsim.sensors import lidar as L
 
 NOISE_OFF = ["lidar.range_noise_std_m=0.0", "lidar.range_quantum_m=0.0", "lidar.dropout_probability=0.0"]
@@ -434,8 +435,9 @@ def test_write_lidar_files_and_scan_selection(tmp_path):
         rows = list(csv.DictReader(fh))
     assert [int(r["scan"]) for r in rows] == [0, 1, 2]
     assert float(rows[1]["t_s"]) == pytest.approx(0.1)
+    layout = ScanLayout.from_meta(meta)
     for r in rows:
-        s = np.load(tmp_path / "a" / r["file"])
+        s = decode_scan((tmp_path / "a" / r["file"]).read_bytes(), layout)
         assert s.shape == (16, 512) and s.dtype == L.SCAN_DTYPE
         assert int(r["points"]) == (s["range"] > 0).sum()
         assert int(r["points_walker_1"]) == (s["instance"] == 2).sum() > 0
@@ -444,12 +446,12 @@ def test_write_lidar_files_and_scan_selection(tmp_path):
         assert key in meta
     # a subset gives the same bytes for the scans it casts
     L.write_lidar(world, tmp_path / "b", rng_for, scans=np.array([2]), pose_fn=fake_pose)
-    assert (tmp_path / "b" / "lidar" / "000002.npy").read_bytes() == \
-        (tmp_path / "a" / "lidar" / "000002.npy").read_bytes()
-    assert not (tmp_path / "b" / "lidar" / "000000.npy").exists()
+    assert (tmp_path / "b" / "lidar" / "000002.npz").read_bytes() == \
+        (tmp_path / "a" / "lidar" / "000002.npz").read_bytes()
+    assert not (tmp_path / "b" / "lidar" / "000000.npz").exists()
     with pytest.raises(ValueError, match="scans"):
         L.write_lidar(world, tmp_path / "c", rng_for, scans=np.array([3]), pose_fn=fake_pose)
-    flat = L.flat_points(np.load(tmp_path / "a" / "lidar" / "000000.npy"))
+    flat = L.flat_points(decode_scan((tmp_path / "a" / "lidar" / "000000.npz").read_bytes(), layout))
     assert flat.dtype == np.float32 and flat.shape == (int(rows[0]["points"]), 4)
 
 
@@ -514,3 +516,38 @@ def test_rig_parts_are_hit_through_embree():
         gap = np.minimum(gap, g)
     assert gap.max() < 1e-3
     assert (scan["instance"][near] == 0).all()
+
+
+@pytest.mark.parametrize("sets", [(), ("lidar.beam_origin_offset_mm=15.806",), ("lidar.range_quantum_m=0",)])
+def test_compact_scans_decode_to_the_cast_scans_bit_for_bit(tmp_path, sets):
+    """Every scan of a session: read back through meta.json equals what the caster produced (the old
+    layout's array) in every field; x, y, z are r·(beam direction) to 0.1 mm from the beam tables."""
+    cfg = make_cfg("lidar.columns=512", "lidar.beams=32", *sets)
+    walkers = [person_like((1.5, 0.3, 0), vel=(0.2, 1.2, 0)), person_like((-1.2, -0.8, 0), vel=(1.3, 0, 0))]
+    world = fake_world(cfg, walkers, duration_s=1.0)
+    meta = json.loads(json.dumps(L.write_lidar(world, tmp_path, rng_for, pose_fn=fake_pose)))  # as on disk
+    caster = L.LidarCaster(cfg, fake_pose)
+    base = int(rng_for("lidar").integers(0, 2 ** 63 - 1))
+    layout = ScanLayout.from_meta(meta)
+    alt = np.deg2rad(np.asarray(meta["beam_altitude_deg"]))[:, None]
+    enc = 2 * np.pi * (1 - np.arange(meta["columns"]) / meta["columns"])
+    n = meta["lidar_origin_to_beam_origin_mm"] / 1000
+    for j in range(10):
+        want = caster.scan(j, walkers, L.scan_rng(base, j))
+        got = decode_scan((tmp_path / "lidar" / f"{j:06d}.npz").read_bytes(), layout)
+        assert got.dtype == L.SCAN_DTYPE and got.tobytes() == want.tobytes(), j
+        hit = got["range"] > 0
+        assert hit.mean() > 0.9 and (got["instance"] > 0).any()
+        along = got["range"].astype(float) - n
+        expect_x = along * np.cos(alt) * np.cos(enc) + n * np.cos(enc)
+        expect_z = along * np.sin(alt) + 0 * enc
+        assert np.abs(np.where(hit, got["x"] - expect_x, 0)).max() < 1e-4
+        assert np.abs(np.where(hit, got["z"] - expect_z, 0)).max() < 1e-4
+        if cfg.lidar.range_quantum_m > 0:  # ranges on the 3 mm grid, exactly
+            code = np.rint(got["range"] / 0.003)
+            assert np.array_equal(code.astype(np.float32) * np.float32(0.003), got["range"])
+        # intensity on its 1/65535 grid: within half a step of the unrounded value
+        t, inten, _ = caster.cast_geometry(j, walkers)
+        assert np.abs(np.where(hit, got["intensity"] - inten, 0)).max() <= 0.5 / 65535 + 1e-7
+    size = np.mean([p.stat().st_size for p in (tmp_path / "lidar").glob("*.npz")])
+    assert size < 32 * 512 * 28 / 8  # at least 8x smaller than the 28-byte records

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("rosbags")
 sf = pytest.importorskip("soundfile")
-from conftest import run_cli
+from conftest import load_scan, run_cli
 from PIL import Image
 from rosbags.highlevel import AnyReader
 
@@ -123,7 +123,7 @@ def test_export_reads_back(rig, bags, fmt):
     layout = {f.name: (f.offset, f.datatype) for f in cloud.fields}
     assert layout == {"x": (0, 7), "y": (4, 7), "z": (8, 7), "intensity": (16, 7), "t": (20, 6),
                       "reflectivity": (24, 4), "ring": (26, 4), "ambient": (28, 4), "range": (32, 6)}
-    scan = np.load(s / lid["file"][3])
+    scan = load_scan(s / lid["file"][3])
     data = np.asarray(cloud.data, np.uint8).reshape(64, 512, 48)
 
     def field(off, dt):
@@ -169,7 +169,7 @@ def test_ingest_reproduces_the_source(rig, bags, fmt, tmp_path):
     ls, ld = read_csv(src / "lidar.csv"), read_csv(dst / "lidar.csv")
     assert np.array_equal(ls["scan"], ld["scan"]) and np.array_equal(ls["points"], ld["points"])
     for f_src, f_dst in zip(ls["file"], ld["file"]):
-        p, q = np.load(src / f_src), np.load(dst / f_dst)
+        p, q = load_scan(src / f_src), load_scan(dst / f_dst)
         assert p.dtype == q.dtype and p.shape == q.shape
         for name in ("x", "y", "z", "intensity", "ring"):
             assert np.array_equal(p[name], q[name]), name
@@ -210,7 +210,7 @@ def test_ingest_raw_images_and_a_bag_without_avsim_meta(rig, tmp_path):
         assert cd["file"][i].endswith(".png")
         with Image.open(src / cs["file"][i]) as a, Image.open(dst / cd["file"][i]) as b:
             assert np.array_equal(np.asarray(a.convert("RGB")), np.asarray(b))
-    scan_s, scan_d = np.load(src / "lidar" / "000004.npy"), np.load(dst / "lidar" / "000004.npy")
+    scan_s, scan_d = load_scan(src / "lidar" / "000004.npz"), load_scan(dst / "lidar" / "000004.npy")
     assert np.max(np.abs(scan_s["intensity"] - scan_d["intensity"])) <= 0.005 + 1e-7
     # the beam table recovered from the points' elevations (beam origins off the axis shift it a little)
     est = np.array([np.nan if a is None else a for a in md["lidar"]["beam_altitude_deg"]])
@@ -320,8 +320,8 @@ def test_export_bad_input(rig, tmp_path):
         export_rosbag(rig, tmp_path / "o1", "ros3")
     broken = tmp_path / "broken"
     shutil.copytree(rig, broken)
-    (broken / "session_000" / "lidar" / "000005.npy").unlink()
-    with pytest.raises(ConfigError, match="000005.npy"):
+    (broken / "session_000" / "lidar" / "000005.npz").unlink()
+    with pytest.raises(ConfigError, match="000005.npz"):
         export_rosbag(broken, tmp_path / "o2", "ros1")
     assert not (tmp_path / "o2").exists() or not any((tmp_path / "o2").iterdir())
     # an existing bag is not replaced without overwrite

@@ -48,6 +48,7 @@ import numpy as np
 
 from ..config import ConfigError
 from .files import safe_join
+from .scans import read_scan
 
 CLASS = "Pedestrian"
 #: KITTI's camera-from-LIDAR rotation: camera x = −LIDAR y, camera y = −LIDAR z, camera z = LIDAR x.
@@ -202,11 +203,11 @@ def iter_frames(dataset_dir: Path, min_points: int = 1) -> Iterator[Frame]:
             except (KeyError, ValueError):
                 raise ExportError(f"{sdir / 'lidar.csv'}: scan, t_s: expected numbers, got {row}") from None
             path = _inside(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file")
-            if path.suffix != ".npy":
-                raise ExportError(f"{sdir / 'lidar.csv'}: file: {row['file']!r} is not a .npy file")
+            if path.suffix not in (".npy", ".npz"):
+                raise ExportError(f"{sdir / 'lidar.csv'}: file: {row['file']!r} is not a scan (.npz, .npy)")
             try:
-                scan = np.load(path, allow_pickle=False)
-            except (OSError, ValueError) as exc:
+                scan = read_scan(path, meta.get("lidar"))
+            except (OSError, ValueError, KeyError) as exc:
                 raise ExportError(f"{path}: cannot read the scan: {exc}") from None
             yield Frame(sid, scan_idx, t_s, flat_points(scan),
                         scan_labels(scan, t_s, traj, T, min_points), meta)

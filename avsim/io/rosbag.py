@@ -66,6 +66,7 @@ import numpy as np
 from .. import __version__
 from ..config import ConfigError
 from .files import check_output_dir, read_csv, safe_join, sha256, staged_dir, write_csv, write_json
+from .scans import read_scan
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
 EPOCH_NS = 1_700_000_000 * 10**9
@@ -318,8 +319,8 @@ class _Session:
             cols = _table(sdir / "lidar.csv", ("scan", "t_s", "file"))
             for j, t, f in zip(cols["scan"], cols["t_s"], cols["file"]):
                 p = _inside(sdir, str(f), f"{sdir / 'lidar.csv'}: file")
-                if not p.is_file() or p.suffix != ".npy":
-                    raise ConfigError(f"{sdir / 'lidar.csv'}: file {f!r} is missing or not .npy")
+                if not p.is_file() or p.suffix not in (".npy", ".npz"):
+                    raise ConfigError(f"{sdir / 'lidar.csv'}: file {f!r} is missing or not a scan (.npz, .npy)")
                 self.scans.append((int(j), float(t), p))
         if self.wav is None and not self.frames and not self.scans:
             raise ConfigError(f"{sdir}: no audio.wav, camera.csv or lidar.csv to export")
@@ -435,8 +436,8 @@ def _session_events(s: _Session, epoch_ns: int, chunk_s: float, images: str, m: 
 
         def cloud(ns=ns, path=path):
             try:
-                scan = np.load(path, allow_pickle=False)
-            except (OSError, ValueError) as exc:
+                scan = read_scan(path, s.meta.get("lidar"))
+            except (OSError, ValueError, KeyError) as exc:
                 raise ConfigError(f"{path}: cannot read the scan ({exc})") from None
             names = scan.dtype.names or ()
             if scan.ndim != 2 or not {"x", "y", "z", "range", "intensity", "ring", "t_offset"} <= set(names):

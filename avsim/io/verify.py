@@ -113,12 +113,9 @@ def _check_session(root: Path, d: Path) -> list[str]:
             if p is None:
                 continue
             try:
-                arr = np.load(p, mmap_mode="r", allow_pickle=False)
-                if arr.shape != shape or arr.dtype.names is None or "instance" not in arr.dtype.names:
-                    out.append(f"{name}/{rel}: shape {arr.shape}, fields {arr.dtype.names}; "
-                               f"expected {shape} with x y z range intensity ring t_offset instance")
+                out += _check_scan(p, shape, f"{name}/{rel}")
             except Exception:  # noqa: BLE001
-                out.append(f"{name}/{rel}: missing or not a .npy array")
+                out.append(f"{name}/{rel}: missing or not a scan (.npz compact, or .npy)")
     smp = _table(d, "samples.csv", name, out)
     if smp is not None:
         if frames is not None and len(smp.get("frame", [])):
@@ -130,3 +127,19 @@ def _check_session(root: Path, d: Path) -> list[str]:
             if len(missing):
                 out.append(f"{name}/samples.csv: scans {missing[:5].astype(int).tolist()} are not in lidar.csv")
     return out
+
+
+def _check_scan(p: Path, shape: tuple[int, int], name: str) -> list[str]:
+    """A scan file's layout without decoding it (the checksum already vouches for its bytes)."""
+    if p.suffix == ".npz":
+        with np.load(p, allow_pickle=False) as z:
+            members = set(z.files)
+            need = {"intensity_code", "instance"} | ({"range_code"} if "range_code" in members else {"range"})
+            if not need <= members or z["instance"].shape != shape:
+                return [f"{name}: members {sorted(members)}; expected {sorted(need)} of shape {shape}"]
+        return []
+    arr = np.load(p, mmap_mode="r", allow_pickle=False)
+    if arr.shape != shape or arr.dtype.names is None or "instance" not in arr.dtype.names:
+        return [f"{name}: shape {arr.shape}, fields {arr.dtype.names}; "
+                f"expected {shape} with x y z range intensity ring t_offset instance"]
+    return []

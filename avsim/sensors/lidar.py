@@ -41,13 +41,7 @@ import numpy as np
 from ..config import ConfigError, SceneConfig
 from ..config.core import to_dict
 from ..geometry import world_from_lidar
-
-#: One point of an organised scan; the .npy files hold arrays of shape (beams, columns) of this dtype.
-#: x, y, z: metres, LIDAR frame; range: metres (Ouster convention, above; 0 = no return); intensity: 0..1;
-#: ring: beam index, 0 = top; t_offset: seconds from the scan's start (the column's firing time);
-#: instance: 0 = background (or no return), walker index + 1.
-SCAN_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("range", "<f4"), ("intensity", "<f4"),
-                       ("ring", "<u2"), ("t_offset", "<f4"), ("instance", "<u2")])
+from ..io.scans import SCAN_DTYPE, ScanLayout, encode_scan, intensity_code, intensity_value
 
 #: Columns per culling knot: a walker's parts are posed at knots this many columns apart (6.25 ms at
 #: 1024 × 10 Hz) and each column between two knots is tested against the union of both knots' azimuth
@@ -571,13 +565,11 @@ class LidarCaster:
         self.static_t = np.where(rig, t_rig, t_room)
         self.static_intensity = np.where(rig, i_rig, i_room)
         self._refl: dict[int, np.ndarray] = {}
-        # the parts of every scan that do not change: ring, t_offset; float32 beam directions
-        self._template = np.zeros((m.beams, m.columns), dtype=SCAN_DTYPE)
-        self._template["ring"] = np.arange(m.beams, dtype=np.uint16)[:, None]
-        self._template["t_offset"] = self.t_offset[None, :]
-        self._template_bytes = self._template.view(np.uint8)
-        self._dirs32 = [np.ascontiguousarray(self.dirs_lidar[..., i], dtype=np.float32) for i in range(3)]
-        self._origins32 = [self.origins_lidar[None, :, i].astype(np.float32) for i in range(3)]
+        # what every scan shares (ring, t_offset, float32 beam directions): the layout a reader rebuilds
+        # from meta.json to decode the compact files
+        self.layout = ScanLayout.from_tables(m.altitude_deg, m.azimuth_deg, m.origin_offset_m, m.columns,
+                                             m.rate_hz, cfg.lidar.range_quantum_m)
+        self._template_bytes = self.layout.template().view(np.uint8)
 
     # -- walkers ------------------------------------------------------------------------------------
     def candidate_columns(self, walker: Any, t0) -> tuple[np.ndarray, np.ndarray]:
@@ -669,13 +661,8 @@ class LidarCaster:
         if lc.dropout_probability > 0:
             keep &= rng.random(t.shape, dtype=np.float32) >= lc.dropout_probability
         out = self._template_bytes.copy().view(SCAN_DTYPE)     # a plain memcpy (fast)
-        along = np.where(keep, r - np.float32(n), np.float32(0.0))
-        for i, name in enumerate("xyz"):
-            np.multiply(along, self._dirs32[i], out=out[name])
-            if n:
-                out[name] += self._origins32[i] * keep
-        np.multiply(r, keep, out=out["range"], where=keep)
-        np.multiply(inten, keep, out=out["intensity"], casting="unsafe")
+        self.layout.fill(out, r, keep)
+        out["intensity"] = intensity_value(intensity_code(inten * keep))  # on the stored 1/65535 grid
         np.multiply(inst, keep, out=out["instance"], casting="unsafe")
         return out
 
@@ -698,7 +685,8 @@ class LidarCaster:
             "column_time": "scan/rate_hz + column/(columns*rate_hz) s",
             "range_convention": "ouster: range = lidar_origin_to_beam_origin + distance along the beam; "
                                 "0 = no return",
-            "intensity": "reflectivity * |cos(incidence)|, 0..1 (range-independent remission)",
+            "intensity": "reflectivity * |cos(incidence)|, 0..1 (range-independent remission), rounded to "
+                         "1/65535",
             "t_offset_unit": "s",
             "fields": {name: SCAN_DTYPE[name].str for name in SCAN_DTYPE.names},
             "range_noise_std_m": lc.range_noise_std_m, "range_quantum_m": lc.range_quantum_m,
@@ -747,8 +735,8 @@ def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.rando
     """Cast and write one session's scans.
 
     world : has ``cfg``, ``duration_s`` and ``walkers`` (walker k → instance k + 1);
-    session_dir : the session's folder; writes ``lidar/NNNNNN.npy`` (NNNNNN = scan index; arrays of
-    shape (beams, columns), :data:`SCAN_DTYPE`) and ``lidar.csv`` (scan, t_s = scan start, t_end_s,
+    session_dir : the session's folder; writes ``lidar/NNNNNN.npz`` (NNNNNN = scan index; compact scans
+    of shape (beams, columns), :data:`SCAN_DTYPE` once read by :func:`avsim.io.scans.read_scan`) and ``lidar.csv`` (scan, t_s = scan start, t_end_s,
     file, points, then points_walker_k per walker);
     rng_for : named Generators; the LIDAR draws from ``rng_for("lidar")`` once (a per-scan seed base);
     scans : scan indices to cast (None: all floor(duration · rate) scans, every ``scan_stride``-th);
@@ -771,8 +759,8 @@ def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.rando
         t, inten, inst = caster.cast_geometry(batch, walkers)
         for i, j in enumerate(batch):
             scan = caster.measure(t[i], inten[i], inst[i], scan_rng(base, int(j)))
-            rel = f"lidar/{int(j):06d}.npy"
-            np.save(session_dir / rel, scan)
+            rel = f"lidar/{int(j):06d}.npz"
+            (session_dir / rel).write_bytes(encode_scan(scan, caster.layout))
             counts = np.bincount(scan["instance"].ravel(), minlength=len(walkers) + 1)
             rows.append([int(j), f"{j / cfg.lidar.rate_hz:.6f}", f"{(j + 1) / cfg.lidar.rate_hz:.6f}", rel,
                          int((scan["range"] > 0).sum())] + [int(c) for c in counts[1:len(walkers) + 1]])
@@ -785,7 +773,8 @@ def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.rando
         w.writerows(rows)
     meta = caster.meta()
     meta.update({"scans_total": scan_count(world.duration_s, cfg.lidar.rate_hz),
-                 "scans_written": len(chosen), "file_pattern": "lidar/{scan:06d}.npy",
+                 "scans_written": len(chosen), "file_pattern": "lidar/{scan:06d}.npz",
+                 "scan_format": caster.layout.meta(),
                  "label_time": "each point is labelled with the body posed at its column's firing time "
                                "(t_s + t_offset)"})
     return meta
