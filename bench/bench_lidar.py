@@ -5,8 +5,8 @@ trimesh's pure-Python intersector on the same scene, in the same run.
 
 Runs on one core (BLAS / OpenMP threads pinned to 1 before numpy loads). "ours" is the full sensor:
 every column's rays against the walkers posed at that column's own firing time, plus range noise,
-quantisation and dropout (``LidarCaster.cast_geometry`` + ``measure``; writing the .npy files is not
-timed). The other backends see the scene *frozen* at one instant per scan (they cannot pose per column
+quantisation and dropout (``LidarCaster.cast_geometry`` + ``measure``; writing the files is timed
+apart: compact .npz against the structured .npy, size, write and read per scan). The other backends see the scene *frozen* at one instant per scan (they cannot pose per column
 at a useful speed, FACTS.md), so they do strictly less work; their hits are also compared with ours on
 that frozen scene.
 
@@ -215,6 +215,8 @@ def main() -> None:
           f"{ours_cpu * 1e3:.2f} ms/scan CPU (whole session; batch {args.batch})")
     print(f"  points per scan on walkers: {', '.join(f'{h / n_scans:.0f}' for h in hits[1:])}")
 
+    storage(caster, world, n_scans)
+
     # the same scene frozen at one instant, for the other backends
     j = n_scans // 2
     t_mid = (j + 0.5) / lc.rate_hz
@@ -273,6 +275,42 @@ def main() -> None:
     print(f"walker rays in the frozen scan: {walker_rays}; goal ≤ 10 ms per scan on one core: "
           f"{'met' if ours_cpu <= 0.010 else 'not met'} in CPU time ({ours_cpu * 1e3:.2f} ms; wall "
           f"{ours_wall * 1e3:.2f} ms with load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+
+
+def storage(caster, world, n_scans: int, n: int = 60) -> None:
+    """Compact scans (avsim.io.scans) against the structured .npy (schema 1), same scans, same run:
+    bytes, write time (encode + file) and read time (file + decode) per scan."""
+    import tempfile
+    from pathlib import Path
+
+    from avsim.io.scans import encode_scan, read_scan
+
+    meta = {**caster.meta(), "scan_format": caster.layout.meta()}
+    picks = np.linspace(0, n_scans - 1, min(n, n_scans)).astype(int)
+    scans = [caster.scan(int(j), world.walkers, scan_rng(7, int(j))) for j in picks]
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        res = {}
+        for kind in ("npy", "npz"):
+            w0 = time.perf_counter()
+            for j, scan in zip(picks, scans):
+                if kind == "npy":
+                    np.save(d / f"{j:06d}.npy", scan)
+                else:
+                    (d / f"{j:06d}.npz").write_bytes(encode_scan(scan, caster.layout))
+            w = (time.perf_counter() - w0) / len(picks)
+            r0 = time.perf_counter()
+            back = [read_scan(d / f"{j:06d}.{kind}", meta) for j in picks]
+            r = (time.perf_counter() - r0) / len(picks)
+            assert all(a.tobytes() == b.tobytes() for a, b in zip(back, scans))
+            size = np.mean([(d / f"{j:06d}.{kind}").stat().st_size for j in picks])
+            res[kind] = (size, w, r)
+    print(f"\nstorage, {len(picks)} scans of the session (bit-exact round trip):")
+    for kind, label in (("npy", "structured .npy (schema 1)"), ("npz", "compact .npz (schema 2)")):
+        size, w, r = res[kind]
+        print(f"  {label:28s} {size / 1e3:8.1f} kB/scan, write {w * 1e3:5.2f} ms, read {r * 1e3:5.2f} ms")
+    (s1, w1, r1), (s2, w2, r2) = res["npy"], res["npz"]
+    print(f"  ratios npy / npz: size {s1 / s2:.1f}x, write {w1 / w2:.2f}x, read {r1 / r2:.2f}x")
 
 
 def _take(b, n):

@@ -7,8 +7,9 @@ t_offset from the column. So a scan file holds those three, each as byte planes 
 every little-endian value, which deflate compresses better than interleaved bytes), in a standard numpy
 ``.npz`` (a zip archive of ``.npy`` members, deflate level 1; ``np.load(path)`` opens it, no pickle):
 
-* ``range_code`` (2, B, W) uint8: ``code = plane0 | plane1 << 8``, range = float32(code) · float32(q),
-  0 = no return (where the sensor has no quantum, ``range`` (4, B, W) uint8: the float32 bytes);
+* ``range_lo``, ``range_hi`` (B, W) uint8: ``code = lo | hi << 8``, range = float32(code) · float32(q),
+  0 = no return; the low byte is range noise that deflate cannot shrink, so it is stored as it is (where
+  the sensor has no quantum, ``range`` (4, B, W) uint8: the float32 bytes' planes);
 * ``intensity_code`` (2, B, W) uint8: intensity = float32(code) · float32(1 / 65535);
 * ``instance`` (B, W) uint8: 0 = background or no return, walker index + 1.
 
@@ -115,7 +116,7 @@ class ScanLayout:
     def meta(self) -> dict:
         return {"format": FORMAT, "file": "lidar/{scan:06d}.npz", "range_quantum_m": self.range_quantum_m,
                 "origin_offset_m": self.offset_m, "intensity_levels": INTENSITY_LEVELS,
-                "members": {"range_code": "(2, B, W) uint8 byte planes of uint16 codes, range = code * q",
+                "members": {"range_lo, range_hi": "(B, W) uint8 bytes of uint16 codes, range = code * q",
                             "intensity_code": "(2, B, W) uint8 byte planes, intensity = code / 65535",
                             "instance": "(B, W) uint8"}}
 
@@ -139,14 +140,15 @@ def _unplanes(p: np.ndarray, dtype) -> np.ndarray:
 def encode_scan(scan: np.ndarray, layout: ScanLayout) -> bytes:
     """The ``.npz`` bytes of ``scan``; ValueError if it does not lie on the layout's grids (nothing lost)."""
     q = layout.range_quantum_m
-    members = {}
+    members, stored = {}, set()
     code = None
     if q > 0 and math.isfinite(q):
         code64 = np.rint(scan["range"].astype(np.float64) / q)
         if code64.max(initial=0) <= 65535:
             code = code64.astype(np.uint16)
     if code is not None and np.array_equal(code.astype(np.float32) * np.float32(q), scan["range"]):
-        members["range_code"] = _planes(code)
+        members["range_lo"], members["range_hi"] = _planes(code)
+        stored.add("range_lo")
     else:
         members["range"] = _planes(scan["range"].astype(np.float32))
     icode = intensity_code(scan["intensity"])
@@ -159,8 +161,11 @@ def encode_scan(scan: np.ndarray, layout: ScanLayout) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         for name, arr in members.items():
-            with zf.open(f"{name}.npy", "w") as fh:
-                np.lib.format.write_array(fh, arr, allow_pickle=False)
+            member = io.BytesIO()
+            np.lib.format.write_array(member, arr, allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))  # same bytes every run
+            zf.writestr(info, member.getvalue(), compresslevel=1,
+                        compress_type=zipfile.ZIP_STORED if name in stored else zipfile.ZIP_DEFLATED)
     return buf.getvalue()
 
 
@@ -168,13 +173,13 @@ def decode_scan(source, layout: ScanLayout) -> np.ndarray:
     """The (B, W) :data:`SCAN_DTYPE` scan of ``.npz`` bytes or a path (see the module docstring)."""
     with np.load(io.BytesIO(source) if isinstance(source, bytes) else source, allow_pickle=False) as z:
         names = set(z.files)
-        if "range_code" in names:
-            code = _unplanes(z["range_code"], np.uint16)
+        if "range_lo" in names:
+            code = _unplanes(np.stack([z["range_lo"], z["range_hi"]]), np.uint16)
             r = code.astype(np.float32) * np.float32(layout.range_quantum_m)
         elif "range" in names:
             r = _unplanes(z["range"], np.float32)
         else:
-            raise ValueError("not an avsim scan: no range_code or range member")
+            raise ValueError("not an avsim scan: no range_lo / range_hi or range member")
         icode = _unplanes(z["intensity_code"], np.uint16)
         inst = z["instance"]
     if r.shape != layout.shape or icode.shape != r.shape or inst.shape != r.shape:

@@ -134,7 +134,8 @@ def _check_scan(p: Path, shape: tuple[int, int], name: str) -> list[str]:
     if p.suffix == ".npz":
         with np.load(p, allow_pickle=False) as z:
             members = set(z.files)
-            need = {"intensity_code", "instance"} | ({"range_code"} if "range_code" in members else {"range"})
+            need = {"intensity_code", "instance"} | ({"range_lo", "range_hi"} if "range_lo" in members
+                                                      else {"range"})
             if not need <= members or z["instance"].shape != shape:
                 return [f"{name}: members {sorted(members)}; expected {sorted(need)} of shape {shape}"]
         return []
