@@ -22,7 +22,7 @@ import numpy as np
 from . import __version__
 from .config import ConfigError, SceneConfig, SceneSpec, load_scene
 from .geometry import arrival_times, camera_matrix, mic_positions, world_from_camera, world_from_lidar
-from .io.files import sha256, write_csv, write_json
+from .io.files import output_lock, sha256, write_csv, write_json
 from .rng import draw_root_seed, stream
 from .samples import BOX_COLUMNS, covering_scans, nearest_frames, sample_columns, sample_times
 from .samples import FORMATS as SAMPLE_FORMATS
@@ -30,6 +30,7 @@ from .world import World, build_world, draw_individual
 
 SCHEMA_VERSION = 2  # 2: compact LIDAR scans (lidar/NNNNNN.npz); 1: structured .npy scans
 RUN_FILE = ".avsim-run.json"
+LOCK_FILE = ".avsim-lock"  # one writer per output folder (avsim.io.files.output_lock)
 TMP_DIR = ".partial"
 # (meta.json key, module, writer) for each sensor; each writer is write_x(world, dir, rng_for) -> dict
 SENSORS = (("audio", "avsim.sensors.acoustics", "write_audio"),
@@ -288,7 +289,7 @@ def prepare_output(req: Request, overwrite: bool, resume: bool) -> None:
         parent = parent.parent
     if not os.access(parent, os.W_OK):
         raise ConfigError(f"--out {out}: {parent} is not writable")
-    if not out.exists() or not any(out.iterdir()):
+    if not out.exists() or not any(p.name != LOCK_FILE for p in out.iterdir()):
         return
     run_file = out / RUN_FILE
     if resume:
@@ -338,16 +339,31 @@ def manifest(req: Request, sessions: list[dict], command: str, files: dict[str, 
 
 def generate(req: Request, overwrite: bool = False, resume: bool = False, command: str = "",
              progress: bool = True) -> dict:
-    """Write the whole dataset; returns the manifest (also written as ``dataset.json``)."""
+    """Write the whole dataset; returns the manifest (also written as ``dataset.json``). One process at
+    a time writes a folder: a second one (generate, --resume) is refused with a ConfigError."""
     prepare_output(req, overwrite, resume)
+    created = not req.out.exists()
+    req.out.mkdir(parents=True, exist_ok=True)
+    try:
+        with output_lock(req.out / LOCK_FILE, f"--out {req.out}"):
+            prepare_output(req, overwrite, resume)  # again, now that no other writer can change the folder
+            return _generate(req, overwrite, resume, command, progress)
+    except ConfigError:  # refused (e.g. no room on the disk): leave no folder this call made
+        if created and [p.name for p in req.out.iterdir()] == [LOCK_FILE]:
+            shutil.rmtree(req.out, ignore_errors=True)
+        raise
+
+
+def _generate(req: Request, overwrite: bool, resume: bool, command: str, progress: bool) -> dict:
     out = req.out
     n = len(req.sessions)
     # sessions to write: all of them, or with --resume those without a finished meta.json
     todo = [i for i in range(n) if not (resume and (out / session_name(i) / "meta.json").is_file())]
     check_free_space(req, todo, overwrite)
-    if overwrite and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        for p in out.iterdir():  # everything but the lock this process holds
+            if p.name != LOCK_FILE:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     write_json(out / RUN_FILE, req.identity())
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     results: dict[int, dict] = {}

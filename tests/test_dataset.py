@@ -158,6 +158,28 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(full, tmp_path):
     assert _files(out) == _files(full)
 
 
+def test_a_second_writer_is_refused_and_a_killed_run_leaves_no_stuck_lock(full, tmp_path):
+    """Killed mid-run (its lock dies with it), then two --resume runs at once: one is refused with exit 2
+    and touches nothing, the other completes the same dataset as an uninterrupted run."""
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.1", "--seed",
+           "3", "--out", str(out), "--quiet", *TINY]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "session_000" / "meta.json").is_file():
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (out / ".avsim-lock").is_file() and not (out / "dataset.json").exists()
+    runs = [subprocess.Popen([*cmd, "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for _ in range(2)]
+    results = sorted((p.wait(), p.stderr.read()) for p in runs)
+    assert [rc for rc, _ in results] == [0, 2], results
+    assert "another avsim process is writing it" in results[1][1]
+    assert run_cli("verify", str(out)).returncode == 0
+    assert _files(out) == _files(full)
+
+
 def test_workers_do_not_change_the_files(full, tmp_path):
     tiny(tmp_path / "w2", "--workers", "2")
     assert _files(tmp_path / "w2") == _files(full)

@@ -64,6 +64,31 @@ def check_output_dir(out: Path, overwrite: bool, marker: str, what: str) -> None
             raise ConfigError(f"{out}: does not look like {what} (no {marker}); refusing to replace it")
 
 
+@contextmanager
+def output_lock(path: Path, what: str):
+    """Hold an exclusive lock on the file ``path`` while one process writes ``what``: a second writer is
+    refused at once (ConfigError naming ``what``). The lock is the kernel's (flock), so a run that is
+    killed, even with SIGKILL, leaves nothing stuck; the file itself stays, empty (so two runs of the
+    same seed still write the same bytes). Where flock does not exist (Windows) nothing is locked."""
+    from ..config import ConfigError  # noqa: PLC0415
+
+    try:
+        import fcntl  # noqa: PLC0415
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"{what}: another avsim process is writing it; wait for it to finish (or "
+                              "stop it) and run again") from None
+        yield
+    finally:
+        os.close(fd)
+
+
 def replace_dir(tmp: Path, out: Path) -> None:
     """Move the finished folder ``tmp`` onto ``out``, replacing any old ``out`` (renames only)."""
     tmp, out = Path(tmp), Path(out)
