@@ -8,14 +8,16 @@ the number of workers or the order in which sessions finish.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import os
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 
@@ -174,8 +176,10 @@ FORMATS = {name: "%.9f" for name in ("t_s", "t_arrival_mic0", "t_arrival_mic1", 
                                      "t_arrival_mic3")}
 
 
-def run_session(req: Request, index: int) -> dict:
-    """Simulate and write session ``index`` (into a temporary folder, then renamed into place)."""
+def run_session(req: Request, index: int, report=None) -> dict:
+    """Simulate and write session ``index`` (into a temporary folder, then renamed into place).
+
+    ``report(index, sensor, fraction)``, if given, hears how far each sensor has come (0..1)."""
     persons = req.sessions[index]
     cfg = session_config(req.scene, req.seed, index)
     people = [draw_individual(p, cfg.walkers, stream(req.seed, "person", p, "body")) for p in persons]
@@ -199,7 +203,8 @@ def run_session(req: Request, index: int) -> dict:
         if not getattr(cfg, key).enabled:
             continue
         writer = getattr(importlib.import_module(module), func)
-        result = writer(world, tmp, _rng_for(req.seed, index), **selection[key])
+        progress = (lambda done, total, key=key: report(index, key, done / max(total, 1))) if report else None
+        result = writer(world, tmp, _rng_for(req.seed, index), progress=progress, **selection[key])
         extra = result.pop("footstep_columns", {})
         steps.update(extra)
         if key == "audio" and "rt60_s" in result:  # the engine's measured broadband T30
@@ -372,19 +377,15 @@ def _generate(req: Request, overwrite: bool, resume: bool, command: str, progres
             results[i] = {"id": session_name(i), "dir": session_name(i),
                           "walkers": len(req.sessions[i]), "persons": req.sessions[i],
                           "duration_s": req.duration_s}
-    with _progress(progress, n, n - len(todo)) as advance:
+    with Progress(progress, req, todo) as bar:
         if req.ray is not None:
-            results.update(_run_on_ray(req, todo, advance))
+            results.update(_run_on_ray(req, todo, bar.finished))
         elif req.workers == 1 or len(todo) <= 1:
             for i in todo:
-                results[i] = run_session(req, i)
-                advance()
+                results[i] = run_session(req, i, bar.report)
+                bar.finished(i)
         else:
-            with ProcessPoolExecutor(max_workers=min(req.workers, len(todo))) as pool:
-                futures = {pool.submit(run_session, req, i): i for i in todo}
-                for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
-                    advance()
+            results.update(_run_in_processes(req, todo, bar))
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     files: dict[str, str] = {}
     for i in range(n):  # sessions finished by an earlier run (--resume) are hashed now
@@ -392,6 +393,42 @@ def _generate(req: Request, overwrite: bool, resume: bool, command: str, progres
     data = manifest(req, [results[i] for i in range(n)], command, files)
     write_json(out / "dataset.json", data)
     return data
+
+
+def _run_in_processes(req: Request, todo: list[int], bar: Progress) -> dict[int, dict]:
+    """Sessions in worker processes; their sensors' progress comes back through a queue."""
+    import multiprocessing as mp  # noqa: PLC0415
+    from concurrent.futures import FIRST_COMPLETED, wait  # noqa: PLC0415
+
+    out = {}
+    with (mp.Manager() if bar.enabled else contextlib.nullcontext()) as manager, \
+            ProcessPoolExecutor(max_workers=min(req.workers, len(todo))) as pool:
+        queue = manager.Queue() if manager is not None else None
+        futures = {pool.submit(run_session, req, i, _Reporter(queue) if queue else None): i for i in todo}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            while queue is not None and not queue.empty():
+                bar.report(*queue.get())
+            for fut in done:
+                out[futures[fut]] = fut.result()
+                bar.finished(futures[fut])
+    return out
+
+
+class _Reporter:
+    """A worker's side of the progress queue (picklable; at most four messages a second per sensor)."""
+
+    def __init__(self, queue):
+        self.queue, self.last = queue, {}
+
+    def __call__(self, index: int, sensor: str, fraction: float) -> None:
+        import time  # noqa: PLC0415
+
+        now = time.monotonic()
+        if fraction >= 1.0 or now - self.last.get(sensor, -1.0) >= 0.25:
+            self.last[sensor] = now
+            self.queue.put((index, sensor, fraction))
 
 
 def _run_on_ray(req: Request, todo: list[int], advance) -> dict[int, dict]:
@@ -416,30 +453,54 @@ def _run_on_ray(req: Request, todo: list[int], advance) -> dict[int, dict]:
             if not (req.out / session_name(i) / "meta.json").is_file():
                 raise ConfigError(f"--ray: session {i} finished on a node whose {req.out} is not this "
                                   "machine's; the output must be on storage shared by every node")
-            advance()
+            advance(i)
         return out
     finally:
         if started:
             ray.shutdown()
 
 
-class _progress:
-    """A rich progress bar over sessions (silent when disabled)."""
+class Progress:
+    """One rich bar for the whole job, in simulated seconds: each session's duration once per sensor it
+    renders, advancing as each sensor of each worker renders (the ETA comes from the measured rate).
+    Silent when disabled."""
 
-    def __init__(self, enabled: bool, total: int, done: int):
-        self.enabled, self.total, self.done = enabled, total, done
+    def __init__(self, enabled: bool, req: Request, todo: list[int]):
+        self.enabled, self.duration = enabled, req.duration_s
+        self.sensors = {i: [k for k, _, _ in SENSORS if getattr(session_config(req.scene, req.seed, i), k).enabled]
+                        for i in todo}
+        self.total = sum(max(1, len(v)) for v in self.sensors.values()) * self.duration
+        self.fraction: dict[tuple[int, str], float] = {}
+        self.sessions_done, self.n = 0, len(todo)
 
-    def __enter__(self):
-        if not self.enabled:
-            return lambda: None
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,  # noqa: PLC0415
-                                   TimeElapsedColumn, TimeRemainingColumn)
+    def __enter__(self) -> Self:
+        if self.enabled:
+            from rich import progress as rp  # noqa: PLC0415
 
-        self.bar = Progress(TextColumn("sessions"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
-        self.bar.start()
-        task = self.bar.add_task("sessions", total=self.total, completed=self.done)
-        return lambda: self.bar.advance(task)
+            self.bar = rp.Progress(rp.TextColumn("{task.description}"), rp.BarColumn(),
+                                   rp.TextColumn("{task.completed:.0f}/{task.total:.0f} simulated s"),
+                                   rp.TimeElapsedColumn(), rp.TimeRemainingColumn(), transient=False)
+            self.bar.start()
+            self.task = self.bar.add_task(self._label(), total=self.total)
+        return self
+
+    def _label(self) -> str:
+        return f"sessions {self.sessions_done}/{self.n}"
+
+    def _update(self) -> None:
+        if self.enabled:
+            done = sum(min(f, 1.0) for f in self.fraction.values()) * self.duration
+            self.bar.update(self.task, completed=done, description=self._label())
+
+    def report(self, index: int, sensor: str, fraction: float) -> None:
+        self.fraction[(index, sensor)] = max(fraction, self.fraction.get((index, sensor), 0.0))
+        self._update()
+
+    def finished(self, index: int) -> None:
+        for k in self.sensors.get(index) or ["labels"]:
+            self.fraction[(index, k)] = 1.0
+        self.sessions_done += 1
+        self._update()
 
     def __exit__(self, *exc):
         if self.enabled:

@@ -198,3 +198,22 @@ def test_libraries_are_imported_before_the_sensor_threads_start(tmp_path):
     assert proc.returncode == 0, proc.stderr
     first_imported_in_threads = ast.literal_eval(proc.stdout.strip().splitlines()[-1])
     assert set(first_imported_in_threads) <= {"avsim"}, first_imported_in_threads
+
+
+def test_progress_counts_simulated_seconds_of_every_sensor(tmp_path):
+    """The bar's total is duration x sensors per session; sensors' fractions move it; a finished session
+    counts whole; the run prints the final count."""
+    from avsim.generate import Progress, make_request
+
+    req = make_request(tmp_path / "x", 2, 0.1, seed=1, sets=["lidar.enabled=false"])
+    bar = Progress(False, req, [0, 1])
+    assert bar.total == 2 * 2 * 6.0  # 2 sessions x (audio, camera) x 6 s
+    bar.report(0, "audio", 0.5)
+    bar.report(0, "audio", 0.25)  # never backwards
+    bar.report(1, "camera", 1.0)
+    assert sum(bar.fraction.values()) * bar.duration == 0.5 * 6 + 6
+    bar.finished(0)
+    assert sum(bar.fraction.values()) * bar.duration == 3 * 6.0
+    p = run_cli("generate", "--people", "2", "--minutes", "0.1", "--seed", "1", "--out", str(tmp_path / "ds"),
+                "--workers", "2", *SENSORS_OFF)
+    assert "sessions 2/2" in p.stdout and "12/12 simulated s" in p.stdout  # no sensor: the labels count once
