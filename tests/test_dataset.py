@@ -180,6 +180,22 @@ def test_a_second_writer_is_refused_and_a_killed_run_leaves_no_stuck_lock(full, 
     assert _files(out) == _files(full)
 
 
+def test_blas_and_openmp_threads_do_not_change_the_files(tmp_path):
+    """Default 48 kHz audio, sessions long enough for BLAS to thread its products: OMP_NUM_THREADS 1, 2
+    and 4 and a local Ray instance write the same bytes."""
+    cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.2", "--seed", "9",
+           "--quiet", "--set", "camera.enabled=false", "--set", "lidar.enabled=false"]
+    outs = []
+    for threads in ("1", "2", "4"):
+        env = {**os.environ, "OMP_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads}
+        outs.append(tmp_path / f"t{threads}")
+        subprocess.run([*cmd, "--out", str(outs[-1])], check=True, env=env)
+    outs.append(tmp_path / "ray")
+    subprocess.run([*cmd, "--out", str(outs[-1]), "--ray", "local", "--workers", "2"], check=True)
+    files = [_files(o) for o in outs]
+    assert len(files[0]) > 10 and all(f == files[0] for f in files[1:])
+
+
 def test_workers_do_not_change_the_files(full, tmp_path):
     tiny(tmp_path / "w2", "--workers", "2")
     assert _files(tmp_path / "w2") == _files(full)

@@ -198,8 +198,17 @@ def render_session(world, rng_for, progress=None, sounds=None) -> tuple[np.ndarr
 
     Three independent parts run side by side (numpy and the FFTs release the GIL): the contacts' RIR
     heads, the shared late part, and the ambient noise. Each draws from its own random stream and the
-    parts are summed in a fixed order, so the bytes do not depend on the threads.
+    parts are summed in a fixed order, so the bytes do not depend on the threads. BLAS runs on one
+    thread: a matrix product's rounding depends on how many threads share it, so with the machine's
+    default a 2-core and a 16-core machine (or a Ray node) would write other bytes.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _render(world, rng_for, progress, sounds)
+
+
+def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, dict]:
     from concurrent.futures import ThreadPoolExecutor
 
     from avsim.geometry import mic_positions
