@@ -140,17 +140,21 @@ def test_verify_reports_paths_that_leave_the_dataset_without_opening_them(full, 
     assert proc.returncode != 0 and "leaves" in proc.stderr
 
 
-def test_sigkill_then_resume_equals_an_uninterrupted_run(full, tmp_path):
-    out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.1", "--seed",
-           "3", "--out", str(out), "--quiet", *TINY]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+def _kill_after_first_session(cmd: list[str], out) -> None:
+    """Start ``cmd`` and SIGKILL its process group as soon as session_000 is complete."""
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "session_000" / "meta.json").is_file():
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+
+
+def test_sigkill_then_resume_equals_an_uninterrupted_run(full, tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.1", "--seed",
+           "3", "--out", str(out), "--quiet", *TINY]
+    _kill_after_first_session(cmd, out)
     assert (out / "session_000").is_dir() and not (out / "session_001").exists()
     assert not (out / "dataset.json").exists()
     run_cli(*cmd[3:], "--resume")
@@ -164,12 +168,7 @@ def test_a_second_writer_is_refused_and_a_killed_run_leaves_no_stuck_lock(full, 
     out = tmp_path / "ds"
     cmd = [sys.executable, "-m", "avsim", "generate", "--people", "2", "--minutes", "0.1", "--seed",
            "3", "--out", str(out), "--quiet", *TINY]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not (out / "session_000" / "meta.json").is_file():
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    _kill_after_first_session(cmd, out)
     assert (out / ".avsim-lock").is_file() and not (out / "dataset.json").exists()
     runs = [subprocess.Popen([*cmd, "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for _ in range(2)]
