@@ -349,14 +349,14 @@ def generate(req: Request, overwrite: bool = False, resume: bool = False, comman
     prepare_output(req, overwrite, resume)
     created = not req.out.exists()
     req.out.mkdir(parents=True, exist_ok=True)
-    try:
-        with output_lock(req.out / LOCK_FILE, f"--out {req.out}"):
+    with output_lock(req.out / LOCK_FILE, f"--out {req.out}"):
+        try:
             prepare_output(req, overwrite, resume)  # again, now that no other writer can change the folder
             return _generate(req, overwrite, resume, command, progress)
-    except ConfigError:  # refused (e.g. no room on the disk): leave no folder this call made
-        if created and [p.name for p in req.out.iterdir()] == [LOCK_FILE]:
-            shutil.rmtree(req.out, ignore_errors=True)
-        raise
+        except ConfigError:  # refused (e.g. no room on the disk): leave no folder this call made
+            if created and [p.name for p in req.out.iterdir()] == [LOCK_FILE]:
+                shutil.rmtree(req.out, ignore_errors=True)
+            raise
 
 
 def _generate(req: Request, overwrite: bool, resume: bool, command: str, progress: bool) -> dict:
@@ -367,8 +367,12 @@ def _generate(req: Request, overwrite: bool, resume: bool, command: str, progres
     check_free_space(req, todo, overwrite)
     if overwrite:
         for p in out.iterdir():  # everything but the lock this process holds
-            if p.name != LOCK_FILE:
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+            if p.name == LOCK_FILE:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
     write_json(out / RUN_FILE, req.identity())
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     results: dict[int, dict] = {}
