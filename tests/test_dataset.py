@@ -195,6 +195,41 @@ def test_blas_and_openmp_threads_do_not_change_the_files(tmp_path):
     assert len(files[0]) > 10 and all(f == files[0] for f in files[1:])
 
 
+def test_a_schema_1_dataset_still_opens_verifies_and_exports(full, tmp_path):
+    """The same dataset in the old layout (each scan a structured .npy, schema_version 1): the reader
+    returns the same scans, verify passes, and the KITTI export writes the same clouds."""
+    import shutil
+
+    from avsim.io import kitti
+    from avsim.io.files import sha256
+
+    old = tmp_path / "old"
+    shutil.copytree(full, old)
+    data = json.loads((old / "dataset.json").read_text())
+    for sdir in sorted(old.glob("session_*")):
+        csv_path = sdir / "lidar.csv"
+        text = csv_path.read_text()
+        for npz in sorted((sdir / "lidar").glob("*.npz")):
+            np.save(npz.with_suffix(".npy"), avsim.open(full)[int(sdir.name[-3:])].scan(int(npz.stem)))
+            npz.unlink()
+            rel = npz.relative_to(old).as_posix()
+            del data["files"][rel]
+            data["files"][rel[:-4] + ".npy"] = sha256(npz.with_suffix(".npy"))
+        csv_path.write_text(text.replace(".npz", ".npy"))
+        data["files"][csv_path.relative_to(old).as_posix()] = sha256(csv_path)
+    data["schema_version"] = 1
+    (old / "dataset.json").write_text(json.dumps(data))
+    new_s, old_s = avsim.open(full)[1], avsim.open(old)[1]
+    for j in new_s.scans["scan"].astype(int):
+        assert new_s.scan(j).tobytes() == old_s.scan(j).tobytes()
+    assert run_cli("verify", str(old)).returncode == 0
+    kitti.export_kitti(full, tmp_path / "k_new")
+    kitti.export_kitti(old, tmp_path / "k_old")
+    bins = sorted((tmp_path / "k_new" / "training" / "velodyne").glob("*.bin"))
+    assert bins and all(b.read_bytes() == (tmp_path / "k_old" / "training" / "velodyne" / b.name).read_bytes()
+                        for b in bins)
+
+
 def test_workers_do_not_change_the_files(full, tmp_path):
     tiny(tmp_path / "w2", "--workers", "2")
     assert _files(tmp_path / "w2") == _files(full)
