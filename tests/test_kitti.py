@@ -224,3 +224,22 @@ def test_turned_camera_gets_a_virtual_kitti_camera_and_boxes_still_round_trip(tm
             box = K.kitti_label_to_lidar(f, calib)
             assert min(_box_err(e, box) for e in expect.values()) < 2e-3
             assert abs(math.remainder(box[6] + math.pi / 2 + float(f[14]), 2 * math.pi)) < 1e-3
+
+
+@pytest.mark.parametrize("export", ["kitti", "openpcdet"])
+def test_frames_without_labels_are_listed_in_no_imageset(dataset, tmp_path, export):
+    """With min_points above what some scans hold, their label files are empty: such frames stay out of
+    ImageSets (OpenPCDet's readers fail on an empty label file), and every listed one has a label."""
+    root, _, _ = dataset
+    out = tmp_path / export
+    fn = K.export_kitti if export == "kitti" else K.export_openpcdet
+    summary = fn(root, out, min_points=400)
+    labels = out / "training" / "label_2" if export == "kitti" else out / "labels"
+    listed = (out / "ImageSets" / "train.txt").read_text().split() + (out / "ImageSets" / "val.txt").read_text().split()
+    empty = [p.stem for p in labels.glob("*.txt") if not p.read_text().strip()]
+    assert empty and listed and not set(empty) & set(listed)
+    assert all((labels / f"{name}.txt").read_text().strip() for name in listed)
+    assert summary["splits"]["unlisted_no_labels"] == len(empty)
+    with open(out / "frames.csv") as fh:
+        rows = {r["frame"]: r for r in csv.DictReader(fh)}
+    assert all(rows[name]["split"] == "-" and rows[name]["labels"] == "0" for name in empty)

@@ -355,6 +355,10 @@ def _png_placeholder(width: int, height: int) -> bytes:
 
 
 def _sidecars(out: Path, frames: list[Frame], splits: list[str]) -> None:
+    """frames.csv, boxes.csv and ImageSets. A frame without a label box is written but listed in no
+    ImageSet (frames.csv split "-"): real KITTI label files are never empty, and OpenPCDet's KITTI and
+    custom readers fail on one (``need at least one array to concatenate``, ``too many indices``)."""
+    splits = [sp if f.boxes else "-" for f, sp in zip(frames, splits)]
     lines = ["frame,session,scan,t_s,points,labels,split"]
     boxes = ["frame,walker,t_label_s,points,x,y,z,l,w,h,yaw"]
     for i, (f, sp) in enumerate(zip(frames, splits)):
@@ -366,6 +370,12 @@ def _sidecars(out: Path, frames: list[Frame], splits: list[str]) -> None:
     for name in ("train", "val"):
         ids = [f"{i:06d}" for i, sp in enumerate(splits) if sp == name]
         _write_atomic(out / "ImageSets" / f"{name}.txt", "".join(f"{s}\n" for s in ids))
+
+
+def _split_counts(frames: list[Frame], splits: list[str]) -> dict[str, int]:
+    """Frames listed per ImageSet, and those in none (no label box)."""
+    listed = [sp for f, sp in zip(frames, splits) if f.boxes]
+    return {"train": listed.count("train"), "val": listed.count("val"), "unlisted_no_labels": len(frames) - len(listed)}
 
 
 def _collect(dataset_dir, min_points, val_fraction):
@@ -406,7 +416,7 @@ def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float 
     summary = {"format": "kitti", "frames": len(frames), "labels": n_labels, "class": CLASS,
                "calib_camera": kinds, "min_points": min_points,
                "label_time": "median firing time of the walker's points in the scan",
-               "splits": {s: splits.count(s) for s in ("train", "val")}}
+               "splits": _split_counts(frames, splits)}
     _write_atomic(out / "export.json", json.dumps(summary, indent=1) + "\n")
     return summary
 
@@ -496,6 +506,6 @@ def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: fl
     summary = {"format": "openpcdet-custom", "frames": len(frames), "labels": n_labels, "class": CLASS,
                "min_points": min_points,
                "label_time": "median firing time of the walker's points in the scan",
-               "splits": {s: splits.count(s) for s in ("train", "val")}}
+               "splits": _split_counts(frames, splits)}
     _write_atomic(out / "export.json", json.dumps(summary, indent=1) + "\n")
     return summary
