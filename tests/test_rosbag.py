@@ -64,6 +64,23 @@ def _rotate(q, v):
     return v + 2 * w * np.cross(u, v) + 2 * np.cross(u, np.cross(u, v))
 
 
+def test_ros2_bag_metadata_is_readable_by_humble(bags):
+    """ROS 2 Humble's rosbag2 (0.15) reads metadata.yaml with yaml-cpp: each topic's offered_qos_profiles
+    must be a scalar string (``.as<std::string>()``; version 9 writes a list, which Humble rejects with
+    "bad conversion"), and playing a bag reads the policies in that string as integers (``.as<int>()``).
+    Checked here by applying both rules to the exported file."""
+    import yaml
+
+    info = yaml.safe_load((bags["ros2"] / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 8 and info["storage_identifier"] == "mcap"
+    assert info["files"] and info["relative_file_paths"] == [info["files"][0]["path"]]
+    for topic in info["topics_with_message_count"]:
+        qos = topic["topic_metadata"]["offered_qos_profiles"]
+        assert isinstance(qos, str), topic["topic_metadata"]["name"]
+        for profile in yaml.safe_load(qos) or []:
+            assert all(isinstance(profile[k], int) for k in ("history", "reliability", "durability", "liveliness"))
+
+
 @pytest.mark.parametrize("fmt", ["ros1", "ros2"])
 def test_export_reads_back(rig, bags, fmt):
     s = rig / "session_000"

@@ -462,7 +462,7 @@ def _write_bag(s: _Session, path: Path, fmt: str, epoch_ns: int, chunk_s: float,
     else:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
     conns: dict[str, Any] = {}
     with writer:
         for ns, topic, msgtype, build in events:
