@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shlex
 import sys
 from pathlib import Path
@@ -37,12 +38,29 @@ def _preview(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _bar(label: str, unit: str, enabled: bool):
+    """A rich progress bar with its ETA, as a ``progress(done, total)`` callback (None when disabled)."""
+    if not enabled:
+        yield None
+        return
+    from rich import progress as rp  # noqa: PLC0415
+
+    with rp.Progress(rp.TextColumn(label), rp.BarColumn(),
+                     rp.TextColumn(f"{{task.completed:.0f}}/{{task.total:.0f}} {unit}"),
+                     rp.TimeElapsedColumn(), rp.TimeRemainingColumn()) as bar:
+        task = bar.add_task(label, total=0)
+        yield lambda done, total: bar.update(task, completed=done, total=total)
+        bar.update(task, completed=bar.tasks[0].total)  # finished: the last item ends before the total
+
+
 def _verify(args: argparse.Namespace) -> int:
     from .io.verify import verify  # noqa: PLC0415
 
     if not (Path(args.dir) / "dataset.json").is_file():
         raise ConfigError(f"{args.dir}: not an avsim dataset (no dataset.json)")
-    problems = verify(Path(args.dir))
+    with _bar("verify", "files", not args.quiet) as progress:
+        problems = verify(Path(args.dir), progress)
     for p in problems:
         print(f"FAIL {p}", file=sys.stderr)
     if problems:
@@ -62,7 +80,8 @@ def _export(args: argparse.Namespace) -> int:
         kwargs = {"fmt": args.bag_format, "images": args.images, "overwrite": args.overwrite}
     elif args.format == "avpedaware":
         kwargs = {"overwrite": args.overwrite}
-    exporter(Path(args.dir), Path(args.out), **kwargs)
+    with _bar(f"export {args.format}", "simulated s", not args.quiet) as progress:
+        exporter(Path(args.dir), Path(args.out), progress=progress, **kwargs)
     print(f"exported {args.dir} as {args.format} to {args.out}")
     return 0
 
@@ -169,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("verify", help="check a dataset's files, checksums, shapes and cross-references")
     c.add_argument("dir")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=_verify)
 
     e = sub.add_parser("export", help="write a dataset in another layout")
@@ -180,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--images", choices=("both", "raw", "compressed"), default="both",
                    help="rosbag only: sensor_msgs/Image, CompressedImage (the JPEG bytes), or both")
     e.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_export)
 
     i = sub.add_parser("ingest", help="turn a rig bag (real or exported) into an avsim dataset")

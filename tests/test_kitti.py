@@ -243,3 +243,14 @@ def test_frames_without_labels_are_listed_in_no_imageset(dataset, tmp_path, expo
     with open(out / "frames.csv") as fh:
         rows = {r["frame"]: r for r in csv.DictReader(fh)}
     assert all(rows[name]["split"] == "-" and rows[name]["labels"] == "0" for name in empty)
+
+
+def test_export_progress_counts_simulated_seconds(dataset, tmp_path):
+    root, _, _ = dataset
+    calls = []
+    K.export_kitti(root, tmp_path / "k", progress=lambda done, total: calls.append((done, total)))
+    totals = {t for _, t in calls}
+    durations = sum(json.loads((d / "meta.json").read_text())["duration_s"] for d in sorted(root.glob("session_*")))
+    assert totals == {durations} and len(calls) == 10  # one call per scan
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and 0 < done[0] and done[-1] <= durations

@@ -51,13 +51,14 @@ def _save_npy(path: Path, arr: np.ndarray) -> None:
 
 
 def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only: bool = True,
-                      history: int = 4, overwrite: bool = False) -> dict:
+                      history: int = 4, overwrite: bool = False, progress=None) -> dict:
     """Write ``dataset_dir`` (an avsim dataset with audio, camera and samples.csv) in the released
     AV-PedAware code's layout into ``out_dir`` (see the module docstring).
 
     kept_only : list only samples marked ``kept`` in the annotation files (all clips are written);
     history : the loader's audio history (clips idx − 2k, k = 1..history); earlier samples are unlisted;
-    overwrite : replace an existing ``out_dir`` that holds a previous export (export.json).
+    overwrite : replace an existing ``out_dir`` that holds a previous export (export.json);
+    progress : optional ``progress(simulated_s_done, simulated_s_total)``.
     Returns the summary also written to ``out_dir/export.json``.
     """
     from PIL import Image
@@ -97,7 +98,7 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
 
     try:
         with staged_dir(out) as tmp:
-            summary = _write(ds, tmp, kept_only, history, Image, flat_points)
+            summary = _write(ds, tmp, kept_only, history, Image, flat_points, progress)
     except (OSError, KeyError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise
@@ -105,11 +106,12 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
     return summary
 
 
-def _write(ds, tmp: Path, kept_only: bool, history: int, Image, flat_points) -> dict:
+def _write(ds, tmp: Path, kept_only: bool, history: int, Image, flat_points, progress) -> dict:
     train, val = [], []
     index = {k: [] for k in ("seq", "idx", "session", "sample", "t_center_s", "frame", "scan", "split",
                              "kept", "listed")}
     n_clips = 0
+    total_s, done_s = sum(s.duration_s for s in ds.sessions), 0.0
     for s in ds.sessions:
         seq = s.dir.name
         smp = s.samples
@@ -163,10 +165,13 @@ def _write(ds, tmp: Path, kept_only: bool, history: int, Image, flat_points) -> 
                 path.write_bytes(np.ascontiguousarray(scan_cache[scan], "<f4").tobytes())
             if listed:
                 (val if split == "val" else train).append(f"{name}.npy")
+            if progress is not None:
+                progress(done_s + float(smp["t_center_s"][r0]), total_s)
             for key, v in (("seq", seq), ("idx", int(k)), ("session", s.id), ("sample", int(k)),
                            ("t_center_s", float(smp["t_center_s"][r0])), ("frame", frame), ("scan", scan),
                            ("split", split), ("kept", int(kept)), ("listed", int(listed))):
                 index[key].append(v)
+        done_s += s.duration_s
     for rel, lines in ((TRAIN_LIST, train), (VAL_LIST, val)):
         path = tmp / rel
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -184,12 +184,15 @@ def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_
     return out
 
 
-def iter_frames(dataset_dir: Path, min_points: int = 1) -> Iterator[Frame]:
-    """Every scan of every session, with its points and labels."""
+def iter_frames(dataset_dir: Path, min_points: int = 1, progress=None) -> Iterator[Frame]:
+    """Every scan of every session, with its points and labels; ``progress(simulated_s_done,
+    simulated_s_total)`` after each."""
     from ..sensors.lidar import flat_points
 
-    for sid, sdir in session_dirs(dataset_dir):
-        meta = _read_json(sdir / "meta.json")
+    sessions = [(sid, sdir, _read_json(sdir / "meta.json")) for sid, sdir in session_dirs(dataset_dir)]
+    total_s = sum(float(m.get("duration_s", 0.0)) for _, _, m in sessions)
+    done_s = 0.0
+    for sid, sdir, meta in sessions:
         try:
             T = np.asarray(meta["lidar"]["world_from_lidar"], dtype=float)
         except (KeyError, TypeError, ValueError):
@@ -211,6 +214,9 @@ def iter_frames(dataset_dir: Path, min_points: int = 1) -> Iterator[Frame]:
                 raise ExportError(f"{path}: cannot read the scan: {exc}") from None
             yield Frame(sid, scan_idx, t_s, flat_points(scan),
                         scan_labels(scan, t_s, traj, T, min_points), meta)
+            if progress is not None:
+                progress(done_s + t_s, total_s)
+        done_s += float(meta.get("duration_s", 0.0))
 
 
 def _splits(dataset_dir: Path, frames: list[tuple[str, int]], val_fraction: float) -> list[str]:
@@ -378,18 +384,18 @@ def _split_counts(frames: list[Frame], splits: list[str]) -> dict[str, int]:
     return {"train": listed.count("train"), "val": listed.count("val"), "unlisted_no_labels": len(frames) - len(listed)}
 
 
-def _collect(dataset_dir, min_points, val_fraction):
+def _collect(dataset_dir, min_points, val_fraction, progress=None):
     dataset_dir = Path(dataset_dir)
-    frames = list(iter_frames(dataset_dir, min_points))
+    frames = list(iter_frames(dataset_dir, min_points, progress))
     splits = _splits(dataset_dir, [(f.session, f.scan) for f in frames], val_fraction)
     return frames, splits
 
 
-def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2) -> dict:
+def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2, progress=None) -> dict:
     """Write the KITTI object layout for every scan of the dataset into ``out_dir`` (see the module
     docstring). Returns a summary (frames, labels, calib kinds) that is also written to export.json."""
     out = Path(out_dir)
-    frames, splits = _collect(dataset_dir, min_points, val_fraction)
+    frames, splits = _collect(dataset_dir, min_points, val_fraction, progress)
     tr = out / "training"
     png_cache: dict[tuple[int, int], bytes] = {}
     kinds = {}
@@ -485,11 +491,12 @@ DATA_PROCESSOR:
 """
 
 
-def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2) -> dict:
+def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2,
+                     progress=None) -> dict:
     """Write OpenPCDet's custom-dataset layout (points/*.npy, labels/*.txt, ImageSets/) and
     ``avsim_custom_dataset.yaml`` into ``out_dir``. Returns a summary, also written to export.json."""
     out = Path(out_dir)
-    frames, splits = _collect(dataset_dir, min_points, val_fraction)
+    frames, splits = _collect(dataset_dir, min_points, val_fraction, progress)
     n_labels = 0
     import io
 

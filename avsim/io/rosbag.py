@@ -451,7 +451,7 @@ _LATCHED = {TOPICS["tf_static"], TOPICS["audio_info"], TOPICS["meta"]}
 
 
 def _write_bag(s: _Session, path: Path, fmt: str, epoch_ns: int, chunk_s: float, images: str,
-               avsim_meta: bool) -> dict:
+               avsim_meta: bool, progress=None) -> dict:
     m = _Msgs(fmt)
     events = sorted(_session_events(s, epoch_ns, chunk_s, images, m, avsim_meta), key=lambda e: e[0])
     counts: dict[str, int] = {}
@@ -473,6 +473,8 @@ def _write_bag(s: _Session, path: Path, fmt: str, epoch_ns: int, chunk_s: float,
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=m.ts, **kw)
             writer.write(conns[topic], ns, m.serialize(build(), msgtype))
             counts[topic] = counts.get(topic, 0) + 1
+            if progress is not None:
+                progress((ns - epoch_ns) / 1e9)
     return {"topics": counts, "start_ns": events[0][0] if events else None,
             "end_ns": events[-1][0] if events else None}
 
@@ -486,14 +488,14 @@ def _latched_qos():
 
 def export_rosbag(dataset_dir: str | Path, out_dir: str | Path, fmt: str = "ros2", *,
                   chunk_s: float = 0.1, images: str = "both", epoch_ns: int = EPOCH_NS,
-                  avsim_meta: bool = True, overwrite: bool = False) -> dict:
+                  avsim_meta: bool = True, overwrite: bool = False, progress=None) -> dict:
     """Write one bag per session of ``dataset_dir`` (a dataset folder, or one session folder).
 
     fmt : "ros1" → ``out_dir/<session>.bag``; "ros2" → ``out_dir/<session>/`` (MCAP storage).
     chunk_s : audio chunk length (s); images : "both" (Image + CompressedImage), "raw" or "compressed";
     epoch_ns : bag time of session time 0; avsim_meta : also write ``/avsim/session_meta`` (the
     session's meta.json; without it a bag looks like a real rig's); overwrite : replace bags already
-    in ``out_dir``.
+    in ``out_dir``; progress : optional ``progress(simulated_s_done, simulated_s_total)``.
     Every session is checked before anything is written; the bags are written into a hidden folder in
     ``out_dir`` and renamed into place at the end. Returns (and writes to ``out_dir/export.json``)
     ``{"format", "epoch_ns", "bags": [{"session", "path", "topics": {topic: messages}, "start_ns",
@@ -516,11 +518,14 @@ def export_rosbag(dataset_dir: str | Path, out_dir: str | Path, fmt: str = "ros2
     out.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=".avsim-rosbag-", dir=out))
     bags = []
+    total_s, done_s = sum(float(s.meta.get("duration_s", 0.0)) for _, s in sessions), 0.0
     try:
         for (name, s), target in zip(sessions, targets):
             staged = stage / target.name
-            info = _write_bag(s, staged, fmt, int(epoch_ns), float(chunk_s), images, bool(avsim_meta))
+            cb = (lambda t, d=done_s: progress(d + t, total_s)) if progress is not None else None
+            info = _write_bag(s, staged, fmt, int(epoch_ns), float(chunk_s), images, bool(avsim_meta), cb)
             bags.append({"session": name, "path": target.name, **info})
+            done_s += float(s.meta.get("duration_s", 0.0))
         for target in targets:
             if target.is_dir():
                 shutil.rmtree(target)
