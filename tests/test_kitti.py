@@ -17,7 +17,7 @@ from avsim.sensors.lidar import write_lidar
 
 
 def _write_session(sdir, cfg, walkers, duration_s):
-    meta = {"lidar": write_lidar(fake_world(cfg, walkers, duration_s), sdir, rng_for, pose_fn=fake_pose),
+    meta = {"duration_s": duration_s, "lidar": write_lidar(fake_world(cfg, walkers, duration_s), sdir, rng_for, pose_fn=fake_pose),
             "camera": {"K": camera_matrix(cfg).tolist(), "width": cfg.camera.width_px,
                        "height": cfg.camera.height_px, "world_from_camera": world_from_camera(cfg).tolist()}}
     (sdir / "meta.json").write_text(json.dumps(meta))
