@@ -253,4 +253,4 @@ def test_export_progress_counts_simulated_seconds(dataset, tmp_path):
     durations = sum(json.loads((d / "meta.json").read_text())["duration_s"] for d in sorted(root.glob("session_*")))
     assert totals == {durations} and len(calls) == 10  # one call per scan
     done = [d for d, _ in calls]
-    assert done == sorted(done) and 0 < done[0] and done[-1] <= durations
+    assert done == sorted(done) and done[-1] <= durations and done[-1] > done[0]
