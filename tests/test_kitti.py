@@ -12,6 +12,7 @@ from conftest import load_scan
 from test_lidar import fake_pose, fake_world, make_cfg, person_like, rng_for
 
 from avsim.geometry import camera_matrix, world_from_camera, world_from_lidar
+from avsim.config import ConfigError
 from avsim.io import kitti as K
 from avsim.sensors.lidar import write_lidar
 
@@ -254,3 +255,16 @@ def test_export_progress_counts_simulated_seconds(dataset, tmp_path):
     assert totals == {durations} and len(calls) == 10  # one call per scan
     done = [d for d, _ in calls]
     assert done == sorted(done) and done[-1] <= durations and done[-1] > done[0]
+
+
+def test_an_export_into_a_folder_being_written_is_refused(dataset, tmp_path):
+    from avsim.io.files import folder_lock
+
+    root, _, _ = dataset
+    out = tmp_path / "k"
+    with folder_lock(out):  # another writer holds the folder
+        with pytest.raises(ConfigError, match="another avsim process is writing it"):
+            K.export_kitti(root, out)
+        assert not out.exists()
+    K.export_kitti(root, out)  # released: it goes through, and leaves no lock file behind
+    assert (out / "export.json").is_file() and not list(tmp_path.glob(".*avsim-lock"))

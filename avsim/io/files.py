@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import functools
 import json
 import os
 import shutil
@@ -65,11 +66,12 @@ def check_output_dir(out: Path, overwrite: bool, marker: str, what: str) -> None
 
 
 @contextmanager
-def output_lock(path: Path, what: str):
+def output_lock(path: Path, what: str, remove: bool = False):
     """Hold an exclusive lock on the file ``path`` while one process writes ``what``: a second writer is
     refused at once (ConfigError naming ``what``). The lock is the kernel's (flock), so a run that is
     killed, even with SIGKILL, leaves nothing stuck; the file itself stays, empty (so two runs of the
-    same seed still write the same bytes). Where flock does not exist (Windows) nothing is locked."""
+    same seed still write the same bytes) unless ``remove``. Where flock does not exist (Windows) nothing
+    is locked."""
     from ..config import ConfigError  # noqa: PLC0415
 
     try:
@@ -84,9 +86,30 @@ def output_lock(path: Path, what: str):
         except BlockingIOError:
             raise ConfigError(f"{what}: another avsim process is writing it; wait for it to finish (or "
                               "stop it) and run again") from None
-        yield
+        try:
+            yield
+        finally:
+            if remove:  # (a writer that opened it just before may then lock a removed file: rare)
+                Path(path).unlink(missing_ok=True)
     finally:
         os.close(fd)
+
+
+def one_writer(export):
+    """Decorate ``export(dataset_dir, out_dir, ...)`` so that one process at a time writes ``out_dir``."""
+    @functools.wraps(export)
+    def locked(dataset_dir, out_dir, *args, **kwargs):
+        with folder_lock(Path(out_dir)):
+            return export(dataset_dir, out_dir, *args, **kwargs)
+    return locked
+
+
+def folder_lock(out: Path, what: str | None = None):
+    """:func:`output_lock` for an output folder that is replaced as a whole (exports): the lock file sits
+    beside it (``.NAME.avsim-lock``) and is removed when the writer finishes."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return output_lock(out.parent / f".{out.name}.avsim-lock", what or str(out), remove=True)
 
 
 def replace_dir(tmp: Path, out: Path) -> None:
@@ -104,15 +127,16 @@ def replace_dir(tmp: Path, out: Path) -> None:
 @contextmanager
 def staged_dir(out: Path):
     """Yield a fresh hidden folder beside ``out`` to write a whole output folder into; when the block
-    ends normally it replaces ``out`` (:func:`replace_dir`). Nothing half-written is ever left behind."""
+    ends normally it replaces ``out`` (:func:`replace_dir`). Nothing half-written is ever left behind, and
+    a second writer of ``out`` is refused meanwhile (:func:`folder_lock`)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
-        yield tmp
-        replace_dir(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    with folder_lock(out):
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+        try:
+            yield tmp
+            replace_dir(tmp, out)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_text(path: Path, text: str) -> None:

@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
-from .files import safe_join
+from .files import one_writer, safe_join
 from .scans import read_scan
 
 CLASS = "Pedestrian"
@@ -391,6 +391,7 @@ def _collect(dataset_dir, min_points, val_fraction, progress=None):
     return frames, splits
 
 
+@one_writer
 def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2, progress=None) -> dict:
     """Write the KITTI object layout for every scan of the dataset into ``out_dir`` (see the module
     docstring). Returns a summary (frames, labels, calib kinds) that is also written to export.json."""
@@ -491,6 +492,7 @@ DATA_PROCESSOR:
 """
 
 
+@one_writer
 def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2,
                      progress=None) -> dict:
     """Write OpenPCDet's custom-dataset layout (points/*.npy, labels/*.txt, ImageSets/) and

@@ -65,7 +65,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import ConfigError
-from .files import check_output_dir, read_csv, safe_join, sha256, staged_dir, write_csv, write_json
+from .files import check_output_dir, one_writer, read_csv, safe_join, sha256, staged_dir, write_csv, write_json
 from .scans import read_scan
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
@@ -486,6 +486,7 @@ def _latched_qos():
                QosTime(0, 0), QosTime(0, 0), QosLiveliness.AUTOMATIC, QosTime(0, 0), False)
 
 
+@one_writer
 def export_rosbag(dataset_dir: str | Path, out_dir: str | Path, fmt: str = "ros2", *,
                   chunk_s: float = 0.1, images: str = "both", epoch_ns: int = EPOCH_NS,
                   avsim_meta: bool = True, overwrite: bool = False, progress=None) -> dict:
