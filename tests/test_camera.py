@@ -18,11 +18,20 @@ pytest.importorskip("mujoco")
 from PIL import Image
 
 from avsim.config import load_scene
-from avsim.geometry import camera_matrix, invert, project, transform, vfov_deg, world_from_camera
+from avsim.geometry import (
+    camera_matrix,
+    distort,
+    invert,
+    project,
+    project_distorted,
+    transform,
+    undistort,
+    vfov_deg,
+    world_from_camera,
+)
 from avsim.rng import stream
 from avsim.samples import nearest_frames, sample_times
 from avsim.sensors.camera import CameraRenderer, write_camera
-from avsim.geometry import distort, project_distorted, undistort
 from avsim.world import build_world, draw_individual
 from avsim.world.bodies import BOXES, pose_bodies
 

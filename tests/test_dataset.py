@@ -17,6 +17,7 @@ from conftest import TINY, run_cli, tiny
 import avsim
 from avsim.geometry import invert, transform
 
+
 @pytest.fixture()
 def full(tiny_dataset):
     return tiny_dataset

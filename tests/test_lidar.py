@@ -547,7 +547,7 @@ def test_compact_scans_decode_to_the_cast_scans_bit_for_bit(tmp_path, sets):
             code = np.rint(got["range"] / 0.003)
             assert np.array_equal(code.astype(np.float32) * np.float32(0.003), got["range"])
         # intensity on its 1/65535 grid: within half a step of the unrounded value
-        t, inten, _ = caster.cast_geometry(j, walkers)
+        _, inten, _ = caster.cast_geometry(j, walkers)
         assert np.abs(np.where(hit, got["intensity"] - inten, 0)).max() <= 0.5 / 65535 + 1e-7
     size = np.mean([p.stat().st_size for p in (tmp_path / "lidar").glob("*.npz")])
     assert size < 32 * 512 * 28 / 8  # at least 8x smaller than the 28-byte records

@@ -65,7 +65,16 @@ import numpy as np
 
 from .. import __version__
 from ..config import ConfigError
-from .files import check_output_dir, one_writer, read_csv, safe_join, sha256, staged_dir, write_csv, write_json
+from .files import (
+    check_output_dir,
+    one_writer,
+    read_csv,
+    safe_join,
+    sha256,
+    staged_dir,
+    write_csv,
+    write_json,
+)
 from .scans import read_scan
 
 #: Default time origin of exported bags: 2023-11-14T22:13:20Z (a fixed epoch, so bags are reproducible).
