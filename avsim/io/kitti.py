@@ -1,7 +1,7 @@
 """Exports of the LIDAR scans for 3D detectors: KITTI object format and OpenPCDet's custom format.
 
 Both read a dataset folder (``dataset.json`` → sessions, each with ``meta.json``, ``trajectory.csv``,
-``lidar.csv`` and ``lidar/NNNNNN.npy``) and number the scans of all sessions 000000, 000001, … in
+``lidar.csv`` and ``lidar/NNNNNN.npz`` or ``.npy``) and number the scans of all sessions 000000, 000001, … in
 session order; ``frames.csv`` maps a frame back to (session, scan) and ``boxes.csv`` lists every label box
 in the LIDAR frame with the time it was taken at.
 
