@@ -516,3 +516,21 @@ def test_gpu_script_checks_on_a_cpu_with_tiny_settings(tmp_path):
     res = json.loads((tmp_path / "g" / "results.json").read_text())
     assert set(res["runs"]) == {"audionet", "visualnet"} and res["heldout"]
     assert "held-out" in res["rows"] and "same walkers" in res["rows"]
+
+def test_process_memos_are_bounded_in_bytes():
+    """Past its byte budget a memo still returns every value but keeps no more (the spectrogram memo
+    could grow to ~4 GB when it was bounded by a count)."""
+    from avsim.train.data import _Memo
+
+    memo = _Memo(10_000)
+    calls = []
+
+    def make(i):
+        calls.append(i)
+        return np.full(1000, i, np.float32)  # 4 kB
+
+    got = [memo.get((i,), lambda i=i: make(i)) for i in range(5)]
+    assert [int(g[0]) for g in got] == list(range(5)) and memo.bytes == 8000 and len(memo.items) == 2
+    memo.get((0,), lambda: make(0))
+    memo.get((4,), lambda: make(4))
+    assert calls == [0, 1, 2, 3, 4, 4]  # 0 was kept, 4 (over budget) is made again

@@ -40,27 +40,31 @@ from avsim.config import ConfigError
 from avsim.features import log_mel, stft_frames
 from avsim.samples import LABEL_BOXES
 
-# Raw log-mels shared by every AVSamples of this process (several runs over one dataset compute each
-# segment's spectrogram once): (session folder, row, mics, n_mels) → (M, n_mels, frames) float32; the
-# same key + ("gcc",) → the GCC-PHAT maps (P, n_mels, frames).
-_SPEC_MEMO: dict[tuple, np.ndarray] = {}
-_SPEC_MEMO_MAX = 200_000
-# Decoded, resized images (uint8) and person masks shared the same way, so that a backbone trained from
-# scratch does not decode every JPEG again each epoch: (session folder, frame, size) → array.
-_IMAGE_MEMO: dict[tuple, np.ndarray] = {}
-_IMAGE_MEMO_MAX_BYTES = 2 << 30  # per process (DataLoader workers each hold their own)
-_image_memo_bytes = 0
+class _Memo:
+    """Arrays shared by every AVSamples of this process, up to ``max_bytes`` (then new ones are computed
+    each time and not kept), so that several runs over one dataset compute each once."""
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes, self.bytes, self.items = max_bytes, 0, {}
+
+    def get(self, key: tuple, make) -> np.ndarray:
+        v = self.items.get(key)
+        if v is None:
+            v = make()
+            if self.bytes + v.nbytes <= self.max_bytes:
+                self.items[key] = v
+                self.bytes += v.nbytes
+        return v
 
 
-def _memo_image(key: tuple, make) -> np.ndarray:
-    global _image_memo_bytes
-    v = _IMAGE_MEMO.get(key)
-    if v is None:
-        v = make()
-        if _image_memo_bytes + v.nbytes <= _IMAGE_MEMO_MAX_BYTES:
-            _IMAGE_MEMO[key] = v
-            _image_memo_bytes += v.nbytes
-    return v
+# Raw log-mels: (session folder, row, mics, n_mels) → (M, n_mels, frames) float32; the same key + ("gcc",)
+# → the GCC-PHAT maps (P, n_mels, frames).
+_SPEC_MEMO = _Memo(1 << 30)
+# Decoded, resized images (uint8) and person masks, so that a backbone trained from scratch does not
+# decode every JPEG again each epoch: (session folder, frame, size) → array. Per process (DataLoader
+# workers each hold their own).
+_IMAGE_MEMO = _Memo(2 << 30)
+
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
@@ -278,14 +282,11 @@ class AVSamples(torch.utils.data.Dataset):
 
             def memo(k, make):
                 # Log-mels and GCC maps are memoised apart: runs with and without gcc share the log-mels.
-                v = _SPEC_MEMO.get(k)
-                if v is None:
+                def compute():
                     if not seg:
                         seg.append(s.audio_segment(r).T[list(c.mics)])
-                    v = make(seg[0])
-                    if len(_SPEC_MEMO) < _SPEC_MEMO_MAX:
-                        _SPEC_MEMO[k] = v
-                return v
+                    return make(seg[0])
+                return _SPEC_MEMO.get(k, compute)
 
             spec = memo(key, lambda x: log_mel(x, fs, n_fft=2048, hop=1024, n_mels=c.n_mels).astype(np.float32))
             if c.gcc:
@@ -370,8 +371,8 @@ class AVSamples(torch.utils.data.Dataset):
                 item["feat"] = torch.from_numpy(self.cache.load(key, level))
             else:
                 frame = int(t["frame"][r])
-                img = _memo_image((str(s.dir), frame, tuple(c.image_size)),
-                                  lambda: resize_image(s.image(frame), c.image_size))
+                img = _IMAGE_MEMO.get((str(s.dir), frame, tuple(c.image_size)),
+                                   lambda: resize_image(s.image(frame), c.image_size))
                 item["image"] = image_tensor(img, c.image_size, factor, resized=True)
         if self.need_mask:
             item["mask"] = self.mask(i)
@@ -394,4 +395,4 @@ class AVSamples(torch.utils.data.Dataset):
             m = (s.mask(frame) == walker + 1).astype(np.uint8)
             return np.asarray(Image.fromarray(m).resize((S, S), Image.NEAREST))
 
-        return torch.from_numpy(_memo_image((str(s.dir), frame, S, "mask", walker), make).astype(np.int64))
+        return torch.from_numpy(_IMAGE_MEMO.get((str(s.dir), frame, S, "mask", walker), make).astype(np.int64))
