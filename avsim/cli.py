@@ -80,6 +80,8 @@ def _export(args: argparse.Namespace) -> int:
         kwargs = {"fmt": args.bag_format, "images": args.images, "overwrite": args.overwrite}
     elif args.format == "avpedaware":
         kwargs = {"overwrite": args.overwrite}
+    else:
+        kwargs = {"enclose_returns": not args.tight_boxes}
     with _bar(f"export {args.format}", "simulated s", not args.quiet) as progress:
         exporter(Path(args.dir), Path(args.out), progress=progress, **kwargs)
     print(f"exported {args.dir} as {args.format} to {args.out}")
@@ -200,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--images", choices=("both", "raw", "compressed"), default="both",
                    help="rosbag only: sensor_msgs/Image, CompressedImage (the JPEG bytes), or both")
     e.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    e.add_argument("--tight-boxes", action="store_true",
+                   help="kitti/openpcdet: label the trajectory's tight boxes (default: each grown just enough "
+                        "to hold its walker's returns; boxes.csv keeps both)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_export)
 

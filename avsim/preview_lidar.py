@@ -64,7 +64,7 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
     for k in np.unique(inst[~bg]):
         m = inst == k
         ax.scatter(-y[m], x[m], s=1.5, color=_color(int(k) - 1), linewidths=0, label=f"walker {int(k) - 1}")
-    for k, t_label, n, box in boxes:
+    for k, t_label, n, box, _ in boxes:
         c = box_corners(box)[[0, 2, 6, 4, 0]]           # the bottom face, in order
         ax.plot(-c[:, 1], c[:, 0], color=_color(k), lw=1.2)
         hx, hy = box[0] + 0.5 * box[3] * math.cos(box[6]), box[1] + 0.5 * box[3] * math.sin(box[6])

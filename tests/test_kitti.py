@@ -77,7 +77,7 @@ def _box_err(a, b):
 def test_kitti_files_parse_and_boxes_round_trip(dataset, tmp_path):
     root, cfg, walkers = dataset
     out = tmp_path / "kitti"
-    summary = K.export_kitti(root, out)
+    summary = K.export_kitti(root, out, enclose_returns=False)  # the tight boxes, checked independently
     assert summary["frames"] == 10 and summary["calib_camera"] == {"session_000": "rig", "session_001": "rig"}
     with open(out / "frames.csv") as fh:
         frames = list(csv.DictReader(fh))
@@ -145,7 +145,7 @@ def test_labels_in_front_of_the_camera_get_a_projected_2d_box(dataset, tmp_path)
 def test_openpcdet_custom_format(dataset, tmp_path):
     root, cfg, walkers = dataset
     out = tmp_path / "pcdet"
-    summary = K.export_openpcdet(root, out)
+    summary = K.export_openpcdet(root, out, enclose_returns=False)
     with open(out / "frames.csv") as fh:
         frames = list(csv.DictReader(fh))
     assert summary["frames"] == len(frames) == 10
@@ -212,7 +212,7 @@ def test_turned_camera_gets_a_virtual_kitti_camera_and_boxes_still_round_trip(tm
     sdir.mkdir(parents=True)
     _write_session(sdir, cfg, walkers, 0.25)
     (tmp_path / "ds" / "dataset.json").write_text(json.dumps({"sessions": [{"id": "s0", "dir": "s0"}]}))
-    summary = K.export_kitti(tmp_path / "ds", tmp_path / "k")
+    summary = K.export_kitti(tmp_path / "ds", tmp_path / "k", enclose_returns=False)
     assert summary["calib_camera"] == {"s0": "virtual"}
     for name in ("000000", "000001"):
         calib = K.read_kitti_calib(tmp_path / "k" / "training" / "calib" / f"{name}.txt")
@@ -268,3 +268,37 @@ def test_an_export_into_a_folder_being_written_is_refused(dataset, tmp_path):
         assert not out.exists()
     K.export_kitti(root, out)  # released: it goes through, and leaves no lock file behind
     assert (out / "export.json").is_file() and not list(tmp_path.glob(".*avsim-lock"))
+
+
+@pytest.mark.parametrize("export", ["kitti", "openpcdet"])
+def test_default_label_boxes_enclose_every_return_of_their_walker(dataset, tmp_path, export):
+    """Range noise puts returns outside the tight box; the default label box is the tight one grown (yaw
+    kept) to hold them all, and boxes.csv keeps both."""
+    root, cfg, _ = dataset
+    out = tmp_path / export
+    summary = (K.export_kitti if export == "kitti" else K.export_openpcdet)(root, out)
+    assert summary["label_box"].startswith("grown") and max(summary["growth_m"]["max"]) > 0
+    with open(out / "boxes.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    with open(out / "frames.csv") as fh:
+        frames = {r["frame"]: r for r in csv.DictReader(fh)}
+    outside_tight = total = 0
+    for r in rows:
+        fr = frames[r["frame"]]
+        s = load_scan(root / fr["session"] / "lidar" / f"{int(fr['scan']):06d}.npz")
+        m = (s["instance"] == int(r["walker"]) + 1) & (s["range"] > 0)
+        pts = np.stack([s["x"][m], s["y"][m], s["z"][m]], axis=1).astype(float)
+        box = np.array([float(r[c]) for c in ("x", "y", "z", "l", "w", "h", "yaw")])
+        tight = np.array([float(r[f"tight_{c}"]) for c in ("x", "y", "z", "l", "w", "h", "yaw")])
+        assert _inside_box(pts, box, 1e-5).all()  # every return (CSV rounding: 1e-6 m)
+        assert _inside_box(K.box_corners(tight), box, 1e-5).all() and box[6] == tight[6]
+        outside_tight += int((~_inside_box(pts, tight, 0.0)).sum())
+        total += len(pts)
+    assert total > 1000 and outside_tight > 0  # the tight boxes did miss some
+
+
+def _inside_box(points: np.ndarray, box: np.ndarray, tol: float) -> np.ndarray:
+    c, s = math.cos(box[6]), math.sin(box[6])
+    d = points - box[:3]
+    local = np.c_[d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c, d[:, 2]]
+    return np.all(np.abs(local) <= np.asarray(box[3:6]) / 2 + tol, axis=1)

@@ -141,7 +141,7 @@ class Frame:
     scan: int
     t_s: float
     points: np.ndarray
-    boxes: list[tuple[int, float, int, np.ndarray]]   # (walker, label time s, points on it, box (7,))
+    boxes: list[tuple]   # (walker, label time s, points on it, label box (7,), tight box (7,))
     meta: dict
 
 
@@ -165,9 +165,13 @@ def session_dirs(dataset_dir: Path) -> list[tuple[str, Path]]:
 
 
 def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_lidar,
-                min_points: int = 1) -> list[tuple[int, float, int, np.ndarray]]:
+                min_points: int = 1, enclose_returns: bool = False) -> list[tuple[int, float, int, np.ndarray]]:
     """Label boxes of one organised scan: per walker seen with ≥ ``min_points`` points, (walker, label
-    time = t_scan + median t_offset of its points, number of points, LIDAR-frame box (7,))."""
+    time = t_scan + median t_offset of its points, number of points, LIDAR-frame box (7,), tight box (7,)).
+
+    The tight box is the trajectory's. With ``enclose_returns`` the label box is it grown, with its yaw
+    kept, just enough to hold every return of the walker: range noise puts some returns outside the tight
+    box, and a detector's ground-truth sampling cuts a walker out of a scan by its box."""
     inst = scan["instance"].reshape(-1)
     ok = scan["range"].reshape(-1) > 0
     counts = np.bincount(inst[ok], minlength=1)
@@ -179,12 +183,28 @@ def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_
         if np.issubdtype(scan.dtype["t_offset"], np.integer):  # uint32 ns, Ouster-style
             t_off = t_off * 1e-9
         t_label = t_scan + float(np.median(t_off))
-        out.append((k - 1, t_label, int(counts[k]),
-                    world_box_to_lidar(traj.at(k - 1, t_label), world_from_lidar)))
+        tight = world_box_to_lidar(traj.at(k - 1, t_label), world_from_lidar)
+        box = tight
+        if enclose_returns:
+            pts = np.stack([scan[a].reshape(-1)[ok & (inst == k)] for a in "xyz"], axis=1).astype(float)
+            box = enclosing_box(tight, pts)
+        out.append((k - 1, t_label, int(counts[k]), box, tight))
     return out
 
 
-def iter_frames(dataset_dir: Path, min_points: int = 1, progress=None) -> Iterator[Frame]:
+def enclosing_box(box: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The smallest box with ``box``'s yaw that holds ``box`` and ``points`` (n, 3), LIDAR frame."""
+    c, s = math.cos(box[6]), math.sin(box[6])
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    local = (np.asarray(points, float) - box[:3]) @ R  # box axes
+    half = np.asarray(box[3:6], float) / 2
+    lo = np.minimum(-half, local.min(axis=0)) if len(local) else -half
+    hi = np.maximum(half, local.max(axis=0)) if len(local) else half
+    return np.r_[box[:3] + R @ ((lo + hi) / 2), hi - lo, box[6]]
+
+
+def iter_frames(dataset_dir: Path, min_points: int = 1, progress=None,
+                enclose_returns: bool = False) -> Iterator[Frame]:
     """Every scan of every session, with its points and labels; ``progress(simulated_s_done,
     simulated_s_total)`` after each."""
     from ..sensors.lidar import flat_points
@@ -213,7 +233,7 @@ def iter_frames(dataset_dir: Path, min_points: int = 1, progress=None) -> Iterat
             except (OSError, ValueError, KeyError) as exc:
                 raise ExportError(f"{path}: cannot read the scan: {exc}") from None
             yield Frame(sid, scan_idx, t_s, flat_points(scan),
-                        scan_labels(scan, t_s, traj, T, min_points), meta)
+                        scan_labels(scan, t_s, traj, T, min_points, enclose_returns), meta)
             if progress is not None:
                 progress(done_s + t_s, total_s)
         done_s += float(meta.get("duration_s", 0.0))
@@ -366,16 +386,25 @@ def _sidecars(out: Path, frames: list[Frame], splits: list[str]) -> None:
     custom readers fail on one (``need at least one array to concatenate``, ``too many indices``)."""
     splits = [sp if f.boxes else "-" for f, sp in zip(frames, splits)]
     lines = ["frame,session,scan,t_s,points,labels,split"]
-    boxes = ["frame,walker,t_label_s,points,x,y,z,l,w,h,yaw"]
+    boxes = ["frame,walker,t_label_s,points,x,y,z,l,w,h,yaw," + ",".join(f"tight_{c}" for c in "xyzlwh")
+             + ",tight_yaw"]
     for i, (f, sp) in enumerate(zip(frames, splits)):
         lines.append(f"{i:06d},{f.session},{f.scan},{f.t_s:.6f},{len(f.points)},{len(f.boxes)},{sp}")
-        for k, t, n, b in f.boxes:
-            boxes.append(f"{i:06d},{k},{t:.6f},{n}," + ",".join(f"{v:.6f}" for v in b))
+        for k, t, n, b, tight in f.boxes:
+            boxes.append(f"{i:06d},{k},{t:.6f},{n}," + ",".join(f"{v:.6f}" for v in (*b, *tight)))
     _write_atomic(out / "frames.csv", "\n".join(lines) + "\n")
     _write_atomic(out / "boxes.csv", "\n".join(boxes) + "\n")
     for name in ("train", "val"):
         ids = [f"{i:06d}" for i, sp in enumerate(splits) if sp == name]
         _write_atomic(out / "ImageSets" / f"{name}.txt", "".join(f"{s}\n" for s in ids))
+
+
+def _box_growth(frames: list[Frame], enclose_returns: bool) -> dict:
+    """What the label boxes are, and by how much (m, l / w / h) they exceed the tight boxes."""
+    grow = np.array([b[3:6] - t[3:6] for f in frames for _, _, _, b, t in f.boxes]).reshape(-1, 3)
+    return {"label_box": "grown to enclose the walker's returns" if enclose_returns else "tight (trajectory)",
+            "growth_m": {"mean": grow.mean(0).round(4).tolist() if len(grow) else [0.0] * 3,
+                         "max": grow.max(0).round(4).tolist() if len(grow) else [0.0] * 3}}
 
 
 def _split_counts(frames: list[Frame], splits: list[str]) -> dict[str, int]:
@@ -384,19 +413,21 @@ def _split_counts(frames: list[Frame], splits: list[str]) -> dict[str, int]:
     return {"train": listed.count("train"), "val": listed.count("val"), "unlisted_no_labels": len(frames) - len(listed)}
 
 
-def _collect(dataset_dir, min_points, val_fraction, progress=None):
+def _collect(dataset_dir, min_points, val_fraction, progress=None, enclose_returns=True):
     dataset_dir = Path(dataset_dir)
-    frames = list(iter_frames(dataset_dir, min_points, progress))
+    frames = list(iter_frames(dataset_dir, min_points, progress, enclose_returns))
     splits = _splits(dataset_dir, [(f.session, f.scan) for f in frames], val_fraction)
     return frames, splits
 
 
 @one_writer
-def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2, progress=None) -> dict:
+def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2, progress=None,
+                 enclose_returns: bool = True) -> dict:
     """Write the KITTI object layout for every scan of the dataset into ``out_dir`` (see the module
-    docstring). Returns a summary (frames, labels, calib kinds) that is also written to export.json."""
+    docstring). Returns a summary (frames, labels, calib kinds) that is also written to export.json.
+    ``enclose_returns``: label boxes grown to hold each walker's returns (:func:`scan_labels`)."""
     out = Path(out_dir)
-    frames, splits = _collect(dataset_dir, min_points, val_fraction, progress)
+    frames, splits = _collect(dataset_dir, min_points, val_fraction, progress, enclose_returns)
     tr = out / "training"
     png_cache: dict[tuple[int, int], bytes] = {}
     kinds = {}
@@ -410,7 +441,7 @@ def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float 
         wh = (int(cam.get("width", 1280)), int(cam.get("height", 720)))
         _write_atomic(tr / "velodyne" / f"{name}.bin", np.ascontiguousarray(f.points, "<f4").tobytes())
         _write_atomic(tr / "label_2" / f"{name}.txt",
-                      "".join(kitti_label_line(b, Tr, P2, wh) + "\n" for _, _, _, b in f.boxes))
+                      "".join(kitti_label_line(b, Tr, P2, wh) + "\n" for _, _, _, b, _ in f.boxes))
         calib = [f"P{j}: {_fmt(P2)}" for j in range(4)]
         calib += [f"R0_rect: {_fmt(np.eye(3))}", f"Tr_velo_to_cam: {_fmt(Tr)}",
                   f"Tr_imu_to_velo: {_fmt(np.c_[np.eye(3), np.zeros(3)])}"]
@@ -421,7 +452,7 @@ def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float 
         n_labels += len(f.boxes)
     _sidecars(out, frames, splits)
     summary = {"format": "kitti", "frames": len(frames), "labels": n_labels, "class": CLASS,
-               "calib_camera": kinds, "min_points": min_points,
+               "calib_camera": kinds, "min_points": min_points, **_box_growth(frames, enclose_returns),
                "label_time": "median firing time of the walker's points in the scan",
                "splits": _split_counts(frames, splits)}
     _write_atomic(out / "export.json", json.dumps(summary, indent=1) + "\n")
@@ -434,7 +465,7 @@ def openpcdet_yaml(frames: list[Frame], voxel_xy: float = 0.05, voxel_z: float =
     2·X / voxel_xy a multiple of 16; z spanning 40 voxels from just under the floor)."""
     pts = [f.points[:, :3] for f in frames] + [np.zeros((1, 3))]
     for f in frames:   # the label boxes and, when meta.json has them, the room's corners (floor included)
-        pts += [box_corners(b) for _, _, _, b in f.boxes]
+        pts += [box_corners(b) for _, _, _, b, _ in f.boxes]
         bounds = (f.meta.get("room") or {}).get("bounds_m")
         if bounds is not None:
             T = np.asarray(f.meta["lidar"]["world_from_lidar"], float)
@@ -494,11 +525,12 @@ DATA_PROCESSOR:
 
 @one_writer
 def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2,
-                     progress=None) -> dict:
+                     progress=None, enclose_returns: bool = True) -> dict:
     """Write OpenPCDet's custom-dataset layout (points/*.npy, labels/*.txt, ImageSets/) and
-    ``avsim_custom_dataset.yaml`` into ``out_dir``. Returns a summary, also written to export.json."""
+    ``avsim_custom_dataset.yaml`` into ``out_dir``. Returns a summary, also written to export.json.
+    ``enclose_returns``: label boxes grown to hold each walker's returns (:func:`scan_labels`)."""
     out = Path(out_dir)
-    frames, splits = _collect(dataset_dir, min_points, val_fraction, progress)
+    frames, splits = _collect(dataset_dir, min_points, val_fraction, progress, enclose_returns)
     n_labels = 0
     import io
 
@@ -508,12 +540,12 @@ def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: fl
         np.save(buf, np.ascontiguousarray(f.points, "<f4"))
         _write_atomic(out / "points" / f"{name}.npy", buf.getvalue())
         _write_atomic(out / "labels" / f"{name}.txt",
-                      "".join(" ".join(f"{v:.4f}" for v in b) + f" {CLASS}\n" for _, _, _, b in f.boxes))
+                      "".join(" ".join(f"{v:.4f}" for v in b) + f" {CLASS}\n" for _, _, _, b, _ in f.boxes))
         n_labels += len(f.boxes)
     _sidecars(out, frames, splits)
     _write_atomic(out / "avsim_custom_dataset.yaml", openpcdet_yaml(frames))
     summary = {"format": "openpcdet-custom", "frames": len(frames), "labels": n_labels, "class": CLASS,
-               "min_points": min_points,
+               "min_points": min_points, **_box_growth(frames, enclose_returns),
                "label_time": "median firing time of the walker's points in the scan",
                "splits": _split_counts(frames, splits)}
     _write_atomic(out / "export.json", json.dumps(summary, indent=1) + "\n")
