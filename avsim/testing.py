@@ -134,7 +134,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _values(scene_values: dict | None, overrides: dict, *, snr_db, rt60_s, anechoic: bool | None) -> dict:
+def _values(scene_values: dict | None, overrides: dict, *, snr_db, rt60_s, anechoic: bool) -> dict:
     """The scene overrides of a clip: ``sets`` ({"section.field": value}), ``section__field=value``
     keyword arguments, and the named shortcuts."""
     values = dict(scene_values or {})
@@ -155,9 +155,9 @@ def _values(scene_values: dict | None, overrides: dict, *, snr_db, rt60_s, anech
     return values
 
 
-def _number(name: str, value, lo: float = -math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < lo:
-        raise ConfigError(f"{name}: {value!r} must be a number" + (f" >= {lo:g}" if lo > -math.inf else ""))
+def _number(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name}: {value!r} must be a finite number")
     return float(value)
 
 

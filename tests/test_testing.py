@@ -148,7 +148,7 @@ def test_noise_snr_and_determinism():
     (lambda: footstep_clip(people=0), r"people: 0 must be a whole number in \[1, 8\]"),
     (lambda: footstep_clip(audio__nope=1), "audio.nope: unknown field"),
     (lambda: footstep_clip(loud=1), "loud: unknown argument"),
-    (lambda: footstep_clip(snr_db="high"), "snr_db: 'high' must be a number"),
+    (lambda: footstep_clip(snr_db="high"), "snr_db: .high. must be a finite number"),
     (lambda: footstep_clip(scene="no-such-room"), "no-such-room"),
 ])
 def test_bad_input_names_what_is_wrong(call, message):
