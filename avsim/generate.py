@@ -14,6 +14,7 @@ import math
 import os
 import shutil
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -427,8 +428,6 @@ class _Reporter:
         self.queue, self.last = queue, {}
 
     def __call__(self, index: int, sensor: str, fraction: float) -> None:
-        import time  # noqa: PLC0415
-
         now = time.monotonic()
         if fraction >= 1.0 or now - self.last.get(sensor, -1.0) >= 0.25:
             self.last[sensor] = now

@@ -165,13 +165,15 @@ def in_image(K: np.ndarray, world_from_cam: np.ndarray, dist: np.ndarray, width:
              points: np.ndarray) -> np.ndarray:
     """(n,) bool: world ``points`` (n, 3) in view of the camera, lens included (the rule in the module
     docstring)."""
-    uv, z = project_distorted(K, world_from_cam, dist, points)
-    with np.errstate(invalid="ignore"):
+    pc = (np.asarray(points, float) - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
+    z = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = pc[..., :2] / z[..., None]
+        xy_d = distort(xy, dist) if has_distortion(dist) else xy
+        uv = xy_d * np.diag(K)[:2] + K[:2, 2]
         ok = ((z > MIN_DEPTH_M) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= width - 0.5)
               & (uv[..., 1] >= -0.5) & (uv[..., 1] <= height - 0.5))
     if has_distortion(dist) and ok.any():
-        pc = (np.asarray(points, float)[ok] - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
-        xy = pc[:, :2] / pc[:, 2:3]
-        back = undistort((uv[ok] - K[:2, 2]) / np.diag(K)[:2], dist)
-        ok[np.flatnonzero(ok)] = np.max(np.abs(back - xy), axis=-1) < 1e-3
+        back = undistort(xy_d[ok], dist)
+        ok[np.flatnonzero(ok)] = np.max(np.abs(back - xy[ok]), axis=-1) < 1e-3
     return ok
