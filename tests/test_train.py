@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from avsim.config import ConfigError
 from avsim.train.metrics import average_precision, detection_metrics, iou_3d, rate_above
 
 torch = pytest.importorskip("torch")
@@ -390,10 +391,10 @@ def test_cli_cpu_settings_and_flags_over_them(student_data, tmp_path):
 
 
 def test_resumed_training_equals_an_uninterrupted_run(student_data, tmp_path):
-    """Stopped after epoch 1 and resumed: the same loss curve and the same weights, bit for bit (the
-    shuffle generator and the dropout RNG are in the checkpoint)."""
+    """Stopped after epoch 1 and resumed: the same loss curve, the same weights and the same moving average
+    of them, bit for bit (the shuffle generator, the dropout RNG and the average are in the checkpoint)."""
     common = ["--data", str(student_data), "--settings", "tiny", "--model", "avpedaware", "--quiet",
-              "--threads", "1", "--epochs", "3"]
+              "--threads", "1", "--ema", "0.9", "--epochs", "3"]
     assert _cli("train", *common, "--out", str(tmp_path / "whole")).returncode == 0
     p = _cli("train", *common[:-1], "1", "--out", str(tmp_path / "part"))
     assert p.returncode == 0, p.stderr
@@ -407,6 +408,58 @@ def test_resumed_training_equals_an_uninterrupted_run(student_data, tmp_path):
     assert whole["state_dict"].keys() == part["state_dict"].keys()
     for k, v in whole["state_dict"].items():
         assert torch.equal(v, part["state_dict"][k]), k
+    assert whole["ema_state_dict"].keys() == part["ema_state_dict"].keys()
+    for k, v in whole["ema_state_dict"].items():
+        assert torch.equal(v, part["ema_state_dict"][k]), k
+    assert int(whole["ema_state_dict"]["n_averaged"]) >= 3  # one update per optimiser step
+
+
+def test_moving_average_of_the_weights_follows_its_recursion():
+    """avg_1 = w_1, avg_k = d avg_(k-1) + (1 - d) w_k, for parameters and batch-norm statistics alike."""
+    from avsim.train.loop import moving_average
+
+    net = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
+    d = 0.75
+    avg = moving_average(net, d)
+    seen = []
+    for k in range(4):
+        with torch.no_grad():
+            for t in [*net.parameters(), net[1].running_mean]:
+                t.copy_(torch.full_like(t, float(k + 1) ** 2))
+        avg.update_parameters(net)
+        seen.append(float(k + 1) ** 2)
+    expect = seen[0]
+    for w in seen[1:]:
+        expect = d * expect + (1 - d) * w
+    for t in [*avg.module.parameters(), avg.module[1].running_mean]:
+        assert torch.allclose(t, torch.full_like(t, expect)), (t, expect)
+    with pytest.raises(ConfigError, match="--ema"):
+        moving_average(net, 1.0)
+
+
+def test_checkpoint_weights_live_average_and_auto(student_data, tmp_path):
+    """A run with --ema keeps both: auto and ema give the average, live the trained weights; --weights ema
+    on a run without an average is refused by name."""
+    from avsim.train.loop import checkpoint_weights, load_checkpoint
+
+    common = ["--data", str(student_data), "--settings", "tiny", "--model", "audionet", "--quiet", "--threads", "1",
+              "--epochs", "3", "--batch-size", "8"]
+    assert _cli("train", *common, "--ema", "0.5", "--out", str(tmp_path / "ema")).returncode == 0
+    ck = load_checkpoint(tmp_path / "ema" / "last.pt")
+    live, avg = checkpoint_weights(ck, "live"), checkpoint_weights(ck, "ema")
+    assert live.keys() == avg.keys() and checkpoint_weights(ck) is not live
+    assert any(not torch.equal(live[k], avg[k]) for k in live if live[k].is_floating_point())
+    evals = {w: json.loads(_cli("eval", "--checkpoint", str(tmp_path / "ema" / "last.pt"), "--data",
+                                str(student_data), "--json", "--weights", w, "--threads", "1").stdout)
+             for w in ("live", "ema", "auto")}
+    assert evals["auto"]["weights"] == evals["ema"]["weights"] == "ema" and evals["live"]["weights"] == "live"
+    assert evals["auto"]["conditions"] == evals["ema"]["conditions"] != evals["live"]["conditions"]
+    assert _cli("train", *common, "--out", str(tmp_path / "plain")).returncode == 0
+    p = _cli("eval", "--checkpoint", str(tmp_path / "plain" / "last.pt"), "--data", str(student_data),
+             "--weights", "ema")
+    assert p.returncode == 2 and "no moving average" in p.stderr
+    p = _cli("train", *common, "--ema", "1.5", "--out", str(tmp_path / "bad"))
+    assert p.returncode == 2 and "--ema" in p.stderr and not (tmp_path / "bad").exists()
 
 
 def test_cli_train_resume_eval_smoke(student_data, tmp_path):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from avsim.config import ConfigError
 
-from .settings import BACKBONE_NAMES, SCHEDULES, SETTINGS, settings
+from .settings import BACKBONE_NAMES, SCHEDULES, SETTINGS, WEIGHTS, settings
 
 MODEL_NAMES = ("avpedaware", "visualnet", "audionet", "spectrogramnet", "vssdl")
 
@@ -59,6 +59,9 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
                    help="constant (the paper's) or cosine (linear warm-up, cosine decay)")
     t.add_argument("--warmup-epochs", type=float, default=None)
     t.add_argument("--weight-decay", type=float, default=0.0, help="AdamW weight decay (0: Adam)")
+    t.add_argument("--ema", type=float, default=None, metavar="DECAY",
+                   help="keep an exponential moving average of the weights with this decay per step (e.g. "
+                        "0.998; 0: none); evaluation and --init then use the averaged weights")
     t.add_argument("--amp", action="store_const", const=True, default=None,
                    help="bfloat16 autocast on a GPU (the paper setting's default there)")
     t.add_argument("--lambda-det", type=float, default=0.3, help="λ1, weight of the in-view loss Ld")
@@ -131,7 +134,7 @@ def config_from_args(args: argparse.Namespace):
                  "backbone_weights", "finetune_backbone"), "model", ModelConfig)
     if args.weights:
         over["backbone_weights"] = args.weights
-    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp"), "train", TrainConfig)
+    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp", "ema"), "train", TrainConfig)
     for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536)):
         if not lo <= train_kw[name] <= hi:
             raise ConfigError(f"--{name.replace('_', '-')}: {train_kw[name]} is outside {lo} … {hi}")
@@ -143,6 +146,8 @@ def config_from_args(args: argparse.Namespace):
         raise ConfigError(f"--lr: {train_kw['lr']} must be positive")
     if not 0 <= train_kw["warmup_epochs"] <= train_kw["epochs"]:
         raise ConfigError(f"--warmup-epochs: {train_kw['warmup_epochs']} is outside 0 … --epochs")
+    if not (train_kw["ema"] == 0 or 0 < train_kw["ema"] < 1):
+        raise ConfigError(f"--ema: {train_kw['ema']} is not 0 (none) or a decay in (0, 1), e.g. 0.998")
     if not args.weight_decay >= 0:
         raise ConfigError(f"--weight-decay: {args.weight_decay} must be ≥ 0")
     if not 0 <= args.dark_prob <= 1:
@@ -246,7 +251,7 @@ def _eval(args: argparse.Namespace) -> int:
         res = evaluate(args.checkpoint, path, split=None if args.split == "all" else args.split,
                        dark_factor=args.dark_factor, batch_size=args.batch_size, cache=not args.no_cache,
                        cache_dir=args.cache_dir, max_samples=args.max_samples, device=args.device,
-                       label=args.label, keep_predictions=bool(args.scores))
+                       label=args.label, keep_predictions=bool(args.scores), weights=args.weights)
         if args.scores:
             import avsim
 
@@ -291,6 +296,9 @@ def add_parsers(subparsers) -> None:
     e.add_argument("--scores", default=None, metavar="DIR",
                    help="also write each suite's per-sample scores (both label boxes) to DIR/SUITE.npz, "
                         "for intervals (avsim.train.scores, avsim.train.stats)")
+    e.add_argument("--weights", choices=WEIGHTS, default="auto",
+                   help="the checkpoint's trained weights (live) or their moving average (ema; kept with "
+                        "train --ema); auto: the average when there is one")
     e.add_argument("--batch-size", type=int, default=32)
     e.add_argument("--no-cache", action="store_true")
     e.add_argument("--cache-dir", default=None)

@@ -58,13 +58,14 @@ def _metrics(p: dict, sel: np.ndarray) -> dict:
 def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "val", dark_factor: float = 0.02,
              batch_size: int = 32, cache: bool = True, cache_dir: str | None = None,
              max_samples: int | None = None, device: str = "auto", progress=None, label: str | None = None,
-             keep_predictions: bool = False) -> dict:
+             keep_predictions: bool = False, weights: str = "auto") -> dict:
     """Metrics per condition: {"conditions": {name: metrics}, "dark_source", "checkpoint", "model",
     "label"}; ``label`` scores against that box ("pedestrian" / "tight"; default: the one trained on);
     ``keep_predictions`` adds "predictions": {"light": per-sample arrays (:func:`predict`),
-    "dark": the same for the dark condition's samples, "dark_sel": which of those are dark}."""
+    "dark": the same for the dark condition's samples, "dark_sel": which of those are dark}; ``weights``
+    picks the checkpoint's trained weights or their moving average (:data:`avsim.train.settings.WEIGHTS`)."""
     ck = load_checkpoint(checkpoint)
-    model, mcfg, dcfg = model_from_checkpoint(ck)
+    model, mcfg, dcfg = model_from_checkpoint(ck, weights)
     if label is not None:
         dcfg = dataclasses.replace(dcfg, label=label)
     dev = pick_device(device)
@@ -99,7 +100,8 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "val", da
     for name in CONDITIONS:
         arrays, sel = (q, dsel) if name.startswith("dark") else (p, light)
         conds[name] = _metrics(arrays, condition_mask(name, sel, arrays["in_fov"]))
-    res = {"checkpoint": str(checkpoint), "data": str(data), "split": split, "model": mcfg.to_dict(),
+    res = {"checkpoint": str(checkpoint), "weights": "ema" if weights != "live" and "ema_state_dict" in ck else "live",
+           "data": str(data), "split": split, "model": mcfg.to_dict(),
            "label": dcfg.label, "dark_source": source, "iou_thresholds": list(IOU_THRESHOLDS), "conditions": conds}
     if keep_predictions:
         res["predictions"] = {"light": {**p, "light_sel": light}, "dark": {**q, "dark_sel": dsel}}

@@ -25,7 +25,7 @@ from avsim.config import ConfigError, DatasetError
 from .data import AVSamples, DataConfig, FeatureCache
 from .losses import student_loss
 from .models import ModelConfig, build_model, trainable_parameters
-from .settings import SCHEDULES
+from .settings import SCHEDULES, WEIGHTS
 
 CHECKPOINT_VERSION = 1
 
@@ -42,6 +42,8 @@ class TrainConfig:
     schedule: str = "constant"           # "constant" (the paper's) | "cosine": linear warm-up, cosine decay
     warmup_epochs: float = 0.0           # cosine: epochs of linear warm-up from lr / 10
     weight_decay: float = 0.0            # AdamW's decoupled weight decay (0: plain Adam, the paper's)
+    ema: float = 0.0                     # decay per step of an exponential moving average of the weights
+                                         # (0: none); evaluation then uses the averaged weights
     amp: bool = False                    # bfloat16 autocast on a GPU (ignored on a CPU)
     lambda_det: float = 0.3
     lambda_seg: float = 0.3
@@ -115,12 +117,39 @@ def load_checkpoint(path: str | Path) -> dict:
     return ck
 
 
-def model_from_checkpoint(ck: dict):
-    """(model with the checkpoint's weights, ModelConfig, DataConfig). No weights are downloaded."""
+def checkpoint_weights(ck: dict, weights: str = "auto") -> dict:
+    """The state dict of ``weights`` (:data:`WEIGHTS`) in a checkpoint."""
+    if weights not in WEIGHTS:
+        raise ConfigError(f"--weights: {weights!r} is not one of {', '.join(WEIGHTS)}")
+    if weights == "ema" and "ema_state_dict" not in ck:
+        raise DatasetError("--weights ema: the checkpoint holds no moving average (trained without --ema)")
+    if weights == "live" or "ema_state_dict" not in ck:
+        return ck["state_dict"]
+    return _averaged_weights(ck["ema_state_dict"])
+
+
+def model_from_checkpoint(ck: dict, weights: str = "auto"):
+    """(model with the checkpoint's ``weights``, ModelConfig, DataConfig). No weights are downloaded."""
+    state = checkpoint_weights(ck, weights)
     mcfg = ModelConfig.from_dict(dict(ck["model_config"], backbone_weights="none"))
     model = build_model(mcfg)
-    model.load_state_dict(ck["state_dict"])
+    model.load_state_dict(state)
     return model, mcfg, data_config_from(ck["data_config"])
+
+
+def _averaged_weights(ema_state: dict) -> dict:
+    """The model's state dict inside an ``AveragedModel``'s (its ``module.`` entries)."""
+    return {k[len("module."):]: v for k, v in ema_state.items() if k.startswith("module.")}
+
+
+def moving_average(model, decay: float):
+    """An exponential moving average of ``model``'s parameters and buffers (batch-norm statistics
+    included), updated by ``.update_parameters(model)`` after each optimiser step."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    if not 0.0 < decay < 1.0:
+        raise ConfigError(f"--ema: {decay} is not a decay in (0, 1) (e.g. 0.998)")
+    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 def data_config_for(mcfg: ModelConfig, base: DataConfig) -> DataConfig:
@@ -226,10 +255,13 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
         model.load_state_dict(ck["state_dict"])
     elif init_ck is not None:
         own = model.state_dict()
-        src = {k: v for k, v in init_ck["state_dict"].items() if k in own and own[k].shape == v.shape}
+        src = {k: v for k, v in checkpoint_weights(init_ck).items() if k in own and own[k].shape == v.shape}
         model.load_state_dict(src, strict=False)
         log(f"--init: {len(src)}/{len(own)} tensors from {tc.init}")
     model.to(device)
+    ema = moving_average(model, tc.ema) if tc.ema else None
+    if ema is not None and ck is not None and "ema_state_dict" in ck:
+        ema.load_state_dict(ck["ema_state_dict"])
 
     # --- the frozen backbone's feature cache -------------------------------------------------------
     cache = make_cache(tc, mcfg, root, model.visual.backbone if mcfg.uses_image else None)
@@ -305,6 +337,8 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                 opt.zero_grad(set_to_none=True)
                 losses["total"].backward()
                 opt.step()
+                if ema is not None:
+                    ema.update_parameters(model)
                 b = len(batch["box"])
                 n_seen += b
                 for k, v in losses.items():
@@ -315,10 +349,10 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             rec = {"epoch": epoch + 1, "samples_per_s": n_seen / max(dt, 1e-9), "lr": opt.param_groups[0]["lr"],
                    **{f"train_{k}": v / max(n_seen, 1) for k, v in sums.items()}}
             if val_ds is not None and rank == 0:
-                rec.update(validate(model, val_ds, device, tc.batch_size, loss_kw))
+                rec.update(validate(model if ema is None else ema.module, val_ds, device, tc.batch_size, loss_kw))
             history.append(rec)
             if rank == 0:
-                save_checkpoint(out, model, opt, mcfg, dcfg, tc, epoch + 1, history, g)
+                save_checkpoint(out, model, opt, mcfg, dcfg, tc, epoch + 1, history, g, ema)
             if not bar and rank == 0:
                 log(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in rec.items()}))
     finally:
@@ -327,8 +361,9 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
         if ddp:
             torch.distributed.destroy_process_group()
     if rank == 0 and not last.is_file():
-        save_checkpoint(out, model, opt, mcfg, dcfg, tc, start_epoch, history, g)
-    return {"checkpoint": str(last), "history": history, "model": model, "data_config": dcfg}
+        save_checkpoint(out, model, opt, mcfg, dcfg, tc, start_epoch, history, g, ema)
+    return {"checkpoint": str(last), "history": history, "model": model if ema is None else ema.module,
+            "data_config": dcfg}
 
 
 @torch.no_grad()
@@ -350,10 +385,10 @@ def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> di
 
 
 def save_checkpoint(out: Path, model, opt, mcfg: ModelConfig, dcfg: DataConfig, tc: TrainConfig,
-                    epoch: int, history: list, loader_rng: torch.Generator) -> Path:
-    """``out/last.pt`` (atomically replaced): weights, optimiser, the three configs, epoch, history, and the
-    random states (the loader's shuffle generator, torch's global one for dropout), so that ``--resume``
-    continues exactly as an uninterrupted run would."""
+                    epoch: int, history: list, loader_rng: torch.Generator, ema=None) -> Path:
+    """``out/last.pt`` (atomically replaced): weights, optimiser, the three configs, epoch, history, the
+    moving average of the weights (``--ema``) and the random states (the loader's shuffle generator, torch's
+    global one for dropout), so that ``--resume`` continues exactly as an uninterrupted run would."""
     from avsim import __version__
 
     out.mkdir(parents=True, exist_ok=True)
@@ -365,6 +400,8 @@ def save_checkpoint(out: Path, model, opt, mcfg: ModelConfig, dcfg: DataConfig, 
           "epoch": int(epoch), "history": _plain(history), "state_dict": model.state_dict(),
           "optimizer": opt.state_dict(),
           "rng": {"loader": loader_rng.get_state(), "torch": torch.get_rng_state()}}
+    if ema is not None:
+        ck["ema_state_dict"] = ema.state_dict()
     path = out / "last.pt"
     tmp = out / f".last.pt.{os.getpid()}.tmp"
     torch.save(ck, tmp)

@@ -24,6 +24,9 @@ from avsim.config import ConfigError
 #: named here so that the command line can list them without importing torch.
 SCHEDULES = ("constant", "cosine")
 BACKBONE_NAMES = ("resnet50", "resnet18", "smallcnn")
+#: Which of a checkpoint's weights a model is built from: ``auto`` — the moving average when the run kept
+#: one (``--ema``), else the trained weights; ``live`` — the trained weights; ``ema`` — the average.
+WEIGHTS = ("auto", "live", "ema")
 
 SETTINGS: dict[str, dict[str, dict]] = {
     "cpu": {

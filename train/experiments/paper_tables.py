@@ -46,6 +46,7 @@ import numpy as np
 from avsim.config import ConfigError
 from avsim.io.files import write_text
 from avsim.train.scores import CONDITIONS, LABELS
+from avsim.train.settings import WEIGHTS
 
 # The paper's numbers: (Dx m, Dy m, AP@0.3 %, AP@avg %).
 PAPER_LIGHT = {"visualnet": (0.42, 0.55, 38.6, 37.1), "audionet": (0.58, 0.60, 29.0, 24.8),
@@ -135,7 +136,8 @@ def jobs(run_list, seeds) -> list[tuple[int, tuple]]:
 
 
 def _train_config(data: Path, out: Path, setting: str, name: str, mover: dict, dover: dict, seed: int,
-                  threads, epochs, max_samples, cache_dir: Path, workers: int = 0, device: str = "auto"):
+                  threads, epochs, max_samples, cache_dir: Path, workers: int = 0, device: str = "auto",
+                  ema: float | None = None):
     from avsim.train.data import DataConfig
     from avsim.train.loop import TrainConfig
     from avsim.train.models import paper_defaults
@@ -146,13 +148,16 @@ def _train_config(data: Path, out: Path, setting: str, name: str, mover: dict, d
     tkw = dict(s["train"])
     if epochs:
         tkw["epochs"] = int(epochs)
+    if ema is not None:
+        tkw["ema"] = float(ema)
     return TrainConfig(data=str(data), out=str(out), seed=seed, threads=threads, max_samples=max_samples,
                        workers=workers, device=device,
                        cache_dir=str(cache_dir), model=mcfg,
                        data_cfg=DataConfig(**{**s["data"], **dover}), **tkw)
 
 
-def _evaluate_run(last: Path, eval_sets: dict, max_samples, cache_dir: Path, device: str = "auto") -> tuple[dict, dict]:
+def _evaluate_run(last: Path, eval_sets: dict, max_samples, cache_dir: Path, device: str = "auto",
+                  weights: str = "auto") -> tuple[dict, dict]:
     """(metrics {set: {label: conditions}}, scores {f"{set}|{label}|{group}|{field}": array}): the network
     runs once per set; the other label box is scored on the same predictions (:mod:`avsim.train.scores`)."""
     import avsim
@@ -162,7 +167,7 @@ def _evaluate_run(last: Path, eval_sets: dict, max_samples, cache_dir: Path, dev
     metrics, arrays = {}, {}
     for set_name, (folder, split) in eval_sets.items():
         ev = evaluate(last, folder, split=split, max_samples=max_samples, keep_predictions=True, device=device,
-                      cache_dir=str(cache_dir))
+                      cache_dir=str(cache_dir), weights=weights)
         sc = scores.from_evaluation(ev["predictions"], avsim.open(folder).sessions, LABELS)
         arrays.update({f"{set_name}|{k}": v for k, v in sc.items()})
         metrics[set_name] = {label: _conditions(sc, label) for label in LABELS}
@@ -183,8 +188,10 @@ def _conditions(sc: dict, label: str) -> dict:
 
 
 def run_job(data: Path, eval_sets: dict, out: Path, setting: str, run, seed: int, *, threads=None, epochs=None,
-            max_samples=None, workers: int = 0, device: str = "auto", progress=True, log=print) -> dict:
-    """Train (or resume) one (run, seed) and score it; returns its record (also ``job.json`` beside it)."""
+            max_samples=None, workers: int = 0, device: str = "auto", ema: float | None = None,
+            weights: str = "auto", progress=True, log=print) -> dict:
+    """Train (or resume) one (run, seed) and score it with ``weights`` (the trained ones or, after ``ema``,
+    their moving average); returns its record (also ``job.json`` beside it)."""
     from avsim.io.files import write_json
     from avsim.train import scores
     from avsim.train.loop import load_checkpoint, train
@@ -196,7 +203,7 @@ def run_job(data: Path, eval_sets: dict, out: Path, setting: str, run, seed: int
         return json.loads(rec_path.read_text())
     cache_dir = out / "feature-cache"  # one frozen-backbone cache for every run of the experiment
     tc = _train_config(data, job_dir, setting, name, mover, dover, seed, threads, epochs, max_samples, cache_dir,
-                       workers, device)
+                       workers, device, ema)
     last = job_dir / "last.pt"
     t0 = time.perf_counter()
     if not (last.is_file() and int(load_checkpoint(last)["epoch"]) >= tc.epochs):
@@ -204,10 +211,11 @@ def run_job(data: Path, eval_sets: dict, out: Path, setting: str, run, seed: int
         log(f"{rid} seed {seed}: training {name} {mover or ''}{dover or ''} for {tc.epochs} epochs")
         train(tc, progress=progress, log=log)
     t_train = time.perf_counter() - t0
-    metrics, arrays = _evaluate_run(last, eval_sets, max_samples, cache_dir, device)
+    metrics, arrays = _evaluate_run(last, eval_sets, max_samples, cache_dir, device, weights)
     scores.save(job_dir / "eval.npz", arrays)
     hist = load_checkpoint(last).get("history", [])
     rec = {"run": rid, "model": name, "overrides": {**mover, **dover}, "seed": seed, "train_s": t_train,
+           "ema": tc.ema, "weights": weights,
            "epochs": tc.epochs, "samples_per_s": [h.get("samples_per_s") for h in hist], "metrics": metrics}
     write_json(rec_path, rec)
     return rec
@@ -299,7 +307,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, heldout: Path | Non
             only: list[str] | None = None, gcc: bool = True, tight: bool = False, darker_aug: bool = False,
             part: tuple[int, int] = (0, 1),
             report_only: bool = False, n_boot: int = 1000, workers: int = 0, device: str = "auto",
-            progress: bool = True, log=print) -> dict:
+            ema: float | None = None, weights: str = "auto", progress: bool = True, log=print) -> dict:
     """Train and score this process's share of the jobs, then write ``out/results.json`` and
     ``out/report.md`` from every job finished so far."""
     import torch
@@ -323,7 +331,8 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, heldout: Path | Non
         for j, (seed, run) in enumerate(jobs(run_list, seeds)):
             if j % n == k:
                 run_job(data, eval_sets, out, settings, run, seed, threads=threads, epochs=epochs,
-                        max_samples=max_samples, workers=workers, device=device, progress=progress, log=log)
+                        max_samples=max_samples, workers=workers, device=device, ema=ema, weights=weights,
+                        progress=progress, log=log)
     records = {}
     for seed, (rid, *_rest) in jobs(run_list, seeds):
         p = out / "runs" / rid / f"seed{seed}" / "job.json"
@@ -482,6 +491,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settings", default="cpu", help="cpu | paper | tiny")
     ap.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
     ap.add_argument("--epochs", type=int, default=None, help="override the setting's epochs")
+    ap.add_argument("--ema", type=float, default=None, metavar="DECAY",
+                    help="train with a moving average of the weights (avsim train --ema)")
+    ap.add_argument("--weights", choices=WEIGHTS, default="auto",
+                    help="score the trained weights (live) or their moving average (ema); auto: the average "
+                         "when a run kept one. A finished run is not retrained: score one folder's "
+                         "checkpoints both ways by linking them into a second --out")
     ap.add_argument("--no-gcc", action="store_true", help="every model on log-mels only (the paper's input)")
     ap.add_argument("--tight-row", action="store_true", help="also AV-PedAware trained on the tight box")
     ap.add_argument("--darker-aug-row", action="store_true",
@@ -524,7 +539,8 @@ def main(argv: list[str] | None = None) -> int:
                       only=args.only.split(",") if args.only else None, gcc=not args.no_gcc, tight=args.tight_row,
                       darker_aug=args.darker_aug_row,
                       part=_part(args.part), report_only=args.report_only, n_boot=args.bootstrap,
-                      workers=args.workers, device=args.device, progress=not args.quiet)
+                      workers=args.workers, device=args.device, ema=args.ema, weights=args.weights,
+                      progress=not args.quiet)
     except (ConfigError, ValueError) as exc:
         print(f"paper_tables: error: {exc}", file=sys.stderr)
         return 2
