@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -89,7 +90,8 @@ def _export(args: argparse.Namespace) -> int:
     exporter = getattr(importlib.import_module(module), func)
     kwargs = {}
     if args.format == "rosbag":
-        kwargs = {"fmt": args.bag_format, "images": args.images, "overwrite": args.overwrite}
+        kwargs = {"fmt": args.bag_format, "images": args.images, "overwrite": args.overwrite,
+                  "avsim_meta": not args.no_session_meta}
     elif args.format == "avpedaware":
         kwargs = {"overwrite": args.overwrite, "label": args.label, "clip_s": args.clip_s, "clouds": args.clouds}
     else:
@@ -157,6 +159,39 @@ def _label(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit(args: argparse.Namespace) -> int:
+    from .fit.report import write_report
+    from .fit.twin import fit_dataset, scene_toml
+    from .io.files import write_text
+
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise ConfigError(f"--out: {out} must be a .toml file (the scene preset)")
+    if out.exists() and not args.overwrite:
+        raise ConfigError(f"--out: {out} exists; pass --overwrite to replace it")
+    if not 60.0 <= args.full_scale_db_spl <= 160.0:
+        raise ConfigError(f"--full-scale-db-spl: {args.full_scale_db_spl} is outside 60 … 160")
+    with _bar("fit", "sessions", not args.quiet) as progress:
+        fit = fit_dataset(Path(args.dir), full_scale_db_spl=args.full_scale_db_spl,
+                          run_teacher=not args.no_teacher, progress=progress)
+    text = scene_toml(fit, args.name or out.stem, str(args.dir))
+    from .config import load_scene
+
+    tmp = out.with_name(f".{out.stem}.fitting.toml")
+    try:
+        write_text(tmp, text)
+        load_scene(str(tmp))  # the preset must load as any other before it replaces --out
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    print(f"wrote {out}: {sum(len(v) for v in fit['scene'].values())} fitted values from {fit['sessions']} "
+          f"session(s); not fitted: {len(fit['not_fitted'])} (see the file's header)")
+    if args.report:
+        written = write_report(fit, Path(args.report), text)
+        print(f"report: {written[0]}")
+    return 0
+
+
 def _scenes(args: argparse.Namespace) -> int:
     from .config import load_scene
 
@@ -214,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--images", choices=("both", "raw", "compressed"), default="both",
                    help="rosbag only: sensor_msgs/Image, CompressedImage (the JPEG bytes), or both")
     e.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    e.add_argument("--no-session-meta", action="store_true",
+                   help="rosbag only: leave out /avsim/session_meta (the simulator's config and truth), so the "
+                        "bag holds only what a real rig records (for avsim fit's recovery check)")
     e.add_argument("--tight-boxes", action="store_true",
                    help="kitti/openpcdet: label the trajectory's tight boxes (default: each grown just enough "
                         "to hold its walker's returns; boxes.csv keeps both)")
@@ -239,6 +277,20 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--images", choices=("auto", "raw", "compressed"), default="auto")
     i.add_argument("--overwrite", action="store_true")
     i.set_defaults(func=_ingest)
+
+    ft = sub.add_parser("fit", help="write a scene preset that imitates a recorded room (LIDAR, audio, camera)")
+    ft.add_argument("dir", help="dataset folder: an ingested recording (or a simulated one)")
+    ft.add_argument("--out", required=True, help="the scene preset to write (.toml; extends pedaware-lab)")
+    ft.add_argument("--report", default=None, metavar="DIR", help="also write fit.md, fit.json and pictures here")
+    ft.add_argument("--name", default=None, help="the preset's name (default: --out's file name)")
+    ft.add_argument("--full-scale-db-spl", type=float, default=110.0,
+                    help="the level of the audio's full scale, dB SPL (the simulator's 110 unless the rig is "
+                         "calibrated otherwise)")
+    ft.add_argument("--no-teacher", action="store_true",
+                    help="do not run the LIDAR teacher when a session has no teacher.csv (no walking speeds)")
+    ft.add_argument("--overwrite", action="store_true", help="replace --out")
+    ft.add_argument("--quiet", action="store_true", help="no progress bar")
+    ft.set_defaults(func=_fit)
 
     r = sub.add_parser("rir", help="write the engine's room impulse response (one channel per mic) at a point")
     r.add_argument("--scene", default="pedaware-lab")

@@ -1,5 +1,6 @@
-"""Does the student learn more from more walkers? Paper-tables runs trained on other data, compared with a
-baseline run on the same held-out sessions (paired: the same samples and clusters drawn for both).
+"""Does the student learn more from more walkers (or any other change)? Paper-tables runs trained on other
+data, or scored another way, compared with a baseline run on the same held-out sessions (paired: the same
+samples and clusters drawn for both); ``--title`` names the comparison.
 
     python -m avsim.train.experiments.walker_diversity --baseline "12 walkers x 3 min=DIR" \\
         --variant "36 walkers x 1 min=DIR2" [--variant ...] --runs avpedaware,visualnet --out REPORT.md
@@ -71,10 +72,13 @@ def analyse(baseline: tuple[str, Path], variants: list[tuple[str, Path]], runs: 
     return out
 
 
-def report(res: dict, notes: str = "") -> str:
+TITLE = "Walker diversity: the student trained on other data, scored on the same held-out walkers"
+
+
+def report(res: dict, notes: str = "", title: str = TITLE) -> str:
     names = [f["name"] for f in res["folders"]]
     base = names[0]
-    lines = ["# Walker diversity: the student trained on other data, scored on the same held-out walkers", "",
+    lines = [f"# {title}", "",
              f"Label: {res['label']}; seeds {res['seeds']}; AP@avg in %, mean over seeds [95 % bootstrap "
              "interval over seeds and 10 s sample clusters]. Differences are paired (the same held-out samples "
              "and clusters drawn for both folders); a difference holds only when its interval excludes zero.", ""]
@@ -106,6 +110,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bootstrap", type=int, default=1000)
     ap.add_argument("--out", required=True, help="report .md (the JSON is written beside it)")
     ap.add_argument("--notes", default=None, help="a markdown file appended to the report (the reading of it)")
+    ap.add_argument("--title", default=TITLE, help="the report's heading (the comparison it makes)")
     args = ap.parse_args(argv)
     try:
         seeds = tuple(int(s) for s in args.seeds.split(","))
@@ -116,7 +121,7 @@ def main(argv=None) -> int:
         return 2
     out = Path(args.out)
     write_json(out.with_suffix(".json"), res)
-    write_text(out, report(res, Path(args.notes).read_text() if args.notes else ""))
+    write_text(out, report(res, Path(args.notes).read_text() if args.notes else "", args.title))
     print(f"wrote {out} and {out.with_suffix('.json')}")
     return 0
 

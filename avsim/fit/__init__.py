@@ -1,0 +1,1 @@
+"""``avsim fit``: a scene preset for the user's own room, fitted from a recording of it."""

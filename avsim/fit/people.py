@@ -1,0 +1,99 @@
+"""The people and the light, from the LIDAR teacher's boxes and the camera's frames.
+
+Walking speed: the teacher's detections of consecutive samples are linked into tracks (nearest within
+:data:`GATE_M`, each detection used once); a speed is the centre's horizontal displacement over
+:data:`BASELINE` samples divided by their time apart. Speeds above :data:`MOVING_MPS` are walking, the
+rest standing, starting or stopping; the walking speed is the walking speeds' median and the pause share
+the others' share.
+
+This is the walkers' *path* speed as a rig sees it, turns and starts included, and the teacher's centre
+sits on the visible side of a walker (nearer the rig): on simulated sessions it reads 5–13 % below the
+pelvis's path speed by the same rule, and both are 10–25 % below the simulator's nominal
+``walkers.speed_range_mps`` (the cruise speed). So the fit reports it and does not yet write the
+speed range.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+GATE_M = 1.0
+#: Faster is walking; slower is standing, starting or stopping (the teacher's centre jitters by ~0.1 m).
+MOVING_MPS = 0.5
+BASELINE = 2
+#: A frame whose mean 8-bit level is below this is dark (simulated dark frames average ≈ 2, lit ≈ 60-120).
+DARK_LEVEL = 20.0
+
+
+def tracks(t_s: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
+    """Detections linked into tracks: index arrays in time order.
+
+    t_s : (n,) each detection's sample time; xy : (n, 2) its centre. Each time's detections continue the
+    previous time's tracks greedily, nearest pair first, within :data:`GATE_M`; the rest start tracks."""
+    t_s, xy = np.asarray(t_s, float), np.asarray(xy, float)
+    times = np.unique(t_s)
+    done: list[list[int]] = []
+    live: list[list[int]] = []
+    for tk in times:
+        new = list(np.flatnonzero(t_s == tk))
+        nxt: list[list[int]] = []
+        if live and new:
+            d = np.linalg.norm(xy[[tr[-1] for tr in live]][:, None] - xy[new][None], axis=-1)
+            used_a, used_b = set(), set()
+            for k in np.argsort(d, axis=None):
+                i, j = np.unravel_index(k, d.shape)
+                if d[i, j] > GATE_M:
+                    break
+                if i in used_a or j in used_b:
+                    continue
+                used_a.add(i)
+                used_b.add(j)
+                nxt.append(live[i] + [new[j]])
+            done += [tr for i, tr in enumerate(live) if i not in used_a]
+            new = [n for j, n in enumerate(new) if j not in used_b]
+        else:
+            done += live
+        live = nxt + [[n] for n in new]
+    return [np.asarray(tr) for tr in done + live]
+
+
+def link_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> np.ndarray:
+    """Speeds (m/s) along each track: the centre's horizontal displacement over ``baseline`` samples
+    divided by their time apart (over two samples the teacher's centre jitter counts half)."""
+    t_s, xy = np.asarray(t_s, float), np.asarray(xy, float)
+    out = []
+    for tr in tracks(t_s, xy):
+        if len(tr) > baseline:
+            d = np.linalg.norm(xy[tr[baseline:]] - xy[tr[:-baseline]], axis=1)
+            out.append(d / (t_s[tr[baseline:]] - t_s[tr[:-baseline]]))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def walking(speeds: np.ndarray) -> dict:
+    """{"walking_speed_mps": median of the walking speeds, "pause_share", "links"}."""
+    s = np.asarray(speeds, float)
+    moving = s[s > MOVING_MPS]
+    return {"walking_speed_mps": float(np.median(moving)) if len(moving) else None,
+            "pause_share": float(np.mean(s <= MOVING_MPS)) if len(s) else None, "links": int(len(s))}
+
+
+def fit_people(teacher_cols: dict) -> dict:
+    """Walking from the teacher's columns (teacher.csv or :func:`avsim.teacher.label_session`)."""
+    det = np.asarray(teacher_cols["det"], int) >= 0
+    t = np.asarray(teacher_cols["t_center_s"], float)[det]
+    xy = np.stack([np.asarray(teacher_cols["x"], float), np.asarray(teacher_cols["y"], float)], 1)[det]
+    h = np.asarray(teacher_cols["h"], float)[det]
+    out = walking(link_speeds(t, xy))
+    out.update(detections=int(det.sum()), samples=int(len(np.unique(np.asarray(teacher_cols["sample"])))),
+               box_height_m=float(np.median(h)) if len(h) else None)
+    return out
+
+
+def fit_lighting(session, frames: int = 24) -> dict:
+    """{"lighting": normal | dark | None, "mean_level"}: the mean 8-bit level of frames spread over the session."""
+    ids = np.asarray(session.frames.get("frame", []), int)
+    if len(ids) == 0:
+        return {"lighting": None, "mean_level": None}
+    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(frames, len(ids))).round().astype(int))]
+    level = float(np.mean([session.image(int(f)).mean() for f in pick]))
+    return {"lighting": "dark" if level < DARK_LEVEL else "normal", "mean_level": level, "frames_read": int(len(pick))}

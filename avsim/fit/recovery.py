@@ -1,0 +1,103 @@
+"""How well ``avsim fit`` recovers a simulated room: the fit of a rig-like copy (an exported bag without
+``/avsim/session_meta``, ingested) against the simulation's own truth (its meta.json and trajectory).
+
+The truth is read here only, after fitting; :mod:`avsim.fit.twin` never sees it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .people import BASELINE, walking
+
+#: (quantity, tolerance, unit): the issue's recovery goals.
+TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m)": 0.05,
+              "room centre y (m)": 0.05, "room height (m)": 0.05, "LIDAR height (m)": 0.02,
+              "LIDAR yaw (deg)": 1.0, "noise level (dB SPL)": 2.0, "mains (Hz)": 0.0,
+              "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10}
+
+
+def truth(sim_session) -> dict:
+    """The values a fit should find, from a simulated session (an ``avsim.dataset.Session``)."""
+    m = sim_session.meta
+    cfg = m["config"]
+    (x0, y0, z0), (x1, y1, z1) = m["room"]["bounds_m"]
+    a = m["audio"]
+    noise = a.get("noise", {})
+    amb = noise.get("ambient_level_db_spl")
+    self_db = noise.get("self_noise_db_spl")
+    level = None
+    if amb is not None and self_db is not None:
+        level = float(10 * np.log10(10 ** (amb / 10) + 10 ** (self_db / 10)))
+    g = np.asarray(a["mic_errors"]["gain_db"], float)
+    fault = a.get("mic_fault", {"kind": "none"})
+    healthy = [i for i in range(len(g)) if not (fault["kind"] != "none" and i == fault.get("mic"))]
+    rel = g - g[healthy].mean()
+    machines = noise.get("machines") or []
+    return {"length_x_m": x1 - x0, "width_y_m": y1 - y0, "centre_xy_m": [(x0 + x1) / 2, (y0 + y1) / 2],
+            "height_z_m": z1 - z0, "lidar_height_m": float(cfg["lidar"]["height_m"]),
+            "lidar_yaw_deg": float(cfg["lidar"]["yaw_deg"]), "noise_level_db_spl": level,
+            "mains_hz": int(machines[0]["mains_hz"]) if machines else None,
+            "gain_db": [float(rel[i]) if i in healthy else None for i in range(len(g))],
+            "fault": {"kind": fault["kind"], "mic": fault.get("mic")},
+            "walking_speed_mps": _pelvis_speed(sim_session),
+            "lighting": cfg["camera"]["lighting"]}
+
+
+def _pelvis_speed(session) -> float | None:
+    """Median walking speed of the pelvis at the sample centres, by the teacher's rule
+    (:func:`avsim.fit.people.link_speeds` along each walker's own track)."""
+    tr, S = session.trajectory, session.samples
+    if not tr or not S:
+        return None
+    t = np.unique(np.asarray(S["t_center_s"], float))
+    speeds = []
+    for w in np.unique(np.asarray(tr["walker"], int)):
+        sel = np.asarray(tr["walker"], int) == w
+        tt = np.asarray(tr["t_s"], float)[sel]
+        px = np.interp(t, tt, np.asarray(tr["pelvis_x"], float)[sel])
+        py = np.interp(t, tt, np.asarray(tr["pelvis_y"], float)[sel])
+        k = BASELINE
+        speeds.append(np.hypot(px[k:] - px[:-k], py[k:] - py[:-k]) / (t[k:] - t[:-k]))
+    return walking(np.concatenate(speeds))["walking_speed_mps"] if speeds else None
+
+
+def compare(session_fit: dict, tr: dict) -> list[dict]:
+    """Rows {quantity, fitted, truth, error, tolerance, ok} for one session's fit against its truth
+    (``ok`` None where the fit measured nothing: not counted as passing)."""
+    rows = []
+
+    def row(q, fitted, true, err=None):
+        if err is None and fitted is not None and true is not None:
+            err = abs(float(fitted) - float(true))
+        tol = TOLERANCES[q]
+        rows.append({"quantity": q, "fitted": fitted, "truth": true, "error": err, "tolerance": tol,
+                     "ok": None if err is None else bool(err <= tol + 1e-9)})
+
+    room, au, pe = session_fit.get("room"), session_fit.get("audio"), session_fit.get("people")
+    tf = session_fit.get("tf", {})
+    if room:
+        row("room length (m)", room["length_x_m"], tr["length_x_m"])
+        row("room width (m)", room["width_y_m"], tr["width_y_m"])
+        lx, ly = tf.get("lidar_xy_m", [0.0, 0.0])
+        row("room centre x (m)", room["centre_from_lidar_m"][0] + lx, tr["centre_xy_m"][0])
+        row("room centre y (m)", room["centre_from_lidar_m"][1] + ly, tr["centre_xy_m"][1])
+        row("room height (m)", room["height_z_m"], tr["height_z_m"])
+        row("LIDAR height (m)", room["floor_below_lidar_m"], tr["lidar_height_m"])
+        row("LIDAR yaw (deg)", room["yaw_deg"], tr["lidar_yaw_deg"])
+    if au:
+        row("noise level (dB SPL)", au["noise_level_db_spl"], tr["noise_level_db_spl"])
+        row("mains (Hz)", au["mains_hz"], tr["mains_hz"],
+            err=0.0 if au["mains_hz"] == tr["mains_hz"] else float("inf"))
+        pairs = [(f, t) for f, t in zip(au["gain_db"], tr["gain_db"]) if f is not None and t is not None]
+        worst = max(abs(f - t) for f, t in pairs) if pairs else None
+        row("mic gain, worst mic (dB)", worst, 0.0, err=worst)
+        ff, tf_ = au["fault"], tr["fault"]
+        same = ff["kind"] == tf_["kind"] and (ff["kind"] == "none" or ff.get("mic") == tf_.get("mic"))
+        row("faulty mic", f"{ff['kind']} {ff.get('mic', '')}".strip(), f"{tf_['kind']} {tf_.get('mic', '')}".strip()
+            if tf_["kind"] != "none" else "none", err=0.0 if same else 1.0)
+    if pe and pe.get("walking_speed_mps") is not None and tr["walking_speed_mps"]:
+        share = abs(pe["walking_speed_mps"] / tr["walking_speed_mps"] - 1)
+        row("walking speed (m/s, share)", round(pe["walking_speed_mps"], 3), round(tr["walking_speed_mps"], 3),
+            err=share)
+    return rows

@@ -1,0 +1,262 @@
+"""Fit a scene preset to a recording: each session measured, the sessions combined, the preset written.
+
+Only what a rig records is read: the LIDAR's points, the audio samples, the camera frames, the TF tree
+(as ingest put it in meta.json: ``lidar.world_from_lidar``, ``mics.positions_m``,
+``camera.world_from_camera``) and the LIDAR teacher's boxes (``teacher.csv``, or the teacher run in
+memory). A simulated dataset's ``config`` and ``audio`` truths are never looked at; the recovery table
+(:mod:`avsim.fit.recovery`) compares with them afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from avsim.config import ConfigError
+from avsim.io.files import read_csv
+
+from .audio import fit_audio
+from .people import fit_lighting, fit_people
+from .room import background_points, fit_room
+
+BASE_PRESET = "pedaware-lab"
+
+
+def _yaw_deg(T: np.ndarray) -> float:
+    T = np.asarray(T, float)
+    return float(np.degrees(math.atan2(T[1, 0], T[0, 0])))
+
+
+def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool = True) -> dict:
+    """One session's measurements; ``notes`` says what could not be measured and why."""
+    meta = session.meta
+    out: dict = {"session": session.id, "duration_s": session.duration_s, "notes": []}
+    lid = meta.get("lidar") or {}
+    if lid.get("world_from_lidar") is not None and len(session.scans.get("scan", [])):
+        try:
+            pts, n = background_points(session)
+            room = fit_room(pts, n)
+            out["room"] = {"yaw_deg": room.yaw_deg, "length_x_m": room.length_x_m, "width_y_m": room.width_y_m,
+                           "centre_from_lidar_m": list(room.centre_xy_m), "floor_below_lidar_m": room.floor_m,
+                           "ceiling_above_lidar_m": room.ceiling_m, "height_z_m": room.height_z_m,
+                           "walls_m": [room.x_min_m, room.x_max_m, room.y_min_m, room.y_max_m],
+                           "wall_points": list(room.wall_points), "wall_rms_m": list(room.wall_rms_m),
+                           "floor_points": room.floor_points, "ceiling_points": room.ceiling_points,
+                           "scans_used": room.scans_used}
+            out["background_xy"] = pts[::7, :2].tolist()  # for the report's picture only
+        except ValueError as exc:
+            out["notes"].append(f"room: not fitted ({exc})")
+    else:
+        out["notes"].append("room: not fitted (no LIDAR scans)")
+    audio_file = session.dir / "audio.wav"
+    if audio_file.is_file():
+        x, fs = session.audio()
+        try:
+            out["audio"] = fit_audio(x, fs, full_scale_db_spl)
+        except ValueError as exc:
+            out["notes"].append(f"audio: not fitted ({exc})")
+    else:
+        out["notes"].append("audio: not fitted (no audio.wav)")
+    teacher_csv = session.dir / "teacher.csv"
+    cols = None
+    if teacher_csv.is_file():
+        cols, out["people_source"] = read_csv(teacher_csv), "teacher.csv"
+    elif run_teacher and "room" in out and session.samples:
+        from avsim.teacher import label_session
+
+        cols, _ = label_session(session)
+        out["people_source"] = "the LIDAR teacher, run by fit"
+    if cols is not None:
+        out["people"] = fit_people(cols)
+    else:
+        out["notes"].append("people: not fitted (no teacher labels and no LIDAR samples to label)")
+    if len(session.frames.get("frame", [])):
+        out["camera"] = fit_lighting(session)
+    else:
+        out["notes"].append("camera: lighting not fitted (no frames)")
+    out["tf"] = _tf(meta)
+    return out
+
+
+def _tf(meta: dict) -> dict:
+    """The sensors' heights and yaws in the bag's world frame (TF), relative to the LIDAR's."""
+    out: dict = {}
+    lid = (meta.get("lidar") or {}).get("world_from_lidar")
+    if lid is None:
+        return out
+    L = np.asarray(lid, float)
+    out["lidar_z_m"] = float(L[2, 3])
+    out["lidar_xy_m"] = [float(L[0, 3]), float(L[1, 3])]
+    out["lidar_yaw_deg"] = _yaw_deg(L)
+    mics = (meta.get("mics") or {}).get("positions_m")
+    if mics:
+        P = np.asarray(mics, float)
+        out["mics_z_m"] = float(P[:, 2].mean())
+        if len(P) >= 2:  # the array's yaw: mic 0's bearing from the array's centre (the base preset's cross)
+            d = P[0, :2] - P[:, :2].mean(0)
+            out["mics_yaw_deg"] = float(np.degrees(math.atan2(d[1], d[0])))
+    cam = (meta.get("camera") or {}).get("world_from_camera")
+    if cam is not None:
+        C = np.asarray(cam, float)
+        out["camera_z_m"] = float(C[2, 3])
+        fwd = C[:3, 2]  # the optical axis (OpenCV z)
+        out["camera_yaw_deg"] = float(np.degrees(math.atan2(fwd[1], fwd[0])))
+    return out
+
+
+def _median(values) -> float | None:
+    v = [float(x) for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+#: The simulator keeps walkers this far from the walls' margin and the rig's keep-out (config/checks.py).
+MIN_CORRIDOR_M = 0.3
+
+
+def _walker_corridor(room: dict, put) -> None:
+    """Narrow the base preset's wall margin when the measured room leaves walkers less than the
+    simulator's corridor around the rig (the AV-PedAware lab itself is exactly at the limit)."""
+    from avsim.config import load_scene
+
+    w = load_scene(BASE_PRESET).draw(np.random.default_rng(0)).walkers
+    nearest = min(room["length_x_m"] / 2 - abs(room["center_x_m"]), room["width_y_m"] / 2 - abs(room["center_y_m"]))
+    if nearest - w.wall_margin_m - w.rig_keepout_radius_m >= MIN_CORRIDOR_M:
+        return
+    margin = math.floor((nearest - w.rig_keepout_radius_m - MIN_CORRIDOR_M) * 1000) / 1000
+    if margin >= 0.2:
+        put("walkers", "wall_margin_m", margin, f"narrowed from {w.wall_margin_m} m so that walkers can circle "
+            f"the rig in the measured room (its nearest wall {nearest:.3f} m from the rig axis)")
+
+
+def combine(sessions: list[dict]) -> dict:
+    """The scene's values from every session's measurements: {"scene": {section: {field: value}},
+    "evidence": {"section.field": text}, "not_fitted": [text]}."""
+    scene: dict[str, dict] = {}
+    why: dict[str, str] = {}
+    missing: list[str] = []
+
+    def put(section, field, value, text):
+        scene.setdefault(section, {})[field] = value
+        why[f"{section}.{field}"] = text
+
+    n = len(sessions)
+    rooms = [s["room"] for s in sessions if "room" in s]
+    tf = next((s["tf"] for s in sessions if s.get("tf")), {})
+    if rooms:
+        for f in ("length_x_m", "width_y_m"):
+            put("room", f, round(_median(r[f] for r in rooms), 3) + 0.0,
+                f"LIDAR walls, median of {len(rooms)} session(s)")
+        cx = _median(r["centre_from_lidar_m"][0] for r in rooms) + tf.get("lidar_xy_m", [0, 0])[0]
+        cy = _median(r["centre_from_lidar_m"][1] for r in rooms) + tf.get("lidar_xy_m", [0, 0])[1]
+        put("room", "center_x_m", round(cx, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis")
+        put("room", "center_y_m", round(cy, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis")
+        _walker_corridor(scene["room"], put)
+        yaw = _median(r["yaw_deg"] for r in rooms)
+        put("lidar", "yaw_deg", round(yaw, 2), "LIDAR walls: the turn that lines them up with the room")
+        floor = _median(r["floor_below_lidar_m"] for r in rooms)
+        if floor is not None:
+            put("lidar", "height_m", round(floor, 3), "LIDAR floor returns")
+            lidar_h, h_src = floor, "measured"
+        else:
+            lidar_h, h_src = tf.get("lidar_z_m"), "TF"
+            missing.append("lidar.height_m: the floor is not in the LIDAR's view (its beams end on the walls); "
+                           "the sensors' heights are the bag's TF")
+        height = _median(r["height_z_m"] for r in rooms)
+        if height is not None:
+            put("room", "height_z_m", round(height, 3), "LIDAR floor and ceiling returns")
+        else:
+            missing.append("room.height_z_m: the LIDAR sees the floor and the ceiling only in rooms wider than "
+                           "its vertical field of view reaches; the base preset's height is kept")
+        if lidar_h is not None and "lidar_z_m" in tf:
+            for sec in ("mics", "camera"):
+                if f"{sec}_z_m" in tf:
+                    put(sec, "height_m", round(lidar_h + tf[f"{sec}_z_m"] - tf["lidar_z_m"], 3),
+                        ("LIDAR floor" if h_src == "measured" else "the bag's TF") + " + the TF offset from the LIDAR")
+        for sec in ("mics", "camera"):
+            if f"{sec}_yaw_deg" in tf and "lidar_yaw_deg" in tf:
+                rel = (tf[f"{sec}_yaw_deg"] - tf["lidar_yaw_deg"] + 180) % 360 - 180
+                put(sec, "yaw_deg", round(yaw + rel, 2), "the LIDAR's fitted yaw + the TF turn from the LIDAR")
+    else:
+        missing.append("room, lidar: no session had LIDAR walls to fit")
+    audios = [s["audio"] for s in sessions if "audio" in s]
+    if audios:
+        hz = [a["mains_hz"] for a in audios]
+        found = [h for h in hz if h is not None]
+        if found:
+            put("audio", "mains_hz", int(max(set(found), key=found.count)),
+                f"hum harmonics found in {len(found)} of {len(audios)} session(s)")
+        else:
+            put("audio", "machine_count", 0, "no mains hum in any session's spectrum")
+        faults = [a["fault"] for a in audios if a["fault"]["kind"] != "none"]
+        if faults:
+            f = faults[0]
+            put("mics", "fault_kind", f["kind"], f"session evidence: {f['evidence']}")
+            put("mics", "fault_mic", int(f["mic"]), f"found in {len(faults)} of {len(audios)} session(s)")
+        sd = _median(a["gain_sd_db"] for a in audios)
+        if sd is not None:
+            put("mics", "gain_sd_db", round(sd, 2), "spread of the mics' gains in quiet frames")
+        missing.append("audio.snr_db, walkers.level_range_db: the footstep level and SNR are not fitted yet "
+                       "(the noise level is in the report)")
+    else:
+        missing.append("audio, mics: no audio")
+    missing.append("room materials: reverberation time (T30 per band) is not fitted yet")
+    people = [s["people"] for s in sessions if "people" in s and s["people"]["walking_speed_mps"] is not None]
+    if people:
+        v = np.median([p["walking_speed_mps"] for p in people])
+        missing.append(f"walkers.speed_range_mps: the teacher's tracks walk at {v:.2f} m/s (path speed, median of "
+                       f"{len(people)} session(s); in the report), but the simulator's range is the cruise speed, "
+                       "10-25 % above a path speed; mapping one to the other is not done yet")
+    else:
+        missing.append("walkers: no teacher tracks")
+    lights = [s["camera"]["lighting"] for s in sessions if s.get("camera", {}).get("lighting")]
+    if lights:
+        put("camera", "lighting", lights[0] if len(set(lights)) == 1 else "random",
+            f"frame brightness: {lights.count('normal')} lit, {lights.count('dark')} dark session(s)")
+    return {"sessions": n, "scene": scene, "evidence": why, "not_fitted": missing}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {v!r}")
+
+
+def scene_toml(fit: dict, name: str, source: str) -> str:
+    """The preset: ``extends`` the base, each fitted value with its evidence as a comment."""
+    lines = [f"# Fitted by `avsim fit` from {source} ({fit['sessions']} session(s)).",
+             "# Not fitted (the base preset's values stand):"]
+    lines += [f"#   - {m}" for m in fit["not_fitted"]]
+    lines += [f"name = {json.dumps(name)}",
+              f"description = {json.dumps(f'A twin of the room recorded in {source}, fitted by avsim fit.')}",
+              f'extends = "{BASE_PRESET}"', ""]
+    for section, fields in fit["scene"].items():
+        lines.append(f"[{section}]")
+        for field, value in fields.items():
+            lines.append(f"{field} = {_toml_value(value)}  # {fit['evidence'][f'{section}.{field}']}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def fit_dataset(path: str | Path, *, full_scale_db_spl: float = 110.0, run_teacher: bool = True,
+                progress=None) -> dict:
+    """{"dataset", "sessions": [fit_session()], **combine()} for a dataset folder."""
+    import avsim
+
+    ds = avsim.open(path)
+    sessions = []
+    for i, s in enumerate(ds.sessions):
+        sessions.append(fit_session(s, full_scale_db_spl=full_scale_db_spl, run_teacher=run_teacher))
+        if progress is not None:
+            progress(i + 1, len(ds.sessions))
+    if not sessions:
+        raise ConfigError(f"{path}: the dataset has no sessions")
+    return {"dataset": str(path), "per_session": sessions, **combine(sessions)}

@@ -1,0 +1,194 @@
+"""avsim fit: the room from LIDAR points, the audio's noise, hum, gains and faults, walking speeds, and the
+recovery of a hidden simulated room from a bag that holds only what a real rig records."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from avsim.fit.audio import find_fault, fit_audio, mains
+from avsim.fit.people import link_speeds, tracks, walking
+from avsim.fit.room import fit_room
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "avsim", *args], check=False, capture_output=True, text=True)
+
+
+def _box_returns(half_x, half_y, centre, floor, ceiling, yaw_deg, rng, noise_m=0.01):
+    """LIDAR-frame points of a shoebox room: rays of a 64 x 1024 ±22.5° scanner from the origin, each
+    cut by the nearest of the six planes (slab method, room axes), then turned into the LIDAR's axes."""
+    el = np.deg2rad(np.linspace(-22.5, 22.5, 64))[:, None]
+    az = np.linspace(0, 2 * np.pi, 1024, endpoint=False)[None]
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], -1)
+    d = d.reshape(-1, 3)
+    lo = np.array([centre[0] - half_x, centre[1] - half_y, -floor])
+    hi = np.array([centre[0] + half_x, centre[1] + half_y, ceiling])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(d > 0, hi / d, np.where(d < 0, lo / d, np.inf))
+    r = t.min(axis=1) + rng.normal(0, noise_m, len(d))
+    p = d * r[:, None]
+    a = -np.deg2rad(yaw_deg)  # room → LIDAR axes
+    c, s = np.cos(a), np.sin(a)
+    return np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], p[:, 2]], 1)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 7.3, -12.0])
+def test_room_walls_floor_and_yaw_from_points(yaw):
+    rng = np.random.default_rng(1)
+    # a hall: the ±22.5° beams reach the floor (1.5 m down) beyond 3.6 m and the ceiling (1.6 m up) beyond 3.9 m
+    pts = _box_returns(4.5, 2.7, (0.4, -0.25), 1.5, 1.6, yaw, rng)
+    room = fit_room(pts)
+    assert room.yaw_deg == pytest.approx(yaw, abs=0.1)
+    assert room.length_x_m == pytest.approx(9.0, abs=0.01) and room.width_y_m == pytest.approx(5.4, abs=0.01)
+    assert room.centre_xy_m == pytest.approx((0.4, -0.25), abs=0.01)
+    assert room.floor_m == pytest.approx(1.5, abs=0.01) and room.ceiling_m == pytest.approx(1.6, abs=0.01)
+    assert room.height_z_m == pytest.approx(3.1, abs=0.02)
+
+
+def test_a_small_room_hides_its_floor_and_ceiling():
+    """The AV-PedAware lab: ±22.5° beams from 1.4 m end on the walls, so neither plane is claimed."""
+    pts = _box_returns(2.25, 1.75, (0.0, 0.0), 1.4, 1.6, 0.0, np.random.default_rng(2), noise_m=0.02)
+    room = fit_room(pts)
+    assert room.floor_m is None and room.ceiling_m is None and room.height_z_m is None
+    assert room.length_x_m == pytest.approx(4.5, abs=0.01) and room.width_y_m == pytest.approx(3.5, abs=0.01)
+
+
+def _noise(n, m, rng, gains_db=None):
+    x = rng.standard_normal((n, m)) * 0.002
+    if gains_db is not None:
+        x *= 10 ** (np.asarray(gains_db) / 20)
+    return x
+
+
+def test_mains_series_found_and_absent():
+    rng = np.random.default_rng(3)
+    fs = 16000
+    t = np.arange(40 * fs) / fs
+    x = _noise(len(t), 2, rng)
+    hum = sum(a * np.sin(2 * np.pi * 60 * k * t) for k, a in ((1, 3e-4), (2, 5e-4), (3, 2e-4), (4, 1e-4)))
+    assert mains(x + hum[:, None], fs)["mains_hz"] == 60
+    assert mains(x, fs)["mains_hz"] is None
+
+
+def test_gains_and_faults_from_the_samples():
+    rng = np.random.default_rng(4)
+    fs = 16000
+    gains = np.array([0.8, -0.3, 0.1, -0.6])
+    x = _noise(20 * fs, 4, rng, gains)
+    q = np.round(x * 32767).astype(np.int16)
+    res = fit_audio(q, fs)
+    assert res["fault"]["kind"] == "none"
+    assert np.allclose(res["gain_db"], gains - gains.mean(), atol=0.1)
+    assert res["noise_level_db_spl"] == pytest.approx(110 + 20 * np.log10(0.002), abs=1.0)
+    clipped = q.copy()
+    clipped[:, 1] = np.clip(clipped[:, 1], -30, 30)
+    assert find_fault(clipped, np.zeros(4))["kind"] == "clipped" and find_fault(clipped, np.zeros(4))["mic"] == 1
+    dead = x.copy()
+    dead[:, 2] *= 0.05
+    res = fit_audio(np.round(dead * 32767).astype(np.int16), fs)
+    assert res["fault"] == {"kind": "dead", "mic": 2, "evidence": res["fault"]["evidence"]}
+    assert res["gain_db"][2] is None and np.allclose([res["gain_db"][i] for i in (0, 1, 3)],
+                                                     gains[[0, 1, 3]] - gains[[0, 1, 3]].mean(), atol=0.1)
+    noisy = x.copy()
+    noisy[:, 3] *= 4
+    assert fit_audio(np.round(noisy * 32767).astype(np.int16), fs)["fault"]["mic"] == 3
+
+
+def test_walking_speed_from_linked_detections():
+    """Two walkers 2 m apart at 1.2 and 0.8 m/s, seen every 0.4 s; one stands for the first 4 s."""
+    t = np.arange(0, 12, 0.4)
+    a = np.stack([1.2 * t, np.zeros_like(t)], 1)
+    b = np.stack([np.zeros_like(t), 2.0 + np.where(t < 4, 0.0, 0.8 * (t - 4))], 1)
+    tt, xy = np.concatenate([t, t]), np.concatenate([a, b])
+    found = tracks(tt, xy)
+    assert sorted(len(tr) for tr in found) == [len(t), len(t)]
+    assert all(np.all(np.diff(tt[tr]) > 0) for tr in found)
+    s = link_speeds(tt, xy)
+    assert len(s) == 2 * (len(t) - 2)  # over two samples
+    w = walking(s)
+    assert w["walking_speed_mps"] == pytest.approx(1.0, abs=0.21)  # the median of 1.2s and 0.8s
+    assert np.all(np.isclose(s, 0) | np.isclose(s, 0.8) | np.isclose(s, 1.2) | np.isclose(s, 0.4))
+    assert w["pause_share"] == pytest.approx(10 / 56, abs=0.02)  # 9 standing + 1 starting
+
+
+@pytest.fixture(scope="module")
+def hidden_room(tmp_path_factory):
+    """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2), 30 s,
+    exported without the simulator's meta topic and ingested."""
+    d = tmp_path_factory.mktemp("fit")
+    sets = ["camera.width_px=160", "camera.height_px=90", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
+            "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
+    p = _cli("generate", "--people", "1", "--minutes", "0.5", "--seed", "9", "--out", str(d / "sim"), "--quiet",
+             *[a for s in sets for a in ("--set", s)])
+    assert p.returncode == 0, p.stderr
+    p = _cli("export", "rosbag", str(d / "sim"), str(d / "bag"), "--no-session-meta", "--quiet")
+    assert p.returncode == 0, p.stderr
+    p = _cli("ingest", str(d / "bag" / "session_000"), str(d / "ing"))
+    assert p.returncode == 0, p.stderr
+    return d
+
+
+def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
+    import avsim
+    from avsim.fit.recovery import compare, truth
+
+    d = hidden_room
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([d / "bag" / "session_000"]) as r:
+        assert "/avsim/session_meta" not in {c.topic for c in r.connections}
+    assert "config" not in json.loads((d / "ing" / "session_000" / "meta.json").read_text())
+    p = _cli("fit", str(d / "ing"), "--out", str(d / "twin.toml"), "--report", str(d / "rep"), "--quiet")
+    assert p.returncode == 0, p.stderr
+    fit = json.loads((d / "rep" / "fit.json").read_text())
+    rows = {r["quantity"]: r for r in compare(fit["per_session"][0], truth(avsim.open(d / "sim").sessions[0]))}
+    for q in ("room length (m)", "room width (m)", "room centre x (m)", "room centre y (m)", "LIDAR yaw (deg)",
+              "mains (Hz)", "mic gain, worst mic (dB)", "faulty mic", "noise level (dB SPL)"):
+        assert rows[q]["ok"], rows[q]
+    # the teacher's path speed: within 15 % of the pelvis's here (the goal, 10 %, is missed on some sessions)
+    assert rows["walking speed (m/s, share)"]["error"] < 0.15
+    assert rows["LIDAR height (m)"]["ok"] is None  # the lab's floor is out of the LIDAR's view: not claimed
+    scene = tomllib.loads((d / "twin.toml").read_text())
+    assert scene["extends"] == "pedaware-lab"
+    assert scene["audio"]["mains_hz"] == 60 and scene["mics"]["fault_kind"] == "noisy"
+    assert scene["mics"]["fault_mic"] == 2
+    assert scene["lidar"]["yaw_deg"] == pytest.approx(4.0, abs=0.5)
+    assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
+    # the twin is a scene like any other
+    p = _cli("generate", "--scene", str(d / "twin.toml"), "--people", "1", "--minutes", "0.1", "--seed", "1",
+             "--out", str(d / "twin"), "--quiet", "--set", "lidar.enabled=false", "--set", "camera.enabled=false")
+    assert p.returncode == 0, p.stderr
+
+
+def test_fit_without_lidar_fits_the_audio_and_says_what_it_could_not(hidden_room, tmp_path):
+    import shutil
+
+    src = hidden_room / "ing"
+    ds = tmp_path / "audio-only"
+    shutil.copytree(src, ds)
+    sd = ds / "session_000"
+    shutil.rmtree(sd / "lidar")
+    (sd / "lidar.csv").write_text("scan,t_s,t_end_s,file,points\n")
+    p = _cli("fit", str(ds), "--out", str(tmp_path / "a.toml"), "--report", str(tmp_path / "rep"), "--quiet")
+    assert p.returncode == 0, p.stderr
+    text = (tmp_path / "a.toml").read_text()
+    assert "no session had LIDAR walls" in text and "mains_hz = 60" in text
+    fit = json.loads((tmp_path / "rep" / "fit.json").read_text())
+    assert any("room: not fitted" in n for n in fit["per_session"][0]["notes"])
+
+
+def test_fit_bad_input_exits_2_and_writes_nothing(tmp_path):
+    p = _cli("fit", str(tmp_path / "nope"), "--out", str(tmp_path / "x.toml"))
+    assert p.returncode == 2 and not (tmp_path / "x.toml").exists()
+    p = _cli("fit", str(tmp_path), "--out", str(tmp_path / "x.json"))
+    assert p.returncode == 2 and "--out" in p.stderr and ".toml" in p.stderr
+    (tmp_path / "y.toml").write_text("kept")
+    p = _cli("fit", str(tmp_path), "--out", str(tmp_path / "y.toml"))
+    assert p.returncode == 2 and "--overwrite" in p.stderr and (tmp_path / "y.toml").read_text() == "kept"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["y.toml"]
