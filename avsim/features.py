@@ -124,13 +124,13 @@ def gcc_phat_tdoa(signals, fs_hz: float, mic_positions_m=None, *, max_tau_s=None
         k_max = int(math.floor(lim[p] * fs_hz * upsample))
         lags = np.arange(-k_max, k_max + 1)
         vals = cc[:, lags % n_up]  # (E, 2k+1)
-        best = np.argmax(vals, axis=1)
+        best: np.ndarray = np.argmax(vals, axis=1)
         shift = np.zeros(len(segs))
         inner = (best > 0) & (best < len(lags) - 1)
-        e = np.nonzero(inner)[0]
-        y0, y1, y2 = vals[e, best[e] - 1], vals[e, best[e]], vals[e, best[e] + 1]
+        hits = np.nonzero(inner)[0]
+        y0, y1, y2 = vals[hits, best[hits] - 1], vals[hits, best[hits]], vals[hits, best[hits] + 1]
         den = y0 - 2 * y1 + y2
-        shift[e] = np.where(np.abs(den) > 0, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
+        shift[hits] = np.where(np.abs(den) > 0, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
         out[:, p] = (lags[best] + shift) / (fs_hz * upsample)
         peak[:, p] = vals[np.arange(len(segs)), best]
     if onsets_s is None:

@@ -76,7 +76,7 @@ def session_name(i: int) -> str:
 
 
 def make_request(out: str | Path, people: int, minutes: float, seed: int | None = None,
-                 scene: str | Path | SceneSpec = "pedaware-lab", sets: list[str] = (), concurrent: int = 1,
+                 scene: str | Path | SceneSpec = "pedaware-lab", sets: list[str] | tuple[str, ...] = (), concurrent: int = 1,
                  workers: int = 1, ray: str | None = None) -> Request:
     """Validate arguments; raise :class:`ConfigError` naming the bad one (as the parameter and the
     command-line flag). ``scene``: a preset name, a TOML path or a :class:`SceneSpec`; ``sets``:

@@ -41,7 +41,7 @@ def map_png(session_dir: Path, out_png: Path) -> Path:
     axis = cam[:3, 2]
     yaw = math.degrees(math.atan2(axis[1], axis[0]))
     reach = math.hypot(x1 - x0, y1 - y0)
-    ax.add_patch(Wedge(cam[:2, 3], reach, yaw - hfov / 2, yaw + hfov / 2, color="gold", alpha=0.18,
+    ax.add_patch(Wedge((float(cam[0, 3]), float(cam[1, 3])), reach, yaw - hfov / 2, yaw + hfov / 2, color="gold", alpha=0.18,
                        label=f"camera view ({hfov:.0f}°)"))
     keep = meta["config"]["walkers"]["rig_keepout_radius_m"]
     ax.add_patch(Circle((0, 0), keep, fill=False, ls=":", color="0.5", label="rig keep-out"))

@@ -87,8 +87,8 @@ def contact_sheet(session_dir, out_png, n: int = 12, columns: int = 4, thumb_wid
             img = np.clip(img.astype(float) * gain, 0, 255).astype(np.uint8)
         scale = thumb_width / img.shape[1]
         size = (thumb_width, max(1, round(img.shape[0] * scale)))
-        pil = Image.fromarray(img).resize(size, Image.BILINEAR)
-        small = np.asarray(Image.fromarray(mask).resize(size, Image.NEAREST))
+        pil = Image.fromarray(img).resize(size, Image.Resampling.BILINEAR)
+        small = np.asarray(Image.fromarray(mask).resize(size, Image.Resampling.NEAREST))
         arr = np.asarray(pil).copy()
         for k in range(n_w):  # mask outlines, drawn at the thumbnail's resolution
             arr[_outline(small, k + 1)] = COLORS[k % len(COLORS)]

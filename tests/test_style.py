@@ -1,4 +1,5 @@
-"""The code style CI holds: ruff with the rules of pyproject.toml's [tool.ruff.lint] over the whole project."""
+"""The code style CI holds: ruff with the rules of pyproject.toml's [tool.ruff.lint] over the whole project, and
+mypy with its [tool.mypy]."""
 
 from __future__ import annotations
 
@@ -15,4 +16,13 @@ def test_ruff_finds_nothing():
     assert ruff, "ruff is not installed: it comes with the test extra (pip install -e '.[test]')"
     proc = subprocess.run([ruff, "check", "--no-cache", "--output-format", "concise", "avsim", "train", "tests",
                            "bench", "tools"], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_mypy_finds_nothing():
+    """mypy over avsim/ and train/ with pyproject.toml's [tool.mypy] (the modules still to type are listed
+    there; every other module must check)."""
+    mypy = shutil.which("mypy", path=str(Path(sys.executable).parent)) or shutil.which("mypy")
+    assert mypy, "mypy is not installed: it comes with the test extra (pip install -e '.[test]')"
+    proc = subprocess.run([mypy, "--no-incremental", "--no-error-summary"], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr

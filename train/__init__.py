@@ -15,4 +15,4 @@ import sys as _sys
 if "mujoco" in _sys.modules and "torch" not in _sys.modules and "triton" not in _sys.modules:
     # torch imports triton (which carries its own LLVM) on first use; doing so after Mesa's llvmpipe
     # has rendered in this process segfaults. Nothing here needs triton, so keep it out.
-    _sys.modules["triton"] = None
+    _sys.modules["triton"] = None  # type: ignore[assignment]  # None: "not importable", by design

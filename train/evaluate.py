@@ -55,7 +55,7 @@ def _metrics(p: dict, sel: np.ndarray) -> dict:
     return m
 
 
-def evaluate(checkpoint: str | Path, data: str | Path, *, split: str = "val", dark_factor: float = 0.02,
+def evaluate(checkpoint: str | Path, data: str | Path, *, split: str | None = "val", dark_factor: float = 0.02,
              batch_size: int = 32, cache: bool = True, cache_dir: str | None = None,
              max_samples: int | None = None, device: str = "auto", progress=None, label: str | None = None,
              keep_predictions: bool = False, weights: str = "auto") -> dict:

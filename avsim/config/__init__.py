@@ -52,7 +52,7 @@ class SceneConfig:
         return to_dict(self)
 
 
-SECTIONS: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields(SceneConfig)}
+SECTIONS: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields(SceneConfig)}  # type: ignore[misc]
 
 
 def _fields(section: str) -> dict[str, dataclasses.Field]:
@@ -251,7 +251,7 @@ def _read_preset(name: str, seen: tuple = ()) -> dict:
     return merged
 
 
-def load_scene(name: str = DEFAULT_SCENE, overrides: list[str] = ()) -> SceneSpec:
+def load_scene(name: str = DEFAULT_SCENE, overrides: list[str] | tuple[str, ...] = ()) -> SceneSpec:
     """Read a preset by name (or a path to a TOML file) and apply ``--set`` overrides."""
     data = _read_preset(name)
     description = str(data.pop("description", ""))

@@ -173,7 +173,7 @@ def draw_occluders(cfg, rng: np.random.Generator) -> tuple:
     half_fov = math.radians(cfg.camera.hfov_deg) / 2
     r_rig = mic_reach_m(cfg) + oc.rig_gap_m
     out: list = []
-    why = ""
+    why: str | None = ""
     for n in range(oc.count):
         for _ in range(PLACE_TRIES):
             kind = oc.kinds[int(rng.integers(len(oc.kinds)))]

@@ -95,7 +95,7 @@ def mains(x: np.ndarray, fs: int) -> dict:
             ring = p[(np.abs(f - fk) >= 3) & (np.abs(f - fk) <= 10)]
             heights.append(10 * np.log10(at / np.median(ring)))
         score[base] = float(np.median(heights))
-    best, other = sorted(score, key=score.get, reverse=True)
+    best, other = sorted(score, key=lambda b: score[b], reverse=True)
     found = score[best] >= MAINS_MIN_DB and score[best] - score[other] >= MAINS_MARGIN_DB
     return {"mains_hz": best if found else None,
             "prominence_db": {str(k): round(v, 2) for k, v in score.items()}}

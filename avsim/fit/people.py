@@ -35,7 +35,7 @@ def tracks(t_s: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
     done: list[list[int]] = []
     live: list[list[int]] = []
     for tk in times:
-        new = list(np.flatnonzero(t_s == tk))
+        new = [int(k) for k in np.flatnonzero(t_s == tk)]
         nxt: list[list[int]] = []
         if live and new:
             d = np.linalg.norm(xy[[tr[-1] for tr in live]][:, None] - xy[new][None], axis=-1)

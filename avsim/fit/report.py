@@ -36,7 +36,7 @@ def room_picture(session_fit: dict, path: Path) -> None:
     ax.set_title(f"{session_fit['session']}: {room['length_x_m']:.3f} x {room['width_y_m']:.3f} m, "
                  f"LIDAR yaw {room['yaw_deg']:+.2f} deg")
     leg = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7, frameon=False)
-    leg.legend_handles[0].set_sizes([12])
+    leg.legend_handles[0].set_sizes([12])  # type: ignore[union-attr]  # the scatter's handle
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -163,11 +163,12 @@ def fit_room(points: np.ndarray, scans_used: int = 0) -> RoomFit:
     missing = [name for name, w in zip(("x_min", "x_max", "y_min", "y_max"), walls) if w is None]
     if missing:
         raise ValueError(f"the LIDAR sees no {', '.join(missing)} wall")
-    (x0, *_), (x1, *_), (y0, *_), (y1, *_) = walls
+    found = [w for w in walls if w is not None]
+    (x0, *_), (x1, *_), (y0, *_), (y1, *_) = found
     inside = ((r[:, 0] > x0 + INSIDE_M) & (r[:, 0] < x1 - INSIDE_M) & (r[:, 1] > y0 + INSIDE_M)
               & (r[:, 1] < y1 - INSIDE_M))
     floor, ceiling = _level(pts[inside], r[inside], -1), _level(pts[inside], r[inside], 1)
     return RoomFit(float(np.rad2deg(yaw)), x0, x1, y0, y1, None if floor is None else -floor[0],
-                   None if ceiling is None else ceiling[0], tuple(w[1] for w in walls),
-                   tuple(w[2] for w in walls), 0 if floor is None else floor[1],
+                   None if ceiling is None else ceiling[0], (found[0][1], found[1][1], found[2][1], found[3][1]),
+                   (found[0][2], found[1][2], found[2][2], found[3][2]), 0 if floor is None else floor[1],
                    0 if ceiling is None else ceiling[1], scans_used)

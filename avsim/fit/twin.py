@@ -144,19 +144,20 @@ def combine(sessions: list[dict]) -> dict:
 
     n = len(sessions)
     rooms = [s["room"] for s in sessions if "room" in s]
-    tf = next((s["tf"] for s in sessions if s.get("tf")), {})
+    tf: dict = next((s["tf"] for s in sessions if s.get("tf")), {})
     if rooms:
         for f in ("length_x_m", "width_y_m"):
-            put("room", f, round(_median(r[f] for r in rooms), 3) + 0.0,
+            put("room", f, round(float(np.median([r[f] for r in rooms])), 3) + 0.0,
                 f"LIDAR walls, median of {len(rooms)} session(s)")
-        cx = _median(r["centre_from_lidar_m"][0] for r in rooms) + tf.get("lidar_xy_m", [0, 0])[0]
-        cy = _median(r["centre_from_lidar_m"][1] for r in rooms) + tf.get("lidar_xy_m", [0, 0])[1]
+        cx = float(np.median([r["centre_from_lidar_m"][0] for r in rooms])) + tf.get("lidar_xy_m", [0, 0])[0]
+        cy = float(np.median([r["centre_from_lidar_m"][1] for r in rooms])) + tf.get("lidar_xy_m", [0, 0])[1]
         put("room", "center_x_m", round(cx, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis")
         put("room", "center_y_m", round(cy, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis")
         _walker_corridor(scene["room"], put)
-        yaw = _median(r["yaw_deg"] for r in rooms)
+        yaw = float(np.median([r["yaw_deg"] for r in rooms]))
         put("lidar", "yaw_deg", round(yaw, 2), "LIDAR walls: the turn that lines them up with the room")
         floor = _median(r["floor_below_lidar_m"] for r in rooms)
+        lidar_h: float | None
         if floor is not None:
             put("lidar", "height_m", round(floor, 3), "LIDAR floor returns")
             lidar_h, h_src = floor, "measured"

@@ -147,8 +147,9 @@ def _cloud(scan: np.ndarray, clouds: str) -> np.ndarray:
 def _write(ds, tmp: Path, kept_only: bool, history: int, label: str, clip_s, clouds: str, Image,
            progress) -> dict:
     box_columns = LABEL_BOXES[label]
-    train, val = [], []
-    index = {k: [] for k in ("seq", "idx", "session", "sample", "t_center_s", "frame", "scan", "split",
+    train: list[str] = []
+    val: list[str] = []
+    index: dict[str, list] = {k: [] for k in ("seq", "idx", "session", "sample", "t_center_s", "frame", "scan", "split",
                              "kept", "listed")}
     n_clips = 0
     total_s, done_s = sum(s.duration_s for s in ds.sessions), 0.0

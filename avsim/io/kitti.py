@@ -156,7 +156,7 @@ def session_dirs(dataset_dir: Path) -> list[tuple[str, Path]]:
 
 
 def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_lidar,
-                min_points: int = 1, enclose_returns: bool = False) -> list[tuple[int, float, int, np.ndarray]]:
+                min_points: int = 1, enclose_returns: bool = False) -> list[tuple[int, float, int, np.ndarray, np.ndarray]]:
     """Label boxes of one organised scan: per walker seen with ≥ ``min_points`` points, (walker, label
     time = t_scan + median t_offset of its points, number of points, LIDAR-frame box (7,), tight box (7,)).
 

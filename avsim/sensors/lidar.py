@@ -573,7 +573,7 @@ class LidarCaster:
         self._template_bytes = self.layout.template().view(np.uint8)
 
     # -- walkers ------------------------------------------------------------------------------------
-    def candidate_columns(self, walker: Any, t0) -> tuple[np.ndarray, np.ndarray]:
+    def candidate_columns(self, walker: Any, t0) -> tuple[np.ndarray, ...]:
         """(scan position, column) pairs whose rays can meet ``walker``, for scans starting at ``t0``
         (float or (S,) seconds). Sorted by scan position, then column.
 
@@ -689,7 +689,7 @@ class LidarCaster:
             "intensity": "reflectivity * |cos(incidence)|, 0..1 (range-independent remission), rounded to "
                          "1/65535",
             "t_offset_unit": "s",
-            "fields": {name: SCAN_DTYPE[name].str for name in SCAN_DTYPE.names},
+            "fields": {name: SCAN_DTYPE[name].str for name in SCAN_DTYPE.names or ()},
             "range_noise_std_m": lc.range_noise_std_m, "range_quantum_m": lc.range_quantum_m,
             "min_range_m": lc.min_range_m, "max_range_m": lc.max_range_m,
             "dropout_probability": lc.dropout_probability,

@@ -90,7 +90,7 @@ class World:
     session: int
     duration_s: float
     walkers: list[Walker]
-    _steps: dict = field(default=None, repr=False)
+    _steps: dict | None = field(default=None, repr=False)
 
     def footsteps(self) -> dict[str, np.ndarray]:
         """All foot contacts in the session, sorted by time (then walker, foot, kind).

@@ -47,7 +47,8 @@ class Individual:
 
 def _cloth(rng: np.random.Generator) -> tuple[float, float, float]:
     h, s, v = rng.uniform(0, 1), rng.uniform(0.05, 0.8), rng.uniform(0.12, 0.9)
-    return tuple(round(float(c), 4) for c in colorsys.hsv_to_rgb(h, s, v))
+    r, g, b = (round(float(c), 4) for c in colorsys.hsv_to_rgb(h, s, v))
+    return r, g, b
 
 
 def draw_individual(person: int, cfg: WalkerConfig, rng: np.random.Generator) -> Individual:

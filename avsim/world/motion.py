@@ -384,7 +384,9 @@ def simulate_tracks(cfg: SceneConfig, people: list[Individual], duration_s: floa
                 v = v - min(0.0, float(v @ out)) * out
             hit = [ob for ob in obst if ob.intrudes(p)]
             if hit:  # never into an occluder's clearance: slide along it, else stay
-                n_out = hit[0].away(pos[i])[0]
+                away = hit[0].away(pos[i])  # no reach given: never None
+                assert away is not None
+                n_out = away[0]
                 v = v - min(0.0, float(v @ n_out)) * n_out
                 p = pos[i] + v * dt
                 if (any(ob.intrudes(p) for ob in obst) or np.hypot(*p) < r_keep

@@ -36,7 +36,7 @@ def band_t30(h: np.ndarray, fs: float, bank, bands=None) -> dict:
     h = np.atleast_2d(np.asarray(h, float))
     centers = np.asarray(bank.centers, float)
     bands = range(len(centers)) if bands is None else bands
-    out = {"bands_hz": [], "t30_s": []}
+    out: dict = {"bands_hz": [], "t30_s": []}
     # bank.analysis(x, band=b) is x filtered by G_b^2 on an FFT grid of 2^ceil(log2(2 n)) (zero phase);
     # the same computed once for all bands and channels.
     n = h.shape[1]

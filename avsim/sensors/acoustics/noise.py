@@ -14,6 +14,7 @@ slowly (a smooth random gain, ``drift_db`` std. dev., periods 5–60 s).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -146,12 +147,13 @@ class Machinery:
         self.parts = parts  # [(list of Tiled, gain (n_total,) float32 or None)]
 
     def _sum(self, loop_part, gain_part) -> np.ndarray:
-        out = None
+        out: Any = None
         for loops, gain in self.parts:
             b = sum(loop_part(t) for t in loops)
             if gain is not None:
                 b = b * gain_part(gain)
             out = b if out is None else out + b
+        assert out is not None, "a machine field has at least one part"
         return out
 
     def block(self, s: int, n: int) -> np.ndarray:
@@ -175,7 +177,7 @@ class Machinery:
 def drift_gain(drift: list, n_total: int, fs: int, drift_db: float, step: int = 480) -> np.ndarray:
     """(n_total,) float32 slow gain 10^(drift_db z(t) / 20), z a unit-variance sum of sinusoids."""
     tc = np.arange(0, n_total + step, step) / fs
-    z = sum(a * np.sin(2 * np.pi * tc / per + ph) for per, ph, a in drift)
+    z = np.asarray(sum(a * np.sin(2 * np.pi * tc / per + ph) for per, ph, a in drift))
     z = z / (math.sqrt(sum(a * a / 2 for _, _, a in drift)) or 1.0)
     gc = (10 ** (drift_db * z / 20)).astype(np.float32)
     ramp = np.arange(step, dtype=np.float32) / step
