@@ -28,7 +28,7 @@ WALL_BAND_M = 0.05
 INSIDE_M = 0.15
 #: A floor or ceiling needs this many points, else it is reported as not seen.
 MIN_PLANE_POINTS = 200
-MIN_PLANE_SPAN_M = 1.5
+MIN_PLANE_SHARE = 0.5
 
 
 @dataclass
@@ -129,27 +129,43 @@ def _plane(v: np.ndarray, side: int, min_points: int = 20) -> tuple[float, int, 
     return pos, int(len(near)), float(np.sqrt(np.mean((near - pos) ** 2)))
 
 
-def _level(pts: np.ndarray, room_xy: np.ndarray, side: int) -> tuple[float, int, float] | None:
-    """The floor (``side`` −1) or ceiling (+1): the outermost 1 cm height bin of at least
-    :data:`MIN_PLANE_POINTS` points whose points spread over :data:`MIN_PLANE_SPAN_M` in both room axes
-    (a plane, not the top of a cabinet or a walker who stood still through most of the recording)."""
-    z = pts[:, 2]
-    sel = z * side > 0.3
-    z, xy = z[sel], room_xy[sel]
+def _level(pts: np.ndarray, yaw: float, walls: tuple[float, float, float, float], side: int
+           ) -> tuple[float, int, float] | None:
+    """The floor (``side`` −1) or ceiling (+1): the outermost 1 cm height spike of at least
+    :data:`MIN_PLANE_POINTS` points between the walls that behaves like a plane across the room — of the
+    rays that would meet a plane at that height between the walls, at least :data:`MIN_PLANE_SHARE`
+    return there (a shelf's board or a cabinet's top holds only the few rays that meet it)."""
+    x0, x1, y0, y1 = walls
+    rng = np.linalg.norm(pts, axis=1)
+    u = pts / rng[:, None]
+    room_xy = _rotate(pts[:, :2], yaw)
+    inside = ((room_xy[:, 0] > x0 + INSIDE_M) & (room_xy[:, 0] < x1 - INSIDE_M)
+              & (room_xy[:, 1] > y0 + INSIDE_M) & (room_xy[:, 1] < y1 - INSIDE_M))
+    z = pts[inside, 2]
+    z = z[z * side > 0.3]
     if len(z) < MIN_PLANE_POINTS:
         return None
     lo = z.min()
-    idx = np.floor((z - lo) / BIN_M).astype(int)
-    counts = np.bincount(idx)
+    counts = np.bincount(np.floor((z - lo) / BIN_M).astype(int))
     order = np.flatnonzero(counts >= MIN_PLANE_POINTS // 4)
     for b in (order if side < 0 else order[::-1]):
-        near = np.abs(z - (lo + (b + 0.5) * BIN_M)) < WALL_BAND_M / 2
+        zc = lo + (b + 0.5) * BIN_M
+        near = np.abs(z - zc) < WALL_BAND_M / 2
         if near.sum() < MIN_PLANE_POINTS:
             continue
-        span = np.percentile(xy[near], 95, axis=0) - np.percentile(xy[near], 5, axis=0)
-        if np.all(span >= MIN_PLANE_SPAN_M):
-            pos = float(np.median(z[near]))
-            return pos, int(near.sum()), float(np.sqrt(np.mean((z[near] - pos) ** 2)))
+        # the rays that would meet the plane z = zc between the walls, and how many of them do
+        down = u[:, 2] * side > 1e-3
+        hit = u[down] * (zc / u[down, 2])[:, None]
+        hxy = _rotate(hit[:, :2], yaw)
+        reach = ((hxy[:, 0] > x0 + INSIDE_M) & (hxy[:, 0] < x1 - INSIDE_M)
+                 & (hxy[:, 1] > y0 + INSIDE_M) & (hxy[:, 1] < y1 - INSIDE_M))
+        if reach.sum() < MIN_PLANE_POINTS:
+            continue
+        share = float(np.mean(np.abs(pts[down][reach, 2] - zc) < WALL_BAND_M))
+        if share >= MIN_PLANE_SHARE:
+            on = z[near]
+            pos = float(np.median(on))
+            return pos, int(len(on)), float(np.sqrt(np.mean((on - pos) ** 2)))
     return None
 
 
@@ -165,9 +181,7 @@ def fit_room(points: np.ndarray, scans_used: int = 0) -> RoomFit:
         raise ValueError(f"the LIDAR sees no {', '.join(missing)} wall")
     found = [w for w in walls if w is not None]
     (x0, *_), (x1, *_), (y0, *_), (y1, *_) = found
-    inside = ((r[:, 0] > x0 + INSIDE_M) & (r[:, 0] < x1 - INSIDE_M) & (r[:, 1] > y0 + INSIDE_M)
-              & (r[:, 1] < y1 - INSIDE_M))
-    floor, ceiling = _level(pts[inside], r[inside], -1), _level(pts[inside], r[inside], 1)
+    floor, ceiling = _level(pts, yaw, (x0, x1, y0, y1), -1), _level(pts, yaw, (x0, x1, y0, y1), 1)
     return RoomFit(float(np.rad2deg(yaw)), x0, x1, y0, y1, None if floor is None else -floor[0],
                    None if ceiling is None else ceiling[0], (found[0][1], found[1][1], found[2][1], found[3][1]),
                    (found[0][2], found[1][2], found[2][2], found[3][2]), 0 if floor is None else floor[1],
