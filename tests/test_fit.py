@@ -20,9 +20,10 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "avsim", *args], check=False, capture_output=True, text=True)
 
 
-def _box_returns(half_x, half_y, centre, floor, ceiling, yaw_deg, rng, noise_m=0.01):
+def _box_returns(half_x, half_y, centre, floor, ceiling, yaw_deg, rng, noise_m=0.01, boards=()):
     """LIDAR-frame points of a shoebox room: rays of a 64 x 1024 ±22.5° scanner from the origin, each
-    cut by the nearest of the six planes (slab method, room axes), then turned into the LIDAR's axes."""
+    cut by the nearest of the six planes (slab method, room axes) or of the horizontal ``boards``
+    ((z, x0, x1, y0, y1) rectangles, e.g. a shelf's), then turned into the LIDAR's axes."""
     el = np.deg2rad(np.linspace(-22.5, 22.5, 64))[:, None]
     az = np.linspace(0, 2 * np.pi, 1024, endpoint=False)[None]
     d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], -1)
@@ -31,7 +32,14 @@ def _box_returns(half_x, half_y, centre, floor, ceiling, yaw_deg, rng, noise_m=0
     hi = np.array([centre[0] + half_x, centre[1] + half_y, ceiling])
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(d > 0, hi / d, np.where(d < 0, lo / d, np.inf))
-    r = t.min(axis=1) + rng.normal(0, noise_m, len(d))
+    t = t.min(axis=1)
+    for z, bx0, bx1, by0, by1 in boards:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tb = z / d[:, 2]
+        hx, hy = d[:, 0] * tb, d[:, 1] * tb
+        on = (tb > 0) & (tb < t) & (hx >= bx0) & (hx <= bx1) & (hy >= by0) & (hy <= by1)
+        t = np.where(on, tb, t)
+    r = t + rng.normal(0, noise_m, len(d))
     p = d * r[:, None]
     a = -np.deg2rad(yaw_deg)  # room → LIDAR axes
     c, s = np.cos(a), np.sin(a)
@@ -52,8 +60,12 @@ def test_room_walls_floor_and_yaw_from_points(yaw):
 
 
 def test_a_small_room_hides_its_floor_and_ceiling():
-    """The AV-PedAware lab: ±22.5° beams from 1.4 m end on the walls, so neither plane is claimed."""
-    pts = _box_returns(2.25, 1.75, (0.0, 0.0), 1.4, 1.6, 0.0, np.random.default_rng(2), noise_m=0.02)
+    """The AV-PedAware lab: ±22.5° beams from 1.4 m end on the walls, so neither plane is claimed, not
+    even where two shelves' boards 0.8 m up catch hundreds of downward rays."""
+    boards = [(-0.6, 1.2, 2.1, -1.6, -1.2), (-0.6, -2.1, -1.3, 0.9, 1.6)]
+    pts = _box_returns(2.25, 1.75, (0.0, 0.0), 1.4, 1.6, 0.0, np.random.default_rng(2), noise_m=0.02,
+                       boards=boards)
+    assert np.sum(np.abs(pts[:, 2] + 0.6) < 0.05) > 400  # the boards are there
     room = fit_room(pts)
     assert room.floor_m is None and room.ceiling_m is None and room.height_z_m is None
     assert room.length_x_m == pytest.approx(4.5, abs=0.01) and room.width_y_m == pytest.approx(3.5, abs=0.01)
