@@ -174,7 +174,7 @@ def _fit(args: argparse.Namespace) -> int:
     with _bar("fit", "sessions", not args.quiet) as progress:
         fit = fit_dataset(Path(args.dir), full_scale_db_spl=args.full_scale_db_spl,
                           run_teacher=not args.no_teacher, progress=progress)
-    text = scene_toml(fit, args.name or out.stem, str(args.dir))
+    text = scene_toml(fit, args.name or out.stem, str(args.dir), spread=args.spread)
     from .config import load_scene
 
     tmp = out.with_name(f".{out.stem}.fitting.toml")
@@ -288,6 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "calibrated otherwise)")
     ft.add_argument("--no-teacher", action="store_true",
                     help="do not run the LIDAR teacher when a session has no teacher.csv (no walking speeds)")
+    ft.add_argument("--spread", action="store_true",
+                    help="write each measured number as a range around it (twice the sessions' spread, at least "
+                         "about twice the fit's worst error on simulated rooms), so each generated session is "
+                         "another twin")
     ft.add_argument("--overwrite", action="store_true", help="replace --out")
     ft.add_argument("--quiet", action="store_true", help="no progress bar")
     ft.set_defaults(func=_fit)

@@ -204,3 +204,25 @@ def test_fit_bad_input_exits_2_and_writes_nothing(tmp_path):
     p = _cli("fit", str(tmp_path), "--out", str(tmp_path / "y.toml"))
     assert p.returncode == 2 and "--overwrite" in p.stderr and (tmp_path / "y.toml").read_text() == "kept"
     assert sorted(f.name for f in tmp_path.iterdir()) == ["y.toml"]
+
+
+def test_spread_writes_ranges_around_the_fit_and_each_session_draws_a_twin(hidden_room, tmp_path):
+    d = hidden_room
+    p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "fixed.toml"), "--no-teacher", "--quiet")
+    assert p.returncode == 0, p.stderr
+    p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "spread.toml"), "--spread", "--no-teacher", "--quiet")
+    assert p.returncode == 0, p.stderr
+    fixed = tomllib.loads((tmp_path / "fixed.toml").read_text())
+    spread = tomllib.loads((tmp_path / "spread.toml").read_text())
+    for sec, field in (("room", "length_x_m"), ("room", "width_y_m"), ("lidar", "yaw_deg"), ("room", "center_x_m")):
+        lo, hi = spread[sec][field]["uniform"]
+        assert lo < fixed[sec][field] < hi and hi - lo <= 0.21
+    assert spread["audio"]["mains_hz"] == fixed["audio"]["mains_hz"] == 60  # categories stay fixed
+    p = _cli("generate", "--scene", str(tmp_path / "spread.toml"), "--people", "2", "--minutes", "0.05", "--seed",
+             "2", "--out", str(tmp_path / "twins"), "--quiet", "--set", "lidar.enabled=false", "--set",
+             "camera.enabled=false", "--set", "audio.enabled=false")
+    assert p.returncode == 0, p.stderr
+    drawn = [json.loads((tmp_path / "twins" / f"session_{i:03d}" / "meta.json").read_text())["config"]["room"]
+             for i in range(2)]
+    lo, hi = spread["room"]["length_x_m"]["uniform"]
+    assert all(lo <= r["length_x_m"] <= hi for r in drawn) and drawn[0]["length_x_m"] != drawn[1]["length_x_m"]

@@ -116,13 +116,19 @@ def _median(values) -> float | None:
 MIN_CORRIDOR_M = 0.3
 
 
-def _walker_corridor(room: dict, put) -> None:
-    """Narrow the base preset's wall margin when the measured room leaves walkers less than the
-    simulator's corridor around the rig (the AV-PedAware lab itself is exactly at the limit)."""
+def _walker_corridor(room: dict, put, unc: dict) -> None:
+    """Narrow the base preset's wall margin when the measured room (at the near end of its spread, with
+    ``--spread``) leaves walkers less than the simulator's corridor around the rig (the AV-PedAware lab
+    itself is exactly at the limit)."""
     from avsim.config import load_scene
 
     w = load_scene(BASE_PRESET).draw(np.random.default_rng(0)).walkers
-    nearest = min(room["length_x_m"] / 2 - abs(room["center_x_m"]), room["width_y_m"] / 2 - abs(room["center_y_m"]))
+
+    def u(f):
+        return unc.get(f"room.{f}", 0.0)
+
+    nearest = min((room["length_x_m"] - u("length_x_m")) / 2 - abs(room["center_x_m"]) - u("center_x_m"),
+                  (room["width_y_m"] - u("width_y_m")) / 2 - abs(room["center_y_m"]) - u("center_y_m"))
     if nearest - w.wall_margin_m - w.rig_keepout_radius_m >= MIN_CORRIDOR_M:
         return
     margin = math.floor((nearest - w.rig_keepout_radius_m - MIN_CORRIDOR_M) * 1000) / 1000
@@ -131,16 +137,31 @@ def _walker_corridor(room: dict, put) -> None:
             f"the rig in the measured room (its nearest wall {nearest:.3f} m from the rig axis)")
 
 
+#: The smallest half-width ``--spread`` gives a value, by what it is (about twice the worst error of the
+#: recovery table, bench/results/fit_recovery_2026-12-23.md): metres, degrees, dB.
+SPREAD_FLOOR = {"m": 0.01, "deg": 0.1, "db": 0.1}
+
+
+def _spread(values, kind: str) -> float:
+    """Half-width of a value's range: twice the sessions' standard deviation, at least its floor."""
+    v = [float(x) for x in values if x is not None]
+    sd = float(np.std(v, ddof=1)) if len(v) >= 2 else 0.0
+    return round(max(SPREAD_FLOOR[kind], 2 * sd), 3)
+
+
 def combine(sessions: list[dict]) -> dict:
     """The scene's values from every session's measurements: {"scene": {section: {field: value}},
-    "evidence": {"section.field": text}, "not_fitted": [text]}."""
+    "evidence": {"section.field": text}, "spread": {"section.field": half-width}, "not_fitted": [text]}."""
     scene: dict[str, dict] = {}
     why: dict[str, str] = {}
+    unc: dict[str, float] = {}
     missing: list[str] = []
 
-    def put(section, field, value, text):
+    def put(section, field, value, text, spread=None):
         scene.setdefault(section, {})[field] = value
         why[f"{section}.{field}"] = text
+        if spread is not None:
+            unc[f"{section}.{field}"] = spread
 
     n = len(sessions)
     rooms = [s["room"] for s in sessions if "room" in s]
@@ -148,18 +169,21 @@ def combine(sessions: list[dict]) -> dict:
     if rooms:
         for f in ("length_x_m", "width_y_m"):
             put("room", f, round(float(np.median([r[f] for r in rooms])), 3) + 0.0,
-                f"LIDAR walls, median of {len(rooms)} session(s)")
+                f"LIDAR walls, median of {len(rooms)} session(s)", _spread([r[f] for r in rooms], "m"))
         cx = float(np.median([r["centre_from_lidar_m"][0] for r in rooms])) + tf.get("lidar_xy_m", [0, 0])[0]
         cy = float(np.median([r["centre_from_lidar_m"][1] for r in rooms])) + tf.get("lidar_xy_m", [0, 0])[1]
-        put("room", "center_x_m", round(cx, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis")
-        put("room", "center_y_m", round(cy, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis")
-        _walker_corridor(scene["room"], put)
+        for f, v, k in (("center_x_m", cx, 0), ("center_y_m", cy, 1)):
+            put("room", f, round(v, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis",
+                _spread([r["centre_from_lidar_m"][k] for r in rooms], "m"))
+        _walker_corridor(scene["room"], put, unc)
         yaw = float(np.median([r["yaw_deg"] for r in rooms]))
-        put("lidar", "yaw_deg", round(yaw, 2), "LIDAR walls: the turn that lines them up with the room")
+        put("lidar", "yaw_deg", round(yaw, 2), "LIDAR walls: the turn that lines them up with the room",
+            _spread([r["yaw_deg"] for r in rooms], "deg"))
         floor = _median(r["floor_below_lidar_m"] for r in rooms)
         lidar_h: float | None
         if floor is not None:
-            put("lidar", "height_m", round(floor, 3), "LIDAR floor returns")
+            put("lidar", "height_m", round(floor, 3), "LIDAR floor returns",
+                _spread([r["floor_below_lidar_m"] for r in rooms], "m"))
             lidar_h, h_src = floor, "measured"
         else:
             lidar_h, h_src = tf.get("lidar_z_m"), "TF"
@@ -167,7 +191,8 @@ def combine(sessions: list[dict]) -> dict:
                            "the sensors' heights are the bag's TF")
         height = _median(r["height_z_m"] for r in rooms)
         if height is not None:
-            put("room", "height_z_m", round(height, 3), "LIDAR floor and ceiling returns")
+            put("room", "height_z_m", round(height, 3), "LIDAR floor and ceiling returns",
+                _spread([r["height_z_m"] for r in rooms], "m"))
         else:
             missing.append("room.height_z_m: the LIDAR sees the floor and the ceiling only in rooms wider than "
                            "its vertical field of view reaches; the base preset's height is kept")
@@ -175,11 +200,13 @@ def combine(sessions: list[dict]) -> dict:
             for sec in ("mics", "camera"):
                 if f"{sec}_z_m" in tf:
                     put(sec, "height_m", round(lidar_h + tf[f"{sec}_z_m"] - tf["lidar_z_m"], 3),
-                        ("LIDAR floor" if h_src == "measured" else "the bag's TF") + " + the TF offset from the LIDAR")
+                        ("LIDAR floor" if h_src == "measured" else "the bag's TF") + " + the TF offset from the LIDAR",
+                        _spread([], "m"))
         for sec in ("mics", "camera"):
             if f"{sec}_yaw_deg" in tf and "lidar_yaw_deg" in tf:
                 rel = (tf[f"{sec}_yaw_deg"] - tf["lidar_yaw_deg"] + 180) % 360 - 180
-                put(sec, "yaw_deg", round(yaw + rel, 2), "the LIDAR's fitted yaw + the TF turn from the LIDAR")
+                put(sec, "yaw_deg", round(yaw + rel, 2), "the LIDAR's fitted yaw + the TF turn from the LIDAR",
+                    _spread([r["yaw_deg"] for r in rooms], "deg"))
     else:
         missing.append("room, lidar: no session had LIDAR walls to fit")
     audios = [s["audio"] for s in sessions if "audio" in s]
@@ -198,7 +225,8 @@ def combine(sessions: list[dict]) -> dict:
             put("mics", "fault_mic", int(f["mic"]), f"found in {len(faults)} of {len(audios)} session(s)")
         sd = _median(a["gain_sd_db"] for a in audios)
         if sd is not None:
-            put("mics", "gain_sd_db", round(sd, 2), "spread of the mics' gains in quiet frames")
+            put("mics", "gain_sd_db", round(sd, 2), "spread of the mics' gains in quiet frames",
+                _spread([a["gain_sd_db"] for a in audios], "db"))
         missing.append("audio.snr_db, walkers.level_range_db: the footstep level and SNR are not fitted yet "
                        "(the noise level is in the report)")
     else:
@@ -216,7 +244,7 @@ def combine(sessions: list[dict]) -> dict:
     if lights:
         put("camera", "lighting", lights[0] if len(set(lights)) == 1 else "random",
             f"frame brightness: {lights.count('normal')} lit, {lights.count('dark')} dark session(s)")
-    return {"sessions": n, "scene": scene, "evidence": why, "not_fitted": missing}
+    return {"sessions": n, "scene": scene, "evidence": why, "spread": unc, "not_fitted": missing}
 
 
 def _toml_value(v) -> str:
@@ -231,8 +259,10 @@ def _toml_value(v) -> str:
     raise TypeError(f"no TOML form for {v!r}")
 
 
-def scene_toml(fit: dict, name: str, source: str) -> str:
-    """The preset: ``extends`` the base, each fitted value with its evidence as a comment."""
+def scene_toml(fit: dict, name: str, source: str, spread: bool = False) -> str:
+    """The preset: ``extends`` the base, each fitted value with its evidence as a comment; with ``spread``
+    each measured number is a range around it (``{ uniform = [v - s, v + s] }``, s: twice the sessions'
+    standard deviation, at least :data:`SPREAD_FLOOR`), so that every generated session draws a twin."""
     lines = [f"# Fitted by `avsim fit` from {source} ({fit['sessions']} session(s)).",
              "# Not fitted (the base preset's values stand):"]
     lines += [f"#   - {m}" for m in fit["not_fitted"]]
@@ -242,7 +272,14 @@ def scene_toml(fit: dict, name: str, source: str) -> str:
     for section, fields in fit["scene"].items():
         lines.append(f"[{section}]")
         for field, value in fields.items():
-            lines.append(f"{field} = {_toml_value(value)}  # {fit['evidence'][f'{section}.{field}']}")
+            key = f"{section}.{field}"
+            if spread and key in fit["spread"]:
+                s = fit["spread"][key]
+                lo = max(0.0, value - s) if field == "gain_sd_db" else value - s
+                text = f"{{ uniform = [{round(lo, 4)!r}, {round(value + s, 4)!r}] }}"
+                lines.append(f"{field} = {text}  # {value} ± {s}: {fit['evidence'][key]}")
+            else:
+                lines.append(f"{field} = {_toml_value(value)}  # {fit['evidence'][key]}")
         lines.append("")
     return "\n".join(lines)
 
