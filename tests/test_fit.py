@@ -11,7 +11,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from avsim.fit.audio import find_fault, fit_audio, mains
+from avsim.fit.audio import cadence, find_fault, fit_audio, mains
 from avsim.fit.people import link_speeds, tracks, walking
 from avsim.fit.room import fit_room
 
@@ -112,6 +112,28 @@ def test_gains_and_faults_from_the_samples():
     assert fit_audio(np.round(noisy * 32767).astype(np.int16), fs)["fault"]["mic"] == 3
 
 
+def test_cadence_from_heel_and_toe_bursts():
+    """Steps every 0.62 s ± 2 %, each a heel burst and a forefoot burst 6 dB lower 0.14 s later, with a 4 s
+    pause: 1 / 0.62 steps per second within 1 %; plain noise has no cadence."""
+    rng = np.random.default_rng(5)
+    fs = 16000
+    x = _noise(40 * fs, 4, rng)
+    t, heels = 0.5, []
+    while t < 38:
+        heels.append(t)
+        t += 0.62 * (1 + rng.normal(0, 0.02)) + (4.0 if 15 < t < 15.7 else 0.0)
+    n = int(0.03 * fs)
+    burst = rng.standard_normal(n) * np.exp(-np.arange(n) / (0.006 * fs))
+    for h in heels:
+        for dt, a in ((0.0, 0.2), (0.14, 0.1)):
+            i = int((h + dt) * fs)
+            x[i: i + n] += a * burst[:, None]
+    got = cadence(x, fs)
+    assert got["cadence_sps"] == pytest.approx(1 / 0.62, rel=0.01)
+    assert abs(got["steps"] - len(heels)) <= 2
+    assert cadence(_noise(20 * fs, 4, rng), fs)["cadence_sps"] is None
+
+
 def test_walking_speed_from_linked_detections():
     """Two walkers 2 m apart at 1.2 and 0.8 m/s, seen every 0.4 s; one stands for the first 4 s."""
     t = np.arange(0, 12, 0.4)
@@ -161,7 +183,8 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     fit = json.loads((d / "rep" / "fit.json").read_text())
     rows = {r["quantity"]: r for r in compare(fit["per_session"][0], truth(avsim.open(d / "sim").sessions[0]))}
     for q in ("room length (m)", "room width (m)", "room centre x (m)", "room centre y (m)", "LIDAR yaw (deg)",
-              "mains (Hz)", "mic gain, worst mic (dB)", "faulty mic", "noise level (dB SPL)"):
+              "mains (Hz)", "mic gain, worst mic (dB)", "faulty mic", "noise level (dB SPL)",
+              "cadence (steps/s, share)"):
         assert rows[q]["ok"], rows[q]
     # the teacher's path speed: within 15 % of the pelvis's here (the goal, 10 %, is missed on some sessions)
     assert rows["walking speed (m/s, share)"]["error"] < 0.15

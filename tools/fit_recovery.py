@@ -7,7 +7,7 @@ noisy-mic variant for the faulty-mic rule): ``avsim generate`` one session (came
 time), ``avsim export rosbag --no-session-meta`` (the bag holds only what a real rig records), ``avsim
 ingest``, ``avsim fit`` — then the fit is compared with the simulation's own truth
 (:func:`avsim.fit.recovery.truth`). Writes the markdown table and the JSON beside it. Resumable: a scene
-whose fit.json exists in ``--work`` is not redone.
+whose result.json exists in ``--work`` is not redone, nor a simulation or an ingest that finished.
 """
 
 from __future__ import annotations
@@ -48,8 +48,9 @@ def recover(scene: str, seed: int, sets: list[str], minutes: float, work: Path) 
         _run("generate", "--scene", scene, "--people", "1", "--minutes", str(minutes), "--seed", str(seed),
              "--out", str(sim), "--quiet", *[a for s in CHEAP + sets for a in ("--set", s)])
     t_gen = time.perf_counter() - t0
-    _run("export", "rosbag", str(sim), str(bag), "--no-session-meta", "--overwrite", "--quiet")
-    _run("ingest", str(bag / "session_000"), str(ing), "--overwrite")
+    if not (ing / "dataset.json").is_file():
+        _run("export", "rosbag", str(sim), str(bag), "--no-session-meta", "--overwrite", "--quiet")
+        _run("ingest", str(bag / "session_000"), str(ing), "--overwrite")
     t1 = time.perf_counter()
     _run("fit", str(ing), "--out", str(d / "twin.toml"), "--report", str(d / "report"), "--overwrite", "--quiet")
     t_fit = time.perf_counter() - t1

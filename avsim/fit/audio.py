@@ -1,4 +1,5 @@
-"""The audio a rig records: its noise floor, the mains hum, each microphone's gain and a faulty mic.
+"""The audio a rig records: its noise floor, the mains hum, the walkers' cadence, each microphone's gain and a
+faulty mic.
 
 Everything is read from the samples alone (int16 → full-scale units); levels in dB SPL need the rig's
 calibration, the level of a full-scale sine's peak (``full_scale_db_spl``: the simulator's, 110 dB, unless
@@ -18,6 +19,12 @@ the user knows their own).
 * **Gains**: each mic's quiet power per octave 500 Hz – 4 kHz against the array's mean (low octaves are
   left out: there the room's modes make the level depend on where a mic stands), the median over the
   octaves, then centred on the healthy mics' mean.
+* **Cadence**: the level of the array (the mics' median, so a faulty mic does not count) in 10 ms frames
+  of 200 Hz – 4 kHz; its peaks at least :data:`STEP_PROMINENCE_DB` above the quietest fifth and the
+  surrounding level, at least :data:`MIN_STEP_S` apart (one per step: the heel, which is the louder
+  contact), are steps; the cadence is one over the median interval between consecutive steps of
+  :data:`MIN_STEP_S` – :data:`MAX_STEP_S` (pauses and missed steps fall outside). One walker at a time:
+  with several the intervals mix.
 * **Faults**: *clipped* — more than :data:`CLIP_SHARE` of the samples sit at the channel's extreme value;
   *dead* — its quiet level is :data:`DEAD_DB` or more below the other mics' median; *noisy* — it is
   :data:`NOISY_DB` or more above it.
@@ -36,6 +43,10 @@ CLIP_SHARE = 1e-4
 DEAD_DB = 10.0
 NOISY_DB = 6.0
 GAIN_OCTAVES_HZ = (500.0, 1000.0, 2000.0, 4000.0)
+STEP_FRAME_S = 0.01
+STEP_PROMINENCE_DB = 6.0
+MIN_STEP_S = 0.3
+MAX_STEP_S = 1.0
 
 
 def _frame_powers(x: np.ndarray, fs: int, bands) -> np.ndarray:
@@ -101,6 +112,24 @@ def mains(x: np.ndarray, fs: int) -> dict:
             "prominence_db": {str(k): round(v, 2) for k, v in score.items()}}
 
 
+def cadence(x: np.ndarray, fs: int, healthy=None) -> dict:
+    """{"cadence_sps": steps per second or None (fewer than 5 step intervals), "steps": peaks found}."""
+    from scipy.signal import butter, find_peaks, sosfilt
+
+    cols = x if healthy is None else x[:, healthy]
+    sos = butter(4, [200.0, min(4000.0, 0.45 * fs)], btype="bandpass", fs=fs, output="sos")
+    y = sosfilt(sos, cols.astype(np.float64), axis=0)
+    n = int(round(STEP_FRAME_S * fs))
+    k = len(y) // n
+    level = 10 * np.log10(np.median(np.mean(y[: k * n].reshape(k, n, -1) ** 2, axis=1), axis=1) + 1e-30)
+    floor = np.percentile(level, 100 * QUIET_SHARE)
+    peaks, _ = find_peaks(level, height=floor + STEP_PROMINENCE_DB, distance=int(MIN_STEP_S / STEP_FRAME_S),
+                          prominence=STEP_PROMINENCE_DB)
+    d = np.diff(peaks) * STEP_FRAME_S
+    d = d[(d >= MIN_STEP_S) & (d <= MAX_STEP_S)]
+    return {"cadence_sps": float(1 / np.median(d)) if len(d) >= 5 else None, "steps": int(len(peaks))}
+
+
 def fit_audio(x_int: np.ndarray, fs: int, full_scale_db_spl: float = 110.0) -> dict:
     """The noise floor, mains, per-mic gains and fault of one recording ((n, M) int16)."""
     if x_int.ndim != 2 or len(x_int) < 20 * FRAME_S * fs:
@@ -132,4 +161,5 @@ def fit_audio(x_int: np.ndarray, fs: int, full_scale_db_spl: float = 110.0) -> d
             "noise_slope_db_per_oct": slope,
             "gain_db": [None if i not in healthy else round(float(g), 3) for i, g in enumerate(gains)],
             "gain_sd_db": float(np.std(gains[healthy], ddof=1)) if len(healthy) > 2 else None,
-            "fault": fault, **mains(x[:, healthy], fs), "full_scale_db_spl": full_scale_db_spl}
+            "fault": fault, **mains(x[:, healthy], fs), **cadence(x, fs, healthy),
+            "full_scale_db_spl": full_scale_db_spl}

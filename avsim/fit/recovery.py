@@ -14,7 +14,8 @@ from .people import BASELINE, walking
 TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m)": 0.05,
               "room centre y (m)": 0.05, "room height (m)": 0.05, "LIDAR height (m)": 0.02,
               "LIDAR yaw (deg)": 1.0, "noise level (dB SPL)": 2.0, "mains (Hz)": 0.0,
-              "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10}
+              "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10,
+              "cadence (steps/s, share)": 0.05}
 
 
 def truth(sim_session) -> dict:
@@ -40,7 +41,7 @@ def truth(sim_session) -> dict:
             "mains_hz": int(machines[0]["mains_hz"]) if machines else None,
             "gain_db": [float(rel[i]) if i in healthy else None for i in range(len(g))],
             "fault": {"kind": fault["kind"], "mic": fault.get("mic")},
-            "walking_speed_mps": _pelvis_speed(sim_session),
+            "walking_speed_mps": _pelvis_speed(sim_session), "cadence_sps": _cadence(sim_session),
             "lighting": cfg["camera"]["lighting"]}
 
 
@@ -60,6 +61,17 @@ def _pelvis_speed(session) -> float | None:
         k = BASELINE
         speeds.append(np.hypot(px[k:] - px[:-k], py[k:] - py[:-k]) / (t[k:] - t[:-k]))
     return walking(np.concatenate(speeds))["walking_speed_mps"] if speeds else None
+
+
+def _cadence(session) -> float | None:
+    """One over the median interval between consecutive heel strikes (of either foot) up to 1 s apart."""
+    f = session.footsteps
+    if not f:
+        return None
+    t = np.sort(np.asarray(f["t_s"], float)[np.asarray(f["kind"]).astype(str) == "heel"])
+    d = np.diff(t)
+    d = d[d <= 1.0]
+    return float(1 / np.median(d)) if len(d) else None
 
 
 def compare(session_fit: dict, tr: dict) -> list[dict]:
@@ -94,6 +106,9 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
         row("mic gain, worst mic (dB)", worst, 0.0, err=worst)
         ff, tf_ = au["fault"], tr["fault"]
         same = ff["kind"] == tf_["kind"] and (ff["kind"] == "none" or ff.get("mic") == tf_.get("mic"))
+        if au.get("cadence_sps") is not None and tr["cadence_sps"]:
+            row("cadence (steps/s, share)", round(au["cadence_sps"], 3), round(tr["cadence_sps"], 3),
+                err=abs(au["cadence_sps"] / tr["cadence_sps"] - 1))
         row("faulty mic", f"{ff['kind']} {ff.get('mic', '')}".strip(), f"{tf_['kind']} {tf_.get('mic', '')}".strip()
             if tf_["kind"] != "none" else "none", err=0.0 if same else 1.0)
     if pe and pe.get("walking_speed_mps") is not None and tr["walking_speed_mps"]:

@@ -54,7 +54,7 @@ def write_report(fit: dict, out: Path, toml_text: str) -> list[Path]:
     lines += ["", "## Not fitted", ""] + [f"- {m}" for m in fit["not_fitted"]]
     lines += ["", "## Per session", "",
               "| session | room x × y m | LIDAR yaw ° | floor below LIDAR m | noise dB SPL | noise slope dB/oct "
-              "| mains Hz (50/60 prominence dB) | mic gains dB | fault | walking m/s | pauses | lighting (level) |",
+              "| mains Hz (50/60 prominence dB) | mic gains dB | fault | walking m/s (cadence) | pauses | lighting (level) |",
               "|" + "---|" * 12]
     for s in fit["per_session"]:
         r, a, p, c = s.get("room"), s.get("audio"), s.get("people"), s.get("camera", {})
@@ -71,6 +71,8 @@ def write_report(fit: dict, out: Path, toml_text: str) -> list[Path]:
                           " ".join("—" if g is None else f"{g:+.2f}" for g in a["gain_db"]), fault]
         if p:
             cells[9:11] = [_f(p["walking_speed_mps"], "{:.2f}"), _f(p["pause_share"], "{:.0%}")]
+        if a:
+            cells[9] += f" ({_f(a.get('cadence_sps'), '{:.2f}')} steps/s)"
         lines.append("| " + " | ".join(cells) + " |")
         for note in s["notes"]:
             lines.append(f"|  | {note} |" + " |" * 10)

@@ -229,6 +229,11 @@ def combine(sessions: list[dict]) -> dict:
                 _spread([a["gain_sd_db"] for a in audios], "db"))
         missing.append("audio.snr_db, walkers.level_range_db: the footstep level and SNR are not fitted yet "
                        "(the noise level is in the report)")
+        cad = _median(a.get("cadence_sps") for a in audios)
+        if cad is not None:
+            missing.append(f"walkers.step_length_factor_range: the steps come at {cad:.2f} per second (median of "
+                           "the sessions; in the report); the simulator's cadence follows from speed and step "
+                           "length, and mapping it back is not done yet")
     else:
         missing.append("audio, mics: no audio")
     missing.append("room materials: reverberation time (T30 per band) is not fitted yet")
