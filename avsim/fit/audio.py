@@ -5,10 +5,10 @@ Everything is read from the samples alone (int16 → full-scale units); levels i
 calibration, the level of a full-scale sine's peak (``full_scale_db_spl``: the simulator's, 110 dB, unless
 the user knows their own).
 
-* **Quiet frames**: the 50 ms frames whose power, summed over the healthy mics, is in the lowest
+* **Quiet frames**: the 200 ms frames whose power, summed over the healthy mics, is in the lowest
   :data:`QUIET_SHARE` of the recording — between footsteps and their decays. The noise level is their
-  mean power; drift and the quietest frames' selection bias it low by about a decibel (measured in the
-  recovery table).
+  mean power. Picking the quietest frames of a fluctuating, drifting noise reads it low: on ten simulated
+  rooms by 0.1–1.4 dB (50 ms frames: 0.3–2.0 dB; a larger share lets loud steps in).
 * **Mains**: a Welch spectrum of every mic, averaged over the mics, in segments of up to
   :data:`MAINS_SEGMENT_S` (a drifting machine's hum is a line a few hundredths of a hertz wide, and the
   longer the segment the lower the broadband floor under it: at 1 s segments a simulated hum stands 1–2 dB
@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-FRAME_S = 0.05
+FRAME_S = 0.2
 QUIET_SHARE = 0.2
 MAINS_SEGMENT_S = 30.0
 MAINS_MIN_DB = 3.0
@@ -133,7 +133,7 @@ def cadence(x: np.ndarray, fs: int, healthy=None) -> dict:
 def fit_audio(x_int: np.ndarray, fs: int, full_scale_db_spl: float = 110.0) -> dict:
     """The noise floor, mains, per-mic gains and fault of one recording ((n, M) int16)."""
     if x_int.ndim != 2 or len(x_int) < 20 * FRAME_S * fs:
-        raise ValueError("audio: need at least 1 s of (samples, mics) audio")
+        raise ValueError("audio: need at least 4 s of (samples, mics) audio (20 frames)")
     x = x_int.astype(np.float32) / 32767.0
     octs = [(c / np.sqrt(2), c * np.sqrt(2)) for c in GAIN_OCTAVES_HZ if c * np.sqrt(2) <= fs / 2]
     fp = _frame_powers(x, fs, octs)

@@ -76,7 +76,7 @@ def write_report(fit: dict, out: Path, toml_text: str) -> list[Path]:
         lines.append("| " + " | ".join(cells) + " |")
         for note in s["notes"]:
             lines.append(f"|  | {note} |" + " |" * 10)
-    lines += ["", "Noise level: the mean power of the quietest 20 % of 50 ms frames (self-noise included), "
+    lines += ["", "Noise level: the mean power of the quietest 20 % of 200 ms frames (self-noise included), "
               "in dB SPL by the rig's full-scale level "
               f"({fit['per_session'][0].get('audio', {}).get('full_scale_db_spl', '—')} dB SPL).", ""]
     for s in fit["per_session"]:
