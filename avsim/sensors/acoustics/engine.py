@@ -513,13 +513,16 @@ class RoomEngine:
         and taps (..., n, fdl) float64: tap k lands at sample ``first + k``.
         """
         fdl, fdl2, gran = self.fdl, self.delay_samples, self.lut
-        if not hasattr(self, "_tap_base"):
+        tables = getattr(self, "_tap_tables", None)
+        if tables is None:
             # Per LUT phase g (0..gran): the taps hann * lut[g + gran k] and their slopes towards g + 1.
+            # One attribute, set once both exist: the render's threads may get here together (two
+            # attributes set one after the other let a second thread see the first without the second).
             lut = np.sinc(-fdl2 - 1 + np.arange((fdl + 2) * gran) / gran)
             hann = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(fdl) / (fdl - 1))
             pos = np.arange(gran + 1)[:, None] + gran * np.arange(fdl)
-            self._tap_base = hann * lut[pos]  # (gran + 1, fdl)
-            self._tap_slope = hann * (lut[pos + 1] - lut[pos])
+            tables = self._tap_tables = (hann * lut[pos], hann * (lut[pos + 1] - lut[pos]))  # (gran + 1, fdl)
+        tap_base, tap_slope = tables
         frac = self.fs * times_s
         ip = np.floor(frac)
         fp = frac - ip
@@ -527,7 +530,7 @@ class RoomEngine:
         lg = np.floor(xf)
         xo = (xf - lg)[..., None]
         g = lg.astype(np.int64)
-        taps = self._tap_base[g] + xo * self._tap_slope[g]
+        taps = tap_base[g] + xo * tap_slope[g]
         return ip.astype(np.int64) - fdl2, taps
 
     def early(self, src_world, mics_world, extra_delay_s=0.0, n_out: int | None = None,
