@@ -417,7 +417,7 @@ def _provisional_centre(points: np.ndarray, p: TeacherParams) -> np.ndarray:
     return c + p.track_push_m * c / max(float(np.linalg.norm(c)), 1e-6)
 
 
-def _link_tracks(centres: list[np.ndarray], times: np.ndarray, gate_m: float) -> list[np.ndarray]:
+def link_tracks(centres: list[np.ndarray], times: np.ndarray, gate_m: float) -> list[np.ndarray]:
     """Greedy nearest-neighbour track ids per detection, sample after sample."""
     ids, next_id, prev = [], 0, np.zeros((0, 2))
     prev_ids = np.zeros(0, int)
@@ -513,7 +513,7 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
             progress(k + 1, 2 * len(scan_of))
     # sample-to-sample tracks: the velocity where the neighbouring scans are missing, and the heading
     # held through pauses
-    tracks = _link_tracks(prov, t_c, p.track_gate_m)
+    tracks = link_tracks(prov, t_c, p.track_gate_m)
     vel = [np.full((len(c), 2), np.nan) for c in prov]
     for tid in np.unique(np.concatenate(tracks)) if tracks and len(np.concatenate(tracks)) else []:
         idx = [(k, int(np.flatnonzero(tr == tid)[0])) for k, tr in enumerate(tracks) if np.any(tr == tid)]

@@ -16,7 +16,15 @@ import numpy as np
 import torch
 
 from .data import AVSamples
-from .loop import TrainConfig, load_checkpoint, make_cache, model_from_checkpoint, pick_device, to_device
+from .loop import (
+    TrainConfig,
+    load_checkpoint,
+    make_cache,
+    model_from_checkpoint,
+    pick_device,
+    to_device,
+    weights_used,
+)
 from .metrics import IOU_THRESHOLDS, detection_metrics
 from .scores import CONDITIONS, condition_mask
 
@@ -100,7 +108,7 @@ def evaluate(checkpoint: str | Path, data: str | Path, *, split: str | None = "v
     for name in CONDITIONS:
         arrays, sel = (q, dsel) if name.startswith("dark") else (p, light)
         conds[name] = _metrics(arrays, condition_mask(name, sel, arrays["in_fov"]))
-    res = {"checkpoint": str(checkpoint), "weights": "ema" if weights != "live" and "ema_state_dict" in ck else "live",
+    res = {"checkpoint": str(checkpoint), "weights": weights_used(ck, weights),
            "data": str(data), "split": split, "model": mcfg.to_dict(),
            "label": dcfg.label, "dark_source": source, "iou_thresholds": list(IOU_THRESHOLDS), "conditions": conds}
     if keep_predictions:

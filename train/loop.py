@@ -123,9 +123,12 @@ def checkpoint_weights(ck: dict, weights: str = "auto") -> dict:
         raise ConfigError(f"--weights: {weights!r} is not one of {', '.join(WEIGHTS)}")
     if weights == "ema" and "ema_state_dict" not in ck:
         raise DatasetError("--weights ema: the checkpoint holds no moving average (trained without --ema)")
-    if weights == "live" or "ema_state_dict" not in ck:
-        return ck["state_dict"]
-    return _averaged_weights(ck["ema_state_dict"])
+    return ck["state_dict"] if weights_used(ck, weights) == "live" else _averaged_weights(ck["ema_state_dict"])
+
+
+def weights_used(ck: dict, weights: str = "auto") -> str:
+    """"live" or "ema": what ``weights`` means for this checkpoint (auto: the average when it has one)."""
+    return "ema" if weights != "live" and "ema_state_dict" in ck else "live"
 
 
 def model_from_checkpoint(ck: dict, weights: str = "auto"):

@@ -26,35 +26,18 @@ DARK_LEVEL = 20.0
 
 
 def tracks(t_s: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
-    """Detections linked into tracks: index arrays in time order.
+    """Detections linked into tracks by the teacher's own linker (:func:`avsim.teacher.link_tracks`:
+    greedy nearest pairs of consecutive samples within :data:`GATE_M`): index arrays in time order.
 
-    t_s : (n,) each detection's sample time; xy : (n, 2) its centre. Each time's detections continue the
-    previous time's tracks greedily, nearest pair first, within :data:`GATE_M`; the rest start tracks."""
+    t_s : (n,) each detection's sample time; xy : (n, 2) its centre."""
+    from avsim.teacher import link_tracks
+
     t_s, xy = np.asarray(t_s, float), np.asarray(xy, float)
     times = np.unique(t_s)
-    done: list[list[int]] = []
-    live: list[list[int]] = []
-    for tk in times:
-        new = [int(k) for k in np.flatnonzero(t_s == tk)]
-        nxt: list[list[int]] = []
-        if live and new:
-            d = np.linalg.norm(xy[[tr[-1] for tr in live]][:, None] - xy[new][None], axis=-1)
-            used_a, used_b = set(), set()
-            for k in np.argsort(d, axis=None):
-                i, j = np.unravel_index(k, d.shape)
-                if d[i, j] > GATE_M:
-                    break
-                if i in used_a or j in used_b:
-                    continue
-                used_a.add(i)
-                used_b.add(j)
-                nxt.append(live[i] + [new[j]])
-            done += [tr for i, tr in enumerate(live) if i not in used_a]
-            new = [n for j, n in enumerate(new) if j not in used_b]
-        else:
-            done += live
-        live = nxt + [[n] for n in new]
-    return [np.asarray(tr) for tr in done + live]
+    rows = [np.flatnonzero(t_s == tk) for tk in times]
+    ids = link_tracks([xy[r] for r in rows], times, GATE_M)
+    idx, tid = np.concatenate(rows), np.concatenate(ids)
+    return [idx[tid == k] for k in np.unique(tid)]
 
 
 def link_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> np.ndarray:

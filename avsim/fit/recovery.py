@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .people import BASELINE, walking
+from .people import link_speeds, walking
 
 #: (quantity, tolerance, unit): the issue's recovery goals.
 TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m)": 0.05,
@@ -56,10 +56,8 @@ def _pelvis_speed(session) -> float | None:
     for w in np.unique(np.asarray(tr["walker"], int)):
         sel = np.asarray(tr["walker"], int) == w
         tt = np.asarray(tr["t_s"], float)[sel]
-        px = np.interp(t, tt, np.asarray(tr["pelvis_x"], float)[sel])
-        py = np.interp(t, tt, np.asarray(tr["pelvis_y"], float)[sel])
-        k = BASELINE
-        speeds.append(np.hypot(px[k:] - px[:-k], py[k:] - py[:-k]) / (t[k:] - t[:-k]))
+        xy = np.stack([np.interp(t, tt, np.asarray(tr[k], float)[sel]) for k in ("pelvis_x", "pelvis_y")], 1)
+        speeds.append(link_speeds(t, xy))
     return walking(np.concatenate(speeds))["walking_speed_mps"] if speeds else None
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from avsim.geometry import rot_z
 from avsim.teacher import background_model
 
 #: A histogram bin of the wall search (m) and the band around a wall's spike that belongs to it.
@@ -90,8 +91,7 @@ def background_points(session, max_scans: int = 200) -> tuple[np.ndarray, int]:
 
 
 def _rotate(xy: np.ndarray, yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]], 1)
+    return xy @ rot_z(yaw)[:2, :2].T
 
 
 def _sharpness(xy: np.ndarray, yaw: float) -> float:
@@ -129,19 +129,22 @@ def _plane(v: np.ndarray, side: int, min_points: int = 20) -> tuple[float, int, 
     return pos, int(len(near)), float(np.sqrt(np.mean((near - pos) ** 2)))
 
 
+def _between(room_xy: np.ndarray, walls: tuple[float, float, float, float]) -> np.ndarray:
+    """Which room-axis points lie between the walls, at least :data:`INSIDE_M` from each."""
+    x0, x1, y0, y1 = walls
+    x, y = room_xy[:, 0], room_xy[:, 1]
+    return (x > x0 + INSIDE_M) & (x < x1 - INSIDE_M) & (y > y0 + INSIDE_M) & (y < y1 - INSIDE_M)
+
+
 def _level(pts: np.ndarray, yaw: float, walls: tuple[float, float, float, float], side: int
            ) -> tuple[float, int, float] | None:
     """The floor (``side`` −1) or ceiling (+1): the outermost 1 cm height spike of at least
     :data:`MIN_PLANE_POINTS` points between the walls that behaves like a plane across the room — of the
     rays that would meet a plane at that height between the walls, at least :data:`MIN_PLANE_SHARE`
     return there (a shelf's board or a cabinet's top holds only the few rays that meet it)."""
-    x0, x1, y0, y1 = walls
     rng = np.linalg.norm(pts, axis=1)
     u = pts / rng[:, None]
-    room_xy = _rotate(pts[:, :2], yaw)
-    inside = ((room_xy[:, 0] > x0 + INSIDE_M) & (room_xy[:, 0] < x1 - INSIDE_M)
-              & (room_xy[:, 1] > y0 + INSIDE_M) & (room_xy[:, 1] < y1 - INSIDE_M))
-    z = pts[inside, 2]
+    z = pts[_between(_rotate(pts[:, :2], yaw), walls), 2]
     z = z[z * side > 0.3]
     if len(z) < MIN_PLANE_POINTS:
         return None
@@ -156,9 +159,7 @@ def _level(pts: np.ndarray, yaw: float, walls: tuple[float, float, float, float]
         # the rays that would meet the plane z = zc between the walls, and how many of them do
         down = u[:, 2] * side > 1e-3
         hit = u[down] * (zc / u[down, 2])[:, None]
-        hxy = _rotate(hit[:, :2], yaw)
-        reach = ((hxy[:, 0] > x0 + INSIDE_M) & (hxy[:, 0] < x1 - INSIDE_M)
-                 & (hxy[:, 1] > y0 + INSIDE_M) & (hxy[:, 1] < y1 - INSIDE_M))
+        reach = _between(_rotate(hit[:, :2], yaw), walls)
         if reach.sum() < MIN_PLANE_POINTS:
             continue
         share = float(np.mean(np.abs(pts[down][reach, 2] - zc) < WALL_BAND_M))
