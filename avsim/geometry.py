@@ -48,10 +48,11 @@ def invert(T: np.ndarray) -> np.ndarray:
     return pose(R.T, -R.T @ t)
 
 
-# A box's corners in OpenPCDet's order (``boxes_to_corners_3d``): the bottom face 0–3 (+x+y, +x−y, −x−y,
-# −x+y in the box's own axes, clockwise seen from above), then the top face 4–7, corner k + 4 above k.
-_CORNER_SIGNS = np.array([[1, 1, -1], [1, -1, -1], [-1, -1, -1], [-1, 1, -1],
-                          [1, 1, 1], [1, -1, 1], [-1, -1, 1], [-1, 1, 1]], float) / 2
+#: A box's corners in OpenPCDet's order (``boxes_to_corners_3d``) in box units: the bottom face 0–3 (+x+y,
+#: +x−y, −x−y, −x+y in the box's own axes, clockwise seen from above), then the top face 4–7, corner k + 4
+#: above k.
+CORNER_SIGNS = np.array([[1, 1, -1], [1, -1, -1], [-1, -1, -1], [-1, 1, -1],
+                         [1, 1, 1], [1, -1, 1], [-1, -1, 1], [-1, 1, 1]], float) / 2
 #: The 12 edges of a box as pairs of :func:`box_corners` indices: bottom face, top face, uprights.
 BOX_EDGES = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
                       (0, 4), (1, 5), (2, 6), (3, 7)])
@@ -59,8 +60,8 @@ BOX_EDGES = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7
 
 def box_corners(boxes) -> np.ndarray:
     """Corners of boxes ``(..., 7)`` — centre x, y, z, size l, w, h (along the box's x, y, z), yaw about
-    z — in the boxes' frame: ``(..., 8, 3)``, in the order of :data:`_CORNER_SIGNS` (OpenPCDet's)."""
-    return box_points(boxes, _CORNER_SIGNS)
+    z — in the boxes' frame: ``(..., 8, 3)``, in the order of :data:`CORNER_SIGNS` (OpenPCDet's)."""
+    return box_points(boxes, CORNER_SIGNS)
 
 
 def box_points(boxes, unit: np.ndarray) -> np.ndarray:

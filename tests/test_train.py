@@ -408,6 +408,30 @@ def test_scaled_box_loss_standardises_each_value_and_wraps_the_yaw():
         student_loss(out, {"box": gt}, box_loss="scaled")
 
 
+def test_corner_loss_is_the_corners_mean_squared_distance_in_metres():
+    """box_loss "corners", against the geometry of a box: a centre moved by d costs |d|²; a height off by
+    δ moves the top and bottom faces by δ/2 (δ²/4); a yaw off by Δ moves every corner along a chord of
+    2·r·sin(Δ/2), r = ½√(l² + w²), so (l² + w²)·sin²(Δ/2) — or its reverse's cos²(Δ/2), whichever is
+    smaller (a box turned by π has the same corners); and the torch corners are the geometry's."""
+    from avsim.geometry import box_corners as corners_np
+    from avsim.train.losses import box_corners, student_loss
+
+    gt = torch.tensor([[1.0, -0.5, -0.5, 0.6, 0.4, 1.7, 3.0]], dtype=torch.float64)
+
+    def loss(delta):
+        out = {"box": gt + torch.tensor([delta], dtype=torch.float64), "d_logit": None,
+               "score_logit": torch.zeros(1, dtype=torch.float64)}
+        return float(student_loss(out, {"box": gt}, box_loss="corners")["box"])
+
+    assert loss([0.3, -0.4, 0.0, 0, 0, 0, 0]) == pytest.approx(0.25, rel=1e-9)
+    assert loss([0, 0, 0, 0, 0, 0.2, 0]) == pytest.approx(0.01, rel=1e-9)
+    for dyaw in (0.3, 1.2, 2.0, math.pi, -2.9):
+        want = (0.6 ** 2 + 0.4 ** 2) * min(math.sin(dyaw / 2) ** 2, math.cos(dyaw / 2) ** 2)
+        assert loss([0, 0, 0, 0, 0, 0, dyaw]) == pytest.approx(want, abs=1e-12)
+    boxes = torch.tensor(np.random.default_rng(3).uniform(-2, 2, (5, 7)))
+    assert np.allclose(box_corners(boxes).numpy(), corners_np(boxes.numpy()), atol=1e-12)
+
+
 def test_scaled_box_regression_starts_at_the_targets_mean_and_is_kept_in_the_checkpoint(student_data, tmp_path):
     """The spread and mean come from the training targets (the yaw's circular); the box head predicts
     standardised values, so a head that outputs zeros predicts the mean box; training with --box-loss scaled

@@ -4,7 +4,10 @@
   released code's L1), raw metres / radians; ``box_loss="scaled"``: the mean squared error of each value
   in units of its spread over the training targets (the model's ``box_scale``), the yaw's error wrapped
   to (−π, π] — so that no value's units decide its weight (raw, the yaw's ~3 rad² outweighs the centre's
-  ~0.1 m²).
+  ~0.1 m²); ``box_loss="corners"``: the mean squared distance (m²) between the predicted and the true
+  box's 8 corners, the smaller of the predicted yaw and its reverse (a box turned by π has the same
+  corners) — every value in metres, the yaw weighed by how far it moves the corners (Frustum PointNets'
+  corner loss).
 * Ld — binary cross-entropy of D̂ against the in-view label D (models with a visual branch).
 * Ls — pixel cross-entropy of the 2-class segmentation against the person mask S (optional class
   weights; the released code used [1, 3]).
@@ -18,7 +21,28 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from avsim.geometry import CORNER_SIGNS
+
 from .settings import BOX_LOSSES
+
+
+def box_corners(box: torch.Tensor) -> torch.Tensor:
+    """Corners ``(B, 8, 3)`` of boxes ``(B, 7)`` (x, y, z, l, w, h, yaw), differentiable: the torch twin of
+    :func:`avsim.geometry.box_corners` (same order, :data:`avsim.geometry.CORNER_SIGNS`)."""
+    local = torch.as_tensor(CORNER_SIGNS, dtype=box.dtype, device=box.device) * box[:, None, 3:6]
+    c, s = torch.cos(box[:, 6:7]), torch.sin(box[:, 6:7])
+    return torch.stack([box[:, 0:1] + c * local[..., 0] - s * local[..., 1],
+                        box[:, 1:2] + s * local[..., 0] + c * local[..., 1],
+                        box[:, 2:3] + local[..., 2]], -1)
+
+
+def corner_loss(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """Mean over boxes of the mean squared corner distance (m²), the predicted yaw or its reverse,
+    whichever is nearer (``box_loss="corners"``)."""
+    target = box_corners(true)
+    flipped = torch.cat([pred[:, :6], pred[:, 6:] + torch.pi], 1)
+    d = [((box_corners(b) - target) ** 2).sum(-1).mean(-1) for b in (pred, flipped)]
+    return torch.minimum(*d).mean()
 
 
 def student_loss(out: dict, batch: dict, *, lambda_det: float = 0.3, lambda_seg: float = 0.3,
@@ -37,6 +61,8 @@ def student_loss(out: dict, batch: dict, *, lambda_det: float = 0.3, lambda_seg:
         err = out["box"] - box
         err = torch.cat([err[:, :6], torch.atan2(torch.sin(err[:, 6:]), torch.cos(err[:, 6:]))], 1)
         lr = ((err / box_scale) ** 2).mean()
+    elif box_loss == "corners":
+        lr = corner_loss(out["box"], box)
     else:
         raise ValueError(f"box_loss: {box_loss!r} is not one of {', '.join(BOX_LOSSES)}")
     zero = lr.new_zeros(())

@@ -16,6 +16,8 @@ command line override them.
 * ``tiny`` — a smoke test of the pipeline (seconds on a CPU), not an experiment.
 * ``cpu-scaled`` — ``cpu`` with ``--box-loss scaled`` (standardised box regression); worse than ``cpu``
   (``train/experiments/box_loss_2026-12-23.md``), kept so that experiment can be rerun.
+* ``cpu-corners`` — ``cpu`` with ``--box-loss corners`` (the boxes' corners in metres, the yaw's reverse
+  allowed): ``train/experiments/box_loss_2026-12-24.md``.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ from avsim.config import ConfigError
 #: named here so that the command line can list them without importing torch.
 SCHEDULES = ("constant", "cosine")
 #: Box regression losses (:func:`avsim.train.losses.student_loss`): the paper's MSE, the released code's L1,
-#: and the MSE of standardised values (``scaled``).
-BOX_LOSSES = ("mse", "l1", "scaled")
+#: the MSE of standardised values (``scaled``) and the mean squared corner distance (``corners``).
+BOX_LOSSES = ("mse", "l1", "scaled", "corners")
 BACKBONE_NAMES = ("resnet50", "resnet18", "smallcnn")
 #: Which of a checkpoint's weights a model is built from: ``auto`` — the moving average when the run kept
 #: one (``--ema``), else the trained weights; ``live`` — the trained weights; ``ema`` — the average.
@@ -59,6 +61,8 @@ SETTINGS: dict[str, dict[str, dict]] = {
 # the ``cpu`` setting with standardised box regression (``--box-loss scaled``): the experiment of
 # train/experiments/box_loss_2026-12-23.md, where it is worse than the paper's MSE (kept to reproduce it)
 SETTINGS["cpu-scaled"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu"]["train"], "box_loss": "scaled"}}
+# the ``cpu`` setting with the corner loss (``--box-loss corners``): train/experiments/box_loss_2026-12-24.md
+SETTINGS["cpu-corners"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu"]["train"], "box_loss": "corners"}}
 
 
 def settings(name: str) -> dict[str, dict]:
