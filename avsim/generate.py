@@ -24,7 +24,7 @@ import numpy as np
 
 from . import __version__
 from .config import ConfigError, SceneConfig, SceneSpec, load_scene
-from .geometry import arrival_times, camera_matrix, mic_positions, world_from_camera, world_from_lidar
+from .geometry import arrival_times, mic_positions
 from .io.files import output_lock, sha256, write_csv, write_json
 from .rng import draw_root_seed, stream
 from .samples import BOX_COLUMNS, covering_scans, nearest_frames, sample_columns, sample_times
@@ -35,7 +35,7 @@ SCHEMA_VERSION = 2  # 2: compact LIDAR scans (lidar/NNNNNN.npz); 1: structured .
 RUN_FILE = ".avsim-run.json"
 LOCK_FILE = ".avsim-lock"  # one writer per output folder (avsim.io.files.output_lock)
 TMP_DIR = ".partial"
-# (meta.json key, module, writer) for each sensor; each writer is write_x(world, dir, rng_for) -> dict
+# (meta.json key, module, writer) for each sensor: the writers of avsim.sensors, each returning a SensorOutput
 SENSORS = (("audio", "avsim.sensors.acoustics", "write_audio"),
            ("camera", "avsim.sensors.camera", "write_camera"),
            ("lidar", "avsim.sensors.lidar", "write_lidar"))
@@ -122,8 +122,10 @@ def _rng_for(seed: int, session: int):
 
 
 def session_meta(world: World, persons: list[int]) -> dict:
+    """meta.json before the sensors add theirs: the session, the room, and each sensor's calibration."""
+    from .sensors import camera, lidar
+
     cfg = world.cfg
-    lc = cfg.lidar
     return {
         "session": world.session, "seed": world.seed, "duration_s": world.duration_s,
         "avsim_version": __version__, "schema_version": SCHEMA_VERSION,
@@ -133,12 +135,8 @@ def session_meta(world: World, persons: list[int]) -> dict:
                  "floor_surface": cfg.room.floor_surface, "rt60_s": None},
         "speed_of_sound_mps": cfg.audio.speed_of_sound_mps,
         "mics": {"positions_m": mic_positions(cfg).tolist(), "fs_hz": cfg.mics.fs_hz},
-        "camera": {"K": camera_matrix(cfg).tolist(), "width": cfg.camera.width_px,
-                   "height": cfg.camera.height_px, "fps": cfg.camera.fps,
-                   "world_from_camera": world_from_camera(cfg).tolist()},
-        "lidar": {"beam_altitude_deg": np.linspace(lc.vfov_deg / 2, -lc.vfov_deg / 2, lc.beams).tolist(),
-                  "columns": lc.columns, "rate_hz": lc.rate_hz,
-                  "world_from_lidar": world_from_lidar(cfg).tolist()},
+        "camera": camera.calibration(cfg),
+        "lidar": lidar.calibration(cfg),
         "walkers": [{"walker": w.index, "person": persons[w.index], **w.individual.to_dict(),
                      "body": {k: v for k, v in vars(w.dims).items()}} for w in world.walkers],
         "config": cfg.to_dict(),
@@ -203,21 +201,19 @@ def run_session(req: Request, index: int, report=None) -> dict:
     _, centres = sample_times(cfg, world.duration_s)
     only_samples = cfg.samples.sensors == "samples"
     selection = {"audio": {},
-                 "camera": {"frames": np.unique(nearest_frames(centres, cfg.camera.fps,
+                 "camera": {"select": np.unique(nearest_frames(centres, cfg.camera.fps,
                                                                world.duration_s))} if only_samples else {},
-                 "lidar": {"scans": np.unique(covering_scans(centres, cfg.lidar.rate_hz,
-                                                             world.duration_s))} if only_samples else {}}
+                 "lidar": {"select": np.unique(covering_scans(centres, cfg.lidar.rate_hz,
+                                                              world.duration_s))} if only_samples else {}}
     for key, module, func in SENSORS:
         if not getattr(cfg, key).enabled:
             continue
         writer = getattr(importlib.import_module(module), func)
         progress = (lambda done, total, key=key: report(index, key, done / max(total, 1))) if report else None
-        result = writer(world, tmp, _rng_for(req.seed, index), progress=progress, **selection[key])
-        extra = result.pop("footstep_columns", {})
-        steps.update(extra)
-        if key == "audio" and "rt60_s" in result:  # the engine's measured broadband T30
-            meta["room"]["rt60_s"] = result["rt60_s"]["broadband_t30_s"]
-        meta[key] = {**meta.get(key, {}), **result}
+        out = writer(world, tmp, _rng_for(req.seed, index), progress=progress, **selection[key])
+        steps.update(out.footstep_columns)
+        meta["room"].update(out.room)
+        meta[key] = {**meta.get(key, {}), **out.meta}  # after the calibration (camera, lidar)
     write_csv(tmp / "footsteps.csv", steps, footstep_formats(steps))
     audio = None
     if (tmp / "audio.wav").is_file():

@@ -197,10 +197,8 @@ def footstep_clip(scene: str = "pedaware-lab", seconds: float = 5.0, seed: int =
     cfg = _config(scene, _values(sets, overrides, snr_db=snr_db, rt60_s=rt60_s, anechoic=anechoic), seed)
     persons = [draw_individual(p, cfg.walkers, stream(seed, "person", p, "body")) for p in range(people)]
     world = build_world(cfg, seed, 0, persons, seconds)
-    q, meta = render_session(world, _rng_for(seed, 0))
-    events = footstep_columns(world)
-    events.update(meta.pop("footstep_columns"))
-    return _clip(cfg, q, meta, events)
+    q, out = render_session(world, _rng_for(seed, 0))
+    return _clip(cfg, q, out.meta, {**footstep_columns(world), **out.footstep_columns})
 
 
 def _clip(cfg, q: np.ndarray, meta: dict, events: dict) -> Clip:
@@ -279,16 +277,15 @@ def source_clip(position=None, *, path=None, signal="impulse", times_s=(0.1,), s
     n = len(t_s)
     steps = {"t_s": t_s, "pos_m": pos, "walker": np.zeros(n, int), "foot": np.full(n, "-"),
              "kind": np.full(n, "source"), "level_db": np.full(n, level_db)}
-    q, meta = render_session(_Emissions(cfg, seconds, steps), _rng_for(seed, 0), sounds=sounds)
+    q, out = render_session(_Emissions(cfg, seconds, steps), _rng_for(seed, 0), sounds=sounds)
     first = np.asarray(firsts)
     p0 = where(times)
     arrival = arrival_times(times, p0, mic_positions(cfg), float(cfg.audio.speed_of_sound_mps))
-    snr = meta.pop("footstep_columns")
     events = {"t_s": times, "x": p0[:, 0], "y": p0[:, 1], "z": p0[:, 2],
               "kind": np.full(len(times), signal if isinstance(signal, str) else "array"),
               **{f"t_arrival_mic{m}": arrival[:, m] for m in range(arrival.shape[1])},
-              **{k: np.asarray(v)[first] for k, v in snr.items()}}
-    return _clip(cfg, q, meta, events)
+              **{k: np.asarray(v)[first] for k, v in out.footstep_columns.items()}}
+    return _clip(cfg, q, out.meta, events)
 
 
 def _trajectory(position, path):

@@ -54,8 +54,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         stamps = []
         c0, t0 = time.process_time(), time.perf_counter()
-        meta = write_camera(world, Path(tmp), rng_for, frames=frames,
-                            progress=lambda i, n: stamps.append(time.perf_counter()))
+        meta = write_camera(world, Path(tmp), rng_for, select=frames,
+                            progress=lambda i, n: stamps.append(time.perf_counter())).meta
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         import csv
         with open(Path(tmp) / "camera.csv") as fh:

@@ -30,7 +30,7 @@ import numpy as np
 
 from avsim.config import load_scene
 from avsim.rng import stream
-from avsim.sensors.lidar import LidarCaster, scan_count, scan_rng
+from avsim.sensors.lidar import LidarCaster, calibration, scan_count, scan_rng
 from avsim.world import build_world, draw_individual
 from avsim.world.bodies import pose_bodies
 from avsim.world.static import rig_parts
@@ -285,7 +285,7 @@ def storage(caster, world, n_scans: int, n: int = 60) -> None:
 
     from avsim.io.scans import encode_scan, read_scan
 
-    meta = {**caster.meta(), "scan_format": caster.layout.meta()}
+    meta = {**calibration(caster.cfg), **caster.meta(), "scan_format": caster.layout.meta()}
     picks = np.linspace(0, n_scans - 1, min(n, n_scans)).astype(int)
     scans = [caster.scan(int(j), world.walkers, scan_rng(7, int(j))) for j in picks]
     with tempfile.TemporaryDirectory() as tmp:

@@ -71,9 +71,10 @@ def rng_for(seed=1):
 
 
 def render(tmp_path, cfg, steps, duration_s, seed=1, walkers=None):
-    meta = write_audio(FakeWorld(cfg, duration_s, steps, walkers), tmp_path, rng_for(seed))
+    """(pascal (M, n), fs, the writer's SensorOutput)"""
+    out = write_audio(FakeWorld(cfg, duration_s, steps, walkers), tmp_path, rng_for(seed))
     x, fs = sf.read(tmp_path / "audio.wav", dtype="float64", always_2d=True)
-    return x.T * (meta["calibration"]["full_scale_pa"] * 32768 / 32767), fs, meta
+    return x.T * (out.meta["calibration"]["full_scale_pa"] * 32768 / 32767), fs, out
 
 
 def truth_tdoa(cfg, steps):
@@ -101,14 +102,15 @@ def test_default_room_tdoa_with_onset_window(tmp_path):
     n = 24
     steps = contacts(cfg, ring_positions(rng, n), 0.1 + 0.3 * np.arange(n) + rng.uniform(0, 1e-3, n),
                      kinds=["heel", "toe"] * (n // 2))
-    x, fs, meta = render(tmp_path, cfg, steps, 0.1 + 0.3 * n + 0.3)
+    x, fs, out = render(tmp_path, cfg, steps, 0.1 + 0.3 * n + 0.3)
     arr, truth = truth_tdoa(cfg, steps)
     est = gcc_phat_tdoa(x, fs, mic_positions(cfg), onsets_s=arr.min(1), band_hz=(200, 12000))
     err = np.abs(est - truth) * fs
     assert np.median(err) <= 0.25, np.median(err)
     assert np.mean(err <= 1.0) >= 0.9, np.mean(err <= 1.0)
     # The room really is reverberant (the test is not anechoic in disguise).
-    assert meta["rt60_s"]["t30_s"][3] > 0.3
+    assert out.meta["rt60_s"]["t30_s"][3] > 0.3
+    assert out.room == {"rt60_s": out.meta["rt60_s"]["broadband_t30_s"]}
 
 
 def _delay_by_phase(y, ref, fs, band=(300.0, 8000.0)):
@@ -135,8 +137,8 @@ def test_direct_sound_arrives_at_emission_plus_distance(tmp_path):
     cfg = scene(*ANECHOIC, f"audio.footstep_bank_dir='{tmp_path / 'bank'}'")
     t = [0.2003217, 0.5000049]
     steps = contacts(cfg, [[1.2, 0.4], [-0.7, -1.1]], t, level_db=70.0)
-    x, fs, meta = render(tmp_path, cfg, steps, 0.9)
-    assert meta["clipped_samples"] == [0, 0, 0, 0]
+    x, fs, out = render(tmp_path, cfg, steps, 0.9)
+    assert out.meta["clipped_samples"] == [0, 0, 0, 0]
     arr, _ = truth_tdoa(cfg, steps)
     for e in range(2):
         for m in range(4):
@@ -204,8 +206,8 @@ def test_snr_target_and_columns(tmp_path):
     rng = np.random.default_rng(9)
     n = 8
     steps = contacts(cfg, ring_positions(rng, n), 0.1 + 0.3 * np.arange(n))
-    x, fs, meta = render(tmp_path, cfg, steps, 2.8)
-    cols = meta["footstep_columns"]
+    x, fs, out = render(tmp_path, cfg, steps, 2.8)
+    cols, meta = out.footstep_columns, out.meta
     assert list(cols) == [f"snr_db_mic{m}" for m in range(4)] + [f"snr_db_oct{f}" for f in
                                                                    (125, 250, 500, 1000, 2000, 4000, 8000)]
     assert np.isfinite(cols["snr_db_oct8000"]).all()  # 5.7-8 kHz: still below fs/2 = 8 kHz
@@ -226,8 +228,8 @@ def test_anechoic_snr_follows_spherical_spreading(tmp_path):
     rng = np.random.default_rng(10)
     n = 8
     steps = contacts(cfg, ring_positions(rng, n, 0.6, 1.6), 0.1 + 0.3 * np.arange(n))
-    _, _, meta = render(tmp_path, cfg, steps, 2.8)
-    snr = np.stack([meta["footstep_columns"][f"snr_db_mic{m}"] for m in range(4)], 1)
+    _, _, out = render(tmp_path, cfg, steps, 2.8)
+    snr = np.stack([out.footstep_columns[f"snr_db_mic{m}"] for m in range(4)], 1)
     d = np.linalg.norm(steps["pos_m"][:, None] - mic_positions(cfg)[None], axis=-1)
     pred = -20 * np.log10(d)
     dev = (snr - snr.mean(1, keepdims=True)) - (pred - pred.mean(1, keepdims=True))
@@ -354,8 +356,8 @@ def test_real_world_session(tmp_path):
     person = draw_individual(0, cfg.walkers, stream(5, "person", 0, "body"))
     world = build_world(cfg, 5, 0, [person], 12.0)
     steps = world.footsteps()
-    meta = write_audio(world, tmp_path, rng_for(5))
-    cols = meta.pop("footstep_columns")
+    out = write_audio(world, tmp_path, rng_for(5))
+    meta, cols = out.meta, out.footstep_columns
     json.dumps(meta)  # meta.json-ready
     assert all(len(v) == len(steps["t_s"]) for v in cols.values()) and len(steps["t_s"]) > 10
     x, fs = sf.read(tmp_path / "audio.wav", dtype="float64", always_2d=True)
@@ -374,7 +376,8 @@ def test_real_world_session(tmp_path):
 
 
 def _fault_pair(tmp_path, *fault, seed=1):
-    """(no-fault int16 (n, 4), faulty int16 (n, 4), faulty meta, steps, cfg): same seed, same contacts."""
+    """(no-fault int16 (n, 4), faulty int16 (n, 4), faulty SensorOutput, steps, cfg): same seed, same
+    contacts."""
     base = ["mics.fs_hz=16000", "mics.gain_sd_db=0", "mics.self_noise_db_spl=40", "audio.snr_db=30"]
     out = []
     for k, extra in enumerate(([], list(fault))):
@@ -383,14 +386,15 @@ def _fault_pair(tmp_path, *fault, seed=1):
         steps = contacts(cfg, ring_positions(rng, 6), 0.1 + 0.3 * np.arange(6), level_db=72.0)
         d = tmp_path / str(k)
         d.mkdir()
-        meta = write_audio(FakeWorld(cfg, 2.0, steps), d, rng_for(seed))
+        written = write_audio(FakeWorld(cfg, 2.0, steps), d, rng_for(seed))
         x, _ = sf.read(d / "audio.wav", dtype="int16", always_2d=True)
-        out.append((x, meta))
+        out.append((x, written))
     return out[0][0], out[1][0], out[1][1], steps, cfg
 
 
 def test_dead_mic_carries_only_its_self_noise(tmp_path):
-    ref, x, meta, steps, cfg = _fault_pair(tmp_path, "mics.fault_kind='dead'", "mics.fault_mic=2")
+    ref, x, out, steps, cfg = _fault_pair(tmp_path, "mics.fault_kind='dead'", "mics.fault_mic=2")
+    meta = out.meta
     assert meta["mic_fault"]["kind"] == "dead" and meta["mic_fault"]["mic"] == 2
     keep = [0, 1, 3]
     assert np.array_equal(x[:, keep], ref[:, keep])  # the healthy channels are untouched
@@ -406,13 +410,14 @@ def test_dead_mic_carries_only_its_self_noise(tmp_path):
             assert e.max() < limit * mean, e / mean  # no footstep energy on the dead mic
         else:
             assert e.min() > 2 * mean  # ... where a live mic has plenty
-    assert np.all(np.isneginf(meta["footstep_columns"]["snr_db_mic2"]))
-    assert np.all(np.isfinite(meta["footstep_columns"]["snr_db_mic0"]))
+    assert np.all(np.isneginf(out.footstep_columns["snr_db_mic2"]))
+    assert np.all(np.isfinite(out.footstep_columns["snr_db_mic0"]))
 
 
 def test_clipped_mic_saturates_at_its_level(tmp_path):
-    ref, x, meta, _, _ = _fault_pair(tmp_path, "mics.fault_kind='clipped'", "mics.fault_mic=1",
-                                     "mics.fault_clip_dbfs=-50")
+    ref, x, out, _, _ = _fault_pair(tmp_path, "mics.fault_kind='clipped'", "mics.fault_mic=1",
+                                    "mics.fault_clip_dbfs=-50")
+    meta = out.meta
     lvl = int(round(32767 * 10 ** (-50 / 20)))
     assert meta["mic_fault"]["clip_level_lsb"] == lvl
     keep = [0, 2, 3]
@@ -424,12 +429,13 @@ def test_clipped_mic_saturates_at_its_level(tmp_path):
 
 
 def test_noisy_mic_adds_its_noise_and_lowers_its_snr(tmp_path):
-    ref, x, meta, _, _ = _fault_pair(tmp_path, "mics.fault_kind='noisy'", "mics.fault_mic=3",
-                                     "mics.fault_noise_db_spl=65")
+    ref, x, out, _, _ = _fault_pair(tmp_path, "mics.fault_kind='noisy'", "mics.fault_mic=3",
+                                    "mics.fault_noise_db_spl=65")
+    meta = out.meta
     assert np.array_equal(x[:, :3], ref[:, :3])
     extra = (x[:, 3].astype(float) - ref[:, 3]) * meta["calibration"]["pa_per_lsb"]
     assert abs(20 * np.log10(np.sqrt(np.mean(extra**2)) / P_REF) - 65.0) < 0.2
-    cols = meta["footstep_columns"]
+    cols = out.footstep_columns
     assert np.all(cols["snr_db_mic3"] < cols["snr_db_mic1"] - 5)
 
 
@@ -440,7 +446,7 @@ def test_mic_fault_drawn_per_session_same_seed_same_bytes(tmp_path):
     for k, seed in enumerate((3, 3, 4, 5, 6)):
         d = tmp_path / str(k)
         d.mkdir()
-        meta = write_audio(FakeWorld(cfg, 1.0, steps), d, rng_for(seed))
+        meta = write_audio(FakeWorld(cfg, 1.0, steps), d, rng_for(seed)).meta
         digests.append(hashlib.sha256((d / "audio.wav").read_bytes()).hexdigest())
         mics.append(meta["mic_fault"]["mic"])
     assert digests[0] == digests[1] and mics[0] == mics[1]

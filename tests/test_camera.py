@@ -31,7 +31,7 @@ from avsim.geometry import (
 )
 from avsim.rng import stream
 from avsim.samples import nearest_frames, sample_times
-from avsim.sensors.camera import CameraRenderer, write_camera
+from avsim.sensors.camera import CameraRenderer, calibration, write_camera
 from avsim.world import build_world, draw_individual
 from avsim.world.bodies import BOXES, pose_bodies
 
@@ -62,7 +62,7 @@ def world():
 @pytest.fixture(scope="module")
 def session(world, tmp_path_factory):
     d = tmp_path_factory.mktemp("cam")
-    meta = write_camera(world, d, rng_for())
+    meta = {**calibration(world.cfg), **write_camera(world, d, rng_for()).meta}  # as meta.json holds it
     return d, meta, read_csv(d / "camera.csv")
 
 
@@ -298,7 +298,7 @@ def test_dark_is_dark_and_labels_do_not_change(world, session, tmp_path):
     assert len(frames) >= 3
     dark_world = dataclasses.replace(world, cfg=dataclasses.replace(
         world.cfg, camera=dataclasses.replace(world.cfg.camera, lighting="dark")))
-    meta_d = write_camera(dark_world, tmp_path, rng_for(), frames=frames)
+    meta_d = write_camera(dark_world, tmp_path, rng_for(), select=frames).meta
     assert meta_d["lighting"] == "dark" and meta_d["sensor"]["illuminance_lux"] < meta["sensor"]["illuminance_lux"]
     rows_d = read_csv(tmp_path / "camera.csv")
     by_frame = {int(r["frame"]): r for r in rows}
@@ -346,7 +346,7 @@ def test_sensor_model_statistics():
 def test_same_seed_same_masks_and_rgb(world, session, tmp_path):
     d, _, rows = session
     frames = np.array([int(r["frame"]) for r in rows if int(r["w0_pixels"]) > 0])[::15][:6]
-    write_camera(world, tmp_path, rng_for(), frames=frames)
+    write_camera(world, tmp_path, rng_for(), select=frames)
     again = {int(r["frame"]): r for r in read_csv(tmp_path / "camera.csv")}
     for f in frames:
         r0, r1 = rows[f], again[f]
@@ -362,15 +362,15 @@ def test_segment_frames_and_selection(world, tmp_path):
         world.cfg, camera=dataclasses.replace(world.cfg.camera, depth=True, image_format="png")))
     f = np.unique(nearest_frames(sample_times(w.cfg, 2.0)[1], 20.0, 2.0))
     np.testing.assert_array_equal(f, [4, 12, 20, 28, 36])  # centres 0.2, 0.6, ... s
-    meta = write_camera(w, tmp_path, rng_for(), frames=f)
+    meta = write_camera(w, tmp_path, rng_for(), select=f).meta
     rows = read_csv(tmp_path / "camera.csv")
     assert [int(r["frame"]) for r in rows] == list(f) and meta["n_frames"] == 5
     depth = np.asarray(Image.open(tmp_path / "camera" / "000004_depth.png"))
     assert depth.dtype == np.uint16 and depth.shape == (90, 160)
     assert 500 < np.median(depth) < 6000  # millimetres to the room's surfaces
     assert (tmp_path / rows[0]["file"]).suffix == ".png"
-    with pytest.raises(ValueError, match="frames"):
-        write_camera(w, tmp_path, rng_for(), frames=[10_000])
+    with pytest.raises(ValueError, match="select: frame indices"):
+        write_camera(w, tmp_path, rng_for(), select=[10_000])
 
 
 def test_random_lighting_is_drawn_from_the_stream():
@@ -463,7 +463,7 @@ def test_many_walkers_use_the_24_bit_segment_ids():
 def test_no_walkers_renders_an_empty_room(tmp_path):
     cfg = load_scene("pedaware-lab", SMALL).draw(np.random.default_rng(0))
     world_, poser, colors = sphere_world(cfg, np.zeros((0, 3)), [])
-    meta = write_camera(world_, tmp_path, rng_for(), frames=[0, 5], poser=poser, part_color=colors)
+    meta = write_camera(world_, tmp_path, rng_for(), select=[0, 5], pose=poser, part_color=colors).meta
     rows = read_csv(tmp_path / "camera.csv")
     assert len(rows) == 2 and meta["n_frames"] == 2 and list(rows[0]) == ["frame", "t_s", "file", "mask_file"]
     assert not load_mask(tmp_path, rows[1]).any()

@@ -11,16 +11,17 @@ import pytest
 from test_lidar import fake_pose, fake_world, make_cfg, person_like, rng_for
 
 from avsim.config import ConfigError
-from avsim.geometry import camera_matrix, world_from_camera, world_from_lidar
+from avsim.geometry import world_from_lidar
 from avsim.io import kitti as K
+from avsim.sensors import camera as C
+from avsim.sensors import lidar as L
 from avsim.sensors.lidar import write_lidar
 from conftest import load_scan
 
 
 def _write_session(sdir, cfg, walkers, duration_s):
-    meta = {"duration_s": duration_s, "lidar": write_lidar(fake_world(cfg, walkers, duration_s), sdir, rng_for, pose_fn=fake_pose),
-            "camera": {"K": camera_matrix(cfg).tolist(), "width": cfg.camera.width_px,
-                       "height": cfg.camera.height_px, "world_from_camera": world_from_camera(cfg).tolist()}}
+    lidar = write_lidar(fake_world(cfg, walkers, duration_s), sdir, rng_for, pose=fake_pose).meta
+    meta = {"duration_s": duration_s, "lidar": {**L.calibration(cfg), **lidar}, "camera": C.calibration(cfg)}
     (sdir / "meta.json").write_text(json.dumps(meta))
     t = np.arange(0, duration_s + 1e-9, 0.01)
     with open(sdir / "trajectory.csv", "w", newline="") as fh:

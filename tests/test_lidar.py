@@ -192,7 +192,7 @@ def test_room_ranges_exact_and_beam_angles(tables, ouster_json):
     caster = L.LidarCaster(cfg, fake_pose)
     scan = caster.scan(0, [], np.random.default_rng(0))
     assert scan.shape == (len(alt), 512) and scan.dtype == L.SCAN_DTYPE
-    np.testing.assert_allclose(caster.meta()["beam_altitude_deg"], alt)
+    np.testing.assert_allclose(L.calibration(cfg)["beam_altitude_deg"], alt)
     o, d = rays_world(cfg, alt, az, off)
     expect = room_distance(cfg, o[None], d)
     assert (scan["range"] > 0).all()  # the rig is out of the beams' reach at the default heights
@@ -226,7 +226,7 @@ def test_room_ranges_exact_and_beam_angles(tables, ouster_json):
 
 def test_uniform_beams_span_the_configured_fov():
     cfg = make_cfg("lidar.beams=16", "lidar.vfov_deg=30", "lidar.columns=512")
-    meta = L.LidarCaster(cfg, fake_pose).meta()
+    meta = L.calibration(cfg)
     alt = np.array(meta["beam_altitude_deg"])
     np.testing.assert_allclose(alt, np.linspace(15, -15, 16))
     assert np.all(np.diff(alt) < 0)  # ring 0 is the top beam
@@ -429,28 +429,28 @@ def test_write_lidar_files_and_scan_selection(tmp_path):
     world = fake_world(cfg, walkers, duration_s=0.35)
     calls = []
     meta = L.write_lidar(world, tmp_path / "a", rng_for, progress=lambda i, n: calls.append((i, n)),
-                         pose_fn=fake_pose)
+                         pose=fake_pose).meta
     assert calls[-1] == (3, 3) and meta["scans_written"] == 3 == meta["scans_total"]
     with open(tmp_path / "a" / "lidar.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["scan"]) for r in rows] == [0, 1, 2]
     assert float(rows[1]["t_s"]) == pytest.approx(0.1)
-    layout = ScanLayout.from_meta(meta)
+    layout = ScanLayout.from_meta({**L.calibration(cfg), **meta})  # as meta.json holds it
     for r in rows:
         s = decode_scan((tmp_path / "a" / r["file"]).read_bytes(), layout)
         assert s.shape == (16, 512) and s.dtype == L.SCAN_DTYPE
         assert int(r["points"]) == (s["range"] > 0).sum()
         assert int(r["points_walker_1"]) == (s["instance"] == 2).sum() > 0
     json.dumps(meta)  # plain data
-    for key in ("beam_altitude_deg", "beam_azimuth_deg", "columns", "rate_hz", "world_from_lidar"):
-        assert key in meta
+    assert "beam_azimuth_deg" in meta and "scan_format" in meta
+    assert not set(L.calibration(cfg)) & set(meta)  # the calibration is written once, from the config
     # a subset gives the same bytes for the scans it casts
-    L.write_lidar(world, tmp_path / "b", rng_for, scans=np.array([2]), pose_fn=fake_pose)
+    L.write_lidar(world, tmp_path / "b", rng_for, select=np.array([2]), pose=fake_pose)
     assert (tmp_path / "b" / "lidar" / "000002.npz").read_bytes() == \
         (tmp_path / "a" / "lidar" / "000002.npz").read_bytes()
     assert not (tmp_path / "b" / "lidar" / "000000.npz").exists()
     with pytest.raises(ValueError, match="scans"):
-        L.write_lidar(world, tmp_path / "c", rng_for, scans=np.array([3]), pose_fn=fake_pose)
+        L.write_lidar(world, tmp_path / "c", rng_for, select=np.array([3]), pose=fake_pose)
     flat = L.flat_points(decode_scan((tmp_path / "a" / "lidar" / "000000.npz").read_bytes(), layout))
     assert flat.dtype == np.float32 and flat.shape == (int(rows[0]["points"]), 4)
 
@@ -525,7 +525,8 @@ def test_compact_scans_decode_to_the_cast_scans_bit_for_bit(tmp_path, sets):
     cfg = make_cfg("lidar.columns=512", "lidar.beams=32", *sets)
     walkers = [person_like((1.5, 0.3, 0), vel=(0.2, 1.2, 0)), person_like((-1.2, -0.8, 0), vel=(1.3, 0, 0))]
     world = fake_world(cfg, walkers, duration_s=1.0)
-    meta = json.loads(json.dumps(L.write_lidar(world, tmp_path, rng_for, pose_fn=fake_pose)))  # as on disk
+    written = L.write_lidar(world, tmp_path, rng_for, pose=fake_pose).meta
+    meta = json.loads(json.dumps({**L.calibration(cfg), **written}))  # as meta.json holds it
     caster = L.LidarCaster(cfg, fake_pose)
     base = int(rng_for("lidar").integers(0, 2 ** 63 - 1))
     layout = ScanLayout.from_meta(meta)

@@ -48,6 +48,7 @@ from ..geometry import (
     world_from_camera,
 )
 from ..io.files import write_rows
+from . import SensorOutput
 from .camera_sensor import Exposure, Sensor, lens_map, remap_bilinear, remap_nearest
 
 _GL_BACKEND: str | None = None
@@ -83,12 +84,12 @@ def _bodies_api():
     return pose_bodies, PART_COLOR
 
 
-def walker_shapes(world, poser: Callable, part_color: dict):
+def walker_shapes(world, pose: Callable, part_color: dict):
     """Per walker, the part sizes (from a pose at t = 0) and their colours."""
     from .camera_scene import WalkerShape
     shapes = []
     for w in world.walkers:
-        p = poser(w, np.zeros(1))
+        p = pose(w, np.zeros(1))
         colors = {}
         for name in list(p.capsule_names) + list(p.sphere_names) + list(p.box_names):
             key = part_color.get(name, "top")
@@ -115,11 +116,11 @@ def _capsule_frames(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndar
 class CameraRenderer:
     """Renders one session's camera from a world. Use as a context manager, or call :meth:`close`.
 
-    ``lighting``: "normal" | "dark" (resolved; see :func:`resolve_lighting`); ``poser`` /
+    ``lighting``: "normal" | "dark" (resolved; see :func:`resolve_lighting`); ``pose`` /
     ``part_color`` default to ``avsim.world.bodies``; ``sensor_rng`` draws the sensor noise.
     """
 
-    def __init__(self, world, lighting: str, sensor_rng: np.random.Generator, poser: Callable | None = None,
+    def __init__(self, world, lighting: str, sensor_rng: np.random.Generator, pose: Callable | None = None,
                  part_color: dict | None = None, quality: str | None = None):
         gl_backend()
         import mujoco
@@ -130,10 +131,10 @@ class CameraRenderer:
         cfg: SceneConfig = world.cfg
         self.cfg = cfg
         cam = cfg.camera
-        if poser is None or part_color is None:
+        if pose is None or part_color is None:
             p, c = _bodies_api()
-            poser, part_color = poser or p, part_color or c
-        self.poser = poser
+            pose, part_color = pose or p, part_color or c
+        self.pose_walker = pose
         self.lighting = lighting
         self.quality = (quality or cam.quality) == "quality"
         self.K = camera_matrix(cfg)
@@ -143,7 +144,7 @@ class CameraRenderer:
         self.lens = lens_map(self.K, self.width, self.height, self.dist)
         self.rw, self.rh = self.width + 2 * self.lens.pad_x, self.height + 2 * self.lens.pad_y
         fovy = math.degrees(2 * math.atan((self.rh / 2) / self.K[1, 1]))
-        self.shapes = walker_shapes(world, poser, part_color)
+        self.shapes = walker_shapes(world, pose, part_color)
         self.model, self.index = build_model(cfg, lighting, self.shapes, self.rw, self.rh, fovy, self.quality)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)  # static geoms, lights and the camera, once
@@ -222,7 +223,7 @@ class CameraRenderer:
     # --- posing -----------------------------------------------------------------------------------
     def pose(self, t: np.ndarray) -> list:
         """The walkers' parts at times ``t`` (T,) s: a list (per walker) of ``pose_bodies`` results."""
-        return [self.poser(w, np.asarray(t, float)) for w in self.world.walkers]
+        return [self.pose_walker(w, np.asarray(t, float)) for w in self.world.walkers]
 
     def place(self, posed: list, i: int) -> None:
         """Write frame ``i`` of ``posed`` (from :meth:`pose`) into the geom poses."""
@@ -498,13 +499,10 @@ class CameraRenderer:
         return in_image(self.K, self.world_from_camera, self.dist, self.width, self.height, pts)
 
     def meta(self) -> dict:
+        """What this session's camera did (meta.json's ``camera`` after its :func:`calibration`)."""
         cam = self.cfg.camera
         import mujoco
         return {
-            "K": self.K.tolist(), "width": self.width, "height": self.height, "fps": cam.fps,
-            "world_from_camera": self.world_from_camera.tolist(),
-            "distortion": {"model": "brown_conrady_opencv", "k1": cam.k1, "k2": cam.k2, "p1": cam.p1,
-                           "p2": cam.p2, "k3": cam.k3, "coeffs": self.dist.tolist()},
             "lighting": self.lighting, "lights": self.index.lights,
             "sensor": {**self.exposure.to_meta(), "signal_vs_normal": (
                 self.exposure.electrons_at_white * self.exposure.gain
@@ -516,6 +514,16 @@ class CameraRenderer:
                        "shadows": self.quality, "msaa": 4 if self.quality else 0},
             "shutter": "global",
         }
+
+
+def calibration(cfg: SceneConfig) -> dict:
+    """The camera's calibration for meta.json (written for every session, the camera on or off): K, the
+    image size, the frame rate, its pose in the world and the lens distortion."""
+    cam = cfg.camera
+    return {"K": camera_matrix(cfg).tolist(), "width": cam.width_px, "height": cam.height_px, "fps": cam.fps,
+            "world_from_camera": world_from_camera(cfg).tolist(),
+            "distortion": {"model": "brown_conrady_opencv", "k1": cam.k1, "k2": cam.k2, "p1": cam.p1,
+                           "p2": cam.p2, "k3": cam.k3, "coeffs": distortion_coeffs(cam).tolist()}}
 
 
 def resolve_lighting(cfg: SceneConfig, rng: np.random.Generator) -> str:
@@ -563,17 +571,18 @@ def mask_boxes(mask: np.ndarray, n_walkers: int, pixels: np.ndarray | None = Non
     return out
 
 
-def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
-                 progress: Callable | None = None, poser: Callable | None = None,
-                 part_color: dict | None = None) -> dict:
-    """Render and write one session's camera into ``session_dir``; returns its meta.json dict.
+def write_camera(world, session_dir: Path, rng_for: Callable, *, select=None,
+                 progress: Callable | None = None, pose: Callable | None = None,
+                 part_color: dict | None = None) -> SensorOutput:
+    """Render and write one session's camera into ``session_dir`` (the writer of :mod:`avsim.sensors`).
 
-    ``frames``: frame indices to render (None: every frame ``0 .. floor(duration·fps) - 1``; the
-    generator passes the samples' frames when ``samples.sensors = "samples"``); frame i is exposed at t = i / fps (global shutter). Writes ``camera/NNNNNN.jpg`` (or .png),
+    ``select``: frame indices to render (None: every frame ``0 .. floor(duration·fps) - 1``; the
+    generator passes the samples' frames when ``samples.sensors = "samples"``); frame i is exposed at
+    t = i / fps (global shutter). Writes ``camera/NNNNNN.jpg`` (or .png),
     ``camera/NNNNNN_mask.png``, optionally ``camera/NNNNNN_depth.png``, and ``camera.csv`` (one row per
     rendered frame; see DATASET.md). Draws from ``rng_for("camera")`` (random lighting) and
     ``rng_for("camera_noise")`` (sensor noise) only. ``progress(n_done, n_total)`` after each frame.
-    ``poser`` / ``part_color`` replace ``avsim.world.bodies.pose_bodies`` / ``PART_COLOR`` (tests).
+    ``pose`` / ``part_color`` replace ``avsim.world.bodies.pose_bodies`` / ``PART_COLOR`` (tests).
     """
     from PIL import Image
 
@@ -581,12 +590,10 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
     cam = cfg.camera
     session_dir = Path(session_dir)
     n_all = math.floor(world.duration_s * cam.fps + 1e-9)
-    selection = "all" if frames is None else "given"
-    if frames is None:
-        frames = np.arange(n_all)
-    frames = np.asarray(frames, dtype=int)
+    selection = "all" if select is None else "given"
+    frames = np.arange(n_all) if select is None else np.asarray(select, dtype=int)
     if len(frames) and (frames.min() < 0 or frames.max() >= max(n_all, 1)):
-        raise ValueError(f"write_camera frames: indices must lie in [0, {n_all - 1}] "
+        raise ValueError(f"write_camera select: frame indices must lie in [0, {n_all - 1}] "
                          f"(duration_s x camera.fps)")
     lighting = resolve_lighting(cfg, rng_for("camera"))
     out_dir = session_dir / "camera"
@@ -612,7 +619,7 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
             mm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 1000), 0, 65535), 0).astype(np.uint16)
             Image.fromarray(mm).save(out_dir / f"{i:06d}_depth.png", compress_level=1)
 
-    with CameraRenderer(world, lighting, rng_for("camera_noise"), poser, part_color) as r:
+    with CameraRenderer(world, lighting, rng_for("camera_noise"), pose, part_color) as r:
         chunk = 64
         for start in range(0, len(frames), chunk):
             fr = frames[start:start + chunk]
@@ -653,4 +660,4 @@ def write_camera(world, session_dir: Path, rng_for: Callable, frames=None,
                            "depth": "camera/NNNNNN_depth.png" if cam.depth else None, "labels": "camera.csv"},
                  "mask_encoding": "uint8 PNG, 0 = background, walker index + 1",
                  "depth_encoding": "uint16 PNG, millimetres along the optical axis, 0 = none" if cam.depth else None})
-    return meta
+    return SensorOutput(meta)

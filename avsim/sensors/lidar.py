@@ -43,6 +43,7 @@ from ..geometry import world_from_lidar
 from ..io.files import write_rows
 from ..io.scans import SCAN_DTYPE, ScanLayout, encode_scan, intensity_code, intensity_value
 from ..rng import substream
+from . import SensorOutput
 
 #: Columns per culling knot: a walker's parts are posed at knots this many columns apart (6.25 ms at
 #: 1024 × 10 Hz) and each column between two knots is tested against the union of both knots' azimuth
@@ -453,12 +454,6 @@ def _rig_hits(cfg: SceneConfig, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarra
 # ---------------------------------------------------------------------------------------------------
 # The caster
 # ---------------------------------------------------------------------------------------------------
-def _default_pose_fn() -> PoseFn:
-    from ..world.bodies import pose_bodies
-
-    return pose_bodies
-
-
 def part_reflectivity(cfg: SceneConfig, walker: Any, bodies: Any) -> np.ndarray:
     """(C + S + K,) reflectance of each body part (capsules, spheres, boxes): from the part's colour,
     ``lo + (hi − lo) · mean(rgb)`` with ``cfg.lidar.walker_reflectivity_range``; mid-range when the
@@ -532,13 +527,13 @@ def _angular_extent(bodies: Any, R: np.ndarray, p: np.ndarray,
 class LidarCaster:
     """Casts scans of one session: the static scene once, then each scan's walkers.
 
-    ``pose_fn(walker, t)`` returns the posed bodies (default :func:`avsim.world.bodies.pose_bodies`).
+    ``pose(walker, t)`` returns the posed bodies (default :func:`avsim.world.bodies.pose_bodies`).
     """
 
-    def __init__(self, cfg: SceneConfig, pose_fn: PoseFn | None = None):
+    def __init__(self, cfg: SceneConfig, pose: PoseFn | None = None):
         self.cfg = cfg
         self.model = beam_model(cfg)
-        self.pose_fn = pose_fn
+        self.pose_walker = pose
         m = self.model
         self.world_from_lidar = world_from_lidar(cfg)
         R, p = self.world_from_lidar[:3, :3], self.world_from_lidar[:3, 3]
@@ -599,9 +594,11 @@ class LidarCaster:
         return np.nonzero(keep)
 
     def _pose(self, walker: Any, t: np.ndarray) -> Any:
-        if self.pose_fn is None:
-            self.pose_fn = _default_pose_fn()
-        return self.pose_fn(walker, np.asarray(t, dtype=float))
+        if self.pose_walker is None:
+            from ..world.bodies import pose_bodies
+
+            self.pose_walker = pose_bodies
+        return self.pose_walker(walker, np.asarray(t, dtype=float))
 
     def cast_geometry(self, scans, walkers: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Noise-free hits of one scan (int) or several (1-D array, cast together: fewer, larger calls).
@@ -672,16 +669,14 @@ class LidarCaster:
         return self.measure(*self.cast_geometry(scan, walkers), rng)
 
     def meta(self) -> dict:
-        """Plain-data description of the sensor (for meta.json)."""
+        """Plain-data description of the sensor (meta.json's ``lidar`` after its :func:`calibration`)."""
         lc, m = self.cfg.lidar, self.model
         return {
             "enabled": True,
-            "beams": m.beams, "columns": m.columns, "rate_hz": m.rate_hz,
-            "beam_altitude_deg": [float(a) for a in m.altitude_deg],
+            "beams": m.beams,
             "beam_azimuth_deg": [float(a) for a in m.azimuth_deg],
             "lidar_origin_to_beam_origin_mm": m.origin_offset_m * 1000.0,
             "metadata_json": lc.metadata_json,
-            "world_from_lidar": self.world_from_lidar.tolist(),
             "encoder_angle": "2*pi*(1 - column/columns) rad; column 0 along +x, clockwise seen from above",
             "column_time": "scan/rate_hz + column/(columns*rate_hz) s",
             "range_convention": "ouster: range = lidar_origin_to_beam_origin + distance along the beam; "
@@ -707,6 +702,14 @@ def scan_rng(base_seed: int, scan: int) -> np.random.Generator:
     return substream(base_seed, scan)
 
 
+def calibration(cfg: SceneConfig) -> dict:
+    """The LIDAR's calibration for meta.json (written for every session, the LIDAR on or off): the beams'
+    elevations (uniform over ``vfov_deg`` or from ``metadata_json``), columns, rate and its pose."""
+    m = beam_model(cfg)
+    return {"beam_altitude_deg": [float(a) for a in m.altitude_deg], "columns": m.columns, "rate_hz": m.rate_hz,
+            "world_from_lidar": world_from_lidar(cfg).tolist()}
+
+
 def select_scans(cfg: SceneConfig, duration_s: float, scans=None) -> np.ndarray:
     """Scan indices to cast: ``scans`` checked against the session, or every ``scan_stride``-th scan."""
     total = scan_count(duration_s, cfg.lidar.rate_hz)
@@ -714,10 +717,10 @@ def select_scans(cfg: SceneConfig, duration_s: float, scans=None) -> np.ndarray:
         return np.arange(0, total, cfg.lidar.scan_stride)
     arr = np.asarray(scans)
     if arr.ndim != 1 or (arr.size and not np.issubdtype(arr.dtype, np.integer)):
-        raise ValueError(f"scans: expected a 1-D array of integer scan indices, got {arr.dtype} {arr.shape}")
+        raise ValueError(f"write_lidar select: expected a 1-D array of integer scan indices, got {arr.dtype} {arr.shape}")
     arr = np.unique(arr.astype(np.int64))
     if arr.size and (arr[0] < 0 or arr[-1] >= total):
-        raise ValueError(f"scans: indices must lie in [0, {total}) (floor(duration_s · rate_hz) complete "
+        raise ValueError(f"write_lidar select: scan indices must lie in [0, {total}) (floor(duration_s · rate_hz) complete "
                          f"scans), got {arr[0]}..{arr[-1]}")
     return arr
 
@@ -730,26 +733,26 @@ def flat_points(scan: np.ndarray) -> np.ndarray:
     return np.stack([s["x"], s["y"], s["z"], s["intensity"]], axis=1).astype(np.float32)
 
 
-def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.random.Generator],
-                scans=None, progress: Callable[[int, int], None] | None = None,
-                pose_fn: PoseFn | None = None) -> dict:
-    """Cast and write one session's scans.
+def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.random.Generator], *,
+                select=None, progress: Callable[[int, int], None] | None = None,
+                pose: PoseFn | None = None) -> SensorOutput:
+    """Cast and write one session's scans (the writer of :mod:`avsim.sensors`).
 
     world : has ``cfg``, ``duration_s`` and ``walkers`` (walker k → instance k + 1);
     session_dir : the session's folder; writes ``lidar/NNNNNN.npz`` (NNNNNN = scan index; compact scans
     of shape (beams, columns), :data:`SCAN_DTYPE` once read by :func:`avsim.io.scans.read_scan`) and ``lidar.csv`` (scan, t_s = scan start, t_end_s,
     file, points, then points_walker_k per walker);
     rng_for : named Generators; the LIDAR draws from ``rng_for("lidar")`` once (a per-scan seed base);
-    scans : scan indices to cast (None: all floor(duration · rate) scans, every ``scan_stride``-th);
-    progress : optional ``progress(n_done, n_total)``; pose_fn : posed bodies (default pose_bodies).
-    Returns the dict for meta.json's ``lidar`` key.
+    select : scan indices to cast (None: all floor(duration · rate) scans, every ``scan_stride``-th);
+    progress : optional ``progress(n_done, n_total)``; pose : posed bodies (default pose_bodies).
+    Returns meta.json's ``lidar`` section.
     """
     cfg = world.cfg
     if not cfg.lidar.enabled:
-        return {"enabled": False}
+        return SensorOutput({"enabled": False})
     session_dir = Path(session_dir)
-    chosen = select_scans(cfg, world.duration_s, scans)
-    caster = LidarCaster(cfg, pose_fn)
+    chosen = select_scans(cfg, world.duration_s, select)
+    caster = LidarCaster(cfg, pose)
     base = int(rng_for("lidar").integers(0, 2 ** 63 - 1))
     out_dir = session_dir / "lidar"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -775,4 +778,4 @@ def write_lidar(world: Any, session_dir: Path, rng_for: Callable[[str], np.rando
                  "scan_format": caster.layout.meta(),
                  "label_time": "each point is labelled with the body posed at its column's firing time "
                                "(t_s + t_offset)"})
-    return meta
+    return SensorOutput(meta)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ...config import ConfigError
+from .. import SensorOutput
 from .engine import WALL_NAMES, _pra, engine_for, room_spec
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
 from .noise import (
@@ -250,8 +251,8 @@ def _ambient(cfg, eng, mics, clock, n_total: int, win_start, win: int, bands, rn
                 amb_e=amb_e, self_e=self_e, amb_b=amb_b, self_b=self_b, p_amb=p_amb)
 
 
-def render_session(world, rng_for, progress=None, sounds=None) -> tuple[np.ndarray, dict]:
-    """Render one session: (int16 (n, M) samples of the M mics, meta dict). See :func:`write_audio`.
+def render_session(world, rng_for, progress=None, sounds=None) -> tuple[np.ndarray, SensorOutput]:
+    """Render one session: (int16 (n, M) samples of the M mics, what :func:`write_audio` returns).
 
     ``sounds`` : one float array per contact of ``world.footsteps()`` (pascal at 1 m, sample 0 at the
     contact's ``t_s``) instead of the synthesised footsteps: how :mod:`avsim.testing` renders its own
@@ -321,6 +322,7 @@ def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, dict]:
         snr_o[:, [b[0] >= b[1] for b in bands[1:]]] = np.nan
     if a.noise_enabled and n_ev:
         meta_noise["snr_db_median_achieved"] = float(np.median(snr))  # a dead mic's -inf included
+    rt60 = eng_rt60(eng)
     meta = {
         "file": "audio.wav", "channels": n_mics, "fs_hz": fs, "subtype": "PCM_16", "samples": n_total,
         "time_origin": "sample k is at k / fs seconds from the session start",
@@ -330,7 +332,7 @@ def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, dict]:
         "clipped_samples": clipped,
         "mic_fault": fault,
         "engine": engine_meta(eng),
-        "rt60_s": eng_rt60(eng),
+        "rt60_s": rt60,
         "materials": dict(zip(WALL_NAMES, eng.spec.materials)),
         "noise": meta_noise,
         "mic_errors": {"gain_db": err["gain_db"].tolist(), "position_error_m": err["position_error_m"].tolist(),
@@ -339,12 +341,12 @@ def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, dict]:
         "filter_delay_compensated": True,
         "footstep_source": source,
         "level_window_s": float(a.level_window_s),
-        "footstep_columns": {**{f"snr_db_mic{m}": snr[:, m] for m in range(n_mics)},
-                             **{f"snr_db_oct{f}": snr_o[:, b] for b, f in enumerate(OCTAVES_HZ)}},
     }
+    columns = {**{f"snr_db_mic{m}": snr[:, m] for m in range(n_mics)},
+               **{f"snr_db_oct{f}": snr_o[:, b] for b, f in enumerate(OCTAVES_HZ)}}
     if progress is not None:
         progress(n_ev + 1, n_ev + 1)
-    return q, meta
+    return q, SensorOutput(meta, columns, {"rt60_s": rt60["broadband_t30_s"]})
 
 
 def _render_parts(world, rng_for, sounds, mics, clock, pos, t_s, win_start, win: int, n_total: int, bands,
@@ -578,19 +580,21 @@ def eng_rt60(eng) -> dict:
     return eng._rt60
 
 
-def write_audio(world, session_dir, rng_for, progress=None) -> dict:
-    """Render ``world`` and write ``session_dir/audio.wav`` (one channel per mic, PCM_16); return the meta dict.
+def write_audio(world, session_dir, rng_for, *, progress=None) -> SensorOutput:
+    """Render ``world`` and write ``session_dir/audio.wav`` (one channel per mic, PCM_16): the writer of
+    :mod:`avsim.sensors`.
 
     Every foot contact of ``world.footsteps()`` is a static source at its ``pos_m`` with its
-    ``level_db`` (rms dB SPL at 1 m over ``audio.level_window_s``) and its walker's timbre. The meta's
-    ``footstep_columns`` holds per-event SNR arrays aligned with ``world.footsteps()`` order.
+    ``level_db`` (rms dB SPL at 1 m over ``audio.level_window_s``) and its walker's timbre. The output's
+    ``footstep_columns`` are each event's SNR per mic and per octave band (``world.footsteps()`` order);
+    its ``room`` the engine's broadband T30.
     """
     import soundfile as sf
 
-    q, meta = render_session(world, rng_for, progress)
+    q, out = render_session(world, rng_for, progress)
     path = Path(session_dir) / "audio.wav"
     sf.write(path, q, int(world.cfg.mics.fs_hz), subtype="PCM_16", format="WAV")
-    return meta
+    return out
 
 
 def write_rir(cfg, source_xyz, path) -> dict:
