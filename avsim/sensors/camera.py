@@ -584,80 +584,108 @@ def write_camera(world, session_dir: Path, rng_for: Callable, *, select=None,
     ``rng_for("camera_noise")`` (sensor noise) only. ``progress(n_done, n_total)`` after each frame.
     ``pose`` / ``part_color`` replace ``avsim.world.bodies.pose_bodies`` / ``PART_COLOR`` (tests).
     """
-    from PIL import Image
-
     cfg: SceneConfig = world.cfg
     cam = cfg.camera
     session_dir = Path(session_dir)
-    n_all = math.floor(world.duration_s * cam.fps + 1e-9)
-    selection = "all" if select is None else "given"
-    frames = np.arange(n_all) if select is None else np.asarray(select, dtype=int)
-    if len(frames) and (frames.min() < 0 or frames.max() >= max(n_all, 1)):
-        raise ValueError(f"write_camera select: frame indices must lie in [0, {n_all - 1}] "
-                         f"(duration_s x camera.fps)")
-    lighting = resolve_lighting(cfg, rng_for("camera"))
-    out_dir = session_dir / "camera"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ext = cam.image_format
+    frames = _frames(world, select)
     n_w = len(world.walkers)
     if n_w > 254:
         raise ValueError(f"write_camera: {n_w} walkers do not fit a uint8 mask (at most 254)")
+    lighting = resolve_lighting(cfg, rng_for("camera"))
     rows = []
-    Image.preinit()  # the encoders' plugins, imported here rather than by two saving threads at once
-    pool = ThreadPoolExecutor(max_workers=2)
-    pending: list = []
-
-    def save(rgb, mask, depth, i):  # on a worker thread: the sensor model, then the encoders
-        image = r.finish_image(rgb, i)
-        path = out_dir / f"{i:06d}.{ext}"
-        if ext == "jpg":
-            Image.fromarray(image).save(path, quality=cam.jpeg_quality)
-        else:
-            Image.fromarray(image).save(path, compress_level=1)
-        write_png_gray8(out_dir / f"{i:06d}_mask.png", mask)
-        if depth is not None:
-            mm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 1000), 0, 65535), 0).astype(np.uint16)
-            Image.fromarray(mm).save(out_dir / f"{i:06d}_depth.png", compress_level=1)
-
     with CameraRenderer(world, lighting, rng_for("camera_noise"), pose, part_color) as r:
-        chunk = 64
-        for start in range(0, len(frames), chunk):
-            fr = frames[start:start + chunk]
-            t = fr / cam.fps
-            posed = r.pose(t)
-            geo = r.geometry_labels(t)
-            for j, i in enumerate(fr):
-                r.place(posed, j)
-                res = r.render(depth=cam.depth, rects=geo["rect"][j])
-                mask = r.finish_mask(res["mask"])
-                if r.lens.identity:
-                    px = res["pixels"]
-                else:
-                    px = np.array([np.count_nonzero(mask == k + 1) if res["pixels"][k] else 0
-                                   for k in range(n_w)])
-                boxes = mask_boxes(mask, n_w, px)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    vis = np.where(res["pixels"] > 0, np.minimum(1.0, res["pixels"] / res["silhouette"]), 0.0)
-                row = [int(i), f"{i / cam.fps:.6f}", f"camera/{i:06d}.{ext}", f"camera/{i:06d}_mask.png"]
-                for k in range(n_w):
-                    row += [f"{vis[k]:.4f}", int(px[k]), *[int(v) for v in boxes[k]],
-                            f"{geo['truncation'][j, k]:.4f}", int(geo["in_view"][j, k])]
-                rows.append(row)
-                depth = remap_nearest(res["depth"], r.lens) if cam.depth else None
-                pending.append(pool.submit(save, res["rgb"], mask, depth, int(i)))
-                if len(pending) > 4:
-                    pending.pop(0).result()
-                if progress is not None:
-                    progress(start + j + 1, len(frames))
-        for f in pending:
-            f.result()
-        pool.shutdown()
+        with _FrameFiles(session_dir / "camera", cam, r.finish_image) as files:
+            for start in range(0, len(frames), 64):
+                fr = frames[start:start + 64]
+                posed = r.pose(fr / cam.fps)
+                geo = r.geometry_labels(fr / cam.fps)
+                for j, i in enumerate(fr):
+                    r.place(posed, j)
+                    res = r.render(depth=cam.depth, rects=geo["rect"][j])
+                    mask = r.finish_mask(res["mask"])
+                    rows.append(_label_row(int(i), res, mask, {k: v[j] for k, v in geo.items()},
+                                           r.lens.identity, cam))
+                    files.submit(res["rgb"], mask, remap_nearest(res["depth"], r.lens) if cam.depth else None,
+                                 int(i))
+                    if progress is not None:
+                        progress(start + j + 1, len(frames))
         meta = r.meta()
     write_rows(session_dir / "camera.csv", _label_columns(n_w), rows)
-    meta.update({"n_frames": len(frames), "frame_selection": selection,
+    ext = cam.image_format
+    meta.update({"n_frames": len(frames), "frame_selection": "all" if select is None else "given",
                  "image_format": ext, "jpeg_quality": cam.jpeg_quality if ext == "jpg" else None,
                  "files": {"image": f"camera/NNNNNN.{ext}", "mask": "camera/NNNNNN_mask.png",
                            "depth": "camera/NNNNNN_depth.png" if cam.depth else None, "labels": "camera.csv"},
                  "mask_encoding": "uint8 PNG, 0 = background, walker index + 1",
                  "depth_encoding": "uint16 PNG, millimetres along the optical axis, 0 = none" if cam.depth else None})
     return SensorOutput(meta)
+
+
+def _frames(world, select) -> np.ndarray:
+    """The frame indices :func:`write_camera` renders: ``select`` checked against the session, or all."""
+    n_all = math.floor(world.duration_s * world.cfg.camera.fps + 1e-9)
+    frames = np.arange(n_all) if select is None else np.asarray(select, dtype=int)
+    if len(frames) and (frames.min() < 0 or frames.max() >= max(n_all, 1)):
+        raise ValueError(f"write_camera select: frame indices must lie in [0, {n_all - 1}] "
+                         f"(duration_s x camera.fps)")
+    return frames
+
+
+def _label_row(i: int, res: dict, mask: np.ndarray, geo: dict, lens_identity: bool, cam) -> list:
+    """camera.csv's row for frame ``i`` (:func:`_label_columns`): per walker the visible fraction, its
+    pixels and mask box (counted on the distorted mask when there is a lens), truncation and in-view."""
+    n_w = len(res["pixels"])
+    if lens_identity:
+        px = res["pixels"]
+    else:
+        px = np.array([np.count_nonzero(mask == k + 1) if res["pixels"][k] else 0 for k in range(n_w)])
+    boxes = mask_boxes(mask, n_w, px)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vis = np.where(res["pixels"] > 0, np.minimum(1.0, res["pixels"] / res["silhouette"]), 0.0)
+    row = [i, f"{i / cam.fps:.6f}", f"camera/{i:06d}.{cam.image_format}", f"camera/{i:06d}_mask.png"]
+    for k in range(n_w):
+        row += [f"{vis[k]:.4f}", int(px[k]), *[int(v) for v in boxes[k]], f"{geo['truncation'][k]:.4f}",
+                int(geo["in_view"][k])]
+    return row
+
+
+class _FrameFiles:
+    """Writes each frame's files on two threads — the sensor model (``finish_image``), then the encoders
+    (JPEG or PNG image, the mask, the depth in mm) — with at most five frames waiting. A context manager:
+    leaving it waits for every file."""
+
+    def __init__(self, out_dir: Path, cam, finish_image: Callable):
+        from PIL import Image
+
+        Image.preinit()  # the encoders' plugins, imported here rather than by two saving threads at once
+        self.image_cls = Image
+        self.out_dir, self.cam, self.finish_image = out_dir, cam, finish_image
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.pool = ThreadPoolExecutor(max_workers=2)
+        self.pending: list = []
+
+    def submit(self, rgb: np.ndarray, mask: np.ndarray, depth: np.ndarray | None, i: int) -> None:
+        self.pending.append(self.pool.submit(self._save, rgb, mask, depth, i))
+        if len(self.pending) > 4:
+            self.pending.pop(0).result()
+
+    def _save(self, rgb, mask, depth, i) -> None:
+        Image, cam, d = self.image_cls, self.cam, self.out_dir
+        image = self.finish_image(rgb, i)
+        path = d / f"{i:06d}.{cam.image_format}"
+        if cam.image_format == "jpg":
+            Image.fromarray(image).save(path, quality=cam.jpeg_quality)
+        else:
+            Image.fromarray(image).save(path, compress_level=1)
+        write_png_gray8(d / f"{i:06d}_mask.png", mask)
+        if depth is not None:
+            mm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 1000), 0, 65535), 0).astype(np.uint16)
+            Image.fromarray(mm).save(d / f"{i:06d}_depth.png", compress_level=1)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for f in self.pending:
+            f.result()
+        self.pool.shutdown()
