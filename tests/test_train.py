@@ -412,7 +412,8 @@ def test_corner_loss_is_the_corners_mean_squared_distance_in_metres():
     """box_loss "corners", against the geometry of a box: a centre moved by d costs |d|²; a height off by
     δ moves the top and bottom faces by δ/2 (δ²/4); a yaw off by Δ moves every corner along a chord of
     2·r·sin(Δ/2), r = ½√(l² + w²), so (l² + w²)·sin²(Δ/2) — or its reverse's cos²(Δ/2), whichever is
-    smaller (a box turned by π has the same corners); and the torch corners are the geometry's."""
+    smaller (a box turned by π has the same corners); errors in several groups add (disentangled), so a
+    smaller box does not lower the loss of a wrong yaw; and the torch corners are the geometry's."""
     from avsim.geometry import box_corners as corners_np
     from avsim.train.losses import box_corners, student_loss
 
@@ -428,6 +429,9 @@ def test_corner_loss_is_the_corners_mean_squared_distance_in_metres():
     for dyaw in (0.3, 1.2, 2.0, math.pi, -2.9):
         want = (0.6 ** 2 + 0.4 ** 2) * min(math.sin(dyaw / 2) ** 2, math.cos(dyaw / 2) ** 2)
         assert loss([0, 0, 0, 0, 0, 0, dyaw]) == pytest.approx(want, abs=1e-12)
+    both = loss([0.3, -0.4, 0.0, 0, 0, 0.2, 1.2])
+    assert both == pytest.approx(0.25 + 0.01 + 0.52 * math.sin(0.6) ** 2, rel=1e-9)
+    assert loss([0, 0, 0, -0.3, -0.2, 0, 1.2]) > loss([0, 0, 0, 0, 0, 0, 1.2])  # shrinking does not pay
     boxes = torch.tensor(np.random.default_rng(3).uniform(-2, 2, (5, 7)))
     assert np.allclose(box_corners(boxes).numpy(), corners_np(boxes.numpy()), atol=1e-12)
 

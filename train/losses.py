@@ -5,9 +5,8 @@
   in units of its spread over the training targets (the model's ``box_scale``), the yaw's error wrapped
   to (−π, π] — so that no value's units decide its weight (raw, the yaw's ~3 rad² outweighs the centre's
   ~0.1 m²); ``box_loss="corners"``: the mean squared distance (m²) between the predicted and the true
-  box's 8 corners, the smaller of the predicted yaw and its reverse (a box turned by π has the same
-  corners) — every value in metres, the yaw weighed by how far it moves the corners (Frustum PointNets'
-  corner loss).
+  box's 8 corners, disentangled (:func:`corner_loss`) — every value in metres, the yaw (or its reverse:
+  a box turned by π has the same corners) weighed by how far it moves the corners.
 * Ld — binary cross-entropy of D̂ against the in-view label D (models with a visual branch).
 * Ls — pixel cross-entropy of the 2-class segmentation against the person mask S (optional class
   weights; the released code used [1, 3]).
@@ -37,12 +36,21 @@ def box_corners(box: torch.Tensor) -> torch.Tensor:
 
 
 def corner_loss(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
-    """Mean over boxes of the mean squared corner distance (m²), the predicted yaw or its reverse,
-    whichever is nearer (``box_loss="corners"``)."""
+    """``box_loss="corners"``: the boxes' mean squared corner distance (m²), disentangled (MonoDIS, Simonelli
+    et al. 2019): three times, each with one group of predicted values — the centre, the size, the yaw (or
+    its reverse, whichever is nearer) — and the truth for the others, summed; the mean over boxes.
+    Disentangled, a yaw the inputs do not show cannot pull the predicted size smaller (which lowers the
+    entangled loss: the corners of a smaller box move less when it turns)."""
     target = box_corners(true)
-    flipped = torch.cat([pred[:, :6], pred[:, 6:] + torch.pi], 1)
-    d = [((box_corners(b) - target) ** 2).sum(-1).mean(-1) for b in (pred, flipped)]
-    return torch.minimum(*d).mean()
+
+    def part(values: torch.Tensor, cols: slice) -> torch.Tensor:
+        mixed = torch.cat([true[:, :cols.start], values[:, cols], true[:, cols.stop:]], 1)
+        return ((box_corners(mixed) - target) ** 2).sum(-1).mean(-1)
+
+    yaw = slice(6, 7)
+    reverse = torch.cat([pred[:, :6], pred[:, 6:] + torch.pi], 1)
+    return (part(pred, slice(0, 3)) + part(pred, slice(3, 6))
+            + torch.minimum(part(pred, yaw), part(reverse, yaw))).mean()
 
 
 def student_loss(out: dict, batch: dict, *, lambda_det: float = 0.3, lambda_seg: float = 0.3,
