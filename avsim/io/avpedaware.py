@@ -144,81 +144,37 @@ def _cloud(scan: np.ndarray, clouds: str) -> np.ndarray:
     return out
 
 
+INDEX_COLUMNS = ("seq", "idx", "session", "sample", "t_center_s", "frame", "scan", "split", "kept", "listed")
+
+
 def _write(ds, tmp: Path, kept_only: bool, history: int, label: str, clip_s, clouds: str, Image,
            progress) -> dict:
-    box_columns = LABEL_BOXES[label]
-    train: list[str] = []
-    val: list[str] = []
-    index: dict[str, list] = {k: [] for k in ("seq", "idx", "session", "sample", "t_center_s", "frame", "scan", "split",
-                             "kept", "listed")}
+    lists: dict[str, list[str]] = {"train": [], "val": []}
+    index: dict[str, list] = {k: [] for k in INDEX_COLUMNS}
     n_clips = 0
     total_s, done_s = sum(s.duration_s for s in ds.sessions), 0.0
     for s in ds.sessions:
-        seq = s.dir.name
-        smp = s.samples
-        audio, fs = s.audio()
-        seg_n = round(float(s.meta["config"]["samples"]["segment_s"]) * fs)
-        clip_n = seg_n if clip_s is None else round(float(clip_s) * fs)
-        has_lidar = "file" in s.scans and len(s.scans["file"]) > 0
-        frames_ok = set(s.frames["frame"].astype(int).tolist())
-        scans_ok = set(s.scans["scan"].astype(int).tolist()) if has_lidar else set()
-        walker = smp["walker"].astype(int) if "walker" in smp else np.zeros(len(smp["sample"]), int)
-        ids = smp["sample"].astype(int)
-        image_cache: dict[int, tuple] = {}
-        scan_cache: dict[int, np.ndarray] = {}
-        for k in np.unique(ids):
-            rows = np.flatnonzero(ids == k)
-            rows = rows[np.argsort(walker[rows], kind="stable")]
-            r0 = int(rows[0])
-            i0 = round(float(smp["t_start_s"][r0]) * fs) + (seg_n - clip_n) // 2
-            clip = audio[i0:i0 + clip_n]
-            if len(clip) < clip_n:
-                raise ConfigError(f"{s.dir / 'samples.csv'}: sample {k} runs past the end of audio.wav")
-            name = f"{seq}/{int(k)}"
-            _save_npy(tmp / "npy_data" / f"{name}.npy", clip.astype(np.float32) / 32768.0)
+        files = _SessionFiles(s, tmp, LABEL_BOXES[label], clip_s, clouds, Image)
+        for k in np.unique(files.ids):
+            row = files.write(int(k))
             n_clips += 1
-            frame = int(smp["frame"][r0])
-            scan = int(smp["scan"][r0]) if "scan" in smp else -1
-            kept = bool(smp["kept"][r0] > 0.5)
-            split = str(smp["split"][r0])
-            listed = (kept or not kept_only) and k >= 2 * history and frame in frames_ok \
-                and (not has_lidar or scan in scans_ok)
-            if frame in frames_ok:
-                if frame not in image_cache:
-                    image_cache.clear()
-                    image_cache[frame] = (s.image(frame), s.mask(frame))
-                rgb, mask = image_cache[frame]
-                path = tmp / "image" / f"{name}.png"
-                path.parent.mkdir(parents=True, exist_ok=True)
-                Image.fromarray(rgb).save(path, compress_level=1)
-                _save_npy(tmp / "image_semantic" / f"{name}.npy", (mask > 0).astype(np.uint8))
-            gt = np.array([[float(smp[c][r]) for c in box_columns] for r in rows], np.float32)
-            _save_npy(tmp / "gt" / f"{name}.npy", gt)
-            _save_npy(tmp / "image_detection" / f"{name}.npy",
-                      np.array([int(smp["in_fov"][r] > 0.5) for r in rows], np.int64))
-            if has_lidar and scan in scans_ok:
-                if scan not in scan_cache:
-                    scan_cache.clear()
-                    scan_cache[scan] = _cloud(s.scan(scan), clouds)
-                path = tmp / "lidar" / f"{name}.bin"
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_bytes(np.ascontiguousarray(scan_cache[scan], "<f4").tobytes())
+            listed = (row["kept"] or not kept_only) and k >= 2 * history and row["complete"]
             if listed:
-                (val if split == "val" else train).append(f"{name}.npy")
+                lists["val" if row["split"] == "val" else "train"].append(f"{s.dir.name}/{int(k)}.npy")
             if progress is not None:
-                progress(done_s + float(smp["t_center_s"][r0]), total_s)
-            for key, v in (("seq", seq), ("idx", int(k)), ("session", s.id), ("sample", int(k)),
-                           ("t_center_s", float(smp["t_center_s"][r0])), ("frame", frame), ("scan", scan),
-                           ("split", split), ("kept", int(kept)), ("listed", int(listed))):
+                progress(done_s + row["t_center_s"], total_s)
+            for key, v in (("seq", s.dir.name), ("idx", int(k)), ("session", s.id), ("sample", int(k)),
+                           ("t_center_s", row["t_center_s"]), ("frame", row["frame"]), ("scan", row["scan"]),
+                           ("split", row["split"]), ("kept", int(row["kept"])), ("listed", int(listed))):
                 index[key].append(v)
         done_s += s.duration_s
-    for rel, lines in ((TRAIN_LIST, train), (VAL_LIST, val)):
+    for rel, lines in ((TRAIN_LIST, lists["train"]), (VAL_LIST, lists["val"])):
         path = tmp / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("".join(f"{line}\n" for line in lines))
     write_csv(tmp / "index.csv", {k: np.asarray(v) for k, v in index.items()}, {"t_center_s": "%.4f"})
     summary = {"format": "avpedaware", "sessions": len(ds.sessions), "clips": n_clips,
-               "train": len(train), "val": len(val), "kept_only": kept_only, "history": history,
+               "train": len(lists["train"]), "val": len(lists["val"]), "kept_only": kept_only, "history": history,
                "lists": {"train": TRAIN_LIST, "val": VAL_LIST},
                "clip_s": clip_s, "clouds": clouds,
                "audio": "float32 (n, M) = int16 / 32768, one clip per sample, channel i = mic i",
@@ -229,3 +185,59 @@ def _write(ds, tmp: Path, kept_only: bool, history: int, label: str, clip_s, clo
                    "every point of the organised scan (no return: zeros)" if clouds == "grid" else "returns only")}
     write_json(tmp / "export.json", summary)
     return summary
+
+
+class _SessionFiles:
+    """One session's samples as the released code's files, ``<kind>/<session>/<sample>.<ext>``: the audio
+    clip, the image and its person mask, the boxes, the in-view labels and the LIDAR cloud (the last
+    image and cloud kept, as consecutive samples share them)."""
+
+    def __init__(self, s, tmp: Path, box_columns, clip_s, clouds: str, Image):
+        self.s, self.tmp, self.box_columns, self.clouds, self.Image = s, tmp, box_columns, clouds, Image
+        self.audio, self.fs = s.audio()
+        self.seg_n = round(float(s.meta["config"]["samples"]["segment_s"]) * self.fs)
+        self.clip_n = self.seg_n if clip_s is None else round(float(clip_s) * self.fs)
+        self.has_lidar = "file" in s.scans and len(s.scans["file"]) > 0
+        self.frames_ok = set(s.frames["frame"].astype(int).tolist())
+        self.scans_ok = set(s.scans["scan"].astype(int).tolist()) if self.has_lidar else set()
+        smp = s.samples
+        self.walker = smp["walker"].astype(int) if "walker" in smp else np.zeros(len(smp["sample"]), int)
+        self.ids = smp["sample"].astype(int)
+        self.images: dict[int, tuple] = {}
+        self.clouds_cache: dict[int, np.ndarray] = {}
+
+    def write(self, k: int) -> dict:
+        """Write sample ``k``'s files; returns what the lists and index.csv need of it."""
+        s, smp, tmp = self.s, self.s.samples, self.tmp
+        rows = np.flatnonzero(self.ids == k)
+        rows = rows[np.argsort(self.walker[rows], kind="stable")]
+        r0 = int(rows[0])
+        i0 = round(float(smp["t_start_s"][r0]) * self.fs) + (self.seg_n - self.clip_n) // 2
+        clip = self.audio[i0:i0 + self.clip_n]
+        if len(clip) < self.clip_n:
+            raise ConfigError(f"{s.dir / 'samples.csv'}: sample {k} runs past the end of audio.wav")
+        name = f"{s.dir.name}/{k}"
+        _save_npy(tmp / "npy_data" / f"{name}.npy", clip.astype(np.float32) / 32768.0)
+        frame = int(smp["frame"][r0])
+        scan = int(smp["scan"][r0]) if "scan" in smp else -1
+        if frame in self.frames_ok:
+            if frame not in self.images:
+                self.images = {frame: (s.image(frame), s.mask(frame))}
+            rgb, mask = self.images[frame]
+            path = tmp / "image" / f"{name}.png"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.Image.fromarray(rgb).save(path, compress_level=1)
+            _save_npy(tmp / "image_semantic" / f"{name}.npy", (mask > 0).astype(np.uint8))
+        gt = np.array([[float(smp[c][r]) for c in self.box_columns] for r in rows], np.float32)
+        _save_npy(tmp / "gt" / f"{name}.npy", gt)
+        _save_npy(tmp / "image_detection" / f"{name}.npy",
+                  np.array([int(smp["in_fov"][r] > 0.5) for r in rows], np.int64))
+        if self.has_lidar and scan in self.scans_ok:
+            if scan not in self.clouds_cache:
+                self.clouds_cache = {scan: _cloud(s.scan(scan), self.clouds)}
+            path = tmp / "lidar" / f"{name}.bin"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(np.ascontiguousarray(self.clouds_cache[scan], "<f4").tobytes())
+        return {"frame": frame, "scan": scan, "kept": bool(smp["kept"][r0] > 0.5), "split": str(smp["split"][r0]),
+                "t_center_s": float(smp["t_center_s"][r0]),
+                "complete": frame in self.frames_ok and (not self.has_lidar or scan in self.scans_ok)}
