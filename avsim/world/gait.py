@@ -59,79 +59,100 @@ def plan_steps(track: Track, person: Individual, foot_length_m: float, rng: np.r
     ``walls`` (xmin, xmax, ymin, ymax) and ``rig_clearance_m`` bound where a foot's centre may land:
     a step that would land closer is moved (radially from the rig axis, or away from the wall).
     """
-    t, xy, yaw = track.t_s, track.xy_m, track.heading_rad
-    dt = t[1] - t[0]
-    speed = np.r_[np.hypot(*np.diff(xy, axis=0).T) / dt, 0.0]
-    half_w = person.step_width_m / 2
-    back = 0.25 * foot_length_m  # heel behind the point the pelvis passes over at mid-stance
-    side = {"L": 1.0, "R": -1.0}
-    steps: dict[str, list] = {"L": [], "R": []}  # (t_heel, heel_xy, yaw, real, step_time)
+    place = _Placer(track, person, foot_length_m, walls, rig_clearance_m)
+    # per foot: (t_heel, heel_xy, yaw, real, step_time); first where it stands at the start
+    steps: dict[str, list] = {f: [(-1.0, *place(0, f), False, 1 / person.cadence_sps)] for f in "LR"}
+    for i0, i1 in _walking_bouts(track.walking):
+        _bout_steps(track, person, place, i0, i1, rng, steps)
+    return {f: _contacts(rows, person) for f, rows in steps.items()}
 
-    def place(i: int, foot: str) -> tuple[np.ndarray, float]:
-        fwd = _forward(yaw[i])
-        heel = xy[i] - back * fwd + side[foot] * half_w * _lateral(yaw[i])
-        centre = heel + foot_length_m / 2 * fwd
+
+class _Placer:
+    """Where a foot lands when the pelvis is at track sample ``i``: the heel behind the pelvis by a quarter
+    of the foot, half the step width to its side, the foot's centre kept off the rig and inside the walls."""
+
+    def __init__(self, track: Track, person: Individual, foot_length_m: float,
+                 walls: tuple[float, float, float, float] | None, rig_clearance_m: float):
+        self.xy, self.yaw = track.xy_m, track.heading_rad
+        self.foot_length_m, self.half_w = foot_length_m, person.step_width_m / 2
+        self.walls, self.rig_clearance_m = walls, rig_clearance_m
+
+    def __call__(self, i: int, foot: str) -> tuple[np.ndarray, float]:
+        """(heel xy, yaw) of ``foot`` placed at sample ``i``."""
+        fwd = _forward(self.yaw[i])
+        back = 0.25 * self.foot_length_m  # heel behind the point the pelvis passes over at mid-stance
+        heel = self.xy[i] - back * fwd + (1.0 if foot == "L" else -1.0) * self.half_w * _lateral(self.yaw[i])
+        centre = heel + self.foot_length_m / 2 * fwd
         r = float(np.hypot(*centre))
-        if r < rig_clearance_m:
-            centre = centre * rig_clearance_m / max(r, 1e-9)
-        if walls is not None:
-            centre = np.clip(centre, [walls[0], walls[2]], [walls[1], walls[3]])
-        return centre - foot_length_m / 2 * fwd, float(yaw[i])
+        if r < self.rig_clearance_m:
+            centre = centre * self.rig_clearance_m / max(r, 1e-9)
+        if self.walls is not None:
+            w = self.walls
+            centre = np.clip(centre, [w[0], w[2]], [w[1], w[3]])
+        return centre - self.foot_length_m / 2 * fwd, float(self.yaw[i])
 
-    for foot in "LR":
-        h, y = place(0, foot)
-        steps[foot].append((-1.0, h, y, False, 1 / person.cadence_sps))
 
-    walking = track.walking
+def _walking_bouts(walking: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) sample of each stretch of walking, in time order (the last sample of the track
+    when the walk does not end)."""
     edges = np.flatnonzero(np.diff(walking.astype(np.int8)))
-    starts = list(edges[~walking[edges]] + 1) + ([0] if walking[0] else [])
-    for i0 in sorted(starts):
-        i1 = i0 + int(np.argmax(~walking[i0:])) if not walking[i0:].all() else len(t) - 1
-        # phase rate (steps per second) tied to speed; people shorten steps more than slow cadence
-        rate = person.cadence_sps * np.clip(speed[i0:i1 + 1] / person.speed_mps, 1e-3, None) ** 0.35
-        rate = np.clip(rate, 1 / STEP_TIME_S[1], 1 / STEP_TIME_S[0])
-        phase = np.r_[0.0, np.cumsum(rate[:-1] * dt)]
-        foot = "L" if rng.uniform() < 0.5 else "R"
-        target, last = 0.0, None
-        while True:
-            scale = 1 + person.stride_cv * rng.standard_normal() + (
-                person.asymmetry if foot == "L" else -person.asymmetry)
-            target += float(np.clip(scale, 0.85, 1.15))
-            if target > phase[-1]:
-                break
-            th = t[i0] + float(np.interp(target, phase, t[i0:i1 + 1] - t[i0]))
-            prev = last[0] if last else t[i0]
-            th = float(np.clip(th, prev + STEP_TIME_S[0], prev + STEP_TIME_S[1]))
-            if th > t[i1]:
-                break
-            ts = th - prev
-            j = min(int(round((th + ts / 2) / dt)), i1)  # pelvis over the foot at mid-stance
-            h, y = place(j, foot)
-            steps[foot].append((th, h, y, True, ts))
-            last = (th, foot, ts)
-            foot = "R" if foot == "L" else "L"
-        # closing steps: bring each foot beside the final stance position
-        tc = last[0] if last else t[i0]
-        ts = STEP_TIME_S[0]  # quick, so both closing steps end before the pause does
-        for f in (foot, "R" if foot == "L" else "L"):
-            h, y = place(i1, f)
-            if np.hypot(*(steps[f][-1][1] - h)) > 0.05:
-                tc += ts
-                steps[f].append((tc, h, y, True, ts))
+    starts = sorted(list(edges[~walking[edges]] + 1) + ([0] if walking[0] else []))
+    return [(i0, i0 + int(np.argmax(~walking[i0:])) if not walking[i0:].all() else len(walking) - 1)
+            for i0 in starts]
 
-    out = {}
-    for f, rows in steps.items():
-        n = len(rows)
-        t_heel = np.array([r[0] for r in rows])
-        step_t = np.array([r[4] for r in rows])
-        t_flat = t_heel + person.heel_to_toe_s
-        t_toe_off = np.full(n, np.inf)
-        t_toe_off[:-1] = t_heel[1:] - SWING_SHARE * step_t[1:]
-        t_heel_off = t_toe_off - HEEL_OFF_SHARE * np.r_[step_t[1:], 0.0]
-        t_heel_off = np.maximum(t_heel_off, t_flat)
-        out[f] = Contacts(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]),
-                          t_heel, t_flat, t_heel_off, t_toe_off, np.array([r[3] for r in rows]))
-    return out
+
+def _bout_steps(track: Track, person: Individual, place: _Placer, i0: int, i1: int,
+                rng: np.random.Generator, steps: dict[str, list]) -> None:
+    """Append one walking bout's steps to ``steps``: alternating feet at a phase rate tied to the speed
+    (people shorten their steps more than they slow their cadence), each stride jittered, then the closing
+    steps that bring each foot beside the final stance."""
+    t, xy = track.t_s, track.xy_m
+    dt = t[1] - t[0]
+    # speed towards the next sample (0 at the track's end)
+    speed = np.r_[np.hypot(*np.diff(xy[i0:i1 + 2], axis=0).T) / dt, 0.0][:i1 + 1 - i0]
+    rate = person.cadence_sps * np.clip(speed / person.speed_mps, 1e-3, None) ** 0.35
+    rate = np.clip(rate, 1 / STEP_TIME_S[1], 1 / STEP_TIME_S[0])
+    phase = np.r_[0.0, np.cumsum(rate[:-1] * dt)]
+    foot = "L" if rng.uniform() < 0.5 else "R"
+    target, last = 0.0, None
+    while True:
+        scale = 1 + person.stride_cv * rng.standard_normal() + (
+            person.asymmetry if foot == "L" else -person.asymmetry)
+        target += float(np.clip(scale, 0.85, 1.15))
+        if target > phase[-1]:
+            break
+        th = t[i0] + float(np.interp(target, phase, t[i0:i1 + 1] - t[i0]))
+        prev = last[0] if last else t[i0]
+        th = float(np.clip(th, prev + STEP_TIME_S[0], prev + STEP_TIME_S[1]))
+        if th > t[i1]:
+            break
+        ts = th - prev
+        j = min(int(round((th + ts / 2) / dt)), i1)  # pelvis over the foot at mid-stance
+        steps[foot].append((th, *place(j, foot), True, ts))
+        last = (th, foot, ts)
+        foot = "R" if foot == "L" else "L"
+    tc = last[0] if last else t[i0]
+    ts = STEP_TIME_S[0]  # quick, so both closing steps end before the pause does
+    for f in (foot, "R" if foot == "L" else "L"):
+        h, y = place(i1, f)
+        if np.hypot(*(steps[f][-1][1] - h)) > 0.05:
+            tc += ts
+            steps[f].append((tc, h, y, True, ts))
+
+
+def _contacts(rows: list, person: Individual) -> Contacts:
+    """One foot's steps as :class:`Contacts`: flat after ``heel_to_toe_s``, toe-off a swing share before
+    the next heel strike, heel-off before that (never before flat); the last step stays down."""
+    n = len(rows)
+    t_heel = np.array([r[0] for r in rows])
+    step_t = np.array([r[4] for r in rows])
+    t_flat = t_heel + person.heel_to_toe_s
+    t_toe_off = np.full(n, np.inf)
+    t_toe_off[:-1] = t_heel[1:] - SWING_SHARE * step_t[1:]
+    t_heel_off = t_toe_off - HEEL_OFF_SHARE * np.r_[step_t[1:], 0.0]
+    t_heel_off = np.maximum(t_heel_off, t_flat)
+    return Contacts(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]),
+                    t_heel, t_flat, t_heel_off, t_toe_off, np.array([r[3] for r in rows]))
 
 
 def _smooth(s: np.ndarray) -> np.ndarray:
