@@ -302,18 +302,11 @@ def intersect_bodies(o: np.ndarray, col_az: np.ndarray, alt_rad: np.ndarray, az_
     once and each pair costs a few multiplications.
     """
     n, nb = len(o), len(alt_rad)
-    cap_p0 = np.asarray(bodies.capsule_p0, float).reshape(n, -1, 3)
-    cap_p1 = np.asarray(bodies.capsule_p1, float).reshape(n, -1, 3)
-    cap_r = np.asarray(bodies.capsule_radius, float).reshape(-1)
-    sph_c = np.asarray(bodies.sphere_center, float).reshape(n, -1, 3)
-    sph_r = np.asarray(bodies.sphere_radius, float).reshape(-1)
-    box_c = np.asarray(bodies.box_center, float).reshape(n, -1, 3)
-    box_rot = np.asarray(bodies.box_rot, float).reshape(n, -1, 3, 3)
-    box_h = np.asarray(bodies.box_half, float).reshape(-1, 3)
-    nc, ns = len(cap_r), len(sph_r)
+    parts = _PartArrays(bodies, n)
     t = np.full((n, nb), np.inf)
     inten = np.zeros((n, nb))
-    windows = _part_windows(o, col_az, cap_p0, cap_p1, cap_r, sph_c, sph_r, box_c, box_rot, box_h)
+    windows = _part_windows(o, col_az, parts.cap_p0, parts.cap_p1, parts.cap_r, parts.sph_c, parts.sph_r,
+                            parts.box_c, parts.box_rot, parts.box_h)
     order = np.argsort(alt_rad, kind="stable")
     alt_sorted = alt_rad[order]
     coef = np.stack([np.cos(alt_rad) * np.cos(az_rad), np.cos(alt_rad) * np.sin(az_rad),
@@ -344,34 +337,53 @@ def intersect_bodies(o: np.ndarray, col_az: np.ndarray, alt_rad: np.ndarray, az_
         def dot(u, ca=ca, cb=cb, cz=cz, rep=rep):  # d·v per pair from v's projections u = proj(v)
             return ca * rep(u[0]) + cb * rep(u[1]) + cz * rep(u[2])
 
-        if kind == "capsule":
-            ba = cap_p1 - cap_p0
-            oa = o[:, None, :] - cap_p0
-            baba, baoa, oaoa = (ba * ba).sum(-1), (ba * oa).sum(-1), (oa * oa).sum(-1)
-            tk, ck = _capsule_hits(dot(proj(ba)), dot(proj(oa)), rep(baba), rep(baoa), rep(oaoa),
-                                   rep(cap_r ** 2))
-            ck *= rep(reflectivity[:nc])
-        elif kind == "sphere":
-            oc = o[:, None, :] - sph_c
-            tk, ck = _sphere_hits(dot(proj(oc)), rep((oc * oc).sum(-1) - sph_r ** 2), rep(sph_r))
-            ck *= rep(reflectivity[nc:nc + ns])
-        else:
-            oc = o[:, None, :] - box_c
-            ol = [rep((oc * box_rot[..., :, j]).sum(-1)) for j in range(3)]
-            dl = [dot(proj(box_rot[..., :, j])) for j in range(3)]
-            tk, ck = _box_hits(ol, dl, [rep(box_h[:, j]) for j in range(3)])
-            ck *= rep(reflectivity[nc + ns:])
+        tk, ck = parts.hits(kind, o, proj, dot, rep)
+        ck *= rep(reflectivity[parts.slices[kind]])
         rays.append(np.repeat(sel_c, cnt) * nb + order[idx])
         ts.append(tk)
         coss.append(ck)
-    if not rays:
-        return t, inten
-    ray, t_pair, cos_pair = np.concatenate(rays), np.concatenate(ts), np.concatenate(coss)
-    tf = t.reshape(-1)
-    np.minimum.at(tf, ray, t_pair)
-    win = (t_pair < np.inf) & (t_pair == tf[ray])
-    inten.reshape(-1)[ray[win]] = cos_pair[win]
+    if rays:
+        ray, t_pair, cos_pair = np.concatenate(rays), np.concatenate(ts), np.concatenate(coss)
+        tf = t.reshape(-1)
+        np.minimum.at(tf, ray, t_pair)
+        win = (t_pair < np.inf) & (t_pair == tf[ray])
+        inten.reshape(-1)[ray[win]] = cos_pair[win]
     return t, inten
+
+
+class _PartArrays:
+    """A posed body's parts as arrays over n columns (capsules, spheres, boxes), and the exact ray test
+    of each kind written in the projections of :func:`intersect_bodies`."""
+
+    def __init__(self, bodies: Any, n: int):
+        self.cap_p0 = np.asarray(bodies.capsule_p0, float).reshape(n, -1, 3)
+        self.cap_p1 = np.asarray(bodies.capsule_p1, float).reshape(n, -1, 3)
+        self.cap_r = np.asarray(bodies.capsule_radius, float).reshape(-1)
+        self.sph_c = np.asarray(bodies.sphere_center, float).reshape(n, -1, 3)
+        self.sph_r = np.asarray(bodies.sphere_radius, float).reshape(-1)
+        self.box_c = np.asarray(bodies.box_center, float).reshape(n, -1, 3)
+        self.box_rot = np.asarray(bodies.box_rot, float).reshape(n, -1, 3, 3)
+        self.box_h = np.asarray(bodies.box_half, float).reshape(-1, 3)
+        nc, ns = len(self.cap_r), len(self.sph_r)
+        #: each kind's parts in the reflectivity array (capsules, spheres, boxes)
+        self.slices = {"capsule": slice(0, nc), "sphere": slice(nc, nc + ns), "box": slice(nc + ns, None)}
+
+    def hits(self, kind: str, o: np.ndarray, proj: Callable, dot: Callable, rep: Callable):
+        """(t, |cos incidence|) per (ray, part) pair of ``kind``; ``rep`` spreads a per-(column, part)
+        array over the pairs, ``dot(proj(v))`` is d·v per pair."""
+        if kind == "capsule":
+            ba = self.cap_p1 - self.cap_p0
+            oa = o[:, None, :] - self.cap_p0
+            baba, baoa, oaoa = (ba * ba).sum(-1), (ba * oa).sum(-1), (oa * oa).sum(-1)
+            return _capsule_hits(dot(proj(ba)), dot(proj(oa)), rep(baba), rep(baoa), rep(oaoa),
+                                 rep(self.cap_r ** 2))
+        if kind == "sphere":
+            oc = o[:, None, :] - self.sph_c
+            return _sphere_hits(dot(proj(oc)), rep((oc * oc).sum(-1) - self.sph_r ** 2), rep(self.sph_r))
+        oc = o[:, None, :] - self.box_c
+        ol = [rep((oc * self.box_rot[..., :, j]).sum(-1)) for j in range(3)]
+        dl = [dot(proj(self.box_rot[..., :, j])) for j in range(3)]
+        return _box_hits(ol, dl, [rep(self.box_h[:, j]) for j in range(3)])
 
 
 # ---------------------------------------------------------------------------------------------------
