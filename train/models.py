@@ -115,18 +115,19 @@ class ModelConfig:
     def from_dict(cls, d: dict) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         d = {"audio_bn": False, **d}  # checkpoints from before audio_bn had none
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names})
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v)  # type: ignore[arg-type]
+                      for k, v in d.items() if k in names})
 
 
 def paper_defaults(name: str, **overrides) -> ModelConfig:
     """The §IV setting of each method: SpectrogramNet uses one mic, AudioNet/SpectrogramNet no seg."""
-    base = {"name": name}
+    base: dict[str, object] = {"name": name}
     if name == "spectrogramnet":
         base.update(mics=(0,), seg=False)
     if name in ("audionet", "visualnet"):
         base.update(seg=False)
     base.update(overrides)
-    return ModelConfig(**base)
+    return ModelConfig(**base)  # type: ignore[arg-type]  # the fields' types are checked in __post_init__
 
 
 # ----------------------------------------------------------------------------------------------
@@ -363,8 +364,8 @@ class Student(nn.Module):
         super().__init__()
         self.cfg = cfg
         d = cfg.feature_dim
-        self.audio = None
-        self.visual = None
+        self.audio: nn.Module | None = None
+        self.visual: VisualBranch | None = None
         if cfg.name == "vssdl":
             self.audio = VSSDLAudio(cfg)
         elif cfg.uses_audio:
@@ -387,7 +388,7 @@ class Student(nn.Module):
         a = self.audio(batch["spec"]) if self.audio is not None else None
         v = self.visual(batch) if self.visual is not None else None
         d_logit = self.detect(v).squeeze(1) if v is not None else None
-        if a is not None and v is not None:
+        if a is not None and v is not None and d_logit is not None:
             if self.cfg.attention:
                 dh = torch.sigmoid(d_logit)[:, None]
                 f = (1 - dh) * a + dh * v

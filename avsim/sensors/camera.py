@@ -179,11 +179,11 @@ class CameraRenderer:
         self.rect_sil = mujoco.MjrRect(0, 0, max(1, self.rw // self.ds), max(1, self.rh // self.ds))
         self._sil = np.empty((self.rect_sil.height, self.rect_sil.width, 3), np.uint8)
         self._luts: dict = {}
-        self._parked = {}
+        self._parked: dict = {}
         self.n_walkers = len(world.walkers)
         self.renderer_name = gl_backend()
         self.rig_touch = self._rig_touch()
-        self._static = None
+        self._static: dict | None = None
 
     def _rig_touch(self) -> np.ndarray:
         """Flat render-pixel indices of the silhouette of the static parts (rig and occluders) grown by
@@ -361,7 +361,7 @@ class CameraRenderer:
         buf = np.empty((rect.height, rect.width), np.float32) if depth else None
         mj.mjr_readPixels(rgb, buf, rect, self.con)
         out = {"rgb": rgb[::-1]}
-        if depth:
+        if buf is not None:
             out["depth"] = self._metric_depth(buf[::-1])
         return out
 

@@ -270,7 +270,7 @@ def render_session(world, rng_for, progress=None, sounds=None) -> tuple[np.ndarr
         return _render(world, rng_for, progress, sounds)
 
 
-def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, dict]:
+def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, SensorOutput]:
     from avsim.geometry import mic_positions
 
     cfg = world.cfg
