@@ -16,8 +16,10 @@ command line override them.
 * ``tiny`` — a smoke test of the pipeline (seconds on a CPU), not an experiment.
 * ``cpu-scaled`` — ``cpu`` with ``--box-loss scaled`` (standardised box regression); worse than ``cpu``
   (``train/experiments/box_loss_2026-12-23.md``), kept so that experiment can be rerun.
-* ``cpu-corners`` — ``cpu`` with ``--box-loss corners`` (the boxes' corners in metres, the yaw's reverse
-  allowed): ``train/experiments/box_loss_2026-12-24.md``.
+* ``cpu-corners`` — ``cpu`` with ``--box-loss corners`` (the boxes' corner distance in metres, disentangled,
+  the yaw's reverse allowed): AV-PedAware out of view 16 → 34 % AP@avg and AudioNet better in every condition
+  against ``cpu`` (``train/experiments/box_loss_2026-12-24.md``, 5 seeds); VisualNet not yet measured, so
+  ``cpu`` keeps the paper's MSE (the five-method tables' setting) until it is.
 """
 
 from __future__ import annotations
