@@ -68,8 +68,9 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
     t.add_argument("--lambda-seg", type=float, default=0.3, help="λ2, weight of the segmentation loss Ls")
     t.add_argument("--box-loss", choices=BOX_LOSSES, default=None,
                    help="mse (the paper's), l1 (the released code's), scaled (MSE of standardised box values, "
-                        "the yaw's error wrapped) or corners (mean squared distance of the 8 corners, m²; "
-                        "yaw or its reverse); default: the setting's")
+                        "the yaw's error wrapped) or corners (mean squared distance of the 8 corners, m², centre, "
+                        "size and yaw each against the truth for the rest; yaw or its reverse); default: the "
+                        "setting's")
     t.add_argument("--seg-class-weights", type=_floats, default=None, metavar="W0,W1",
                    help="segmentation CE class weights (released code: 1,3; default unweighted)")
     t.add_argument("--no-attention", action="store_true", help="fuse by concatenation + FC (ablation)")

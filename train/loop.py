@@ -49,7 +49,7 @@ class TrainConfig:
     lambda_seg: float = 0.3
     box_loss: str = "mse"                # "mse" (the paper's) | "l1" (the released code's) | "scaled":
                                          # standardised box values (their spread over the training targets)
-                                         # | "corners": mean squared corner distance (m²)
+                                         # | "corners": mean squared corner distance (m², disentangled)
     seg_class_weights: tuple[float, float] | None = None
     seed: int = 0
     cache: bool = True                   # cache frozen-backbone features (when the backbone is frozen)

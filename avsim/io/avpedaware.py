@@ -203,8 +203,8 @@ class _SessionFiles:
         smp = s.samples
         self.walker = smp["walker"].astype(int) if "walker" in smp else np.zeros(len(smp["sample"]), int)
         self.ids = smp["sample"].astype(int)
-        self.images: dict[int, tuple] = {}
-        self.clouds_cache: dict[int, np.ndarray] = {}
+        self.last_image: dict[int, tuple] = {}
+        self.last_cloud: dict[int, np.ndarray] = {}
 
     def write(self, k: int) -> dict:
         """Write sample ``k``'s files; returns what the lists and index.csv need of it."""
@@ -221,9 +221,9 @@ class _SessionFiles:
         frame = int(smp["frame"][r0])
         scan = int(smp["scan"][r0]) if "scan" in smp else -1
         if frame in self.frames_ok:
-            if frame not in self.images:
-                self.images = {frame: (s.image(frame), s.mask(frame))}
-            rgb, mask = self.images[frame]
+            if frame not in self.last_image:
+                self.last_image = {frame: (s.image(frame), s.mask(frame))}
+            rgb, mask = self.last_image[frame]
             path = tmp / "image" / f"{name}.png"
             path.parent.mkdir(parents=True, exist_ok=True)
             self.Image.fromarray(rgb).save(path, compress_level=1)
@@ -233,11 +233,11 @@ class _SessionFiles:
         _save_npy(tmp / "image_detection" / f"{name}.npy",
                   np.array([int(smp["in_fov"][r] > 0.5) for r in rows], np.int64))
         if self.has_lidar and scan in self.scans_ok:
-            if scan not in self.clouds_cache:
-                self.clouds_cache = {scan: _cloud(s.scan(scan), self.clouds)}
+            if scan not in self.last_cloud:
+                self.last_cloud = {scan: _cloud(s.scan(scan), self.clouds)}
             path = tmp / "lidar" / f"{name}.bin"
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(np.ascontiguousarray(self.clouds_cache[scan], "<f4").tobytes())
+            path.write_bytes(np.ascontiguousarray(self.last_cloud[scan], "<f4").tobytes())
         return {"frame": frame, "scan": scan, "kept": bool(smp["kept"][r0] > 0.5), "split": str(smp["split"][r0]),
                 "t_center_s": float(smp["t_center_s"][r0]),
                 "complete": frame in self.frames_ok and (not self.has_lidar or scan in self.scans_ok)}

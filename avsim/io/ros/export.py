@@ -192,6 +192,7 @@ _LATCHED = {TOPICS["tf_static"], TOPICS["audio_info"], TOPICS["meta"]}
 #: on — and the MCAP's "rosbag2" record; version 9 is what it writes itself. Humble rejects a version 9
 #: file ("yaml-cpp: bad conversion").
 ROS2_DISTROS = {"humble": 8, "jazzy": 9}
+DEFAULT_DISTRO = "humble"
 
 
 def _write_bag(s: _Session, path: Path, fmt: str, epoch_ns: int, chunk_s: float, images: str,
@@ -207,7 +208,8 @@ def _write_bag(s: _Session, path: Path, fmt: str, epoch_ns: int, chunk_s: float,
     else:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer = Writer(path, version=ROS2_DISTROS[distro or "humble"],  # type: ignore[arg-type]
+        assert distro is not None  # resolved by export_rosbag
+        writer = Writer(path, version=ROS2_DISTROS[distro],  # type: ignore[arg-type]
                         storage_plugin=StoragePlugin.MCAP)
     conns: dict[str, Any] = {}
     with writer:
@@ -255,7 +257,7 @@ def export_rosbag(dataset_dir: str | Path, out_dir: str | Path, fmt: str = "ros2
         raise ConfigError(f"--format: {fmt!r} must be 'ros1' or 'ros2'")
     if distro is not None and fmt != "ros2":
         raise ConfigError(f"--distro: {distro!r} is for ROS 2 bags only (--format ros2)")
-    distro = "humble" if distro is None and fmt == "ros2" else distro
+    distro = DEFAULT_DISTRO if distro is None and fmt == "ros2" else distro
     if fmt == "ros2" and distro not in ROS2_DISTROS:
         raise ConfigError(f"--distro: {distro!r} is not one of {', '.join(ROS2_DISTROS)}")
     if images not in ("both", "raw", "compressed"):
