@@ -283,3 +283,7 @@ def test_error_budget_puts_each_part_of_the_truth_in_and_measures_the_bias():
     assert b["AP@avg"]["as predicted"] < 0.9 and b["AP@avg"]["true l, w, h"] == b["AP@avg"]["as predicted"]
     assert b["bias"]["x"] == pytest.approx(0.3) and b["bias"]["y"] == 0 and abs(b["bias"]["yaw"]) < 1e-9
     assert b["mae"]["yaw"] < 1e-9 and b["n"] == n
+    assert "d_mean" not in b  # no visual branch, no D̂
+    d = rng.uniform(size=n)
+    assert budget(pred, gt, np.ones(n), d)["d_mean"] == pytest.approx(d.mean(), abs=1e-4)
+    assert "d_mean" not in budget(pred, gt, np.ones(n), np.full(n, np.nan))

@@ -66,6 +66,10 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
                    help="bfloat16 autocast on a GPU (the paper setting's default there)")
     t.add_argument("--lambda-det", type=float, default=0.3, help="λ1, weight of the in-view loss Ld")
     t.add_argument("--lambda-seg", type=float, default=0.3, help="λ2, weight of the segmentation loss Ls")
+    t.add_argument("--lambda-vis", type=float, default=None,
+                   help="AV-PedAware (not the paper's): weight of the box loss on the visual feature alone over the "
+                        "light in-view samples, which keeps a from-scratch backbone learning (0: off); default: "
+                        "the setting's")
     t.add_argument("--box-loss", choices=BOX_LOSSES, default=None,
                    help="mse (the paper's), l1 (the released code's), scaled (MSE of standardised box values, "
                         "the yaw's error wrapped) or corners (mean squared distance of the 8 corners, m², centre, "
@@ -138,7 +142,8 @@ def config_from_args(args: argparse.Namespace):
                  "backbone_weights", "finetune_backbone"), "model", ModelConfig)
     if args.weights:
         over["backbone_weights"] = args.weights
-    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp", "ema", "box_loss"), "train",
+    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp", "ema", "box_loss", "lambda_vis"),
+                    "train",
                     TrainConfig)
     for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536)):
         if not lo <= train_kw[name] <= hi:
@@ -153,6 +158,8 @@ def config_from_args(args: argparse.Namespace):
         raise ConfigError(f"--warmup-epochs: {train_kw['warmup_epochs']} is outside 0 … --epochs")
     if not (train_kw["ema"] == 0 or 0 < train_kw["ema"] < 1):
         raise ConfigError(f"--ema: {train_kw['ema']} is not 0 (none) or a decay in (0, 1), e.g. 0.998")
+    if not train_kw["lambda_vis"] >= 0:
+        raise ConfigError(f"--lambda-vis: {train_kw['lambda_vis']} must be ≥ 0")
     if not args.weight_decay >= 0:
         raise ConfigError(f"--weight-decay: {args.weight_decay} must be ≥ 0")
     if not 0 <= args.dark_prob <= 1:

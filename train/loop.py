@@ -47,6 +47,7 @@ class TrainConfig:
     amp: bool = False                    # bfloat16 autocast on a GPU (ignored on a CPU)
     lambda_det: float = 0.3
     lambda_seg: float = 0.3
+    lambda_vis: float = 0.0              # AV-PedAware: box loss on the visual feature alone (0: the paper's)
     box_loss: str = "mse"                # "mse" (the paper's) | "l1" (the released code's) | "scaled":
                                          # standardised box values (their spread over the training targets)
                                          # | "corners": mean squared corner distance (m², disentangled)
@@ -320,7 +321,8 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                                          sampler=sampler, generator=g, num_workers=tc.workers,
                                          drop_last=len(train_ds) > tc.batch_size,
                                          pin_memory=device.type == "cuda")
-    loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "box_loss": tc.box_loss,
+    loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "lambda_vis": tc.lambda_vis,
+               "box_loss": tc.box_loss,
                "seg_class_weights": tc.seg_class_weights, "box_scale": model.box_scale}
     amp = bool(tc.amp and device.type == "cuda")
     total_steps = tc.epochs * len(loader)
@@ -391,7 +393,7 @@ def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> di
         losses = student_loss(outd, batch, **loss_kw)
         b = len(batch["box"])
         n += b
-        for k in ("paper", "box", "det", "seg"):
+        for k in ("paper", "box", "det", "seg", "vis"):
             sums[k] = sums.get(k, 0.0) + float(losses[k]) * b
         err += float((outd["box"][:, :2] - batch["box"][:, :2]).norm(dim=1).sum())
     return {**{f"val_{k}": v / n for k, v in sums.items()}, "val_centre_err_m": err / n}

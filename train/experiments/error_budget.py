@@ -8,7 +8,8 @@ held-out sessions once (all samples, the box the run was trained on). For each c
 0.50) is computed for the predictions as they are and with the true centre (x, y), height of the centre (z),
 size (l, w, h), yaw, or all but the centre put in; also with every score equal (AP without the ranking head),
 and each box value's mean error (bias) and mean absolute error. A part whose truth lifts AP most is what
-limits it. The JSON beside the report holds every number.
+limits it. For models with a visual branch also the mean in-view confidence D̂: the same in view as out of
+view means the visual branch has stopped telling images apart. The JSON beside the report holds every number.
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ SWAPS = (("as predicted", ()), ("true x, y", (0, 1)), ("true z", (2,)), ("true l
 CONDITIONS = ("light in view", "light out of view")
 
 
-def budget(pred: np.ndarray, gt: np.ndarray, score: np.ndarray) -> dict:
-    """AP@avg per swap, AP@avg with equal scores, and per-value bias and mean absolute error (yaw wrapped)."""
+def budget(pred: np.ndarray, gt: np.ndarray, score: np.ndarray, d_prob: np.ndarray | None = None) -> dict:
+    """AP@avg per swap, AP@avg with equal scores, per-value bias and mean absolute error (yaw wrapped) and,
+    when ``d_prob`` is finite, the mean D̂."""
     from avsim.train.metrics import detection_metrics
 
     out: dict = {"n": len(gt), "AP@avg": {}}
@@ -44,6 +46,8 @@ def budget(pred: np.ndarray, gt: np.ndarray, score: np.ndarray) -> dict:
     out["bias"] = dict(zip(VALUES, err.mean(0).round(4).tolist()))
     out["mae"] = dict(zip(VALUES, np.abs(err).mean(0).round(4).tolist()))
     out["truth_mean"] = dict(zip(VALUES, gt.mean(0).round(4).tolist()))
+    if d_prob is not None and len(d_prob) and np.isfinite(d_prob).all():
+        out["d_mean"] = round(float(d_prob.mean()), 4)
     return out
 
 
@@ -59,7 +63,7 @@ def run(folder: Path, run_id: str, seeds: list[int], heldout: Path, weights: str
         ev = evaluate(ck, heldout, split=None, weights=weights, keep_predictions=True, device="cpu")
         p = ev["predictions"]["light"]
         res["label"] = ev["label"]
-        res["seeds"][s] = {c: budget(p["pred"][m], p["gt"][m], p["score"][m])
+        res["seeds"][s] = {c: budget(p["pred"][m], p["gt"][m], p["score"][m], p["d_prob"][m])
                            for c in CONDITIONS if (m := condition_mask(c, p["light_sel"], p["in_fov"])).any()}
     return res
 
@@ -80,6 +84,9 @@ def report(res: dict) -> str:
         for name in names:
             v = [r["AP@avg"][name] * 100 for r in rows]
             lines.append(f"| {name} | " + " | ".join(f"{x:.1f}" for x in v) + f" | **{np.mean(v):.1f}** |")
+        if all("d_mean" in r for r in rows):
+            lines += ["", "Mean D̂ (in-view confidence): " + ", ".join(f"{r['d_mean']:.2f}" for r in rows) +
+                      f" (mean **{np.mean([r['d_mean'] for r in rows]):.2f}**)."]
         lines += ["", "| value | truth mean | bias (mean error) | mean absolute error |", "|---|---|---|---|"]
         for k in VALUES:
             b = np.mean([r["bias"][k] for r in rows])
