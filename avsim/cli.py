@@ -26,6 +26,27 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_generate(sub) -> None:
+    g = sub.add_parser("generate", help="simulate sessions and write a dataset")
+    g.add_argument("--people", type=int, default=9, help="distinct individuals (default 9)")
+    g.add_argument("--minutes", type=float, default=6.0, help="minutes per session (default 6)")
+    g.add_argument("--out", default="out", help="output folder (default ./out)")
+    g.add_argument("--seed", type=int, default=None, help="root seed (drawn and recorded if omitted)")
+    g.add_argument("--scene", default="pedaware-lab",
+                   help="preset name (see `avsim scenes`) or a path to a .toml scene")
+    g.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override one config field (repeatable)")
+    g.add_argument("--workers", type=int, default=1, help="parallel local processes")
+    g.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run sessions on a Ray cluster (or 'local'); the output folder must be shared")
+    g.add_argument("--concurrent", type=int, default=1,
+                   help="people walking at once in each session (default 1, as in the paper)")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    g.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_generate)
+
+
 def _preview(args: argparse.Namespace) -> int:
     from .preview import preview
 
@@ -37,6 +58,15 @@ def _preview(args: argparse.Namespace) -> int:
 
         print(html_report(Path(args.dir), out / "report.html" if out else None))
     return 0
+
+
+def _add_preview(sub) -> None:
+    v = sub.add_parser("preview", help="draw pictures of a generated dataset")
+    v.add_argument("dir", help="dataset folder (or one session folder)")
+    v.add_argument("--out", default=None, help="where the PNGs go (default DIR/preview)")
+    v.add_argument("--html", action="store_true",
+                   help="also write one self-contained HTML page (maps, frames, scans, audio, TDOA)")
+    v.set_defaults(func=_preview)
 
 
 def _footsteps(args: argparse.Namespace) -> int:
@@ -67,6 +97,17 @@ def _bar(label: str, unit: str, enabled: bool):
         bar.update(task, completed=bar.tasks[0].total)  # finished: the last item ends before the total
 
 
+def _add_footsteps(sub) -> None:
+    f = sub.add_parser("footsteps", help="the footstep gallery: each preset's dry steps as WAV, its octave spectra")
+    f.add_argument("--out", required=True, help="output folder")
+    f.add_argument("--preset", action="append", default=[], metavar="FOOTWEAR_FLOOR",
+                   help="e.g. sneaker_wood (repeatable; default: all nine)")
+    f.add_argument("--level-db", type=float, default=62.0, help="heel level, dB SPL at 1 m (default 62)")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--overwrite", action="store_true", help="replace an earlier gallery in --out")
+    f.set_defaults(func=_footsteps)
+
+
 def _verify(args: argparse.Namespace) -> int:
     from .io.verify import verify
 
@@ -81,6 +122,13 @@ def _verify(args: argparse.Namespace) -> int:
         return 1
     print(f"avsim verify: {args.dir} is intact")
     return 0
+
+
+def _add_verify(sub) -> None:
+    c = sub.add_parser("verify", help="check a dataset's files, checksums, shapes and cross-references")
+    c.add_argument("dir")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=_verify)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -108,6 +156,40 @@ EXPORTERS = {"kitti": ("avsim.io.kitti", "export_kitti"),
              "avpedaware": ("avsim.io.avpedaware", "export_avpedaware")}
 
 
+def _add_export(sub) -> None:
+    from .io.ros.export import ROS2_DISTROS
+
+    e = sub.add_parser("export", help="write a dataset in another layout")
+    e.add_argument("format", choices=sorted(EXPORTERS))
+    e.add_argument("dir", help="avsim dataset folder")
+    e.add_argument("out", help="output folder")
+    e.add_argument("--format", dest="bag_format", choices=("ros1", "ros2"), default="ros2",
+                   help="rosbag only: ROS 1 .bag or ROS 2 MCAP (default ros2)")
+    e.add_argument("--distro", choices=tuple(ROS2_DISTROS), default=None,
+                   help="rosbag --format ros2 only: the oldest ROS 2 distro whose rosbag2 must read the bags: humble "
+                        "(default; metadata version 8, read by Humble and later) or jazzy (version 9, Jazzy's own)")
+    e.add_argument("--images", choices=("both", "raw", "compressed"), default="both",
+                   help="rosbag only: sensor_msgs/Image, CompressedImage (the JPEG bytes), or both")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    e.add_argument("--no-session-meta", action="store_true",
+                   help="rosbag only: leave out /avsim/session_meta (the simulator's config and truth), so the "
+                        "bag holds only what a real rig records (for avsim fit's recovery check)")
+    e.add_argument("--tight-boxes", action="store_true",
+                   help="kitti/openpcdet: label the trajectory's tight boxes (default: each grown just enough "
+                        "to hold its walker's returns; boxes.csv keeps both)")
+    e.add_argument("--label", choices=("pedestrian", "tight"), default="pedestrian",
+                   help="avpedaware only: the box in gt/ — pedestrian (pelvis-centred, slowly changing size; "
+                        "what avsim train learns) or tight (the body's instantaneous box)")
+    e.add_argument("--clip-s", type=float, default=None,
+                   help="avpedaware only: audio clip length, centred on each sample (default: the whole 0.4 s "
+                        "segment; 0.2 = the released data's clips)")
+    e.add_argument("--clouds", choices=("grid", "returns"), default="grid",
+                   help="avpedaware only: LIDAR .bin files hold the whole organised scan, no returns as zeros "
+                        "(grid: one size, as the released data), or the returns only")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_export)
+
+
 def _ingest(args: argparse.Namespace) -> int:
     from .io.ros import ingest
 
@@ -123,6 +205,19 @@ def _ingest(args: argparse.Namespace) -> int:
                   images=args.images, overwrite=args.overwrite)
     print(f"ingested {args.bag} into {args.out} ({len(data.get('sessions', []))} session)")
     return 0
+
+
+def _add_ingest(sub) -> None:
+    i = sub.add_parser("ingest", help="turn a rig bag (real or exported) into an avsim dataset")
+    i.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder")
+    i.add_argument("out", help="output dataset folder")
+    i.add_argument("--require", default="audio,camera,lidar",
+                   help="streams that must be present (comma-separated; default all three)")
+    i.add_argument("--topic", action="append", default=[], metavar="ROLE=NAME",
+                   help="topic for a role when it differs from the rig's (repeatable)")
+    i.add_argument("--images", choices=("auto", "raw", "compressed"), default="auto")
+    i.add_argument("--overwrite", action="store_true")
+    i.set_defaults(func=_ingest)
 
 
 def _rir(args: argparse.Namespace) -> int:
@@ -141,6 +236,17 @@ def _rir(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_rir(sub) -> None:
+    r = sub.add_parser("rir", help="write the engine's room impulse response (one channel per mic) at a point")
+    r.add_argument("--scene", default="pedaware-lab")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    r.add_argument("--seed", type=int, default=0, help="draws a randomized scene (default 0)")
+    r.add_argument("--source", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                   help="source position, m, world frame")
+    r.add_argument("--out", required=True, help="output WAV (one float channel per mic)")
+    r.set_defaults(func=_rir)
+
+
 def _label(args: argparse.Namespace) -> int:
     from .teacher import check_copy_target, evaluate_teacher, label_dataset, teacher_copy
 
@@ -157,6 +263,17 @@ def _label(args: argparse.Namespace) -> int:
 
         print(json.dumps(evaluate_teacher(Path(args.dir)), indent=1))
     return 0
+
+
+def _add_label(sub) -> None:
+    lb = sub.add_parser("label", help="LIDAR-teacher labels (box, in-view D, mask S) for a dataset")
+    lb.add_argument("dir", help="dataset folder (ingested real data, or generated)")
+    lb.add_argument("--evaluate", action="store_true",
+                    help="also compare the teacher with the exact labels (simulated data)")
+    lb.add_argument("--copy-to", default=None, metavar="OUT",
+                    help="also write a copy (hard links) whose samples carry the teacher's labels, for avsim train")
+    lb.add_argument("--overwrite", action="store_true", help="replace an earlier --copy-to folder")
+    lb.set_defaults(func=_label)
 
 
 def _fit(args: argparse.Namespace) -> int:
@@ -192,96 +309,7 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _scenes(args: argparse.Namespace) -> int:
-    from .config import load_scene
-
-    for name in list_presets():
-        spec = load_scene(name)
-        first = spec.description.strip().splitlines()[0] if spec.description.strip() else ""
-        print(f"{name:20s} {'(randomized) ' if spec.is_random else ''}{first}")
-    return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="avsim", description="Simulate the AV-PedAware rig (a 4-mic cross or any mic array, RGB camera, 64-beam LIDAR) watching people walk; write exact labels; train and evaluate the audio-visual student.")
-    from . import __version__
-    from .io.ros.export import ROS2_DISTROS
-
-    p.add_argument("--version", action="version", version=f"avsim {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
-
-    g = sub.add_parser("generate", help="simulate sessions and write a dataset")
-    g.add_argument("--people", type=int, default=9, help="distinct individuals (default 9)")
-    g.add_argument("--minutes", type=float, default=6.0, help="minutes per session (default 6)")
-    g.add_argument("--out", default="out", help="output folder (default ./out)")
-    g.add_argument("--seed", type=int, default=None, help="root seed (drawn and recorded if omitted)")
-    g.add_argument("--scene", default="pedaware-lab",
-                   help="preset name (see `avsim scenes`) or a path to a .toml scene")
-    g.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override one config field (repeatable)")
-    g.add_argument("--workers", type=int, default=1, help="parallel local processes")
-    g.add_argument("--ray", default=None, metavar="ADDRESS",
-                   help="run sessions on a Ray cluster (or 'local'); the output folder must be shared")
-    g.add_argument("--concurrent", type=int, default=1,
-                   help="people walking at once in each session (default 1, as in the paper)")
-    g.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    g.add_argument("--resume", action="store_true", help="continue an interrupted run")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_generate)
-
-    v = sub.add_parser("preview", help="draw pictures of a generated dataset")
-    v.add_argument("dir", help="dataset folder (or one session folder)")
-    v.add_argument("--out", default=None, help="where the PNGs go (default DIR/preview)")
-    v.add_argument("--html", action="store_true",
-                   help="also write one self-contained HTML page (maps, frames, scans, audio, TDOA)")
-    v.set_defaults(func=_preview)
-
-    c = sub.add_parser("verify", help="check a dataset's files, checksums, shapes and cross-references")
-    c.add_argument("dir")
-    c.add_argument("--quiet", action="store_true", help="no progress bar")
-    c.set_defaults(func=_verify)
-
-    e = sub.add_parser("export", help="write a dataset in another layout")
-    e.add_argument("format", choices=sorted(EXPORTERS))
-    e.add_argument("dir", help="avsim dataset folder")
-    e.add_argument("out", help="output folder")
-    e.add_argument("--format", dest="bag_format", choices=("ros1", "ros2"), default="ros2",
-                   help="rosbag only: ROS 1 .bag or ROS 2 MCAP (default ros2)")
-    e.add_argument("--distro", choices=tuple(ROS2_DISTROS), default=None,
-                   help="rosbag --format ros2 only: the oldest ROS 2 distro whose rosbag2 must read the bags: humble "
-                        "(default; metadata version 8, read by Humble and later) or jazzy (version 9, Jazzy's own)")
-    e.add_argument("--images", choices=("both", "raw", "compressed"), default="both",
-                   help="rosbag only: sensor_msgs/Image, CompressedImage (the JPEG bytes), or both")
-    e.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    e.add_argument("--no-session-meta", action="store_true",
-                   help="rosbag only: leave out /avsim/session_meta (the simulator's config and truth), so the "
-                        "bag holds only what a real rig records (for avsim fit's recovery check)")
-    e.add_argument("--tight-boxes", action="store_true",
-                   help="kitti/openpcdet: label the trajectory's tight boxes (default: each grown just enough "
-                        "to hold its walker's returns; boxes.csv keeps both)")
-    e.add_argument("--label", choices=("pedestrian", "tight"), default="pedestrian",
-                   help="avpedaware only: the box in gt/ — pedestrian (pelvis-centred, slowly changing size; "
-                        "what avsim train learns) or tight (the body's instantaneous box)")
-    e.add_argument("--clip-s", type=float, default=None,
-                   help="avpedaware only: audio clip length, centred on each sample (default: the whole 0.4 s "
-                        "segment; 0.2 = the released data's clips)")
-    e.add_argument("--clouds", choices=("grid", "returns"), default="grid",
-                   help="avpedaware only: LIDAR .bin files hold the whole organised scan, no returns as zeros "
-                        "(grid: one size, as the released data), or the returns only")
-    e.add_argument("--quiet", action="store_true", help="no progress bar")
-    e.set_defaults(func=_export)
-
-    i = sub.add_parser("ingest", help="turn a rig bag (real or exported) into an avsim dataset")
-    i.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder")
-    i.add_argument("out", help="output dataset folder")
-    i.add_argument("--require", default="audio,camera,lidar",
-                   help="streams that must be present (comma-separated; default all three)")
-    i.add_argument("--topic", action="append", default=[], metavar="ROLE=NAME",
-                   help="topic for a role when it differs from the rig's (repeatable)")
-    i.add_argument("--images", choices=("auto", "raw", "compressed"), default="auto")
-    i.add_argument("--overwrite", action="store_true")
-    i.set_defaults(func=_ingest)
-
+def _add_fit(sub) -> None:
     ft = sub.add_parser("fit", help="write a scene preset that imitates a recorded room (LIDAR, audio, camera)")
     ft.add_argument("dir", help="dataset folder: an ingested recording (or a simulated one)")
     ft.add_argument("--out", required=True, help="the scene preset to write (.toml; extends pedaware-lab)")
@@ -300,39 +328,33 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--quiet", action="store_true", help="no progress bar")
     ft.set_defaults(func=_fit)
 
-    r = sub.add_parser("rir", help="write the engine's room impulse response (one channel per mic) at a point")
-    r.add_argument("--scene", default="pedaware-lab")
-    r.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
-    r.add_argument("--seed", type=int, default=0, help="draws a randomized scene (default 0)")
-    r.add_argument("--source", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
-                   help="source position, m, world frame")
-    r.add_argument("--out", required=True, help="output WAV (one float channel per mic)")
-    r.set_defaults(func=_rir)
 
-    lb = sub.add_parser("label", help="LIDAR-teacher labels (box, in-view D, mask S) for a dataset")
-    lb.add_argument("dir", help="dataset folder (ingested real data, or generated)")
-    lb.add_argument("--evaluate", action="store_true",
-                    help="also compare the teacher with the exact labels (simulated data)")
-    lb.add_argument("--copy-to", default=None, metavar="OUT",
-                    help="also write a copy (hard links) whose samples carry the teacher's labels, for avsim train")
-    lb.add_argument("--overwrite", action="store_true", help="replace an earlier --copy-to folder")
-    lb.set_defaults(func=_label)
+def _scenes(args: argparse.Namespace) -> int:
+    from .config import load_scene
 
-    from .train.cli import add_parsers as add_train_parsers
+    for name in list_presets():
+        spec = load_scene(name)
+        first = spec.description.strip().splitlines()[0] if spec.description.strip() else ""
+        print(f"{name:20s} {'(randomized) ' if spec.is_random else ''}{first}")
+    return 0
 
-    add_train_parsers(sub)
 
-    f = sub.add_parser("footsteps", help="the footstep gallery: each preset's dry steps as WAV, its octave spectra")
-    f.add_argument("--out", required=True, help="output folder")
-    f.add_argument("--preset", action="append", default=[], metavar="FOOTWEAR_FLOOR",
-                   help="e.g. sneaker_wood (repeatable; default: all nine)")
-    f.add_argument("--level-db", type=float, default=62.0, help="heel level, dB SPL at 1 m (default 62)")
-    f.add_argument("--seed", type=int, default=0)
-    f.add_argument("--overwrite", action="store_true", help="replace an earlier gallery in --out")
-    f.set_defaults(func=_footsteps)
-
+def _add_scenes(sub) -> None:
     s = sub.add_parser("scenes", help="list the scene presets")
     s.set_defaults(func=_scenes)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="avsim", description="Simulate the AV-PedAware rig (a 4-mic cross or any mic array, RGB camera, 64-beam LIDAR) watching people walk; write exact labels; train and evaluate the audio-visual student.")
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"avsim {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    from .train.cli import add_parsers as add_train_parsers
+
+    for add in (_add_generate, _add_preview, _add_verify, _add_export, _add_ingest, _add_fit, _add_rir, _add_label,
+                add_train_parsers, _add_footsteps, _add_scenes):  # each command's flags beside its handler
+        add(sub)
     return p
 
 
