@@ -83,29 +83,13 @@ def gcc_phat_tdoa(signals, fs_hz: float, mic_positions_m=None, *, max_tau_s=None
     peak : same shape (only if ``return_peak``).
     """
     x = np.atleast_2d(np.asarray(signals, dtype=float))
-    n_m, n = x.shape
-    pairs = mic_pairs(n_m) if pairs is None else tuple(map(tuple, pairs))
-    lim = np.full(len(pairs), np.inf)
-    if mic_positions_m is not None:
-        pos = np.asarray(mic_positions_m, float)
-        lim = np.array([np.linalg.norm(pos[i] - pos[j]) / c_mps for i, j in pairs])
-    if max_tau_s is not None:
-        lim = np.minimum(lim, np.broadcast_to(np.asarray(max_tau_s, float), lim.shape))
-    if not np.all(np.isfinite(lim)):
-        raise ValueError("gcc_phat_tdoa: give mic_positions_m or max_tau_s to limit the lag")
+    pairs = mic_pairs(len(x)) if pairs is None else tuple(map(tuple, pairs))
+    lim = _lag_limits(pairs, mic_positions_m, max_tau_s, c_mps)
     if onsets_s is None:
         segs = x[None]
     else:
         pre, post = window_s if window_s is not None else (0.001, float(lim.max()) + 0.0045)
-        a = int(round(pre * fs_hz))
-        L = a + int(round(post * fs_hz))
-        on = np.round(np.atleast_1d(np.asarray(onsets_s, float)) * fs_hz).astype(int)
-        segs = np.zeros((len(on), n_m, L))
-        for e, k in enumerate(on):
-            s0, s1 = k - a, k - a + L
-            lo, hi = max(0, s0), min(n, s1)
-            if hi > lo:
-                segs[e, :, lo - s0: hi - s0] = x[:, lo:hi]
+        segs = _event_windows(x, np.atleast_1d(np.asarray(onsets_s, float)), pre, post, fs_hz)
     L = segs.shape[-1]
     segs = segs * _taper(L, int(round(taper_s * fs_hz)))
     n_fft = 1 << int(math.ceil(math.log2(2 * L)))
@@ -123,19 +107,50 @@ def gcc_phat_tdoa(signals, fs_hz: float, mic_positions_m=None, *, max_tau_s=None
         cc = np.fft.irfft(r, n_up, axis=-1) * (n_up / max(mask.sum() * 2, 1))
         k_max = int(math.floor(lim[p] * fs_hz * upsample))
         lags = np.arange(-k_max, k_max + 1)
-        vals = cc[:, lags % n_up]  # (E, 2k+1)
-        best: np.ndarray = np.argmax(vals, axis=1)
-        shift = np.zeros(len(segs))
-        inner = (best > 0) & (best < len(lags) - 1)
-        hits = np.nonzero(inner)[0]
-        y0, y1, y2 = vals[hits, best[hits] - 1], vals[hits, best[hits]], vals[hits, best[hits] + 1]
-        den = y0 - 2 * y1 + y2
-        shift[hits] = np.where(np.abs(den) > 0, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
+        best, shift, peak[:, p] = _parabolic_peak(cc[:, lags % n_up])  # (E, 2k+1) lags of each event
         out[:, p] = (lags[best] + shift) / (fs_hz * upsample)
-        peak[:, p] = vals[np.arange(len(segs)), best]
     if onsets_s is None:
         out, peak = out[0], peak[0]
     return (out, peak) if return_peak else out
+
+
+def _lag_limits(pairs, mic_positions_m, max_tau_s, c_mps: float) -> np.ndarray:
+    """(P,) s: each pair's largest possible lag, ``|p_i − p_j| / c`` and/or ``max_tau_s``, whichever is less."""
+    lim = np.full(len(pairs), np.inf)
+    if mic_positions_m is not None:
+        pos = np.asarray(mic_positions_m, float)
+        lim = np.array([np.linalg.norm(pos[i] - pos[j]) / c_mps for i, j in pairs])
+    if max_tau_s is not None:
+        lim = np.minimum(lim, np.broadcast_to(np.asarray(max_tau_s, float), lim.shape))
+    if not np.all(np.isfinite(lim)):
+        raise ValueError("gcc_phat_tdoa: give mic_positions_m or max_tau_s to limit the lag")
+    return lim
+
+
+def _event_windows(x: np.ndarray, onsets_s: np.ndarray, pre_s: float, post_s: float, fs_hz: float) -> np.ndarray:
+    """(E, M, L): the samples from ``onset − pre_s`` to ``onset + post_s`` of every mic, zeros past the ends."""
+    n = x.shape[1]
+    a = int(round(pre_s * fs_hz))
+    L = a + int(round(post_s * fs_hz))
+    segs = np.zeros((len(onsets_s), len(x), L))
+    for e, k in enumerate(np.round(onsets_s * fs_hz).astype(int)):
+        s0 = k - a
+        lo, hi = max(0, s0), min(n, s0 + L)
+        if hi > lo:
+            segs[e, :, lo - s0: hi - s0] = x[:, lo:hi]
+    return segs
+
+
+def _parabolic_peak(vals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each row's maximum: its index, the sub-index shift of the parabola through the top three points (0 at
+    the row's ends) and its height."""
+    best = np.argmax(vals, axis=1)
+    shift = np.zeros(len(vals))
+    hits = np.nonzero((best > 0) & (best < vals.shape[1] - 1))[0]
+    y0, y1, y2 = vals[hits, best[hits] - 1], vals[hits, best[hits]], vals[hits, best[hits] + 1]
+    den = y0 - 2 * y1 + y2
+    shift[hits] = np.where(np.abs(den) > 0, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
+    return best, shift, vals[np.arange(len(vals)), best]
 
 
 def mel_filterbank(fs_hz: float, n_fft: int, n_mels: int, fmin_hz: float = 0.0,
