@@ -436,43 +436,6 @@ def test_corner_loss_is_the_corners_mean_squared_distance_in_metres():
     assert np.allclose(box_corners(boxes).numpy(), corners_np(boxes.numpy()), atol=1e-12)
 
 
-def test_visual_box_loss_is_the_fusion_at_full_confidence_over_light_in_view_samples():
-    """``lambda_vis``: ``box_visual`` is what the network predicts when D̂ = 1 (the fused feature is the
-    visual one); its loss is the box loss over the light in-view samples only (out of view or dark the
-    image cannot show the box), zero when the batch has none, added λ-weighted to the total but not to the
-    paper's Lt; and its gradient reaches the visual branch, never the audio branch."""
-    from avsim.train.losses import student_loss
-    from avsim.train.models import build_model
-
-    m = build_model(_tiny_cfg("avpedaware", dropout=0.0, finetune_backbone=True)).eval()
-    batch = {"spec": torch.randn(4, 4, 32, 24), "image": torch.randn(4, 3, 64, 64)}
-    with torch.no_grad():
-        m.detect[-1].weight.zero_()
-        m.detect[-1].bias.fill_(60.0)
-        out = m(batch)
-    assert torch.allclose(out["box"], out["box_visual"], atol=1e-5)
-    assert build_model(_tiny_cfg("visualnet")).eval()(batch)["box_visual"] is None  # no fusion, nothing to add
-
-    gt = torch.zeros(4, 7, dtype=torch.float64)
-    err = torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=torch.float64)
-    fake = {"box": gt.clone(), "box_visual": gt + err[:, None], "d_logit": torch.zeros(4, dtype=torch.float64),
-            "score_logit": torch.zeros(4, dtype=torch.float64)}
-    labels = {"box": gt, "d": torch.tensor([1.0, 1.0, 0.0, 1.0]), "dark": torch.tensor([False, True, False, False])}
-    got = student_loss(fake, labels, box_loss="mse", lambda_vis=2.0)
-    assert float(got["vis"]) == pytest.approx((0.1 ** 2 + 0.4 ** 2) / 2, rel=1e-9)  # samples 0 and 3 only
-    assert float(got["total"] - got["paper"] - got["score"]) == pytest.approx(2 * float(got["vis"]), rel=1e-9)
-    none_seen = dict(labels, d=torch.tensor([0.0, 1.0, 0.0, 0.0]))
-    assert float(student_loss(fake, none_seen, lambda_vis=2.0)["vis"]) == 0.0
-    assert float(student_loss(fake, labels)["vis"]) == 0.0  # off by default: the paper's loss
-
-    m.train()
-    out = m(batch)
-    labels = {"box": torch.randn(4, 7), "d": torch.ones(4), "dark": torch.zeros(4, dtype=torch.bool)}
-    student_loss(out, labels, box_loss="corners", lambda_vis=1.0)["vis"].backward()
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.visual.parameters())
-    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in m.audio.parameters())
-
-
 def test_scaled_box_regression_starts_at_the_targets_mean_and_is_kept_in_the_checkpoint(student_data, tmp_path):
     """The spread and mean come from the training targets (the yaw's circular); the box head predicts
     standardised values, so a head that outputs zeros predicts the mean box; training with --box-loss scaled
@@ -540,6 +503,38 @@ def test_resumed_training_equals_an_uninterrupted_run(student_data, tmp_path):
     for k, v in whole["ema_state_dict"].items():
         assert torch.equal(v, part["ema_state_dict"][k]), k
     assert int(whole["ema_state_dict"]["n_averaged"]) >= 3  # one update per optimiser step
+
+
+def test_visual_lr_puts_the_visual_branch_and_the_detector_in_their_own_group(student_data, tmp_path):
+    """--visual-lr: the backbone, the visual branch and the D̂ head (and nothing else) learn at their own peak
+    rate; the schedule scales both groups alike (a constant schedule ends each at its peak); a model without a
+    visual branch has one group; resuming with the other grouping is refused by name, leaving the run as it was."""
+    from avsim.train.loop import parameter_groups
+    from avsim.train.models import build_model, trainable_parameters
+
+    model = build_model(_tiny_cfg("avpedaware", finetune_backbone=True))
+    rest, visual = parameter_groups(model, 1e-3, 1e-4)
+    assert (rest["peak_lr"], visual["peak_lr"]) == (1e-3, 1e-4)
+    ids = lambda ps: {id(q) for q in ps}  # noqa: E731
+    want = ids([*model.visual.parameters(), *model.detect.parameters()])
+    assert ids(visual["params"]) == want and not ids(rest["params"]) & want
+    assert ids(rest["params"]) | want == ids(trainable_parameters(model))
+    assert ids(model.visual.backbone.parameters()) <= ids(visual["params"])
+    assert not ids(model.audio.parameters()) & ids(visual["params"])
+    assert len(parameter_groups(build_model(_tiny_cfg("audionet")), 1e-3, 1e-4)) == 1
+
+    common = ["--data", str(student_data), "--settings", "tiny", "--model", "avpedaware", "--quiet", "--threads", "1",
+              "--schedule", "constant", "--lr", "2e-3"]
+    p = _cli("train", *common, "--visual-lr", "5e-5", "--epochs", "1", "--out", str(tmp_path / "v"))
+    assert p.returncode == 0, p.stderr
+    ck = torch.load(tmp_path / "v" / "last.pt", weights_only=True)
+    assert [g["lr"] for g in ck["optimizer"]["param_groups"]] == [2e-3, 5e-5]
+    assert ck["train_config"]["visual_lr"] == 5e-5
+    p = _cli("train", *common, "--epochs", "2", "--resume", "--out", str(tmp_path / "v"))
+    assert p.returncode == 2 and "--visual-lr" in p.stderr
+    assert torch.load(tmp_path / "v" / "last.pt", weights_only=True)["epoch"] == 1
+    p = _cli("train", *common, "--visual-lr", "0", "--out", str(tmp_path / "bad"))
+    assert p.returncode == 2 and "--visual-lr" in p.stderr and not (tmp_path / "bad").exists()
 
 
 def test_moving_average_of_the_weights_follows_its_recursion():

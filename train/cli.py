@@ -55,6 +55,8 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
     t.add_argument("--epochs", type=int, default=None)
     t.add_argument("--batch-size", type=int, default=None)
     t.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    t.add_argument("--visual-lr", type=float, default=None,
+                   help="peak learning rate of the visual branch and the D̂ head (default: the setting's, else --lr)")
     t.add_argument("--schedule", choices=SCHEDULES, default=None,
                    help="constant (the paper's) or cosine (linear warm-up, cosine decay)")
     t.add_argument("--warmup-epochs", type=float, default=None)
@@ -66,10 +68,6 @@ def add_train_arguments(t: argparse.ArgumentParser) -> None:
                    help="bfloat16 autocast on a GPU (the paper setting's default there)")
     t.add_argument("--lambda-det", type=float, default=0.3, help="λ1, weight of the in-view loss Ld")
     t.add_argument("--lambda-seg", type=float, default=0.3, help="λ2, weight of the segmentation loss Ls")
-    t.add_argument("--lambda-vis", type=float, default=None,
-                   help="AV-PedAware (not the paper's): weight of the box loss on the visual feature alone over the "
-                        "light in-view samples, which keeps a from-scratch backbone learning (0: off); default: "
-                        "the setting's")
     t.add_argument("--box-loss", choices=BOX_LOSSES, default=None,
                    help="mse (the paper's), l1 (the released code's), scaled (MSE of standardised box values, "
                         "the yaw's error wrapped) or corners (mean squared distance of the 8 corners, m², centre, "
@@ -142,7 +140,7 @@ def config_from_args(args: argparse.Namespace):
                  "backbone_weights", "finetune_backbone"), "model", ModelConfig)
     if args.weights:
         over["backbone_weights"] = args.weights
-    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp", "ema", "box_loss", "lambda_vis"),
+    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp", "ema", "box_loss", "visual_lr"),
                     "train",
                     TrainConfig)
     for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536)):
@@ -152,14 +150,13 @@ def config_from_args(args: argparse.Namespace):
                             ("kernels", over["kernels"], 1, 1024), ("feature_dim", over["feature_dim"], 8, 8192)):
         if not lo <= v <= hi:
             raise ConfigError(f"--{name.replace('_', '-')}: {v} is outside {lo} … {hi}")
-    if not train_kw["lr"] > 0:
-        raise ConfigError(f"--lr: {train_kw['lr']} must be positive")
+    for name in ("lr", "visual_lr"):
+        if train_kw[name] is not None and not train_kw[name] > 0:
+            raise ConfigError(f"--{name.replace('_', '-')}: {train_kw[name]} must be positive")
     if not 0 <= train_kw["warmup_epochs"] <= train_kw["epochs"]:
         raise ConfigError(f"--warmup-epochs: {train_kw['warmup_epochs']} is outside 0 … --epochs")
     if not (train_kw["ema"] == 0 or 0 < train_kw["ema"] < 1):
         raise ConfigError(f"--ema: {train_kw['ema']} is not 0 (none) or a decay in (0, 1), e.g. 0.998")
-    if not train_kw["lambda_vis"] >= 0:
-        raise ConfigError(f"--lambda-vis: {train_kw['lambda_vis']} must be ≥ 0")
     if not args.weight_decay >= 0:
         raise ConfigError(f"--weight-decay: {args.weight_decay} must be ≥ 0")
     if not 0 <= args.dark_prob <= 1:

@@ -39,6 +39,7 @@ class TrainConfig:
     epochs: int = 50
     batch_size: int = 16
     lr: float = 1e-4
+    visual_lr: float | None = None       # peak learning rate of the visual branch and the D̂ head (None: lr)
     schedule: str = "constant"           # "constant" (the paper's) | "cosine": linear warm-up, cosine decay
     warmup_epochs: float = 0.0           # cosine: epochs of linear warm-up from lr / 10
     weight_decay: float = 0.0            # AdamW's decoupled weight decay (0: plain Adam, the paper's)
@@ -47,7 +48,6 @@ class TrainConfig:
     amp: bool = False                    # bfloat16 autocast on a GPU (ignored on a CPU)
     lambda_det: float = 0.3
     lambda_seg: float = 0.3
-    lambda_vis: float = 0.0              # AV-PedAware: box loss on the visual feature alone (0: the paper's)
     box_loss: str = "mse"                # "mse" (the paper's) | "l1" (the released code's) | "scaled":
                                          # standardised box values (their spread over the training targets)
                                          # | "corners": mean squared corner distance (m², disentangled)
@@ -94,6 +94,20 @@ def lr_factor(schedule: str, step: int, total: int, warmup: int = 0) -> float:
         return 0.1 + 0.9 * step / warmup
     frac = min(1.0, (step - warmup) / max(1, total - warmup))
     return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * frac))
+
+
+def parameter_groups(model, lr: float, visual_lr: float | None = None) -> list[dict]:
+    """Adam's parameter groups, each with its ``peak_lr`` (the schedule scales it): the trainable parameters
+    at ``lr``, or with ``visual_lr`` the visual branch (backbone included) and the D̂ head at ``visual_lr``
+    and the rest at ``lr``. A backbone trained from scratch at 1e-3 stalls for epochs before it tells
+    images apart (its D̂ at the in-view prior), at 1e-4 it starts at once, while the audio branch and the
+    box head learn fastest at 1e-3 (``train/experiments/visual_lr_*.md``)."""
+    params = trainable_parameters(model)
+    if visual_lr is None or model.visual is None:
+        return [{"params": params, "peak_lr": lr}]
+    visual = {id(p) for m in (model.visual, model.detect) for p in m.parameters()}
+    return [{"params": [p for p in params if id(p) not in visual], "peak_lr": lr},
+            {"params": [p for p in params if id(p) in visual], "peak_lr": visual_lr}]
 
 
 def pick_device(name: str = "auto") -> torch.device:
@@ -303,11 +317,16 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             val_ds.cache = cache
 
     # --- optimiser ---------------------------------------------------------------------------------
-    params = trainable_parameters(model)
-    opt = (torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay) if tc.weight_decay > 0
-           else torch.optim.Adam(params, lr=tc.lr))
+    groups = parameter_groups(model, tc.lr, tc.visual_lr)
+    opt = (torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay) if tc.weight_decay > 0
+           else torch.optim.Adam(groups, lr=tc.lr))
     if ck is not None and "optimizer" in ck:
+        if len(ck["optimizer"]["param_groups"]) != len(groups):
+            raise ConfigError(f"--resume: {last} was trained with{'out' if len(groups) > 1 else ''} --visual-lr; "
+                              "resume it with the flags it was started with")
         opt.load_state_dict(ck["optimizer"])
+        for group, mine in zip(opt.param_groups, groups):  # a checkpoint from before peak_lr has none
+            group["peak_lr"] = mine["peak_lr"]
     net = model
     if ddp:
         net = torch.nn.parallel.DistributedDataParallel(
@@ -321,8 +340,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                                          sampler=sampler, generator=g, num_workers=tc.workers,
                                          drop_last=len(train_ds) > tc.batch_size,
                                          pin_memory=device.type == "cuda")
-    loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "lambda_vis": tc.lambda_vis,
-               "box_loss": tc.box_loss,
+    loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "box_loss": tc.box_loss,
                "seg_class_weights": tc.seg_class_weights, "box_scale": model.box_scale}
     amp = bool(tc.amp and device.type == "cuda")
     total_steps = tc.epochs * len(loader)
@@ -343,7 +361,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             task = bar.add_task(f"epoch {epoch + 1}/{tc.epochs}", total=len(loader), info="") if bar else None
             for step, batch in enumerate(loader, start=epoch * len(loader)):
                 for group in opt.param_groups:
-                    group["lr"] = tc.lr * lr_factor(tc.schedule, step, total_steps, warmup_steps)
+                    group["lr"] = group["peak_lr"] * lr_factor(tc.schedule, step, total_steps, warmup_steps)
                 batch = to_device(batch, device)
                 with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
                     outd = net(batch)
@@ -393,7 +411,7 @@ def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> di
         losses = student_loss(outd, batch, **loss_kw)
         b = len(batch["box"])
         n += b
-        for k in ("paper", "box", "det", "seg", "vis"):
+        for k in ("paper", "box", "det", "seg"):
             sums[k] = sums.get(k, 0.0) + float(losses[k]) * b
         err += float((outd["box"][:, :2] - batch["box"][:, :2]).norm(dim=1).sum())
     return {**{f"val_{k}": v / n for k, v in sums.items()}, "val_centre_err_m": err / n}

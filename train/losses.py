@@ -10,11 +10,6 @@
 * Ld — binary cross-entropy of D̂ against the in-view label D (models with a visual branch).
 * Ls — pixel cross-entropy of the 2-class segmentation against the person mask S (optional class
   weights; the released code used [1, 3]).
-* vis (not the paper's; ``lambda_vis``, 0 = off) — the box loss of AV-PedAware's box head applied to the
-  visual feature alone, over the light in-view samples: the fusion at D̂ = 1. A backbone trained from
-  scratch otherwise gets its only direct signal from Ld; without it the corner loss silenced the visual
-  branch in every seed (its output constant over images, D̂ the in-view prior for every sample;
-  ``train/experiments/visual_aux_*.md``).
 * score — BCE of the score head against ``exp(-d²/(2σ²))`` with d the detached horizontal centre error
   (m), σ = ``score_sigma_m``. The head sees a detached feature, so this term trains only the head and
   leaves the paper's network unchanged; it gives AP a per-prediction confidence to rank by.
@@ -77,12 +72,10 @@ def box_regression(pred: torch.Tensor, true: torch.Tensor, box_loss: str = "mse"
 
 
 def student_loss(out: dict, batch: dict, *, lambda_det: float = 0.3, lambda_seg: float = 0.3,
-                 lambda_vis: float = 0.0, box_loss: str = "mse", seg_class_weights=None,
-                 score_sigma_m: float = 0.3, box_scale: torch.Tensor | None = None) -> dict:
-    """Returns {"total": the tensor to back-propagate, "paper": Lt, "box", "det", "seg", "vis", "score"};
-    ``box_scale`` (7,): the spreads ``box_loss="scaled"`` divides by; ``lambda_vis`` weighs "vis", the
-    box loss of the box head on the visual feature alone (``out["box_visual"]``) over the batch's light
-    in-view samples (0: the paper's loss)."""
+                 box_loss: str = "mse", seg_class_weights=None, score_sigma_m: float = 0.3,
+                 box_scale: torch.Tensor | None = None) -> dict:
+    """Returns {"total": the tensor to back-propagate, "paper": Lt, "box", "det", "seg", "score"};
+    ``box_scale`` (7,): the spreads ``box_loss="scaled"`` divides by."""
     box = batch["box"]
     lr = box_regression(out["box"], box, box_loss, box_scale)
     zero = lr.new_zeros(())
@@ -93,15 +86,9 @@ def student_loss(out: dict, batch: dict, *, lambda_det: float = 0.3, lambda_seg:
         w = (torch.as_tensor(seg_class_weights, dtype=out["seg"].dtype, device=out["seg"].device)
              if seg_class_weights is not None else None)
         ls = F.cross_entropy(out["seg"], batch["mask"], weight=w)
-    lv = zero
-    if lambda_vis and out.get("box_visual") is not None:
-        seen = batch["d"].bool() & ~batch["dark"].bool()
-        if seen.any():
-            lv = box_regression(out["box_visual"][seen], box[seen], box_loss, box_scale)
     paper = lr + lambda_det * ld + lambda_seg * ls
     with torch.no_grad():
         err2 = ((out["box"][:, :2] - box[:, :2]) ** 2).sum(1)
         target = torch.exp(-err2 / (2 * score_sigma_m ** 2))
     lsc = F.binary_cross_entropy_with_logits(out["score_logit"], target)
-    return {"total": paper + lambda_vis * lv + lsc, "paper": paper, "box": lr, "det": ld, "seg": ls,
-            "vis": lv, "score": lsc}
+    return {"total": paper + lsc, "paper": paper, "box": lr, "det": ld, "seg": ls, "score": lsc}

@@ -9,9 +9,7 @@ Inputs (a batch dict, see :mod:`avsim.train.data`):
 
 Outputs (a dict): ``box`` (B, 7) — x, y, z, l, w, h (m, LIDAR frame), yaw (rad) (with ``box_scale`` the
 head's outputs are standardised values, mapped back here); ``d_logit`` (B,) —
-logit of D̂, the in-view confidence (None for models without a visual branch); ``box_visual`` (B, 7) —
-AV-PedAware's box head on the visual feature alone (None for the others; trained only with
-``lambda_vis``, see :mod:`avsim.train.losses`); ``seg`` (B, 2, S, S)
+logit of D̂, the in-view confidence (None for models without a visual branch); ``seg`` (B, 2, S, S)
 — segmentation logits (None without the auxiliary head); ``score_logit`` (B,) — logit of the box's
 confidence used to rank predictions for AP (a small head on the *detached* final feature, so it does
 not change what the paper's network learns; see :mod:`avsim.train.losses`).
@@ -386,10 +384,6 @@ class Student(nn.Module):
         self.score = nn.Sequential(nn.Linear(d, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
         self.seg = SegHead(cfg) if cfg.uses_seg else None
 
-    def _box(self, f):
-        box = self.box(f)
-        return box if self.box_scale is None else self.box_mean + self.box_scale * box
-
     def forward(self, batch: dict) -> dict:
         a = self.audio(batch["spec"]) if self.audio is not None else None
         v = self.visual(batch) if self.visual is not None else None
@@ -402,10 +396,10 @@ class Student(nn.Module):
                 f = self.fuse(torch.cat([a, v], 1))
         else:
             f = a if a is not None else v
-        box = self._box(f)
-        # the box head on the visual feature alone (the fusion at D̂ = 1): what ``lambda_vis`` trains
-        box_visual = self._box(v) if a is not None and v is not None else None
-        return {"box": box, "box_visual": box_visual, "d_logit": d_logit,
+        box = self.box(f)
+        if self.box_scale is not None:
+            box = self.box_mean + self.box_scale * box
+        return {"box": box, "d_logit": d_logit,
                 "seg": self.seg(a) if self.seg is not None else None,
                 "score_logit": self.score(f.detach()).squeeze(1)}
 

@@ -65,8 +65,8 @@ SETTINGS: dict[str, dict[str, dict]] = {
 SETTINGS["cpu-scaled"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu"]["train"], "box_loss": "scaled"}}
 # the ``cpu`` setting with the corner loss (``--box-loss corners``): train/experiments/box_loss_2026-12-24.md
 SETTINGS["cpu-corners"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu"]["train"], "box_loss": "corners"}}
-# cpu-corners with AV-PedAware's visual feature trained on its own box as well (--lambda-vis 1)
-SETTINGS["cpu-corners-vis"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu-corners"]["train"], "lambda_vis": 1.0}}
+# cpu-corners with the visual branch and D̂ head at 1e-4 (--visual-lr): train/experiments/visual_lr_*.md
+SETTINGS["cpu-corners-vlr"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu-corners"]["train"], "visual_lr": 1e-4}}
 
 
 def settings(name: str) -> dict[str, dict]:
