@@ -515,7 +515,10 @@ def test_visual_lr_puts_the_visual_branch_and_the_detector_in_their_own_group(st
     model = build_model(_tiny_cfg("avpedaware", finetune_backbone=True))
     rest, visual = parameter_groups(model, 1e-3, 1e-4)
     assert (rest["peak_lr"], visual["peak_lr"]) == (1e-3, 1e-4)
-    ids = lambda ps: {id(q) for q in ps}  # noqa: E731
+
+    def ids(params) -> set[int]:
+        return {id(q) for q in params}
+
     want = ids([*model.visual.parameters(), *model.detect.parameters()])
     assert ids(visual["params"]) == want and not ids(rest["params"]) & want
     assert ids(rest["params"]) | want == ids(trainable_parameters(model))
