@@ -204,6 +204,139 @@ def to_device(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
 
 
+@dataclass
+class _Start:
+    """Where a run starts: its configs and the checkpoint it continues (``resumed``: its own configs, epoch and
+    history) or starts its weights from (``init``)."""
+
+    mcfg: ModelConfig
+    dcfg: DataConfig
+    epoch: int = 0
+    history: list = field(default_factory=list)
+    resumed: dict | None = None
+    init: dict | None = None
+
+
+def _start(tc: TrainConfig, last: Path) -> _Start:
+    """The configs: a resumed run's own, else the config's; an ``init`` checkpoint's spectrogram (and, with
+    the same input, GCC) standardisation unless the config has its own."""
+    if tc.box_loss not in BOX_LOSSES:
+        raise ConfigError(f"box_loss: {tc.box_loss!r} is not one of {', '.join(BOX_LOSSES)}")
+    if tc.resume:
+        if not last.is_file():
+            raise ConfigError(f"--resume: {last} does not exist")
+        ck = load_checkpoint(last)
+        return _Start(ModelConfig.from_dict(ck["model_config"]), data_config_from(ck["data_config"]),
+                      int(ck["epoch"]), list(ck.get("history", [])), resumed=ck)
+    start = _Start(tc.model, data_config_for(tc.model, tc.data_cfg))
+    if tc.init:
+        start.init = load_checkpoint(tc.init)
+        if start.dcfg.spec_mean_db is None:
+            src, own = data_config_from(start.init["data_config"]), start.dcfg
+            same = src.gcc == own.gcc
+            start.dcfg = dataclasses.replace(own, spec_mean_db=src.spec_mean_db, spec_std_db=src.spec_std_db,
+                                             gcc_mean=src.gcc_mean if same else None,
+                                             gcc_std=src.gcc_std if same else None)
+    return start
+
+
+def _datasets(tc: TrainConfig, start: _Start) -> tuple[AVSamples, AVSamples | None, ModelConfig, DataConfig]:
+    """(train set, val set or None, model config, data config), the configs completed from the training data:
+    its mics, the spectrogram and GCC standardisation, the box standardisation (``box_loss="scaled"``, or the
+    ``init`` checkpoint's, whose box head needs it)."""
+    mcfg, dcfg = start.mcfg, start.dcfg
+    need_img, need_mask = mcfg.uses_image, mcfg.uses_seg
+    train_ds = AVSamples(Path(tc.data), "train", dcfg, need_image=need_img, need_mask=need_mask, augment=True,
+                         seed=tc.seed, max_samples=tc.max_samples, sessions=tc.sessions)
+    dcfg = train_ds.cfg  # the mics resolved against the data: () becomes every mic of the array
+    mcfg = dataclasses.replace(mcfg, mics=dcfg.mics)
+    if dcfg.spec_mean_db is None:
+        m, s = train_ds.spec_stats()
+        dcfg = dataclasses.replace(dcfg, spec_mean_db=m, spec_std_db=s)
+        train_ds.cfg = dcfg
+    src = ModelConfig.from_dict(start.init["model_config"]) if start.init is not None else None
+    if src is not None and src.box_scale and not mcfg.box_scale:
+        mcfg = dataclasses.replace(mcfg, box_mean=src.box_mean, box_scale=src.box_scale)
+    if tc.box_loss == "scaled" and not mcfg.box_scale:
+        bm, bs = train_ds.box_stats()
+        mcfg = dataclasses.replace(mcfg, box_mean=tuple(bm), box_scale=tuple(bs))
+    if dcfg.gcc and dcfg.gcc_mean is None:
+        gm, gs = train_ds.gcc_stats()
+        dcfg = dataclasses.replace(dcfg, gcc_mean=gm, gcc_std=gs)
+        train_ds.cfg = dcfg
+    val_ds = None
+    if tc.val:
+        try:
+            val_ds = AVSamples(train_ds.ds, "val", dcfg, need_image=need_img, need_mask=need_mask,
+                               max_samples=tc.max_samples, sessions=tc.sessions)
+        except ConfigError:
+            val_ds = None
+    return train_ds, val_ds, mcfg, dcfg
+
+
+def _model(tc: TrainConfig, start: _Start, mcfg: ModelConfig, device, log):
+    """(model on ``device``, its moving average or None): the resumed run's weights, or the ``init``
+    checkpoint's tensors that fit, or a new model (``mcfg``'s backbone weights)."""
+    reuse = start.resumed is not None or start.init is not None
+    model = build_model(dataclasses.replace(mcfg, backbone_weights="none") if reuse else mcfg)
+    if start.resumed is not None:
+        model.load_state_dict(start.resumed["state_dict"])
+    elif start.init is not None:
+        own = model.state_dict()
+        src = {k: v for k, v in checkpoint_weights(start.init).items() if k in own and own[k].shape == v.shape}
+        model.load_state_dict(src, strict=False)
+        log(f"--init: {len(src)}/{len(own)} tensors from {tc.init}")
+    model.to(device)
+    ema = moving_average(model, tc.ema) if tc.ema else None
+    if ema is not None and start.resumed is not None and "ema_state_dict" in start.resumed:
+        ema.load_state_dict(start.resumed["ema_state_dict"])
+    return model, ema
+
+
+def _fill_features(tc: TrainConfig, mcfg: ModelConfig, model, train_ds: AVSamples, val_ds: AVSamples | None,
+                   device, show: bool, rank: int, ddp: bool) -> None:
+    """A frozen backbone's outputs cached for every training image at each darkening level (and the val images
+    light and at the evaluation's darkness), and both datasets reading them; nothing for a trained backbone."""
+    cache = make_cache(tc, mcfg, Path(tc.data), model.visual.backbone if mcfg.uses_image else None)
+    if cache is None:
+        return
+    from .features import fill_cache
+
+    train_ds.cache = cache
+    levels = sorted({1.0, *map(float, train_ds.cfg.dark_levels)}, reverse=True)
+    bar = _progress_bar(show)
+    task = None
+    if bar:
+        bar.start()
+        task = bar.add_task("backbone features", total=None, info="")
+    cb = (lambda d, n: bar.update(task, completed=d, total=n)) if bar else None
+    if rank == 0:
+        fill_cache([train_ds], model.visual.backbone, cache, levels, device=device, progress=cb)
+        if val_ds is not None:
+            fill_cache([val_ds], model.visual.backbone, cache, [1.0, tc.eval_dark_factor], device=device, progress=cb)
+    if bar:
+        bar.stop()
+    if ddp:
+        torch.distributed.barrier()
+    if val_ds is not None:
+        val_ds.cache = cache
+
+
+def _optimizer(tc: TrainConfig, model, resumed: dict | None, last: Path):
+    """Adam (AdamW with weight decay) over :func:`parameter_groups`; a resumed run's state put back."""
+    groups = parameter_groups(model, tc.lr, tc.visual_lr)
+    opt = (torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay) if tc.weight_decay > 0
+           else torch.optim.Adam(groups, lr=tc.lr))
+    if resumed is not None and "optimizer" in resumed:
+        if len(resumed["optimizer"]["param_groups"]) != len(groups):
+            raise ConfigError(f"--resume: {last} was trained with{'out' if len(groups) > 1 else ''} --visual-lr; "
+                              "resume it with the flags it was started with")
+        opt.load_state_dict(resumed["optimizer"])
+        for group, mine in zip(opt.param_groups, groups):  # a checkpoint from before peak_lr has none
+            group["peak_lr"] = mine["peak_lr"]
+    return opt
+
+
 def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     """Train one student; returns {"checkpoint": path, "history": [per-epoch dicts]}."""
     # --- devices, processes, seeds -------------------------------------------------------------
@@ -223,110 +356,15 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             torch.cuda.set_device(device)
     torch.manual_seed(tc.seed + rank)
     out = Path(tc.out)
-    root = Path(tc.data)
-
-    # --- configs (a resumed run continues with its own) -----------------------------------------
-    if tc.box_loss not in BOX_LOSSES:
-        raise ConfigError(f"box_loss: {tc.box_loss!r} is not one of {', '.join(BOX_LOSSES)}")
-    start_epoch, history, ck = 0, [], None
     last = out / "last.pt"
-    if tc.resume:
-        if not last.is_file():
-            raise ConfigError(f"--resume: {last} does not exist")
-        ck = load_checkpoint(last)
-        mcfg = ModelConfig.from_dict(ck["model_config"])
-        dcfg = data_config_from(ck["data_config"])
-        start_epoch, history = int(ck["epoch"]), list(ck.get("history", []))
-    else:
-        mcfg = tc.model
-        dcfg = data_config_for(mcfg, tc.data_cfg)
-    init_ck = load_checkpoint(tc.init) if (tc.init and not tc.resume) else None
-    if init_ck is not None and dcfg.spec_mean_db is None:
-        src = data_config_from(init_ck["data_config"])
-        dcfg = dataclasses.replace(dcfg, spec_mean_db=src.spec_mean_db, spec_std_db=src.spec_std_db,
-                                   gcc_mean=src.gcc_mean if src.gcc == dcfg.gcc else None,
-                                   gcc_std=src.gcc_std if src.gcc == dcfg.gcc else None)
 
-    # --- data ------------------------------------------------------------------------------------
-    need_img, need_mask = mcfg.uses_image, mcfg.uses_seg
-    train_ds = AVSamples(root, "train", dcfg, need_image=need_img, need_mask=need_mask, augment=True,
-                         seed=tc.seed, max_samples=tc.max_samples, sessions=tc.sessions)
-    dcfg = train_ds.cfg  # the mics resolved against the data: () becomes every mic of the array
-    mcfg = dataclasses.replace(mcfg, mics=dcfg.mics)
-    if dcfg.spec_mean_db is None:
-        m, s = train_ds.spec_stats()
-        dcfg = dataclasses.replace(dcfg, spec_mean_db=m, spec_std_db=s)
-        train_ds.cfg = dcfg
-    src = ModelConfig.from_dict(init_ck["model_config"]) if init_ck is not None else None
-    if src is not None and src.box_scale and not mcfg.box_scale:  # its box head's weights need its scale
-        mcfg = dataclasses.replace(mcfg, box_mean=src.box_mean, box_scale=src.box_scale)
-    if tc.box_loss == "scaled" and not mcfg.box_scale:
-        bm, bs = train_ds.box_stats()
-        mcfg = dataclasses.replace(mcfg, box_mean=tuple(bm), box_scale=tuple(bs))
-    if dcfg.gcc and dcfg.gcc_mean is None:
-        gm, gs = train_ds.gcc_stats()
-        dcfg = dataclasses.replace(dcfg, gcc_mean=gm, gcc_std=gs)
-        train_ds.cfg = dcfg
-    val_ds = None
-    if tc.val:
-        try:
-            val_ds = AVSamples(train_ds.ds, "val", dcfg, need_image=need_img, need_mask=need_mask,
-                               max_samples=tc.max_samples, sessions=tc.sessions)
-        except ConfigError:
-            val_ds = None
-
-    # --- model -----------------------------------------------------------------------------------
-    build_cfg = dataclasses.replace(mcfg, backbone_weights="none") if ck is not None or init_ck is not None \
-        else mcfg
-    model = build_model(build_cfg)
-    if ck is not None:
-        model.load_state_dict(ck["state_dict"])
-    elif init_ck is not None:
-        own = model.state_dict()
-        src = {k: v for k, v in checkpoint_weights(init_ck).items() if k in own and own[k].shape == v.shape}
-        model.load_state_dict(src, strict=False)
-        log(f"--init: {len(src)}/{len(own)} tensors from {tc.init}")
-    model.to(device)
-    ema = moving_average(model, tc.ema) if tc.ema else None
-    if ema is not None and ck is not None and "ema_state_dict" in ck:
-        ema.load_state_dict(ck["ema_state_dict"])
-
-    # --- the frozen backbone's feature cache -------------------------------------------------------
-    cache = make_cache(tc, mcfg, root, model.visual.backbone if mcfg.uses_image else None)
-    if cache is not None:
-        from .features import fill_cache
-
-        train_ds.cache = cache
-        levels = sorted({1.0, *map(float, dcfg.dark_levels)}, reverse=True)
-        bar = _progress_bar(progress and rank == 0)
-        task = None
-        if bar:
-            bar.start()
-            task = bar.add_task("backbone features", total=None, info="")
-        cb = (lambda d, n: bar.update(task, completed=d, total=n)) if bar else None
-        if rank == 0:
-            fill_cache([train_ds], model.visual.backbone, cache, levels, device=device, progress=cb)
-            if val_ds is not None:
-                fill_cache([val_ds], model.visual.backbone, cache, [1.0, tc.eval_dark_factor],
-                           device=device, progress=cb)
-        if bar:
-            bar.stop()
-        if ddp:
-            torch.distributed.barrier()
-        if val_ds is not None:
-            val_ds.cache = cache
-
-    # --- optimiser ---------------------------------------------------------------------------------
-    groups = parameter_groups(model, tc.lr, tc.visual_lr)
-    opt = (torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay) if tc.weight_decay > 0
-           else torch.optim.Adam(groups, lr=tc.lr))
-    if ck is not None and "optimizer" in ck:
-        if len(ck["optimizer"]["param_groups"]) != len(groups):
-            raise ConfigError(f"--resume: {last} was trained with{'out' if len(groups) > 1 else ''} --visual-lr; "
-                              "resume it with the flags it was started with")
-        opt.load_state_dict(ck["optimizer"])
-        for group, mine in zip(opt.param_groups, groups):  # a checkpoint from before peak_lr has none
-            group["peak_lr"] = mine["peak_lr"]
+    # --- configs (a resumed run continues with its own), data, model, features, optimiser ----------
+    start = _start(tc, last)
+    start_epoch, history, ck = start.epoch, start.history, start.resumed
+    train_ds, val_ds, mcfg, dcfg = _datasets(tc, start)
+    model, ema = _model(tc, start, mcfg, device, log)
+    _fill_features(tc, mcfg, model, train_ds, val_ds, device, progress and rank == 0, rank, ddp)
+    opt = _optimizer(tc, model, ck, last)
     net = model
     if ddp:
         net = torch.nn.parallel.DistributedDataParallel(
@@ -335,7 +373,8 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     if ck is not None and "rng" in ck:  # the shuffle and dropout continue where the run stopped
         g.set_state(ck["rng"]["loader"])
         torch.set_rng_state(ck["rng"]["torch"])
-    sampler = torch.utils.data.distributed.DistributedSampler(train_ds, seed=tc.seed) if ddp else None
+    sampler: torch.utils.data.distributed.DistributedSampler | None = (
+        torch.utils.data.distributed.DistributedSampler(train_ds, seed=tc.seed) if ddp else None)
     loader = torch.utils.data.DataLoader(train_ds, batch_size=tc.batch_size, shuffle=sampler is None,
                                          sampler=sampler, generator=g, num_workers=tc.workers,
                                          drop_last=len(train_ds) > tc.batch_size,
@@ -404,7 +443,8 @@ def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> di
     """Validation losses and the mean horizontal centre error (m)."""
     model.eval()
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False)
-    sums, n, err = {}, 0, 0.0
+    sums: dict[str, float] = {}
+    n, err = 0, 0.0
     for batch in loader:
         batch = to_device(batch, device)
         outd = model(batch)
