@@ -47,7 +47,8 @@ class _Memo:
     each time and not kept), so that several runs over one dataset compute each once."""
 
     def __init__(self, max_bytes: int):
-        self.max_bytes, self.bytes, self.items = max_bytes, 0, {}
+        self.max_bytes, self.bytes = max_bytes, 0
+        self.items: dict[tuple, np.ndarray] = {}
 
     def get(self, key: tuple, make) -> np.ndarray:
         v = self.items.get(key)
@@ -120,8 +121,8 @@ def gcc_phat_frames(signals: np.ndarray, fs_hz: float, max_lag: int, rows: int, 
         out.append(cc.T)
     if not out:
         return np.zeros((0, rows, n_frames), np.float32)
-    cc = torch.from_numpy(np.stack(out).astype(np.float32))  # (P, lags, T)
-    return F.adaptive_max_pool2d(cc, (rows, n_frames)).numpy()
+    stack = torch.from_numpy(np.stack(out).astype(np.float32))  # (P, lags, T)
+    return F.adaptive_max_pool2d(stack, (rows, n_frames)).numpy()
 
 
 def max_lag_samples(meta: dict, mics) -> int:
@@ -197,7 +198,7 @@ def resize_image(img: np.ndarray, size) -> np.ndarray:
     from PIL import Image
 
     h, w = size
-    return np.asarray(Image.fromarray(img).resize((w, h), Image.BILINEAR))
+    return np.asarray(Image.fromarray(img).resize((w, h), Image.Resampling.BILINEAR))
 
 
 def image_tensor(img: np.ndarray, size, factor: float = 1.0, *, resized: bool = False) -> torch.Tensor:
@@ -296,7 +297,7 @@ class AVSamples(torch.utils.data.Dataset):
             c = self.cfg
             key = (str(s.dir.resolve()), r, tuple(c.mics), int(c.n_mels))
             fs = float(s.meta["mics"]["fs_hz"])
-            seg = []  # the audio segment (M, n) in [-1, 1), read once when first needed
+            seg: list[np.ndarray] = []  # the audio segment (M, n) in [-1, 1), read once when first needed
 
             def memo(k, make):
                 # Log-mels and GCC maps are memoised apart: runs with and without gcc share the log-mels.
@@ -380,7 +381,7 @@ class AVSamples(torch.utils.data.Dataset):
                 mean, std = mean[:, :, None], std[:, :, None]
             spec = (spec - mean) / std
         if len(gcc):
-            if c.gcc_mean is not None:
+            if c.gcc_mean is not None and c.gcc_std is not None:
                 gcc = (gcc - c.gcc_mean) / c.gcc_std
             spec = torch.cat([spec, gcc], 0)
         spec = F.interpolate(spec[None], size=tuple(c.spec_size), mode="bilinear", align_corners=False)[0]
