@@ -115,7 +115,7 @@ def runs(gcc: bool = True, tight: bool = False, darker_aug: bool = False) -> lis
     pitch black. Models with one microphone (SpectrogramNet) have no mic pair, so no GCC. Every run is
     scored against both boxes whichever it learned."""
     g = {"gcc": True} if gcc else {}
-    out = [("avpedaware", "avpedaware", dict(g), {}), ("visualnet", "visualnet", {}, {}),
+    out: list[tuple[str, str, dict, dict]] = [("avpedaware", "avpedaware", dict(g), {}), ("visualnet", "visualnet", {}, {}),
            ("audionet", "audionet", dict(g), {}), ("spectrogramnet", "spectrogramnet", {}, {}),
            ("avpedaware-noattn-noseg", "avpedaware", {**g, "attention": False, "seg": False}, {}),
            ("avpedaware-noattn", "avpedaware", {**g, "attention": False}, {}),
@@ -320,7 +320,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, heldout: Path | Non
     run_list = [r for r in runs(gcc, tight, darker_aug) if not only or r[0] in only]
     if not run_list:
         raise ConfigError(f"--only: none of {only} is a run id ({', '.join(r[0] for r in runs(gcc, True, True))})")
-    eval_sets = {"same walkers": (data, "val")}
+    eval_sets: dict[str, tuple[Path, str | None]] = {"same walkers": (data, "val")}
     if heldout_darker is not None:
         eval_sets = {"held-out, darker dark": (heldout_darker, None), **eval_sets}
     if heldout is not None:
@@ -333,7 +333,7 @@ def run_all(data: Path, out: Path, settings: str = "cpu", *, heldout: Path | Non
                 run_job(data, eval_sets, out, settings, run, seed, threads=threads, epochs=epochs,
                         max_samples=max_samples, workers=workers, device=device, ema=ema, weights=weights,
                         progress=progress, log=log)
-    records = {}
+    records: dict[str, list[dict]] = {}
     for seed, (rid, *_rest) in jobs(run_list, seeds):
         p = out / "runs" / rid / f"seed{seed}" / "job.json"
         if p.is_file():

@@ -112,8 +112,8 @@ def intervals(res: dict, evals_dir: Path, n_checkpoints: int, label: str = "pede
     loaded = {}
     for tag, s in res["suites"].items():
         cond = main_condition(s["conditions"])
-        runs = [scores.load(evals_dir / f"{tag}-c{i}.npz") for i in range(n_checkpoints)]
-        loaded[tag] = (cond, *scores.condition(runs, label, cond))
+        evals = [scores.load(evals_dir / f"{tag}-c{i}.npz") for i in range(n_checkpoints)]
+        loaded[tag] = (cond, *scores.condition(evals, label, cond))
     for tag, (cond, runs, sel, cl) in loaded.items():
         s = res["suites"][tag]
         s["summary"] = {"condition": cond, "AP@avg": summarize(runs, sel, cl, "AP@avg", n_boot=n_boot)}

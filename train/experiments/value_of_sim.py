@@ -38,6 +38,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -45,11 +46,23 @@ from avsim.config import ConfigError
 from avsim.io.files import write_json, write_text
 from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 
+
 # Student settings (flags of `avsim train`): AV-PedAware at `avsim train --settings cpu` (a small CNN
 # trained from scratch, cosine schedule) with GCC-PHAT channels, batch 32 and 12 epochs (the setting the
 # 2026-12-16 curve was run with, before `cpu` moved to batch 16 × 16 epochs); "tiny" is a smoke test of
 # the script. The generation settings are shared with the stress suites.
-SETTINGS = {
+class Setting(TypedDict):
+    """The training flags, epochs (simulation, target), the fewest steps a curve point trains for, and the
+    ``avsim generate --set`` overrides of a setting."""
+
+    train: list[str]
+    sim_epochs: int
+    target_epochs: int
+    min_steps: int
+    gen: list[str]
+
+
+SETTINGS: dict[str, Setting] = {
     "cpu": {"train": ["--settings", "cpu", "--gcc", "--batch-size", "32"], "sim_epochs": 12, "target_epochs": 12, "min_steps": 300,
             "gen": ["samples.sensors=samples", "camera.width_px=320", "camera.height_px=180"]},
     "tiny": {"train": ["--settings", "tiny", "--gcc"], "sim_epochs": 1, "target_epochs": 1, "min_steps": 2,
@@ -108,7 +121,7 @@ def parse_seeds(text: str) -> list[int]:
 
 # --- the avsim CLI in subprocesses ------------------------------------------------------------------
 
-def avsim(*args: str, log=print, capture: bool = False) -> str:
+def avsim(*args: object, log=print, capture: bool = False) -> str:
     """Run ``python -m avsim ARGS`` (torch at one thread); raise ConfigError when it fails."""
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "avsim", *map(str, args)]
@@ -465,7 +478,7 @@ def verdict(res: dict, cond: str = "light", key: str = "AP@avg") -> str:
             "not shown": "A benefit of pretraining on randomised simulation is not shown"}[comp[key]["verdict"]]
     text = (f"{head} in {key} on the held-out target ({cond}): (c) − (a) = {diff(key)} "
             f"(95 % interval over seeds {res['seeds']} and 10 s sample clusters)")
-    if None not in (a, c):
+    if a is not None and c is not None:
         text += f"; {scale * c:.1f} vs {scale * a:.1f}{'%' if pct else ' m'}"
     errs = [f"{k} {diff(k)} → {comp[k]['verdict']}" for k in ("Dx", "Dy") if k in comp]
     if errs:

@@ -53,15 +53,16 @@ def analyse(baseline: tuple[str, Path], variants: list[tuple[str, Path]], runs: 
     out: dict = {"label": label, "seeds": list(seeds), "folders": [
         {"name": n, "dir": str(d), "data_command": _data_command(d)} for n, d in folders], "rows": []}
     for run in runs:
-        arrays = {n: _load_arrays(d, run, seeds) for n, d in folders}
-        missing = [n for n, a in arrays.items() if not a or len(a) != len(seeds)]
+        found = {n: _load_arrays(d, run, seeds) for n, d in folders}
+        arrays = {n: a for n, a in found.items() if a and len(a) == len(seeds)}
+        missing = [n for n in found if n not in arrays]
         if missing:
             raise ConfigError(f"run {run!r}: no eval.npz for every seed {list(seeds)} in {', '.join(missing)}")
         for set_name, conditions in SETS:
             if not all(any(k.startswith(f"{set_name}|") for k in a[0]) for a in arrays.values()):
                 continue
             for cond in conditions:
-                row = {"run": run, "set": set_name, "condition": cond, "folders": {}, "vs_baseline": {}}
+                row: dict = {"run": run, "set": set_name, "condition": cond, "folders": {}, "vs_baseline": {}}
                 base = _scored(arrays[baseline[0]], set_name, label, cond)
                 for name, _ in folders:
                     rs, sel, cl = _scored(arrays[name], set_name, label, cond)
