@@ -20,8 +20,7 @@ def test_ruff_finds_nothing():
 
 
 def test_mypy_finds_nothing():
-    """mypy over avsim/ and train/ with pyproject.toml's [tool.mypy] (the modules still to type are listed
-    there; every other module must check)."""
+    """mypy over avsim/ and train/ with pyproject.toml's [tool.mypy]: every module checks."""
     mypy = shutil.which("mypy", path=str(Path(sys.executable).parent)) or shutil.which("mypy")
     assert mypy, "mypy is not installed: it comes with the test extra (pip install -e '.[test]')"
     proc = subprocess.run([mypy, "--no-incremental", "--no-error-summary"], cwd=ROOT, capture_output=True, text=True)

@@ -461,13 +461,13 @@ def openpcdet_yaml(frames: list[Written], voxel_xy: float = 0.05, voxel_z: float
             c = np.array([[x, y, z] for x in (bounds[0][0], bounds[1][0]) for y in (bounds[0][1], bounds[1][1])
                           for z in (bounds[0][2], bounds[1][2])], float)
             pts.append((c - T[:3, 3]) @ T[:3, :3])
-    pts = np.concatenate(pts)
+    every = np.concatenate(pts)
     # x, y: symmetric (360°), 2·X / voxel_xy a multiple of 16 → X a multiple of 8 voxels
     unit = 8 * voxel_xy
-    half = max(math.ceil(float(np.max(np.abs(pts[:, :2]))) / unit), 1) * unit
+    half = max(math.ceil(float(np.max(np.abs(every[:, :2]))) / unit), 1) * unit
     # z: 40 voxels, from just under the floor; a coarser voxel where the room is taller than that
-    zlo = math.floor(float(pts[:, 2].min()) / voxel_z) * voxel_z
-    span = float(pts[:, 2].max()) - zlo
+    zlo = math.floor(float(every[:, 2].min()) / voxel_z) * voxel_z
+    span = float(every[:, 2].max()) - zlo
     if span > 40 * voxel_z:
         voxel_z = math.ceil(span / 40 / 0.05) * 0.05
     zhi = zlo + 40 * voxel_z

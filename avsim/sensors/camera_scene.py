@@ -62,7 +62,8 @@ def color_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
     g = 99.4708025861 * math.log(t) - 161.1195681661 if t <= 66 else 288.1221695283 * (t - 60) ** -0.0755148492
     b = 255.0 if t >= 66 else (0.0 if t <= 19 else 138.5177312231 * math.log(t - 10) - 305.0447927307)
     rgb = np.clip([r, g, b], 0, 255) / 255.0
-    return tuple(float(c) for c in rgb / rgb.max())
+    r, g, b = (float(c) for c in rgb / rgb.max())
+    return r, g, b
 
 
 def _quat_from_mat(R: np.ndarray) -> list:

@@ -39,7 +39,8 @@ def lens_map(K: np.ndarray, width: int, height: int, dist: np.ndarray) -> LensMa
     """The remap from the output image to a padded pinhole render (identity without distortion)."""
     if not has_distortion(dist):
         return LensMap(0, 0, None, None)
-    xy = pixel_rays(K, *np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float)), dist)
+    u_px, v_px = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    xy = pixel_rays(K, u_px, v_px, dist)
     if xy is None:
         raise ValueError("camera.k1..k3, p1, p2: the distortion cannot be inverted over the image "
                          "(too strong for this field of view)")
@@ -52,7 +53,7 @@ def lens_map(K: np.ndarray, width: int, height: int, dist: np.ndarray) -> LensMa
 
 def remap_nearest(img: np.ndarray, lm: LensMap) -> np.ndarray:
     """Sample ``img`` (Hr, Wr[, C]) at the nearest render pixel of each output pixel."""
-    if lm.identity:
+    if lm.u is None or lm.v is None:  # the identity
         return img
     ui = np.clip(np.rint(lm.u).astype(np.intp), 0, img.shape[1] - 1)
     vi = np.clip(np.rint(lm.v).astype(np.intp), 0, img.shape[0] - 1)
@@ -61,7 +62,7 @@ def remap_nearest(img: np.ndarray, lm: LensMap) -> np.ndarray:
 
 def remap_bilinear(img: np.ndarray, lm: LensMap) -> np.ndarray:
     """Bilinear sampling of ``img`` (Hr, Wr, C) uint8 → (H, W, C) uint8."""
-    if lm.identity:
+    if lm.u is None or lm.v is None:  # the identity
         return img
     u0 = np.clip(np.floor(lm.u).astype(np.intp), 0, img.shape[1] - 2)
     v0 = np.clip(np.floor(lm.v).astype(np.intp), 0, img.shape[0] - 2)
@@ -162,7 +163,7 @@ class Sensor:
         if render.shape != self.shape:
             raise ValueError(f"sensor: render shape {render.shape} != {self.shape}")
         out = np.empty(self.shape, np.uint8)
-        if self.noisy:
+        if self.bank is not None:  # noisy
             o = self.offset(frame)
             z = self.bank[o:o + self.size].reshape(self.shape)
         rows = max(1, 200_000 // (self.shape[1] * self.shape[2]))

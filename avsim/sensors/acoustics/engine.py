@@ -100,7 +100,7 @@ def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
     if r.sabine_rt60_s > 0:  # one flat absorption everywhere (pyroomacoustics takes a number as a material)
         mats = (round(r.sabine_absorption(float(a.speed_of_sound_mps)), 12),) * 6
     pos = mic_positions(cfg) if positions_m is None else positions_m
-    kw = dict(size_m=(r.length_x_m, r.width_y_m, r.height_z_m), origin_m=(x0, y0, 0.0), materials=mats,
+    kw: dict = dict(size_m=(r.length_x_m, r.width_y_m, r.height_z_m), origin_m=(x0, y0, 0.0), materials=mats,
               fs_hz=int(cfg.mics.fs_hz), c_mps=float(a.speed_of_sound_mps), order=int(a.ism_order),
               air_absorption=bool(a.air_absorption), late_tail=bool(a.late_tail),
               split_s=float(a.tail_split_s), tail_max_s=float(a.tail_max_s),
@@ -117,15 +117,14 @@ def _lattice(order: int):
     Returns sign (n, 3), offset_units (n, 3) (multiples of 2 L_a), counts (n, 6) reflections per wall
     (x0, x1, y0, y1, z0, z1) and the total order (n,).
     """
-    axis = []
+    rows = []
     for n in range(-order - 1, order + 2):
         for q in (0, 1):
             lo, hi = abs(n - q), abs(n)
             if lo + hi <= order:
-                axis.append((1 - 2 * q, 2 * n, lo, hi))
-    axis = np.array(axis)
-    ia, ib, ic = np.meshgrid(*(np.arange(len(axis)),) * 3, indexing="ij")
-    ia, ib, ic = ia.ravel(), ib.ravel(), ic.ravel()
+                rows.append((1 - 2 * q, 2 * n, lo, hi))
+    axis = np.array(rows)
+    ia, ib, ic = (g.ravel() for g in np.meshgrid(*(np.arange(len(axis)),) * 3, indexing="ij"))
     tot = axis[ia, 2] + axis[ia, 3] + axis[ib, 2] + axis[ib, 3] + axis[ic, 2] + axis[ic, 3]
     keep = tot <= order
     ia, ib, ic, tot = ia[keep], ib[keep], ic[keep], tot[keep]
@@ -272,8 +271,8 @@ class RoomEngine:
         rank = int(np.argmax(resid < 1e-5)) + 1 if np.any(resid < 1e-5) else len(sv)
         self.band_basis = vt[:rank]
         self.gate_sign, self.gate_off = sign[tot == spec.order + 1], off[tot == spec.order + 1] * self.size
-        self._g2 = {}
-        self._mix = {}
+        self._g2: dict[int, np.ndarray] = {}
+        self._mix: dict[int, np.ndarray] = {}
         # Longest early arrival anywhere in the room bounds the early buffer and the split time.
         dmax = np.max(np.linalg.norm(np.abs(self.off) + self.size, axis=-1))
         self.early_max_s = dmax / self.c

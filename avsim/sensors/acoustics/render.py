@@ -440,8 +440,9 @@ def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads
 
     n_m, n_total = sig.shape
     q = np.empty((n_total, n_m), np.int16)
-    m_f = fault.get("mic")
-    loops, self_only = [], []
+    m_f = int(fault.get("mic") or 0)  # the faulty mic (unused when there is none)
+    loops: list = []
+    self_only: list = []
     if amb is not None:
         sc_d, sc_s = np.float32(g * amb["s_d"]), np.float32(amb["p_self"])
         loops = [Tiled(d * sc_d + s * sc_s, n_total) for d, s in zip(amb["dif"], amb["selfl"])]
@@ -473,7 +474,7 @@ def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads
             np.clip(x, -32768, 32767, out=x)
             if fault["kind"] == "clipped":  # the faulty mic's count is of its own (lower) clip level
                 lvl = fault["clip_level_lsb"]
-                fault_clipped += np.count_nonzero(np.abs(x[m_f]) > lvl)
+                fault_clipped += int(np.count_nonzero(np.abs(x[m_f]) > lvl))
                 np.clip(x[m_f], -lvl, lvl, out=x[m_f])
             for m in range(n_m):  # column by column: faster than one transposed copy
                 q[s: s + n, m] = x[m]
@@ -483,7 +484,7 @@ def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads
     edges = [BLOCK * (n_blocks * i // threads) for i in range(threads)] + [n_total]
     with ThreadPoolExecutor(max_workers=threads) as pool:
         parts = list(pool.map(run, edges[:-1], edges[1:]))
-    clipped = sum(p[0] for p in parts)
+    clipped = np.asarray(sum(p[0] for p in parts))
     if fault["kind"] == "clipped":
         clipped[m_f] = sum(p[1] for p in parts)
     return q, [int(v) for v in clipped]
@@ -504,7 +505,7 @@ def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, bands: lis
     out_b = np.zeros((n_ev, n_m, len(bands)))
 
     def rows(m, s, n):
-        return sum(np.float32(scale) * x.rows(m, s, n) for scale, x in parts)
+        return np.asarray(sum(np.float32(scale) * x.rows(m, s, n) for scale, x in parts))
 
     for m in range(n_m):
         s_all = np.asarray(starts[:, m], np.int64)
@@ -523,10 +524,10 @@ def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, bands: lis
                 out_b[e, m] = band_energies(rows(m, np.array([a0]), a1 - a0), fs, bands, (s - a0, s - a0 + win))[0]
         for e in np.flatnonzero((s_all + win > n_total) & (s_all < n_total)):  # cut by the session's end
             s = int(s_all[e])
-            seg = sum(np.float32(scale) * x.block(s, n_total - s)[m] for scale, x in parts)
+            seg = np.asarray(sum(np.float32(scale) * x.block(s, n_total - s)[m] for scale, x in parts))
             out[e, m] = np.dot(seg.astype(np.float64), seg)
             a0 = max(0, s - mg)
-            ext = sum(np.float32(scale) * x.block(a0, n_total - a0)[m] for scale, x in parts)
+            ext = np.asarray(sum(np.float32(scale) * x.block(a0, n_total - a0)[m] for scale, x in parts))
             out_b[e, m] = band_energies(ext, fs, bands, (s - a0, n_total - a0))[0]
     return out, out_b
 
