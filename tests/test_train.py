@@ -364,6 +364,9 @@ def test_cli_cpu_settings_and_flags_over_them(student_data, tmp_path):
     assert tc.model.backbone == "smallcnn" and tc.model.finetune_backbone and tc.schedule == "cosine"
     assert tc.model.image_size == (96, 160) and tc.epochs == 16 and tc.batch_size == 16
     assert tc.data_cfg.label == "pedestrian"
+    assert (tc.box_loss, tc.lr, tc.visual_lr) == ("corners", 1e-3, 1e-4)
+    old = config_from_args(ap.parse_args(["--data", str(student_data), "--settings", "cpu-mse"]))
+    assert (old.box_loss, old.lr, old.visual_lr) == ("mse", 1e-3, None) and old.model == tc.model
     tc = config_from_args(ap.parse_args(["--data", str(student_data), "--settings", "cpu", "--epochs", "3",
                                          "--freeze-backbone", "--label", "tight", "--image-size", "64"]))
     assert tc.epochs == 3 and not tc.model.finetune_backbone and tc.data_cfg.label == "tight"

@@ -6,20 +6,20 @@ command line override them.
 
 * ``cpu`` — learns on a 2-core machine in minutes per run: the backbone (``smallcnn``, or ResNet18 with
   ``--backbone resnet18``) trains from scratch on 96 × 160 images (the 320 × 180 frames of a cheap
-  sample-mode dataset, aspect kept within 7 %), spectrograms 64 × 64, segmentation at 32 px, Adam 1e-3
-  with a half-epoch warm-up and cosine decay, batch 16, 16 epochs, continuous random darkening (no
-  feature cache: the backbone learns). Chosen by measurement (``train/experiments/cpu_settings_*.md``):
-  for AV-PedAware batch 16 costs what batch 32 costs per sample here and gives twice the steps.
+  sample-mode dataset, aspect kept within 7 %), spectrograms 64 × 64, segmentation at 32 px, Adam 1e-3 with a
+  half-epoch warm-up and cosine decay — the visual branch and the D̂ head at 1e-4 (``--visual-lr``) —, the
+  boxes' corner loss (``--box-loss corners``), batch 16, 16 epochs, continuous random darkening (no feature
+  cache: the backbone learns). Chosen by measurement: batch and steps in ``train/experiments/cpu_settings_*.md``;
+  the corner loss in ``box_loss_2026-12-24.md``; the visual rate in ``visual_lr_2026-12-24.md`` (at 1e-3 the
+  from-scratch visual branch stalls for epochs, and with the corner loss it never starts).
 * ``paper`` — the paper's: ResNet50 with ImageNet weights, frozen (cached features), 256 × 256 images
   and spectrograms, segmentation at 256 px, Adam 1e-4 constant, batch 16, 50 epochs. For a GPU (mixed
   precision there, DataLoader workers).
 * ``tiny`` — a smoke test of the pipeline (seconds on a CPU), not an experiment.
-* ``cpu-scaled`` — ``cpu`` with ``--box-loss scaled`` (standardised box regression); worse than ``cpu``
-  (``train/experiments/box_loss_2026-12-23.md``), kept so that experiment can be rerun.
-* ``cpu-corners`` — ``cpu`` with ``--box-loss corners`` (the boxes' corner distance in metres, disentangled,
-  the yaw's reverse allowed): AV-PedAware out of view 16 → 34 % AP@avg and AudioNet better in every condition
-  against ``cpu`` (``train/experiments/box_loss_2026-12-24.md``, 5 seeds); VisualNet not yet measured, so
-  ``cpu`` keeps the paper's MSE (the five-method tables' setting) until it is.
+* Kept so that earlier reports can be rerun: ``cpu-mse`` — ``cpu`` before 2026-12-24 (the paper's MSE over
+  the raw box values, one learning rate; the 2026-12-23 tables); ``cpu-scaled`` and ``cpu-corners`` — it with
+  ``--box-loss scaled`` / ``corners`` (``box_loss_2026-12-23.md``, ``box_loss_2026-12-24.md``);
+  ``cpu-corners-vlr`` — the name the 2026-12-24 tables were trained under, the same as ``cpu``.
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ SETTINGS: dict[str, dict[str, dict]] = {
     "cpu": {
         "model": {"backbone": "smallcnn", "backbone_weights": "none", "finetune_backbone": True,
                   "image_size": (96, 160), "spec_size": (64, 64), "seg_size": 32, "seg_upsample": "nearest"},
-        "train": {"epochs": 16, "lr": 1e-3, "schedule": "cosine", "warmup_epochs": 0.5, "batch_size": 16},
+        "train": {"epochs": 16, "lr": 1e-3, "visual_lr": 1e-4, "schedule": "cosine", "warmup_epochs": 0.5,
+                  "batch_size": 16, "box_loss": "corners"},
         "data": {},
     },
     "paper": {
@@ -60,14 +61,12 @@ SETTINGS: dict[str, dict[str, dict]] = {
     },
 }
 
-# the ``cpu`` setting with standardised box regression (``--box-loss scaled``): the experiment of
-# train/experiments/box_loss_2026-12-23.md, where it is worse than the paper's MSE (kept to reproduce it)
-SETTINGS["cpu-scaled"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu"]["train"], "box_loss": "scaled"}}
-# the ``cpu`` setting with the corner loss (``--box-loss corners``): train/experiments/box_loss_2026-12-24.md
-SETTINGS["cpu-corners"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu"]["train"], "box_loss": "corners"}}
-# cpu-corners with the visual branch and D̂ head at 1e-4 (--visual-lr): train/experiments/visual_lr_*.md
-SETTINGS["cpu-corners-vlr"] = {**SETTINGS["cpu"], "train": {**SETTINGS["cpu-corners"]["train"], "visual_lr": 1e-4}}
-
+# the earlier CPU settings, for their reports (see above)
+_MSE = {k: v for k, v in SETTINGS["cpu"]["train"].items() if k not in ("visual_lr", "box_loss")}
+SETTINGS["cpu-mse"] = {**SETTINGS["cpu"], "train": _MSE}
+SETTINGS["cpu-scaled"] = {**SETTINGS["cpu"], "train": {**_MSE, "box_loss": "scaled"}}
+SETTINGS["cpu-corners"] = {**SETTINGS["cpu"], "train": {**_MSE, "box_loss": "corners"}}
+SETTINGS["cpu-corners-vlr"] = SETTINGS["cpu"]
 
 def settings(name: str) -> dict[str, dict]:
     """A copy of the named setting's three dicts."""

@@ -6,7 +6,8 @@ beside ours, each trained with several seeds and scored with intervals, beside t
 
 Settings (:mod:`avsim.train.settings`, stated in the report): ``cpu`` — a small CNN trained from scratch
 (no ImageNet weights can be had offline; simulation is the backbone's pretraining), 96 × 160 images,
-64 × 64 spectrograms, cosine schedule, batch 16, 16 epochs, for a 2-core machine; ``paper`` — ResNet50 ImageNet
+64 × 64 spectrograms, the corner loss, cosine schedule (the visual branch at a tenth of the rate), batch 16,
+16 epochs, for a 2-core machine; ``paper`` — ResNet50 ImageNet
 frozen, 256 px, 50 epochs, for a GPU; ``tiny`` — a smoke test of the script.
 
 Audio input: the cpu and tiny settings give every model with more than one microphone the opt-in
