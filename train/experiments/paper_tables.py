@@ -274,6 +274,7 @@ def findings(arrays: dict, set_name: str, label: str = "pedestrian", *, n_boot: 
         return {"a": a, "b": b, "condition": cond if cond_b is None else f"{cond} vs {cond_b}", **res}
 
     audio_many = "audionet-logmel" if arrays.get("audionet-logmel") else "audionet"
+    inputs = "both on log-mels" if audio_many == "audionet-logmel" else "AudioNet with its GCC-PHAT channels"
     claims = [
         ("Fusion beats each single modality in light (AV-PedAware > VisualNet and > AudioNet, light in view)",
          [cmp("avpedaware", "visualnet", "light in view"), cmp("avpedaware", "audionet", "light in view")]),
@@ -281,7 +282,7 @@ def findings(arrays: dict, set_name: str, label: str = "pedestrian", *, n_boot: 
          "AudioNet and AV-PedAware > VisualNet dark in view)",
          [cmp("visualnet", "visualnet", "light in view", "dark in view"),
           cmp("audionet", "visualnet", "dark in view"), cmp("avpedaware", "visualnet", "dark in view")]),
-        (f"Several microphones beat one ({audio_many} > SpectrogramNet, all light samples, both on log-mels)",
+        (f"Several microphones beat one ({audio_many} > SpectrogramNet, all light samples, {inputs})",
          [cmp(audio_many, "spectrogramnet", "light")]),
         ("Attention helps (with segmentation: attention > concatenation, light in view)",
          [cmp("avpedaware", "avpedaware-noattn", "light in view")]),
