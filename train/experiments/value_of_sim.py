@@ -48,8 +48,9 @@ from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 
 
 # Student settings (flags of `avsim train`): AV-PedAware at `avsim train --settings cpu` (a small CNN
-# trained from scratch, cosine schedule) with GCC-PHAT channels, batch 32 and 12 epochs (the setting the
-# 2026-12-16 curve was run with, before `cpu` moved to batch 16 × 16 epochs); "tiny" is a smoke test of
+# trained from scratch, cosine schedule) with GCC-PHAT channels, batch 32 and 12 epochs (the batch and epochs
+# the 2026-12-16 curve was run with, before `cpu` moved to batch 16 × 16 epochs; since 2026-12-24 `cpu` also
+# has the corner loss and the visual branch at 1e-4, which that curve did not); "tiny" is a smoke test of
 # the script. The generation settings are shared with the stress suites.
 class Setting(TypedDict):
     """The training flags, epochs (simulation, target), the fewest steps a curve point trains for, and the
