@@ -140,9 +140,8 @@ def config_from_args(args: argparse.Namespace):
                  "backbone_weights", "finetune_backbone"), "model", ModelConfig)
     if args.weights:
         over["backbone_weights"] = args.weights
-    train_kw = pick(("epochs", "batch_size", "lr", "schedule", "warmup_epochs", "amp", "ema", "box_loss", "visual_lr"),
-                    "train",
-                    TrainConfig)
+    train_kw = pick(("epochs", "batch_size", "lr", "visual_lr", "schedule", "warmup_epochs", "amp", "ema", "box_loss"),
+                    "train", TrainConfig)
     for name, lo, hi in (("epochs", 1, 100000), ("batch_size", 1, 65536)):
         if not lo <= train_kw[name] <= hi:
             raise ConfigError(f"--{name.replace('_', '-')}: {train_kw[name]} is outside {lo} … {hi}")

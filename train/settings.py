@@ -68,6 +68,7 @@ SETTINGS["cpu-scaled"] = {**SETTINGS["cpu"], "train": {**_MSE, "box_loss": "scal
 SETTINGS["cpu-corners"] = {**SETTINGS["cpu"], "train": {**_MSE, "box_loss": "corners"}}
 SETTINGS["cpu-corners-vlr"] = SETTINGS["cpu"]
 
+
 def settings(name: str) -> dict[str, dict]:
     """A copy of the named setting's three dicts."""
     if name not in SETTINGS:

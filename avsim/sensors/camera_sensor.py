@@ -148,8 +148,8 @@ class Sensor:
         z = np.array([NormalDist().inv_cdf((q + 0.5) / 256) for q in range(256)])
         table = self.mean_lut[:, None].astype(float) + self.sigma_lut[:, None] * z[None, :]
         self.table = np.clip(np.floor(table), 0, 255).astype(np.uint8).ravel()
-        self.noisy = bool(self.sigma_lut.max() > 0)
-        self.bank = rng.integers(0, 256, 2 * self.size, dtype=np.uint8) if self.noisy else None
+        # a noisy sensor's uniform noise indices (None for a noiseless one)
+        self.bank = rng.integers(0, 256, 2 * self.size, dtype=np.uint8) if self.sigma_lut.max() > 0 else None
         self.base_seed = int(rng.integers(2**63 - 1))
 
     def offset(self, frame: int) -> int:
@@ -163,7 +163,8 @@ class Sensor:
         if render.shape != self.shape:
             raise ValueError(f"sensor: render shape {render.shape} != {self.shape}")
         out = np.empty(self.shape, np.uint8)
-        if self.bank is not None:  # noisy
+        z = None
+        if self.bank is not None:
             o = self.offset(frame)
             z = self.bank[o:o + self.size].reshape(self.shape)
         rows = max(1, 200_000 // (self.shape[1] * self.shape[2]))
@@ -172,7 +173,7 @@ class Sensor:
             r1 = min(r0 + rows, self.shape[0])
             b = buf[:r1 - r0]
             np.left_shift(render[r0:r1], 8, out=b, dtype=np.uint16)
-            if self.noisy:
+            if z is not None:
                 b |= z[r0:r1]
             else:
                 b |= 128
