@@ -36,8 +36,8 @@ from avsim.features import PAIRS, gcc_phat_tdoa
 from avsim.geometry import mic_positions
 from avsim.sensors.acoustics import engine_for, room_spec
 from avsim.sensors.acoustics.analysis import band_t30, drr_db
-from avsim.sensors.acoustics.engine import WALL_NAMES
 from avsim.sensors.acoustics.footsteps import load_preset, synth_contacts
+from avsim.sensors.acoustics.room import WALL_NAMES
 
 ROOMS = {  # (walls, floor, ceiling) of the 4.5 x 3.5 x 3 m lab; full-ISM T30 250 Hz-4 kHz in the comment
     "short": ("acoustical_plaster_25mm", "carpet_soft_10mm", "ceiling_metal_panel"),  # 0.12-0.42 s

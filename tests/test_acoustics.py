@@ -16,8 +16,8 @@ from avsim.features import PAIRS, gcc_phat_tdoa
 from avsim.geometry import mic_positions
 from avsim.rng import stream
 from avsim.sensors.acoustics import engine_for, room_spec, write_audio, write_rir
-from avsim.sensors.acoustics.engine import WALL_NAMES
 from avsim.sensors.acoustics.footsteps import FLOORS, FOOTWEARS, P_REF, load_preset, synth_contacts
+from avsim.sensors.acoustics.room import WALL_NAMES
 from conftest import run_cli
 
 QUIET = ["audio.noise_enabled=false", "mics.gain_sd_db=0", "mics.position_sd_m=0",
@@ -491,11 +491,11 @@ def test_randomized_rooms_reverberation_range():
 
 
 def test_level_window_energy_of_loops_and_machinery_equals_the_explicit_sum():
-    """_window_energy reads loops, drifting machinery and a full-length signal without building the
+    """window_energy reads loops, drifting machinery and a full-length signal without building the
     session: against the energy of the explicitly tiled sum, windows that wrap a loop and windows cut
     by the session's end included."""
+    from avsim.sensors.acoustics.levels import window_energy
     from avsim.sensors.acoustics.noise import Machinery, Tiled
-    from avsim.sensors.acoustics.render import _window_energy
 
     rng = np.random.default_rng(5)
     n_total, win = 250_000, 700
@@ -507,7 +507,7 @@ def test_level_window_energy_of_loops_and_machinery_equals_the_explicit_sum():
     starts = np.concatenate([rng.integers(0, n_total - win, (40, 4)),
                              [[31_000, 62_020, 70_000, 0], [n_total - 5, n_total - win, n_total, n_total - 1]]])
     # bands: the plain sum, and an all-pass band (its context is filtered and tapered, the window not)
-    got, got_b = _window_energy([(0.5, Tiled(loop_a, n_total)), (2.0, mach), (1.5, Tiled(full, n_total))],
+    got, got_b = window_energy([(0.5, Tiled(loop_a, n_total)), (2.0, mach), (1.5, Tiled(full, n_total))],
                                 starts, win, n_total, [None, (0.0, 1e9)], 16000.0)
     t = np.arange(n_total)
     explicit = (0.5 * loop_a[:, t % loop_a.shape[1]]
@@ -523,8 +523,8 @@ def test_level_window_energy_of_loops_and_machinery_equals_the_explicit_sum():
 
 def test_mix_in_threads_equals_one_thread():
     """The final mix's blocks are independent: two threads give the same int16 frames and clip counts."""
+    from avsim.sensors.acoustics.mic import mix
     from avsim.sensors.acoustics.noise import Machinery, Tiled
-    from avsim.sensors.acoustics.render import _mix
 
     rng = np.random.default_rng(2)
     n_total = 400_123
@@ -535,8 +535,8 @@ def test_mix_in_threads_equals_one_thread():
            "mach": Machinery([([Tiled(loops[0], n_total)], None)])}
     lsb = np.full(4, 1000.0, np.float32)
     for fault in ({"kind": "none"}, {"kind": "clipped", "mic": 2, "clip_level_lsb": 300}):
-        q1, c1 = _mix(sig.copy(), amb, 0.7, fault, None, lsb, threads=1)
-        q2, c2 = _mix(sig.copy(), amb, 0.7, fault, None, lsb, threads=2)
+        q1, c1 = mix(sig.copy(), amb, 0.7, fault, None, lsb, threads=1)
+        q2, c2 = mix(sig.copy(), amb, 0.7, fault, None, lsb, threads=2)
         assert np.array_equal(q1, q2) and c1 == c2
         assert c1[1] == 100 and (fault["kind"] == "none" or c1[2] > 0)
         # Independent sum: footsteps + g machinery + g s_d diffuse + self-noise, each loop tiled.

@@ -13,7 +13,7 @@ import soundfile as sf
 from avsim.config import ConfigError, load_scene
 from avsim.features import gcc_phat_tdoa, mic_pairs
 from avsim.geometry import mic_positions, mic_reach_m
-from avsim.sensors.acoustics.engine import array_symmetries
+from avsim.sensors.acoustics.diffuse import array_symmetries
 from avsim.testing import assert_tdoa_close, source_clip
 from conftest import impulse_peak, run_cli
 

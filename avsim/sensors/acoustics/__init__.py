@@ -7,7 +7,8 @@ Public entry points (heavy dependencies — pyroomacoustics, scipy, soundfile �
 * :func:`engine_for` / :func:`room_spec` — the room engine itself.
 """
 
-from .engine import RoomEngine, RoomSpec, engine_for, room_spec
+from .engine import RoomEngine, engine_for
 from .render import render_session, write_audio, write_rir
+from .room import RoomSpec, room_spec
 
 __all__ = ["RoomEngine", "RoomSpec", "engine_for", "render_session", "room_spec", "write_audio", "write_rir"]

@@ -42,14 +42,13 @@ room, so a session convolves it once for all contacts (``RoomEngine.late``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from ...rng import substream
-
-WALL_NAMES = ("west", "east", "south", "north", "floor", "ceiling")  # x0, x1, y0, y1, z0, z1
+from .diffuse import array_symmetries, diffuse_mixing
+from .room import RoomSpec
 
 
 def _pra():
@@ -58,57 +57,6 @@ def _pra():
     except ImportError as exc:  # pragma: no cover
         raise ImportError("audio needs pyroomacoustics: pip install 'avsim[audio]'") from exc
     return pra
-
-
-@dataclass(frozen=True)
-class RoomSpec:
-    """Plain-data room description the engine is built from (hashable, so engines are cached).
-
-    size_m : (3,) float, room extent along x, y, z; origin_m : (3,) float, world position of the room
-    corner (xmin, ymin, 0); materials : 6 pyroomacoustics material names or flat energy absorptions
-    (west, east, south, north, floor, ceiling).
-    """
-
-    size_m: tuple
-    origin_m: tuple
-    materials: tuple
-    fs_hz: int
-    c_mps: float = 343.0
-    order: int = 3
-    air_absorption: bool = True
-    late_tail: bool = True
-    split_s: float = 0.1
-    tail_max_s: float = 4.0
-    tail_floor_db: float = -80.0
-    n_realizations: int = 16
-    mic_positions_m: tuple = ()  # (M, 3) nominal positions, world frame: the tail's coherence
-    tail_seed: int = 0
-    source_height_m: float = 0.005  # typical source height (footsteps): sets the tail's floor coherence
-    calibration_sources: int = 6  # footstep spots the late tail is calibrated on (one mic each)
-    walk_annulus_m: tuple = (0.9, 0.55)  # where footsteps are: rig keep-out radius, walkers' wall margin
-    calib_max_s: float = 1.2  # longest time the tail's exact image sum runs to (then extrapolated)
-    calib_stop_db: float = 40.0  # ... or until every band is this far below its peak
-
-
-def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
-    """The :class:`RoomSpec` of a :class:`~avsim.config.SceneConfig` (keyword overrides win)."""
-    from avsim.geometry import mic_positions
-
-    r, a = cfg.room, cfg.audio
-    (x0, y0, _), _ = r.bounds_m
-    mats = (r.wall_material,) * 4 + (r.floor_material, r.ceiling_material)
-    if r.sabine_rt60_s > 0:  # one flat absorption everywhere (pyroomacoustics takes a number as a material)
-        mats = (round(r.sabine_absorption(float(a.speed_of_sound_mps)), 12),) * 6
-    pos = mic_positions(cfg) if positions_m is None else positions_m
-    kw: dict = dict(size_m=(r.length_x_m, r.width_y_m, r.height_z_m), origin_m=(x0, y0, 0.0), materials=mats,
-              fs_hz=int(cfg.mics.fs_hz), c_mps=float(a.speed_of_sound_mps), order=int(a.ism_order),
-              air_absorption=bool(a.air_absorption), late_tail=bool(a.late_tail),
-              split_s=float(a.tail_split_s), tail_max_s=float(a.tail_max_s),
-              mic_positions_m=tuple(map(tuple, np.round(np.asarray(pos, float), 9))),
-              source_height_m=float(a.footstep_source_height_m),
-              walk_annulus_m=(float(cfg.walkers.rig_keepout_radius_m), float(cfg.walkers.wall_margin_m)))
-    kw.update(over)
-    return RoomSpec(**kw)
 
 
 def _lattice(order: int):
@@ -132,92 +80,6 @@ def _lattice(order: int):
     off = np.stack([axis[ia, 1], axis[ib, 1], axis[ic, 1]], 1).astype(float)
     counts = np.stack([axis[ia, 2], axis[ia, 3], axis[ib, 2], axis[ib, 3], axis[ic, 2], axis[ic, 3]], 1)
     return sign, off, counts, tot
-
-
-def diffuse_mixing(positions_m: np.ndarray, n_fft: int, fs_hz: float, c_mps: float,
-                   n_grid: int = 4097) -> np.ndarray:
-    """(F, M, M) matrices C(f) = Gamma(f)^(1/2) (symmetric root), Gamma_ij = sinc(2 pi f d_ij / c).
-
-    Multiplying independent unit-variance spectra (M, F) by C gives signals with the diffuse-field
-    coherence. The root is smooth in f, so it is computed on ``n_grid`` frequencies and interpolated.
-    """
-    pos = np.asarray(positions_m, float)
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-    f = np.fft.rfftfreq(n_fft, 1 / fs_hz)
-    fg = np.linspace(0, fs_hz / 2, min(n_grid, len(f)))
-    gamma = np.sinc(2 * fg[:, None, None] * d[None] / c_mps)
-    w, v = np.linalg.eigh(gamma)
-    root = np.einsum("fik,fk,fjk->fij", v, np.sqrt(np.clip(w, 0, None)), v)
-    if len(fg) == len(f):
-        return root
-    pos_f = f / (fs_hz / 2) * (len(fg) - 1)
-    i = np.minimum(pos_f.astype(int), len(fg) - 2)
-    t = (pos_f - i)[:, None, None]
-    return (1 - t) * root[i] + t * root[i + 1]
-
-
-def gaussian_spectrum(rng: np.random.Generator, shape: tuple, n: int) -> np.ndarray:
-    """(*shape, n // 2 + 1) complex64: the rfft of unit-variance white Gaussian noise of length n, drawn
-    directly (complex Gaussian bins of variance n, real at DC and, for even n, at Nyquist)."""
-    bins = np.empty((*shape, n // 2 + 1), np.complex64)
-    bins.real = rng.standard_normal(bins.shape, dtype=np.float32)
-    bins.imag = rng.standard_normal(bins.shape, dtype=np.float32)
-    bins *= np.float32(math.sqrt(n / 2))
-    bins[..., 0] = bins[..., 0].real * np.float32(math.sqrt(2))
-    if n % 2 == 0:
-        bins[..., -1] = bins[..., -1].real * np.float32(math.sqrt(2))
-    return bins
-
-
-def coherent_noise(rng: np.random.Generator, positions_m, n: int, fs_hz: float, c_mps: float,
-                   shape=None) -> np.ndarray:
-    """(M, n) float32 diffuse-field noise, unit variance per channel before ``shape``, circular in n.
-
-    shape : None or callable f_hz (F,) -> amplitude (F,) applied to every channel (spectral colour).
-    When the coherence matrices share their eigenvectors at every frequency (any square / cross
-    array: they are circulant), the mixing is two fixed 4x4 rotations and per-bin eigenvalue scaling.
-    Computed in single precision (complex64 spectra).
-    """
-    import scipy.fft as sfft
-
-    pos = np.asarray(positions_m, float)
-    m = len(pos)
-    f = np.fft.rfftfreq(n, 1 / fs_hz)
-    spec = gaussian_spectrum(rng, (m,), n)
-    gain = np.ones(len(f)) if shape is None else np.asarray(shape(f), float)  # (F,)
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-    probe = np.sinc(2 * np.array([97.0, 613.0, 1877.0])[:, None, None] * d[None] / c_mps)
-    _, v = np.linalg.eigh(probe[1] + 0.37 * probe[0])
-    off = np.einsum("ji,fjk,kl->fil", v, probe, v)
-    if np.abs(off - np.einsum("fii->fi", off)[:, :, None] * np.eye(m)).max() < 1e-9:
-        # lam_i(f) = v_i^T Gamma(f) v_i, computed on a grid and interpolated (smooth in f).
-        fg = np.linspace(0, fs_hz / 2, 8193)
-        gam = np.sinc(2 * fg[:, None, None] * d[None] / c_mps)
-        lam = np.clip(np.einsum("ji,fjk,ki->fi", v, gam, v), 0, None)
-        root = np.stack([np.interp(f, fg, np.sqrt(lam[:, i])) * gain for i in range(m)])  # (M, F)
-        v32 = v.astype(np.float32)
-        spec = v32 @ (root.astype(np.float32) * (v32.T @ spec))
-    else:
-        spec = np.einsum("fij,jf->if", diffuse_mixing(pos, n, fs_hz, c_mps), spec) * gain[None]
-    return sfft.irfft(spec.astype(np.complex64, copy=False), n, axis=1, workers=-1)
-
-
-def array_symmetries(positions_m, tol_m: float = 1e-6) -> np.ndarray:
-    """(S, M) int: the index maps ``i -> (r + s i) mod M`` (r = 0 … M-1, s = ±1, in that order) that keep
-    every pairwise distance of the array: the 8 rotations and flips of a square, 2 M of a ring, the
-    reversal of a line; the identity always. A tail drawn for the nominal array and relabelled by one of
-    them keeps its inter-mic coherence, so each contact can take another relabelling of the same draw."""
-    p = np.asarray(positions_m, float)
-    n = len(p)
-    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-    i = np.arange(n)
-    out: list[tuple] = []
-    for r in range(n):
-        for s in (1, -1):
-            perm = (r + s * i) % n
-            if tuple(perm) not in out and np.all(np.abs(d[perm][:, perm] - d) < tol_m):
-                out.append(tuple(perm))
-    return np.array(out, int)
 
 
 class RoomEngine:

@@ -32,7 +32,7 @@ import numpy as np
 from ...config import ConfigError
 from ...resources import data_dir
 from ...rng import substream
-from .engine import gaussian_spectrum
+from .diffuse import gaussian_spectrum
 
 P_REF = 20e-6  # Pa
 

@@ -22,8 +22,8 @@ import numpy as np
 from ...config import ConfigError
 from ...io.files import check_output_dir, staged_dir, write_json
 from .footsteps import FLOORS, FOOTWEARS, P_REF, load_preset, synth_contacts
-from .render import OCTAVES_HZ as SNR_OCTAVES_HZ
-from .render import band_energies, octave_bands
+from .levels import OCTAVES_HZ as SNR_OCTAVES_HZ
+from .levels import band_energies, octave_bands
 
 OCTAVES_HZ = (63, *SNR_OCTAVES_HZ)  # footsteps.csv's octaves and the thump's 63 Hz
 HEEL_TO_TOE_S = 0.14
@@ -48,7 +48,7 @@ def presets(names: list[str] | None) -> list[tuple[str, str]]:
 
 def octave_levels(x: np.ndarray, fs: int, window_s: float) -> np.ndarray:
     """(k, len(OCTAVES_HZ)) dB SPL: each row's octave-band rms level over its first ``window_s``
-    (:func:`~.render.band_energies`, the sound before its onset being silence)."""
+    (:func:`~.levels.band_energies`, the sound before its onset being silence)."""
     n = max(1, int(round(window_s * fs)))
     e = band_energies(np.atleast_2d(x)[:, :n], fs, octave_bands(OCTAVES_HZ, fs))
     with np.errstate(divide="ignore"):

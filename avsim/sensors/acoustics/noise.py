@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .engine import coherent_noise
+from .diffuse import coherent_noise
 
 
 def _slope(f_hz: np.ndarray, slope_db_per_oct: float) -> np.ndarray:

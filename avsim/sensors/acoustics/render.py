@@ -7,8 +7,8 @@ fractional delays, so a footstep's direct sound arrives at exactly ``t_s + |pos 
 mic's clock offset, and computed from the mic's *true* position, which differs from the nominal one
 in meta.json by the drawn position error).
 
-Calibration: an int16 sample of 32767 is ``full_scale_db_spl`` dB SPL (peak): pascal = value / 32767 ·
-20e-6 · 10^(full_scale_db_spl / 20).
+The level windows and the SNR are in :mod:`.levels`; the microphone model (errors, fault, int16 mix,
+calibration) in :mod:`.mic`.
 """
 
 from __future__ import annotations
@@ -20,102 +20,14 @@ import numpy as np
 
 from ...config import ConfigError
 from .. import SensorOutput
-from .engine import WALL_NAMES, _pra, engine_for, room_spec
+from .engine import _pra, engine_for
 from .footsteps import P_REF, bank_contact, individual_preset, load_bank, load_preset, synth_contacts
-from .noise import (
-    BLOCK,
-    Tiled,
-    diffuse_loops,
-    draw_machines,
-    loop_lengths,
-    render_machines,
-    repeat_period_s,
-    self_noise_loops,
-)
+from .levels import BAND_MARGIN_S, OCTAVES_HZ, band_energies, energy_bands, noise_gain, window_energy
+from .mic import draw_mic_errors, draw_mic_fault, fault_energies, full_scale_pa, mix
+from .noise import Tiled, diffuse_loops, draw_machines, loop_lengths, render_machines, self_noise_loops
+from .room import WALL_NAMES, room_spec
 
 BATCH = 16
-OCTAVES_HZ = (125, 250, 500, 1000, 2000, 4000, 8000)  # footsteps.csv snr_db_oct{f}: per octave band
-
-
-def energy_bands(cfg) -> list:
-    """The bands the level-window energies are measured in: first the SNR band (``audio.snr_band_hz``;
-    None for the whole band, measured as the plain sum of squares), then each octave of
-    :data:`OCTAVES_HZ` (f / √2 … f √2, cut at fs / 2: empty where it lies above fs / 2)."""
-    lo, hi = cfg.audio.snr_band_hz
-    return [None if (lo, hi) == (0.0, 0.0) else (float(lo), float(hi))] + octave_bands(OCTAVES_HZ, cfg.mics.fs_hz)
-
-
-def octave_bands(centres_hz, fs: float) -> list[tuple[float, float]]:
-    """[lo, hi) Hz of each octave band f / √2 … f √2, cut at fs / 2 (empty where it lies above)."""
-    nyq = fs / 2
-    return [(min(f / math.sqrt(2), nyq), min(f * math.sqrt(2), nyq)) for f in centres_hz]
-
-
-BAND_MARGIN_S = 0.025  # signal either side of a level window that the band filter sees (then tapered)
-
-
-def band_energies(seg: np.ndarray, fs: float, bands: list, core: tuple[int, int] | None = None) -> np.ndarray:
-    """(k, B) float64: the energy of rows ``seg`` (k, n) in each band [lo, hi) Hz over ``core`` = (a, b), the
-    level window inside the segment (default: all of it). The segment — the window with up to
-    :data:`BAND_MARGIN_S` of signal either side, tapered there with half Hann windows — is brick-wall
-    filtered in the frequency domain and its energy summed over the window: so a window's sharp edges do
-    not leak a footstep's low-frequency thump into the higher bands. A None band: the plain sum of squares."""
-    seg = np.atleast_2d(np.asarray(seg, np.float64))
-    n = seg.shape[-1]
-    a, b = (0, n) if core is None else core
-    out = np.zeros((len(seg), len(bands)))
-    if b <= a:
-        return out
-    taper = np.ones(n)
-    if a > 0:
-        taper[:a] = 0.5 - 0.5 * np.cos(np.pi * (np.arange(a) + 0.5) / a)
-    if n > b:
-        taper[b:] = (0.5 - 0.5 * np.cos(np.pi * (np.arange(n - b) + 0.5) / (n - b)))[::-1]
-    n_fft = 2 * n  # zero-padded: a band's ringing runs into the padding instead of wrapping onto the window
-    spec = np.fft.rfft(seg * taper, n_fft, axis=-1)
-    f = np.fft.rfftfreq(n_fft, 1.0 / fs)
-    for j, band in enumerate(bands):
-        if band is None:
-            y = seg[:, a:b]
-        else:
-            keep = (f >= band[0]) & (f < band[1])
-            if not keep.any():
-                continue
-            y = np.fft.irfft(np.where(keep, spec, 0), n_fft, axis=-1)[:, a:b]
-        out[:, j] = np.einsum("kw,kw->k", y, y)
-    return out
-
-
-def full_scale_pa(cfg) -> float:
-    """Pascal of an int16 full-scale sample (32767)."""
-    return P_REF * 10 ** (cfg.audio.full_scale_db_spl / 20)
-
-
-def draw_mic_errors(cfg, rng: np.random.Generator, n_mics: int) -> dict:
-    """Gain (dB), position error (m, world) and clock offset (s) of each of the ``n_mics`` mics."""
-    m, n = cfg.mics, n_mics
-    return {"gain_db": rng.normal(0, m.gain_sd_db, n) if m.gain_sd_db > 0 else np.zeros(n),
-            "position_error_m": rng.normal(0, m.position_sd_m, (n, 3)) if m.position_sd_m > 0
-            else np.zeros((n, 3)),
-            "clock_offset_s": rng.normal(0, m.clock_offset_sd_s, n) if m.clock_offset_sd_s > 0
-            else np.zeros(n)}
-
-
-def draw_mic_fault(cfg, rng: np.random.Generator, n_mics: int) -> dict:
-    """The session's faulty microphone: kind (none|dead|clipped|noisy), which mic and its level."""
-    m = cfg.mics
-    if m.fault_kind == "none":
-        return {"kind": "none"}
-    mic = int(rng.integers(0, n_mics)) if m.fault_mic < 0 else int(m.fault_mic)
-    out = {"kind": m.fault_kind, "mic": mic, "mic_drawn": m.fault_mic < 0}
-    if m.fault_kind == "clipped":
-        out["clip_dbfs"] = float(m.fault_clip_dbfs)
-        out["clip_level_lsb"] = int(round(32767 * 10 ** (m.fault_clip_dbfs / 20)))
-    elif m.fault_kind == "noisy":
-        out["noise_db_spl"] = float(m.fault_noise_db_spl)
-    elif m.fault_kind == "dead":
-        out["note"] = "no acoustic signal: only the mic's own self-noise (zeros when noise is off)"
-    return out
 
 
 def _contact_sounds(world, fs: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -241,10 +153,10 @@ def _ambient(cfg, eng, mics, clock, n_total: int, win_start, win: int, bands, rn
     selfl = self_noise_loops(len(mics), loops, rng)
     p_mach = mach.power(n_total) if mach is not None else 0.0
     s_d = math.sqrt(p_mach * 10 ** (a.diffuse_to_machine_db / 10)) if mach is not None else 1.0
-    amb_e, amb_b = _window_energy([(s_d, Tiled(x, n_total)) for x in dif] + ([(1.0, mach)] if mach is not None
+    amb_e, amb_b = window_energy([(s_d, Tiled(x, n_total)) for x in dif] + ([(1.0, mach)] if mach is not None
                                                                             else []),
                                   win_start, win, n_total, bands, fs)
-    self_e, self_b = _window_energy([(p_self, Tiled(x, n_total)) for x in selfl], win_start, win, n_total,
+    self_e, self_b = window_energy([(p_self, Tiled(x, n_total)) for x in selfl], win_start, win, n_total,
                                     bands, fs)
     p_amb = p_mach + s_d**2 * float(np.mean([np.mean(np.square(x), dtype=np.float64) for x in dif]) * len(dif))
     return dict(loops=loops, machines=machines, mach=mach, dif=dif, selfl=selfl, p_self=p_self, s_d=s_d,
@@ -307,12 +219,12 @@ def _render(world, rng_for, progress, sounds) -> tuple[np.ndarray, SensorOutput]
         if amb is not None:
             amb["amb_e"], amb["self_e"] = amb["amb_b"][..., 0], amb["self_b"][..., 0]
     sig_o = sig_b[..., 1:]
-    g, noise_e, noise_o, meta_noise = _noise_gain(cfg, amb, sig_e, sig_o, bands, n_ev, n_mics)
-    extra = _fault_energies(fault, sig_e, sig_o, noise_e, noise_o, amb, rng_fault, win_start, win, n_total,
+    g, noise_e, noise_o, meta_noise = noise_gain(cfg, amb, sig_e, sig_o, bands, n_ev, n_mics)
+    extra = fault_energies(fault, sig_e, sig_o, noise_e, noise_o, amb, rng_fault, win_start, win, n_total,
                             bands, fs)
     gains = 10 ** (err["gain_db"] / 20)
     fs_pa = full_scale_pa(cfg)
-    q, clipped = _mix(sig, amb, g, fault, extra, (gains * 32767.0 / fs_pa).astype(np.float32))
+    q, clipped = mix(sig, amb, g, fault, extra, (gains * 32767.0 / fs_pa).astype(np.float32))
     del out, sig, amb, extra
     with np.errstate(divide="ignore", invalid="ignore"):
         snr = 10 * np.log10(sig_e / noise_e) if a.noise_enabled else np.full((n_ev, n_mics), np.inf)
@@ -380,176 +292,6 @@ def _render_parts(world, rng_for, sounds, mics, clock, pos, t_s, win_start, win:
             out += late_job.result()
         amb = noise_job.result() if noise_job is not None else None
     return eng, out, sig_e, sig_b, amb
-
-
-def _noise_gain(cfg, amb, sig_e, sig_o, bands, n_ev: int, n_mics: int):
-    """(g: the ambient's scale, the noise's window energies in the SNR band and per octave, the noise meta):
-    g meets ``audio.snr_db`` over the contacts (``noise_mode = "snr"``) or ``audio.ambient_level_db``."""
-    a = cfg.audio
-    fs = int(cfg.mics.fs_hz)
-    meta_noise: dict = {"enabled": bool(a.noise_enabled)}
-    if amb is None:
-        return 0.0, np.zeros((n_ev, n_mics)), np.zeros_like(sig_o), meta_noise
-    if a.noise_mode == "snr" and n_ev:
-        g = _solve_gain(sig_e, amb["amb_e"], amb["self_e"], a.snr_db)
-    else:
-        g = P_REF * 10 ** (a.ambient_level_db / 20) / math.sqrt(amb["p_amb"]) if amb["p_amb"] > 0 else 0.0
-    noise_e = g * g * amb["amb_e"] + amb["self_e"]
-    noise_o = g * g * amb["amb_b"][..., 1:] + amb["self_b"][..., 1:]
-    p_amb_final = amb["p_amb"] * g * g
-    meta_noise.update(
-        mode=a.noise_mode, snr_db_target=float(a.snr_db),
-        snr_band_hz=list(bands[0]) if bands[0] is not None else [0.0, fs / 2], machines=amb["machines"],
-        ambient_level_db_spl=float(10 * math.log10(p_amb_final / P_REF**2)) if p_amb_final > 0 else None,
-        self_noise_db_spl=float(cfg.mics.self_noise_db_spl), diffuse_to_machine_db=float(
-            a.diffuse_to_machine_db), loops_samples=list(amb["loops"]),
-        repeat_period_s=repeat_period_s(amb["loops"], fs))
-    return g, noise_e, noise_o, meta_noise
-
-
-def _fault_energies(fault: dict, sig_e, sig_o, noise_e, noise_o, amb, rng_fault, win_start, win: int,
-                    n_total: int, bands, fs: int):
-    """The mic fault in the window energies (in place): a dead mic hears only its self-noise; a noisy mic's
-    extra noise (drawn here and returned, for the mix) adds to its noise. None for other faults."""
-    if fault["kind"] == "dead":
-        sig_e[:, fault["mic"]] = 0.0
-        sig_o[:, fault["mic"]] = 0.0
-        if amb is not None:
-            noise_e[:, fault["mic"]] = amb["self_e"][:, fault["mic"]]
-            noise_o[:, fault["mic"]] = amb["self_b"][:, fault["mic"], 1:]
-        return None
-    if fault["kind"] != "noisy":
-        return None
-    m_f = fault["mic"]
-    extra = rng_fault.standard_normal(n_total, dtype=np.float32) * np.float32(
-        P_REF * 10 ** (fault["noise_db_spl"] / 20))
-    noisy = [(1.0, Tiled(extra[None], n_total))]
-    e_full, e_b = _window_energy(noisy, win_start[:, m_f: m_f + 1], win, n_total, bands, fs)
-    noise_e[:, m_f] += e_full[:, 0] if bands[0] is None else e_b[:, 0, 0]
-    noise_o[:, m_f] += e_b[:, 0, 1:]
-    return extra
-
-
-def _mix(sig, amb, g: float, fault: dict, extra, lsb_per_pa: np.ndarray, threads: int = 2):
-    """The final mix, block by block: footsteps + g x ambient + self-noise, the mic fault, the mic gains,
-    int16 rounding and clipping. Returns (int16 (n, M) frames, clipped samples per mic).
-
-    The blocks are independent: ``threads`` contiguous runs of them are mixed side by side.
-    """
-    from concurrent.futures import ThreadPoolExecutor
-
-    n_m, n_total = sig.shape
-    q = np.empty((n_total, n_m), np.int16)
-    m_f = int(fault.get("mic") or 0)  # the faulty mic (unused when there is none)
-    loops: list = []
-    self_only: list = []
-    if amb is not None:
-        sc_d, sc_s = np.float32(g * amb["s_d"]), np.float32(amb["p_self"])
-        loops = [Tiled(d * sc_d + s * sc_s, n_total) for d, s in zip(amb["dif"], amb["selfl"])]
-        if fault["kind"] == "dead":  # the dead mic keeps only its own self-noise
-            self_only = [Tiled(s[m_f: m_f + 1] * sc_s, n_total) for s in amb["selfl"]]
-
-    def run(b0: int, b1: int):
-        clipped = np.zeros(n_m, np.int64)
-        fault_clipped = 0
-        for s in range(b0, b1, BLOCK):
-            n = min(BLOCK, n_total - s)
-            x = sig[:, s: s + n]  # in place: the footsteps' buffer is not needed after the mix
-            if amb is not None:
-                if amb["mach"] is not None:
-                    x += np.float32(g) * amb["mach"].block(s, n)
-                for t in loops:
-                    x += t.block(s, n)
-            if fault["kind"] == "dead":
-                x[m_f] = 0.0
-                for t in self_only:
-                    x[m_f] += t.block(s, n)[0]
-            elif fault["kind"] == "noisy":
-                x[m_f] += extra[s: s + n]
-            x *= lsb_per_pa[:, None]
-            np.rint(x, out=x)
-            for m in range(n_m):
-                if x[m].max() > 32767 or x[m].min() < -32768:  # (rare: count only then)
-                    clipped[m] += np.count_nonzero(x[m] > 32767) + np.count_nonzero(x[m] < -32768)
-            np.clip(x, -32768, 32767, out=x)
-            if fault["kind"] == "clipped":  # the faulty mic's count is of its own (lower) clip level
-                lvl = fault["clip_level_lsb"]
-                fault_clipped += int(np.count_nonzero(np.abs(x[m_f]) > lvl))
-                np.clip(x[m_f], -lvl, lvl, out=x[m_f])
-            for m in range(n_m):  # column by column: faster than one transposed copy
-                q[s: s + n, m] = x[m]
-        return clipped, fault_clipped
-
-    n_blocks = -(-n_total // BLOCK)
-    edges = [BLOCK * (n_blocks * i // threads) for i in range(threads)] + [n_total]
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        parts = list(pool.map(run, edges[:-1], edges[1:]))
-    clipped = np.asarray(sum(p[0] for p in parts))
-    if fault["kind"] == "clipped":
-        clipped[m_f] = sum(p[1] for p in parts)
-    return q, [int(v) for v in clipped]
-
-
-def _window_energy(parts, starts: np.ndarray, win: int, n_total: int, bands: list, fs: float,
-                   chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
-    """(n_ev, M) energy over [starts[e, m], starts[e, m] + win) within [0, n_total) of a sum of parts, and
-    (n_ev, M, B) the same in each of ``bands`` (:func:`band_energies`).
-
-    parts : list of (scale, signal), signal a :class:`~.noise.Tiled` or :class:`~.noise.Machinery`.
-    Starts outside the session count from its nearer end (before 0: from 0; at or after n_total: 0).
-    """
-    starts = np.clip(starts, 0, n_total)
-    n_ev, n_m = starts.shape
-    mg = int(round(BAND_MARGIN_S * fs))
-    out = np.zeros((n_ev, n_m))
-    out_b = np.zeros((n_ev, n_m, len(bands)))
-
-    def rows(m, s, n):
-        return np.asarray(sum(np.float32(scale) * x.rows(m, s, n) for scale, x in parts))
-
-    for m in range(n_m):
-        s_all = np.asarray(starts[:, m], np.int64)
-        inside = np.flatnonzero(s_all + win <= n_total)
-        for e0 in range(0, len(inside), chunk):
-            r = inside[e0: e0 + chunk]
-            seg = rows(m, s_all[r], win)
-            out[r, m] = np.einsum("kw,kw->k", seg, seg, dtype=np.float64)
-            far = (s_all[r] >= mg) & (s_all[r] + win + mg <= n_total)  # margins inside the session
-            if far.any():
-                out_b[r[far], m] = band_energies(rows(m, s_all[r[far]] - mg, win + 2 * mg), fs, bands,
-                                                 (mg, mg + win))
-            for e in r[~far]:
-                s = int(s_all[e])
-                a0, a1 = max(0, s - mg), min(n_total, s + win + mg)
-                out_b[e, m] = band_energies(rows(m, np.array([a0]), a1 - a0), fs, bands, (s - a0, s - a0 + win))[0]
-        for e in np.flatnonzero((s_all + win > n_total) & (s_all < n_total)):  # cut by the session's end
-            s = int(s_all[e])
-            seg = np.asarray(sum(np.float32(scale) * x.block(s, n_total - s)[m] for scale, x in parts))
-            out[e, m] = np.dot(seg.astype(np.float64), seg)
-            a0 = max(0, s - mg)
-            ext = np.asarray(sum(np.float32(scale) * x.block(a0, n_total - a0)[m] for scale, x in parts))
-            out_b[e, m] = band_energies(ext, fs, bands, (s - a0, n_total - a0))[0]
-    return out, out_b
-
-
-def _solve_gain(sig_e, amb_e, self_e, snr_db: float) -> float:
-    """Ambient gain g with median(sig_e / (g^2 amb_e + self_e)) = 10^(snr_db / 10) (0 if unreachable)."""
-    target = 10 ** (snr_db / 10)
-    ok = (sig_e > 0) & (amb_e > 0)
-    if not ok.any():
-        return 0.0
-
-    def med(lg):
-        g2 = 10 ** (2 * lg)
-        return float(np.median(sig_e[ok] / (g2 * amb_e[ok] + self_e[ok])))
-
-    if med(-30) < target:  # self-noise alone is already too loud
-        return 0.0
-    lo, hi = -30.0, 30.0
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if med(mid) > target else (lo, mid)
-    return 10 ** (0.5 * (lo + hi))
 
 
 def engine_meta(eng) -> dict:
