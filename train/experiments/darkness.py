@@ -21,7 +21,8 @@ from pathlib import Path
 from avsim.config import ConfigError
 from avsim.io.files import write_json, write_text
 
-from .paper_tables import _load_arrays, _scored, diff_cell, seeds_cell
+from .paper_tables import _load_arrays, _scored
+from .paper_tables_report import diff_cell, seeds_cell
 
 
 def parse_level(text: str) -> tuple[str, Path, str]:

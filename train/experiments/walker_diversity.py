@@ -22,7 +22,8 @@ from pathlib import Path
 from avsim.config import ConfigError
 from avsim.io.files import write_json, write_text
 
-from .paper_tables import _load_arrays, _scored, diff_cell, seeds_cell
+from .paper_tables import _load_arrays, _scored
+from .paper_tables_report import diff_cell, seeds_cell
 
 #: (held-out set, its conditions): the darker-dark set differs from the held-out one only in its dark samples.
 SETS = (("held-out", ("light in view", "dark in view", "light out of view")),
