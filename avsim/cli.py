@@ -151,7 +151,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 EXPORTERS = {"kitti": ("avsim.io.kitti", "export_kitti"),
-             "openpcdet": ("avsim.io.kitti", "export_openpcdet"),
+             "openpcdet": ("avsim.io.openpcdet", "export_openpcdet"),
              "rosbag": ("avsim.io.ros", "export_rosbag"),
              "avpedaware": ("avsim.io.avpedaware", "export_avpedaware")}
 

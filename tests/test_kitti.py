@@ -11,8 +11,10 @@ import pytest
 from test_lidar import fake_pose, fake_world, make_cfg, person_like, rng_for
 
 from avsim.config import ConfigError
-from avsim.geometry import world_from_lidar
+from avsim.geometry import box_corners, world_from_lidar
 from avsim.io import kitti as K
+from avsim.io import openpcdet as O
+from avsim.io import scan_labels as S
 from avsim.sensors import camera as C
 from avsim.sensors import lidar as L
 from avsim.sensors.lidar import write_lidar
@@ -146,7 +148,7 @@ def test_labels_in_front_of_the_camera_get_a_projected_2d_box(dataset, tmp_path)
 def test_openpcdet_custom_format(dataset, tmp_path):
     root, cfg, walkers = dataset
     out = tmp_path / "pcdet"
-    summary = K.export_openpcdet(root, out, enclose_returns=False)
+    summary = O.export_openpcdet(root, out, enclose_returns=False)
     with open(out / "frames.csv") as fh:
         frames = list(csv.DictReader(fh))
     assert summary["frames"] == len(frames) == 10
@@ -178,15 +180,15 @@ def test_untrusted_paths_never_leave_the_dataset(dataset, tmp_path):
     (tmp_path / "outside").mkdir()
     for evil in ("../outside", "/etc", "session_000/../../outside"):
         (bad / "dataset.json").write_text(json.dumps({"sessions": [{"id": "x", "dir": evil}]}))
-        with pytest.raises(K.ExportError, match="sessions\\[0\\].dir"):
+        with pytest.raises(S.ExportError, match="sessions\\[0\\].dir"):
             K.export_kitti(bad, tmp_path / "o1")
     (bad / "dataset.json").write_text(json.dumps({"sessions": [{"id": "x", "dir": "session_001"}]}))
     rows = (bad / "session_001" / "lidar.csv").read_text().splitlines()
     np.save(tmp_path / "evil.npy", np.zeros(3))
     rows[1] = rows[1].replace("lidar/000000.npz", "../../evil.npy")
     (bad / "session_001" / "lidar.csv").write_text("\n".join(rows) + "\n")
-    with pytest.raises(K.ExportError, match="lidar.csv: file"):
-        K.export_openpcdet(bad, tmp_path / "o2")
+    with pytest.raises(S.ExportError, match="lidar.csv: file"):
+        O.export_openpcdet(bad, tmp_path / "o2")
     assert not any((tmp_path / "o1").rglob("*.bin")) if (tmp_path / "o1").exists() else True
 
 
@@ -234,7 +236,7 @@ def test_frames_without_labels_are_listed_in_no_imageset(dataset, tmp_path, expo
     ImageSets (OpenPCDet's readers fail on an empty label file), and every listed one has a label."""
     root, _, _ = dataset
     out = tmp_path / export
-    fn = K.export_kitti if export == "kitti" else K.export_openpcdet
+    fn = K.export_kitti if export == "kitti" else O.export_openpcdet
     summary = fn(root, out, min_points=400)
     labels = out / "training" / "label_2" if export == "kitti" else out / "labels"
     listed = (out / "ImageSets" / "train.txt").read_text().split() + (out / "ImageSets" / "val.txt").read_text().split()
@@ -277,7 +279,7 @@ def test_default_label_boxes_enclose_every_return_of_their_walker(dataset, tmp_p
     kept) to hold them all, and boxes.csv keeps both."""
     root, cfg, _ = dataset
     out = tmp_path / export
-    summary = (K.export_kitti if export == "kitti" else K.export_openpcdet)(root, out)
+    summary = (K.export_kitti if export == "kitti" else O.export_openpcdet)(root, out)
     assert summary["label_box"].startswith("grown") and max(summary["growth_m"]["max"]) > 0
     with open(out / "boxes.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -292,7 +294,7 @@ def test_default_label_boxes_enclose_every_return_of_their_walker(dataset, tmp_p
         box = np.array([float(r[c]) for c in ("x", "y", "z", "l", "w", "h", "yaw")])
         tight = np.array([float(r[f"tight_{c}"]) for c in ("x", "y", "z", "l", "w", "h", "yaw")])
         assert _inside_box(pts, box, 1e-5).all()  # every return (CSV rounding: 1e-6 m)
-        assert _inside_box(K.box_corners(tight), box, 1e-5).all() and box[6] == tight[6]
+        assert _inside_box(box_corners(tight), box, 1e-5).all() and box[6] == tight[6]
         outside_tight += int((~_inside_box(pts, tight, 0.0)).sum())
         total += len(pts)
     assert total > 1000 and outside_tight > 0  # the tight boxes did miss some
@@ -314,11 +316,11 @@ def test_an_export_holds_one_scan_at_a_time(dataset, tmp_path, export):
     root, _, _ = dataset
     tracemalloc.start()
     total = 0
-    for f in K.iter_frames(root):  # one frame at a time, nothing kept: the working set of a scan
+    for f in S.iter_frames(root):  # one frame at a time, nothing kept: the working set of a scan
         total += f.points.nbytes
     _, one_at_a_time = tracemalloc.get_traced_memory()
     tracemalloc.reset_peak()
-    getattr(K, f"export_{export}")(root, tmp_path / export)
+    (K.export_kitti if export == "kitti" else O.export_openpcdet)(root, tmp_path / export)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert total > 2e6 and peak < one_at_a_time + total / 2, (peak, one_at_a_time, total)

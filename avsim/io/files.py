@@ -160,7 +160,12 @@ def staged_dir(out: Path):
 
 def write_text(path: Path, text: str) -> None:
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def write_json(path: Path, data) -> None:
@@ -230,6 +235,20 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
         except ValueError:
             out[name] = np.array(vals, dtype=str)
     return out
+
+
+def read_rows(path: Path, error: type[Exception] | None = None) -> list[dict[str, str]]:
+    """The rows of a CSV from elsewhere (the csv module's dialect: quoted cells, any line ends) as dicts of
+    strings, keyed by the header; a file that cannot be read raises ``error`` (default DatasetError)."""
+    import csv
+
+    from ..config import DatasetError
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise (error or DatasetError)(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
 
 
 def sha256(path: Path) -> str:

@@ -1,14 +1,5 @@
-"""Exports of the LIDAR scans for 3D detectors: KITTI object format and OpenPCDet's custom format.
-
-Both read a dataset folder (``dataset.json`` → sessions, each with ``meta.json``, ``trajectory.csv``,
-``lidar.csv`` and ``lidar/NNNNNN.npz`` or ``.npy``) and number the scans of all sessions 000000, 000001, … in
-session order; ``frames.csv`` maps a frame back to (session, scan) and ``boxes.csv`` lists every label box
-in the LIDAR frame with the time it was taken at.
-
-Label time: a walker's box is the trajectory's box interpolated (linearly; yaw unwrapped) at the *median
-firing time of the columns where that walker was seen* in the scan (scan start + median t_offset of its
-points), so the box sits on its points even for a fast walker in a rotating scan; walkers with fewer than
-``min_points`` points in a scan get no label in it.
+"""The KITTI object format export of the LIDAR scans (``avsim export kitti``); the scans and their label
+boxes come from :mod:`avsim.io.scan_labels`.
 
 KITTI (``OUT/training/{velodyne,label_2,calib,image_2}`` + ``OUT/ImageSets/{train,val}.txt``):
 
@@ -24,257 +15,24 @@ KITTI (``OUT/training/{velodyne,label_2,calib,image_2}`` + ``OUT/ImageSets/{trai
   them). 2D boxes are the projected 3D box clipped to the image; boxes not in front of the camera get
   bbox 0 0 0 0 and truncated 1 (KITTI's evaluation then ignores them; train and evaluate 360° with the
   custom format instead).
-
-OpenPCDet custom (``OUT/points/NNNNNN.npy`` N × 4 float32, ``OUT/labels/NNNNNN.txt`` lines
-``x y z dx dy dz heading_angle Pedestrian`` with the box centre in the LIDAR frame, ``OUT/ImageSets``) plus
-``OUT/avsim_custom_dataset.yaml``, the dataset settings for a 360° indoor rig (see docs/openpcdet.md).
-
-Every path read from the dataset (session folders, scan files) is untrusted: it must resolve inside the
-dataset folder (resp. the session folder) or the export stops with an error naming the file and field.
-Outputs are written under a temporary name and renamed.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-import os
-from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..config import DatasetError
 from ..geometry import box_corners
-from .files import one_writer, read_json, safe_join
-from .scans import read_scan
+from .files import one_writer, write_bytes, write_text
+from .scan_labels import CLASS, Frame, box_growth, export_frames, split_counts, write_sidecars
 
-CLASS = "Pedestrian"
-#: KITTI's camera-from-LIDAR rotation: camera x = −LIDAR y, camera y = −LIDAR z, camera z = LIDAR x.
 KITTI_CAM_FROM_LIDAR = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
 DEFAULT_K = np.array([[640.0, 0.0, 639.5], [0.0, 640.0, 359.5], [0.0, 0.0, 1.0]])
-
-
-class ExportError(DatasetError):
-    """The dataset cannot be exported; the message names the file and field."""
-
-
-# ---------------------------------------------------------------------------------------------------
-# Safe reading
-# ---------------------------------------------------------------------------------------------------
-def _inside(root: Path, rel: str, what: str) -> Path:
-    return safe_join(root, rel, what, ExportError)
-
-
-def _read_csv(path: Path) -> list[dict]:
-    try:
-        with open(path, newline="") as fh:
-            return list(csv.DictReader(fh))
-    except OSError as exc:
-        raise ExportError(f"{path}: cannot read: {exc.strerror}") from None
-
-
-@dataclass
-class Trajectories:
-    """Per walker: times (n,) and world boxes (n, 7) x, y, z, l, w, h, yaw, sorted by time."""
-
-    t: dict[int, np.ndarray]
-    box: dict[int, np.ndarray]
-
-    @classmethod
-    def read(cls, path: Path) -> Trajectories:
-        rows = _read_csv(path)
-        cols = ("walker", "t_s", "x", "y", "z", "l", "w", "h", "yaw")
-        if rows and not all(c in rows[0] for c in cols):
-            raise ExportError(f"{path}: expected columns {', '.join(cols)}")
-        try:
-            arr = np.array([[float(r[c]) for c in cols] for r in rows], dtype=float).reshape(-1, 9)
-        except ValueError as exc:
-            raise ExportError(f"{path}: {exc}") from None
-        t, box = {}, {}
-        for k in np.unique(arr[:, 0]).astype(int):
-            a = arr[arr[:, 0] == k]
-            a = a[np.argsort(a[:, 1], kind="stable")]
-            t[int(k)] = a[:, 1]
-            b = a[:, 2:].copy()
-            b[:, 6] = np.unwrap(b[:, 6])
-            box[int(k)] = b
-        return cls(t, box)
-
-    def at(self, walker: int, t: float) -> np.ndarray:
-        """(7,) world box of ``walker`` at time ``t`` (linear interpolation, clamped at the ends)."""
-        if walker not in self.t:
-            raise ExportError(f"trajectory.csv: no rows for walker {walker}")
-        tt, bb = self.t[walker], self.box[walker]
-        out = np.array([np.interp(t, tt, bb[:, i]) for i in range(7)])
-        out[6] = math.remainder(out[6], 2 * math.pi)
-        return out
-
-
-def world_box_to_lidar(box: np.ndarray, world_from_lidar: np.ndarray) -> np.ndarray:
-    """(7,) world box → LIDAR frame (x, y, z centre; l, w, h; yaw about the LIDAR's z)."""
-    T = np.asarray(world_from_lidar, float)
-    R, p = T[:3, :3], T[:3, 3]
-    c = R.T @ (box[:3] - p)
-    head = R.T @ np.array([math.cos(box[6]), math.sin(box[6]), 0.0])
-    return np.r_[c, box[3:6], math.atan2(head[1], head[0])]
-
-
-@dataclass
-class Frame:
-    """One scan to export: points (N, 4) float32 and its label boxes in the LIDAR frame."""
-
-    session: str
-    scan: int
-    t_s: float
-    points: np.ndarray
-    boxes: list[tuple]   # (walker, label time s, points on it, label box (7,), tight box (7,))
-    meta: dict
-
-
-@dataclass
-class Written:
-    """What the sidecar files need of a frame once its files are written (its points are not kept, so
-    an export holds one scan at a time): the point count and the points' (2, 3) x, y, z bounds."""
-
-    session: str
-    scan: int
-    t_s: float
-    n_points: int
-    bounds: np.ndarray
-    boxes: list[tuple]
-    meta: dict
-
-
-def session_dirs(dataset_dir: Path) -> list[tuple[str, Path]]:
-    """(id, folder) of every session of the dataset (:func:`avsim.dataset.session_dirs`)."""
-    from ..dataset import session_dirs as listed
-
-    return [(sid, path) for sid, path, _ in listed(dataset_dir, error=ExportError)]
-
-
-def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_lidar,
-                min_points: int = 1, enclose_returns: bool = False) -> list[tuple[int, float, int, np.ndarray, np.ndarray]]:
-    """Label boxes of one organised scan: per walker seen with ≥ ``min_points`` points, (walker, label
-    time = t_scan + median t_offset of its points, number of points, LIDAR-frame box (7,), tight box (7,)).
-
-    The tight box is the trajectory's. With ``enclose_returns`` the label box is it grown, with its yaw
-    kept, just enough to hold every return of the walker: range noise puts some returns outside the tight
-    box, and a detector's ground-truth sampling cuts a walker out of a scan by its box."""
-    inst = scan["instance"].reshape(-1)
-    ok = scan["range"].reshape(-1) > 0
-    counts = np.bincount(inst[ok], minlength=1)
-    out = []
-    for k in range(1, len(counts)):
-        if counts[k] < max(min_points, 1):
-            continue
-        t_off = np.asarray(scan["t_offset"], dtype=float).reshape(-1)[ok & (inst == k)]
-        if np.issubdtype(scan.dtype["t_offset"], np.integer):  # uint32 ns, Ouster-style
-            t_off = t_off * 1e-9
-        t_label = t_scan + float(np.median(t_off))
-        tight = world_box_to_lidar(traj.at(k - 1, t_label), world_from_lidar)
-        box = tight
-        if enclose_returns:
-            pts = np.stack([scan[a].reshape(-1)[ok & (inst == k)] for a in "xyz"], axis=1).astype(float)
-            box = enclosing_box(tight, pts)
-        out.append((k - 1, t_label, int(counts[k]), box, tight))
-    return out
-
-
-def enclosing_box(box: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """The smallest box with ``box``'s yaw that holds ``box`` and ``points`` (n, 3), LIDAR frame."""
-    c, s = math.cos(box[6]), math.sin(box[6])
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    local = (np.asarray(points, float) - box[:3]) @ R  # box axes
-    half = np.asarray(box[3:6], float) / 2
-    lo = np.minimum(-half, local.min(axis=0)) if len(local) else -half
-    hi = np.maximum(half, local.max(axis=0)) if len(local) else half
-    return np.r_[box[:3] + R @ ((lo + hi) / 2), hi - lo, box[6]]
-
-
-def iter_frames(dataset_dir: Path, min_points: int = 1, progress=None,
-                enclose_returns: bool = False) -> Iterator[Frame]:
-    """Every scan of every session, with its points and labels; ``progress(simulated_s_done,
-    simulated_s_total)`` after each."""
-    from ..sensors.lidar import flat_points
-
-    sessions = [(sid, sdir, read_json(sdir / "meta.json", ExportError)) for sid, sdir in session_dirs(dataset_dir)]
-    total_s = sum(float(m.get("duration_s", 0.0)) for _, _, m in sessions)
-    done_s = 0.0
-    for sid, sdir, meta in sessions:
-        try:
-            T = np.asarray(meta["lidar"]["world_from_lidar"], dtype=float)
-        except (KeyError, TypeError, ValueError):
-            raise ExportError(f"{sdir / 'meta.json'}: lidar.world_from_lidar: expected a 4×4 matrix") from None
-        if T.shape != (4, 4):
-            raise ExportError(f"{sdir / 'meta.json'}: lidar.world_from_lidar: expected 4×4, got {T.shape}")
-        traj = Trajectories.read(sdir / "trajectory.csv")
-        for row in _read_csv(sdir / "lidar.csv"):
-            try:
-                scan_idx, t_s = int(row["scan"]), float(row["t_s"])
-            except (KeyError, ValueError):
-                raise ExportError(f"{sdir / 'lidar.csv'}: scan, t_s: expected numbers, got {row}") from None
-            path = _inside(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file")
-            if path.suffix not in (".npy", ".npz"):
-                raise ExportError(f"{sdir / 'lidar.csv'}: file: {row['file']!r} is not a scan (.npz, .npy)")
-            try:
-                scan = read_scan(path, meta.get("lidar"))
-            except (OSError, ValueError, KeyError) as exc:
-                raise ExportError(f"{path}: cannot read the scan: {exc}") from None
-            yield Frame(sid, scan_idx, t_s, flat_points(scan),
-                        scan_labels(scan, t_s, traj, T, min_points, enclose_returns), meta)
-            if progress is not None:
-                progress(done_s + t_s, total_s)
-        done_s += float(meta.get("duration_s", 0.0))
-
-
-def _splits(dataset_dir: Path, frames: list[tuple[str, int]], val_fraction: float) -> list[str]:
-    """'train' / 'val' per frame: from the session's samples.csv (scan → split, majority) when it has
-    them, else the last ``val_fraction`` of each session's scans (contiguous time blocks)."""
-    out = []
-    by_session: dict[str, list[int]] = {}
-    for i, (sid, _) in enumerate(frames):
-        by_session.setdefault(sid, []).append(i)
-    dirs = dict(session_dirs(dataset_dir))
-    out = ["train"] * len(frames)
-    for sid, idx in by_session.items():
-        votes: dict[int, list[str]] = {}
-        samples = dirs[sid] / "samples.csv"
-        if samples.is_file():
-            for r in _read_csv(samples):
-                try:
-                    votes.setdefault(int(r["scan"]), []).append(str(r["split"]))
-                except (KeyError, ValueError):
-                    votes = {}
-                    break
-        scans = [frames[i][1] for i in idx]
-        if votes and all(s in votes for s in scans):
-            for i, s in zip(idx, scans):
-                v = votes[s]
-                out[i] = "val" if v.count("val") > v.count("train") else "train"
-        else:
-            order = np.argsort(scans, kind="stable")
-            n_val = round(val_fraction * len(idx))
-            for j in order[len(idx) - n_val:]:
-                out[idx[j]] = "val"
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------
-# Writing
-# ---------------------------------------------------------------------------------------------------
-def _write_atomic(path: Path, data: bytes | str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _fmt(values) -> str:
@@ -362,53 +120,6 @@ def _png_placeholder(width: int, height: int) -> bytes:
     return buf.getvalue()
 
 
-def _sidecars(out: Path, frames: list[Written], splits: list[str]) -> None:
-    """frames.csv, boxes.csv and ImageSets. A frame without a label box is written but listed in no
-    ImageSet (frames.csv split "-"): real KITTI label files are never empty, and OpenPCDet's KITTI and
-    custom readers fail on one (``need at least one array to concatenate``, ``too many indices``)."""
-    splits = [sp if f.boxes else "-" for f, sp in zip(frames, splits)]
-    lines = ["frame,session,scan,t_s,points,labels,split"]
-    boxes = ["frame,walker,t_label_s,points,x,y,z,l,w,h,yaw," + ",".join(f"tight_{c}" for c in "xyzlwh")
-             + ",tight_yaw"]
-    for i, (f, sp) in enumerate(zip(frames, splits)):
-        lines.append(f"{i:06d},{f.session},{f.scan},{f.t_s:.6f},{f.n_points},{len(f.boxes)},{sp}")
-        for k, t, n, b, tight in f.boxes:
-            boxes.append(f"{i:06d},{k},{t:.6f},{n}," + ",".join(f"{v:.6f}" for v in (*b, *tight)))
-    _write_atomic(out / "frames.csv", "\n".join(lines) + "\n")
-    _write_atomic(out / "boxes.csv", "\n".join(boxes) + "\n")
-    for name in ("train", "val"):
-        ids = [f"{i:06d}" for i, sp in enumerate(splits) if sp == name]
-        _write_atomic(out / "ImageSets" / f"{name}.txt", "".join(f"{s}\n" for s in ids))
-
-
-def _box_growth(frames: list[Written], enclose_returns: bool) -> dict:
-    """What the label boxes are, and by how much (m, l / w / h) they exceed the tight boxes."""
-    grow = np.array([b[3:6] - t[3:6] for f in frames for _, _, _, b, t in f.boxes]).reshape(-1, 3)
-    return {"label_box": "grown to enclose the walker's returns" if enclose_returns else "tight (trajectory)",
-            "growth_m": {"mean": grow.mean(0).round(4).tolist() if len(grow) else [0.0] * 3,
-                         "max": grow.max(0).round(4).tolist() if len(grow) else [0.0] * 3}}
-
-
-def _split_counts(frames: list[Written], splits: list[str]) -> dict[str, int]:
-    """Frames listed per ImageSet, and those in none (no label box)."""
-    listed = [sp for f, sp in zip(frames, splits) if f.boxes]
-    return {"train": listed.count("train"), "val": listed.count("val"), "unlisted_no_labels": len(frames) - len(listed)}
-
-
-def _export_frames(dataset_dir, min_points, val_fraction, progress, enclose_returns,
-                   write) -> tuple[list[Written], list[str]]:
-    """``write(i, frame)`` for every frame in turn, one scan in memory at a time; returns what the
-    sidecars need of each and the frames' splits."""
-    dataset_dir = Path(dataset_dir)
-    done = []
-    for i, f in enumerate(iter_frames(dataset_dir, min_points, progress, enclose_returns)):
-        write(i, f)
-        xyz = f.points[:, :3]
-        bounds = np.stack([xyz.min(0), xyz.max(0)]) if len(xyz) else np.zeros((0, 3), np.float32)
-        done.append(Written(f.session, f.scan, f.t_s, len(f.points), bounds, f.boxes, f.meta))
-    return done, _splits(dataset_dir, [(f.session, f.scan) for f in done], val_fraction)
-
-
 @one_writer
 def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2, progress=None,
                  enclose_returns: bool = True) -> dict:
@@ -427,116 +138,22 @@ def export_kitti(dataset_dir, out_dir, min_points: int = 1, val_fraction: float 
         kinds[f.session] = which
         cam = f.meta.get("camera") or {}
         wh = (int(cam.get("width", 1280)), int(cam.get("height", 720)))
-        _write_atomic(tr / "velodyne" / f"{name}.bin", np.ascontiguousarray(f.points, "<f4").tobytes())
-        _write_atomic(tr / "label_2" / f"{name}.txt",
+        write_bytes(tr / "velodyne" / f"{name}.bin", np.ascontiguousarray(f.points, "<f4").tobytes())
+        write_text(tr / "label_2" / f"{name}.txt",
                       "".join(kitti_label_line(b, Tr, P2, wh) + "\n" for _, _, _, b, _ in f.boxes))
         calib = [f"P{j}: {_fmt(P2)}" for j in range(4)]
         calib += [f"R0_rect: {_fmt(np.eye(3))}", f"Tr_velo_to_cam: {_fmt(Tr)}",
                   f"Tr_imu_to_velo: {_fmt(np.c_[np.eye(3), np.zeros(3)])}"]
-        _write_atomic(tr / "calib" / f"{name}.txt", "\n".join(calib) + "\n")
+        write_text(tr / "calib" / f"{name}.txt", "\n".join(calib) + "\n")
         if wh not in png_cache:
             png_cache[wh] = _png_placeholder(*wh)
-        _write_atomic(tr / "image_2" / f"{name}.png", png_cache[wh])
+        write_bytes(tr / "image_2" / f"{name}.png", png_cache[wh])
 
-    frames, splits = _export_frames(dataset_dir, min_points, val_fraction, progress, enclose_returns, write)
-    _sidecars(out, frames, splits)
+    frames, splits = export_frames(dataset_dir, min_points, val_fraction, progress, enclose_returns, write)
+    write_sidecars(out, frames, splits)
     summary = {"format": "kitti", "frames": len(frames), "labels": sum(len(f.boxes) for f in frames), "class": CLASS,
-               "calib_camera": kinds, "min_points": min_points, **_box_growth(frames, enclose_returns),
+               "calib_camera": kinds, "min_points": min_points, **box_growth(frames, enclose_returns),
                "label_time": "median firing time of the walker's points in the scan",
-               "splits": _split_counts(frames, splits)}
-    _write_atomic(out / "export.json", json.dumps(summary, indent=1) + "\n")
-    return summary
-
-
-def openpcdet_yaml(frames: list[Written], voxel_xy: float = 0.05, voxel_z: float = 0.1) -> str:
-    """OpenPCDet custom-dataset settings for these scans: a point-cloud range that holds every point,
-    label box and (when meta.json gives room.bounds_m) the whole room around the LIDAR (x, y symmetric,
-    2·X / voxel_xy a multiple of 16; z spanning 40 voxels from just under the floor)."""
-    pts = [f.bounds for f in frames] + [np.zeros((1, 3))]
-    for f in frames:   # the label boxes and, when meta.json has them, the room's corners (floor included)
-        pts += [box_corners(b) for _, _, _, b, _ in f.boxes]
-        bounds = (f.meta.get("room") or {}).get("bounds_m")
-        if bounds is not None:
-            T = np.asarray(f.meta["lidar"]["world_from_lidar"], float)
-            c = np.array([[x, y, z] for x in (bounds[0][0], bounds[1][0]) for y in (bounds[0][1], bounds[1][1])
-                          for z in (bounds[0][2], bounds[1][2])], float)
-            pts.append((c - T[:3, 3]) @ T[:3, :3])
-    every = np.concatenate(pts)
-    # x, y: symmetric (360°), 2·X / voxel_xy a multiple of 16 → X a multiple of 8 voxels
-    unit = 8 * voxel_xy
-    half = max(math.ceil(float(np.max(np.abs(every[:, :2]))) / unit), 1) * unit
-    # z: 40 voxels, from just under the floor; a coarser voxel where the room is taller than that
-    zlo = math.floor(float(every[:, 2].min()) / voxel_z) * voxel_z
-    span = float(every[:, 2].max()) - zlo
-    if span > 40 * voxel_z:
-        voxel_z = math.ceil(span / 40 / 0.05) * 0.05
-    zhi = zlo + 40 * voxel_z
-    return f"""# OpenPCDet custom dataset settings written by avsim for a 360° indoor rig (docs/openpcdet.md)
-DATASET: 'CustomDataset'
-DATA_PATH: '../data/custom'
-POINT_CLOUD_RANGE: [{-half:.2f}, {-half:.2f}, {zlo:.2f}, {half:.2f}, {half:.2f}, {zhi:.2f}]
-# voxel-based models: VOXEL_SIZE [{voxel_xy}, {voxel_xy}, {voxel_z}] (PointRCNN uses points, no voxels)
-MAP_CLASS_TO_KITTI: {{'Pedestrian': 'Pedestrian'}}
-DATA_SPLIT: {{'train': train, 'test': val}}
-INFO_PATH: {{'train': [custom_infos_train.pkl], 'test': [custom_infos_val.pkl]}}
-POINT_FEATURE_ENCODING: {{
-    encoding_type: absolute_coordinates_encoding,
-    used_feature_list: ['x', 'y', 'z', 'intensity'],
-    src_feature_list: ['x', 'y', 'z', 'intensity'],
-}}
-DATA_AUGMENTOR:
-    DISABLE_AUG_LIST: ['placeholder']
-    AUG_CONFIG_LIST:
-        - NAME: gt_sampling
-          USE_ROAD_PLANE: False
-          DB_INFO_PATH: [custom_dbinfos_train.pkl]
-          PREPARE: {{filter_by_min_points: ['Pedestrian:10']}}
-          SAMPLE_GROUPS: ['Pedestrian:2']
-          NUM_POINT_FEATURES: 4
-          DATABASE_WITH_FAKELIDAR: False
-          REMOVE_EXTRA_WIDTH: [0.0, 0.0, 0.0]
-          LIMIT_WHOLE_SCENE: True
-        - NAME: random_world_flip
-          ALONG_AXIS_LIST: ['x', 'y']
-        - NAME: random_world_rotation
-          WORLD_ROT_ANGLE: [-3.14159265, 3.14159265]
-        - NAME: random_world_scaling
-          WORLD_SCALE_RANGE: [0.95, 1.05]
-DATA_PROCESSOR:
-    - NAME: mask_points_and_boxes_outside_range
-      REMOVE_OUTSIDE_BOXES: True
-    - NAME: sample_points
-      NUM_POINTS: {{'train': 16384, 'test': 16384}}
-    - NAME: shuffle_points
-      SHUFFLE_ENABLED: {{'train': True, 'test': False}}
-"""
-
-
-@one_writer
-def export_openpcdet(dataset_dir, out_dir, min_points: int = 1, val_fraction: float = 0.2,
-                     progress=None, enclose_returns: bool = True) -> dict:
-    """Write OpenPCDet's custom-dataset layout (points/*.npy, labels/*.txt, ImageSets/) and
-    ``avsim_custom_dataset.yaml`` into ``out_dir``. Returns a summary, also written to export.json.
-    ``enclose_returns``: label boxes grown to hold each walker's returns (:func:`scan_labels`)."""
-    import io
-
-    out = Path(out_dir)
-
-    def write(i: int, f: Frame) -> None:
-        name = f"{i:06d}"
-        buf = io.BytesIO()
-        np.save(buf, np.ascontiguousarray(f.points, "<f4"))
-        _write_atomic(out / "points" / f"{name}.npy", buf.getvalue())
-        _write_atomic(out / "labels" / f"{name}.txt",
-                      "".join(" ".join(f"{v:.4f}" for v in b) + f" {CLASS}\n" for _, _, _, b, _ in f.boxes))
-
-    frames, splits = _export_frames(dataset_dir, min_points, val_fraction, progress, enclose_returns, write)
-    n_labels = sum(len(f.boxes) for f in frames)
-    _sidecars(out, frames, splits)
-    _write_atomic(out / "avsim_custom_dataset.yaml", openpcdet_yaml(frames))
-    summary = {"format": "openpcdet-custom", "frames": len(frames), "labels": n_labels, "class": CLASS,
-               "min_points": min_points, **_box_growth(frames, enclose_returns),
-               "label_time": "median firing time of the walker's points in the scan",
-               "splits": _split_counts(frames, splits)}
-    _write_atomic(out / "export.json", json.dumps(summary, indent=1) + "\n")
+               "splits": split_counts(frames, splits)}
+    write_text(out / "export.json", json.dumps(summary, indent=1) + "\n")
     return summary

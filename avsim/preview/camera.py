@@ -7,15 +7,14 @@ world frame; interpolated to each frame's time).
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from ..config import DatasetError
-from ..io.files import safe_join
-from ..io.kitti import Trajectories, _read_csv
+from ..io.files import read_json, read_rows, safe_join
+from ..io.scan_labels import Trajectories
 
 COLORS = ((255, 64, 64), (64, 200, 255), (255, 210, 0), (120, 255, 90), (255, 90, 255), (255, 150, 40))
 
@@ -63,11 +62,11 @@ def contact_sheet(session_dir, out_png, n: int = 12, columns: int = 4, thumb_wid
     from PIL import Image, ImageDraw
 
     session_dir, out_png = Path(session_dir), Path(out_png)
-    meta = json.loads((session_dir / "meta.json").read_text())
+    meta = read_json(session_dir / "meta.json")
     cam = meta["camera"]
     K, T = np.array(cam["K"]), np.array(cam["world_from_camera"])
     dist = np.array(cam.get("distortion", {}).get("coeffs", [0.0] * 5))
-    rows = _read_csv(session_dir / "camera.csv")
+    rows = read_rows(session_dir / "camera.csv")
     traj_path = session_dir / "trajectory.csv"
     traj = Trajectories.read(traj_path) if traj_path.exists() else None
     if not rows:

@@ -1,6 +1,6 @@
 """Bird's-eye view of one LIDAR scan: points coloured by instance, with the label boxes.
 
-Boxes are the same as the exports' (:mod:`avsim.io.kitti`): each walker seen in the scan, its trajectory
+Boxes are the same as the exports' (:mod:`avsim.io.scan_labels`): each walker seen in the scan, its trajectory
 box at the median firing time of its points, in the LIDAR frame. Needs matplotlib (the preview extra).
 """
 
@@ -15,7 +15,8 @@ import numpy as np
 
 from ..config import ConfigError
 from ..geometry import box_corners
-from ..io.kitti import ExportError, Trajectories, _inside, _read_csv, scan_labels
+from ..io.files import read_rows, safe_join
+from ..io.scan_labels import ExportError, Trajectories, scan_labels
 from ..io.scans import read_scan
 
 BACKGROUND = (0.62, 0.62, 0.62)
@@ -40,14 +41,14 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
     import matplotlib.pyplot as plt
 
     sdir = Path(session_dir)
-    rows = [r for r in _read_csv(sdir / "lidar.csv") if r.get("scan", "").strip() == str(int(scan_index))]
+    rows = [r for r in read_rows(sdir / "lidar.csv", ExportError) if r.get("scan", "").strip() == str(int(scan_index))]
     if not rows:
         raise ConfigError(f"scan_index: scan {scan_index} is not in {sdir / 'lidar.csv'}")
     row = rows[0]
     meta = {}
     if (sdir / "meta.json").is_file():
         meta = json.loads((sdir / "meta.json").read_text())
-    scan = read_scan(_inside(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file"), meta.get("lidar"))
+    scan = read_scan(safe_join(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file", ExportError), meta.get("lidar"))
     t_s = float(row["t_s"])
     ok = scan["range"] > 0
     x, y, inst = scan["x"][ok], scan["y"][ok], scan["instance"][ok]
