@@ -30,7 +30,8 @@ import numpy as np
 
 from avsim.config import load_scene
 from avsim.rng import stream
-from avsim.sensors.lidar import LidarCaster, calibration, scan_count, scan_rng
+from avsim.sensors.lidar import LidarCaster, calibration, scan_rng
+from avsim.sensors.lidar_beams import scan_count
 from avsim.world import build_world, draw_individual
 from avsim.world.bodies import pose_bodies
 from avsim.world.static import rig_parts
