@@ -339,21 +339,7 @@ def _optimizer(tc: TrainConfig, model, resumed: dict | None, last: Path):
 
 def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
     """Train one student; returns {"checkpoint": path, "history": [per-epoch dicts]}."""
-    # --- devices, processes, seeds -------------------------------------------------------------
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    ddp = world > 1
-    if tc.threads:
-        torch.set_num_threads(int(tc.threads))
-    device = pick_device(tc.device)
-    if ddp:
-        import torch.distributed as dist
-
-        backend = "nccl" if device.type == "cuda" else "gloo"
-        dist.init_process_group(backend)
-        if device.type == "cuda":
-            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-            torch.cuda.set_device(device)
+    rank, ddp, device = _processes(tc)
     torch.manual_seed(tc.seed + rank)
     out = Path(tc.out)
     last = out / "last.pt"
@@ -381,9 +367,6 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
                                          pin_memory=device.type == "cuda")
     loss_kw = {"lambda_det": tc.lambda_det, "lambda_seg": tc.lambda_seg, "box_loss": tc.box_loss,
                "seg_class_weights": tc.seg_class_weights, "box_scale": model.box_scale}
-    amp = bool(tc.amp and device.type == "cuda")
-    total_steps = tc.epochs * len(loader)
-    warmup_steps = round(tc.warmup_epochs * len(loader))
 
     # --- loop --------------------------------------------------------------------------------------
     bar = _progress_bar(progress and rank == 0)
@@ -394,29 +377,9 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             train_ds.set_epoch(epoch)
             if sampler is not None:
                 sampler.set_epoch(epoch)
-            net.train()
-            sums: dict[str, float] = {}
-            n_seen, t0 = 0, time.perf_counter()
+            t0 = time.perf_counter()
             task = bar.add_task(f"epoch {epoch + 1}/{tc.epochs}", total=len(loader), info="") if bar else None
-            for step, batch in enumerate(loader, start=epoch * len(loader)):
-                for group in opt.param_groups:
-                    group["lr"] = group["peak_lr"] * lr_factor(tc.schedule, step, total_steps, warmup_steps)
-                batch = to_device(batch, device)
-                with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                    outd = net(batch)
-                losses = student_loss({k: v.float() if torch.is_tensor(v) else v for k, v in outd.items()},
-                                      batch, **loss_kw)
-                opt.zero_grad(set_to_none=True)
-                losses["total"].backward()
-                opt.step()
-                if ema is not None:
-                    ema.update_parameters(model)
-                b = len(batch["box"])
-                n_seen += b
-                for k, v in losses.items():
-                    sums[k] = sums.get(k, 0.0) + float(v.detach()) * b
-                if bar:
-                    bar.update(task, advance=1, info=f"loss {sums['paper'] / n_seen:.4f}")
+            sums, n_seen = _epoch(net, model, ema, opt, loader, epoch, tc, device, loss_kw, bar, task)
             dt = time.perf_counter() - t0
             rec = {"epoch": epoch + 1, "samples_per_s": n_seen / max(dt, 1e-9), "lr": opt.param_groups[0]["lr"],
                    **{f"train_{k}": v / max(n_seen, 1) for k, v in sums.items()}}
@@ -439,6 +402,60 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
 
 
 @torch.no_grad()
+
+
+def _processes(tc: TrainConfig) -> tuple[int, bool, torch.device]:
+    """(rank, distributed?, device): the threads, the device and, under torchrun (WORLD_SIZE > 1), the
+    process group (nccl on CUDA, else gloo)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    ddp = world > 1
+    if tc.threads:
+        torch.set_num_threads(int(tc.threads))
+    device = pick_device(tc.device)
+    if ddp:
+        import torch.distributed as dist
+
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        dist.init_process_group(backend)
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+    return rank, ddp, device
+
+
+def _epoch(net, model, ema, opt, loader, epoch: int, tc: TrainConfig, device, loss_kw: dict, bar,
+           task) -> tuple[dict[str, float], int]:
+    """One epoch of optimiser steps (the learning rate set per step by the schedule, bf16 autocast on
+    CUDA with ``amp``, the weight average updated after each): (sample-weighted loss sums, samples seen)."""
+    amp = bool(tc.amp and device.type == "cuda")
+    total_steps = tc.epochs * len(loader)
+    warmup_steps = round(tc.warmup_epochs * len(loader))
+    net.train()
+    sums: dict[str, float] = {}
+    n_seen = 0
+    for step, batch in enumerate(loader, start=epoch * len(loader)):
+        for group in opt.param_groups:
+            group["lr"] = group["peak_lr"] * lr_factor(tc.schedule, step, total_steps, warmup_steps)
+        batch = to_device(batch, device)
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            outd = net(batch)
+        losses = student_loss({k: v.float() if torch.is_tensor(v) else v for k, v in outd.items()},
+                              batch, **loss_kw)
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        opt.step()
+        if ema is not None:
+            ema.update_parameters(model)
+        b = len(batch["box"])
+        n_seen += b
+        for k, v in losses.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach()) * b
+        if bar:
+            bar.update(task, advance=1, info=f"loss {sums['paper'] / n_seen:.4f}")
+    return sums, n_seen
+
+
 def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> dict:
     """Validation losses and the mean horizontal centre error (m)."""
     model.eval()

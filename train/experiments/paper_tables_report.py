@@ -81,7 +81,6 @@ def report(res: dict) -> str:
              "clusters of samples]. AP: precision–recall AP over predictions ranked by each model's score head "
              "(3D rotated-box IoU), AP@avg over IoU 0.20 … 0.50 step 0.05. Dx, Dy: mean absolute centre error "
              "(m), LIDAR frame. Label: the pedestrian box unless a table says tight.", ""]
-    rows_all = res.get("rows", {})
     names = {**NAMES, "audionet": "AudioNet" + (" (+GCC)" if res["gcc"] else ""),
              "avpedaware": "AV-PedAware" + (" (+GCC)" if res["gcc"] else ""),
              "vssdl": "VSSDL" + (" (+GCC)" if res["gcc"] else ""),
@@ -89,48 +88,8 @@ def report(res: dict) -> str:
              "avpedaware-logmel": "AV-PedAware, log-mel only (paper input)",
              "avpedaware-tight": "AV-PedAware trained on the tight box",
              "avpedaware-darkaug": f"AV-PedAware trained with darkening to ×{DARKER_AUG_MIN:g}"}
-    main_ids = ["visualnet", "audionet", "spectrogramnet", "vssdl", "avpedaware", "audionet-logmel",
-                "avpedaware-logmel", "avpedaware-tight", "avpedaware-darkaug"]
     for set_name in EVAL_SETS:
-        rows = rows_all.get(set_name, {}).get("pedestrian")
-        if not rows:
-            continue
-        lines += [f"## {set_name}", ""]
-        for title, cond, paper in (("Table I — light, in view", "light in view", PAPER_LIGHT),
-                                   ("Table II — dark, in view", "dark in view", PAPER_DARK),
-                                   ("Light, out of view", "light out of view", None),
-                                   ("All light samples", "light", None)):
-            lines += [f"### {title} ({set_name})", ""] + _table(rows, main_ids, cond, paper, names) + [""]
-        abl = {"avpedaware-noattn-noseg": (False, False), "avpedaware-noattn": (False, True),
-               "avpedaware-noseg": (True, False), "avpedaware": (True, True)}
-        lines += [f"### Table III — ablation, light in view ({set_name})", "",
-                  "| attention | segmentation | Dx m | Dy m | AP@avg % | paper Dx | Dy | AP@avg |", "|---|---|---|---|---|---|---|---|"]
-        for rid, key in abl.items():
-            row = rows.get(rid, {}).get("light in view")
-            if row is None:
-                continue
-            p = PAPER_ABLATION[key]
-            lines.append(f"| {'✓' if key[0] else '×'} | {'✓' if key[1] else '×'} | {_cell(row, 'Dx')} | "
-                         f"{_cell(row, 'Dy')} | {_cell(row, 'AP@avg')} | {p[0]:.2f} | {p[1]:.2f} | {p[2]:.1f} |")
-        tight = rows_all.get(set_name, {}).get("tight")
-        if tight:
-            lines += ["", f"### The same models scored against the tight box ({set_name}), light in view", ""]
-            lines += _table(tight, main_ids, "light in view", None, names)
-        lines += ["", f"### The paper's findings ({set_name}; AP@avg, pedestrian box)", ""]
-        for f in res.get("findings", {}).get(set_name, []):
-            parts = "; ".join(f"{p['a']} − {p['b']} ({p['condition']}): {diff_cell(p)}" for p in f["parts"])
-            lines.append(f"- {f['claim']}: **{f['verdict']}** — {parts}")
-        lines += ["", f"### Goals ({set_name})", ""]
-        for rid, cond, op, thr in GOALS:
-            row = rows.get(rid, {}).get(cond)
-            if row is None:
-                lines.append(f"- {names.get(rid, rid)} {cond} AP@avg {op} {100 * thr:.0f} %: not run")
-                continue
-            m = row["AP@avg"]
-            ok = m["mean"] >= thr if op == ">=" else m["mean"] < thr
-            lines.append(f"- {names.get(rid, rid)} {cond} AP@avg {op} {100 * thr:.0f} %: "
-                         f"{'met' if ok else 'missed'} ({_cell(row, 'AP@avg')})")
-        lines.append("")
+        lines += _set_section(res, set_name, names)
     base = res.get("audio_baselines")
     if base:
         lines += ["## Sanity rows — no network (val blocks of the training sessions, light and dark)", "",
@@ -147,3 +106,49 @@ def report(res: dict) -> str:
         lines.append(f"| {rid} | {len(recs)} | {np.mean([r['train_s'] for r in recs]):.0f} | "
                      + (f"{np.mean(sps):.1f} |" if sps else "– |"))
     return "\n".join(lines) + "\n"
+
+
+def _set_section(res: dict, set_name: str, names: dict) -> list[str]:
+    """The markdown of one evaluation set: Tables I–III, the tight-box table, the findings and the goals."""
+    main_ids = ["visualnet", "audionet", "spectrogramnet", "vssdl", "avpedaware", "audionet-logmel",
+                "avpedaware-logmel", "avpedaware-tight", "avpedaware-darkaug"]
+    rows = res.get("rows", {}).get(set_name, {}).get("pedestrian")
+    if not rows:
+        return []
+    lines = [f"## {set_name}", ""]
+    for title, cond, paper in (("Table I — light, in view", "light in view", PAPER_LIGHT),
+                               ("Table II — dark, in view", "dark in view", PAPER_DARK),
+                               ("Light, out of view", "light out of view", None),
+                               ("All light samples", "light", None)):
+        lines += [f"### {title} ({set_name})", ""] + _table(rows, main_ids, cond, paper, names) + [""]
+    abl = {"avpedaware-noattn-noseg": (False, False), "avpedaware-noattn": (False, True),
+           "avpedaware-noseg": (True, False), "avpedaware": (True, True)}
+    lines += [f"### Table III — ablation, light in view ({set_name})", "",
+              "| attention | segmentation | Dx m | Dy m | AP@avg % | paper Dx | Dy | AP@avg |", "|---|---|---|---|---|---|---|---|"]
+    for rid, key in abl.items():
+        row = rows.get(rid, {}).get("light in view")
+        if row is None:
+            continue
+        p = PAPER_ABLATION[key]
+        lines.append(f"| {'✓' if key[0] else '×'} | {'✓' if key[1] else '×'} | {_cell(row, 'Dx')} | "
+                     f"{_cell(row, 'Dy')} | {_cell(row, 'AP@avg')} | {p[0]:.2f} | {p[1]:.2f} | {p[2]:.1f} |")
+    tight = res.get("rows", {}).get(set_name, {}).get("tight")
+    if tight:
+        lines += ["", f"### The same models scored against the tight box ({set_name}), light in view", ""]
+        lines += _table(tight, main_ids, "light in view", None, names)
+    lines += ["", f"### The paper's findings ({set_name}; AP@avg, pedestrian box)", ""]
+    for f in res.get("findings", {}).get(set_name, []):
+        parts = "; ".join(f"{p['a']} − {p['b']} ({p['condition']}): {diff_cell(p)}" for p in f["parts"])
+        lines.append(f"- {f['claim']}: **{f['verdict']}** — {parts}")
+    lines += ["", f"### Goals ({set_name})", ""]
+    for rid, cond, op, thr in GOALS:
+        row = rows.get(rid, {}).get(cond)
+        if row is None:
+            lines.append(f"- {names.get(rid, rid)} {cond} AP@avg {op} {100 * thr:.0f} %: not run")
+            continue
+        m = row["AP@avg"]
+        ok = m["mean"] >= thr if op == ">=" else m["mean"] < thr
+        lines.append(f"- {names.get(rid, rid)} {cond} AP@avg {op} {100 * thr:.0f} %: "
+                     f"{'met' if ok else 'missed'} ({_cell(row, 'AP@avg')})")
+    lines.append("")
+    return lines

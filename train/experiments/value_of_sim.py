@@ -230,24 +230,8 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
             timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
         return r
 
-    d = out / "data"
-    no_lidar = ["lidar.enabled=false"]
-    tt = timed("generate", generate, d / "target-train", target_scene, sizes["target-train"], data_seed + 1,
-               s["gen"], workers=workers, log=log)
-    te = timed("generate", generate, d / "target-test", target_scene, sizes["target-test"], data_seed + 2,
-               s["gen"] + no_lidar, workers=workers, log=log)
-    lab = timed("generate", generate, d / "sim-lab", "pedaware-lab", sizes["sim"], data_seed + 3,
-                s["gen"] + no_lidar, workers=workers, log=log)
-    rnd = timed("generate", generate, d / "sim-randomized", "randomized", sizes["sim"], data_seed + 4,
-                s["gen"] + no_lidar, workers=workers, log=log)
-    teacher_json = out / "teacher_eval.json"
-    if not teacher_json.is_file():
-        text = timed("label", avsim, "label", tt, "--evaluate", log=log, capture=True)
-        write_text(teacher_json, text[text.index("{"):])
-    teacher = json.loads(teacher_json.read_text())
-    tcopy = d / "target-train-teacher"
-    if not (tcopy / TEACHER_COPY_MARKER).is_file():
-        write_text(out / "teacher_copy.json", json.dumps(teacher_copy(tt, tcopy)) + "\n")
+    tt, te, lab, rnd, tcopy = _datasets(out, s, sizes, target_scene, data_seed, workers, timed, log)
+    teacher = json.loads((out / "teacher_eval.json").read_text())
     copy_counts = json.loads((out / "teacher_copy.json").read_text())
 
     cache = out / "feature-cache"
@@ -279,7 +263,47 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         tasks += [partial(one, "rand+target", seed, tcopy, target_epochs, init=pre),
                   partial(one, "target", seed, tcopy, target_epochs),
                   partial(one, "target-exact", seed, tt, target_epochs)]
-    ids = {}  # curve: minutes → {arm: run id}; all of target-train at the usual epochs is the (a) / (c) run
+    ids = _curve_tasks(tasks, one, curve_sessions, sizes, s, flags, tcopy, target_epochs, seeds, pre)
+    concurrently(jobs, tasks)
+    results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
+    if ids:
+        results["curve"] = curve_results(evals_dir, ids, seeds)
+        plot_curve(results["curve"], out / "curve.png")
+    results["timings_s"] = {**timings, "total": time.perf_counter() - t_start}
+    write_json(out / "results.json", results)
+    write_text(out / "report.md", report(results))
+    return results
+
+
+def _datasets(out: Path, s: Setting, sizes: dict, target_scene: str, data_seed: int, workers: int, timed, log):
+    """Generate (or finish) the four datasets, label target-train with the teacher (``teacher_eval.json``)
+    and copy it with the teacher's boxes as labels (``teacher_copy.json``): (target-train, target-test,
+    sim-lab, sim-randomized, the teacher-labelled copy)."""
+    d = out / "data"
+    no_lidar = ["lidar.enabled=false"]
+    tt = timed("generate", generate, d / "target-train", target_scene, sizes["target-train"], data_seed + 1,
+               s["gen"], workers=workers, log=log)
+    te = timed("generate", generate, d / "target-test", target_scene, sizes["target-test"], data_seed + 2,
+               s["gen"] + no_lidar, workers=workers, log=log)
+    lab = timed("generate", generate, d / "sim-lab", "pedaware-lab", sizes["sim"], data_seed + 3,
+                s["gen"] + no_lidar, workers=workers, log=log)
+    rnd = timed("generate", generate, d / "sim-randomized", "randomized", sizes["sim"], data_seed + 4,
+                s["gen"] + no_lidar, workers=workers, log=log)
+    teacher_json = out / "teacher_eval.json"
+    if not teacher_json.is_file():
+        text = timed("label", avsim, "label", tt, "--evaluate", log=log, capture=True)
+        write_text(teacher_json, text[text.index("{"):])
+    tcopy = d / "target-train-teacher"
+    if not (tcopy / TEACHER_COPY_MARKER).is_file():
+        write_text(out / "teacher_copy.json", json.dumps(teacher_copy(tt, tcopy)) + "\n")
+    return tt, te, lab, rnd, tcopy
+
+
+def _curve_tasks(tasks: list, one, curve_sessions: dict, sizes: dict, s: Setting, flags: list, tcopy: Path,
+                 target_epochs: int, seeds, pre) -> dict:
+    """Append the curve's runs to ``tasks``; return {minutes: {arm: run id}} (all of target-train at the
+    usual epochs is the (a) / (c) run itself)."""
+    ids: dict = {}
     if curve_sessions:
         batch = settings_batch(flags)
         for minutes, k in curve_sessions.items():
@@ -291,15 +315,7 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
                     if not whole:
                         tasks.append(partial(one, ids[minutes][arm], seed, tcopy, epochs, init=init,
                                              extra=["--sessions", k]))
-    concurrently(jobs, tasks)
-    results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
-    if ids:
-        results["curve"] = curve_results(evals_dir, ids, seeds)
-        plot_curve(results["curve"], out / "curve.png")
-    results["timings_s"] = {**timings, "total": time.perf_counter() - t_start}
-    write_json(out / "results.json", results)
-    write_text(out / "report.md", report(results))
-    return results
+    return ids
 
 
 def concurrently(jobs: int, tasks: list) -> list:
