@@ -67,11 +67,12 @@ def test_in_view_is_the_region_the_lens_shows(lens):
     assert not got[fold].any()
 
 
-def test_the_three_labels_agree_with_a_lens(tmp_path):
+@pytest.mark.parametrize("lens", LENSES)
+def test_the_three_labels_agree_with_a_lens(tmp_path, lens):
     """samples.csv in_fov, camera.csv w{k}_in_view at the sample's frame, and the teacher's rule applied to
-    the same box all give the same D on every sample."""
+    the same box all give the same D on every sample, for barrel and pincushion lenses with tangential terms."""
     out = tmp_path / "ds"
-    sets = [x for k, v in LENSES[0].items() for x in ("--set", f"{k}={v}")]
+    sets = [x for k, v in lens.items() for x in ("--set", f"{k}={v}")]
     tiny(out, "--set", "samples.sensors=samples", *sets, minutes="0.5")
     n = flips = 0
     for s in sorted(out.glob("session_*")):
