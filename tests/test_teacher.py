@@ -243,3 +243,29 @@ def test_an_unreadable_exact_mask_is_left_out_of_the_mask_iou_with_a_warning(lab
         after = teacher.evaluate_teacher(copy)
     assert f"frame {frame}'s exact mask is unreadable" in caplog.text
     assert after["AP@avg"] == before["AP@avg"] and after["D_accuracy"] == before["D_accuracy"]
+
+
+def test_paths_in_a_crafted_teacher_csv_or_manifest_are_refused_without_opening_them(labelled, tmp_path):
+    """teacher.csv's mask_file and the paths refresh_checksums re-hashes come from a dataset made
+    elsewhere: one that leaves the session (or dataset) folder is an error naming the field, and the file
+    it points at is never read."""
+    from avsim.config import DatasetError
+
+    root, _ = labelled
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    secret = tmp_path / "outside.png"
+    secret.write_bytes(b"not a mask")
+    sess = dataset.open(copy)[0]
+    csv_path = sess.dir / "teacher.csv"
+    lines = csv_path.read_text().splitlines()
+    col = lines[0].split(",").index("mask_file")
+    rows = [r.split(",") for r in lines[1:]]
+    for r in rows:
+        r[col] = "../../outside.png"
+    csv_path.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    with pytest.raises(DatasetError, match="teacher.csv: mask_file: '../../outside.png' leaves"):
+        teacher.evaluate_teacher(copy)
+    with pytest.raises(DatasetError, match="path to re-hash: '../outside.png' leaves"):
+        teacher.refresh_checksums(copy, ["../outside.png"])
+    assert "../outside.png" not in json.loads((copy / "dataset.json").read_text())["files"]

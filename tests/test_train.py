@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avsim.config import ConfigError
+from avsim.config import ConfigError, DatasetError
 from avsim.train.metrics import average_precision, detection_metrics, iou_3d, rate_above
 
 torch = pytest.importorskip("torch")
@@ -243,6 +243,8 @@ def test_dataset_items_and_darkening(student_data):
     sess = ds.ds.sessions[si]
     assert file_key(sess, rel, ds.files) == file_key(sess, rel, None)
     assert f"{sess.dir.name}/{rel}" in ds.files
+    with pytest.raises(DatasetError, match="camera.csv: file: '../../outside.png' leaves"):
+        file_key(sess, "../../outside.png", None)  # a crafted camera.csv: refused, nothing opened
 
 
 def test_visible_d_target_is_zero_on_dark_images_and_the_in_view_label_elsewhere(student_data):

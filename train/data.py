@@ -40,8 +40,9 @@ import torch
 import torch.nn.functional as F
 
 import avsim
-from avsim.config import ConfigError
+from avsim.config import ConfigError, DatasetError
 from avsim.features import log_mel, mic_pairs, stft_frames
+from avsim.io.files import safe_join
 from avsim.samples import LABEL_BOXES
 
 from .settings import D_TARGETS
@@ -165,7 +166,7 @@ def file_key(session, rel: str, manifest_files: dict | None = None) -> str:
     if key:
         return key
     h = hashlib.sha256()
-    with open(session.dir / rel, "rb") as fh:
+    with open(safe_join(session.dir, rel, f"{session.dir / 'camera.csv'}: file", DatasetError), "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()

@@ -3,7 +3,6 @@ copy of it whose labels are the teacher's only (``teacher_copy``)."""
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from collections.abc import Callable
@@ -11,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, DatasetError
 from ..samples import BOX_COLUMNS
 from .detect import BoxDetector, Detector, TeacherParams
 from .session import TEACHER_FORMATS, label_session
@@ -33,17 +32,18 @@ def refresh_checksums(dataset_dir: str | Path, paths: list[str] | None = None) -
     is dropped from the manifest. None: every session folder. Writes the manifest atomically and
     returns its new ``files`` mapping.
     """
-    from ..io.files import sha256, write_json
+    from ..dataset import read_manifest, session_dirs
+    from ..io.files import safe_join, sha256, write_json
 
-    root = Path(dataset_dir)
+    root = Path(dataset_dir).resolve()
     manifest_path = root / "dataset.json"
-    manifest = json.loads(manifest_path.read_text())
+    manifest = read_manifest(root)
     files = dict(manifest.get("files", {}))
     if paths is None:
-        paths = [str(s["dir"]) for s in manifest.get("sessions", [])]
+        paths = [path.name for _, path, _ in session_dirs(root, manifest)]
     for rel in paths:
         rel = Path(rel).as_posix().rstrip("/")
-        target = root / rel
+        target = safe_join(root, rel, f"{manifest_path}: path to re-hash", DatasetError)
         stale = [k for k in files if k == rel or k.startswith(rel + "/")]
         for k in stale:
             if not (root / k).is_file():

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, DatasetError
+from ..io.files import safe_join
 from ..samples import BOX_COLUMNS
 from .session import greedy_pairs
 
@@ -66,7 +67,9 @@ def evaluate_teacher(dataset_dir: str | Path, thresholds=None) -> dict:
                     log.warning("%s: frame %d's exact mask is unreadable (%s); its mask IoU is left out",
                                 session.dir, frame, exc)
                     continue
-                mine = _read_mask(session.dir / str(T["mask_file"][rows[0]])) > 0
+                rel = str(T["mask_file"][rows[0]])
+                mine = _read_mask(safe_join(session.dir, rel, f"{session.dir / 'teacher.csv'}: mask_file",
+                                            DatasetError)) > 0
                 tally.mask(exact, mine, bool(np.any(np.asarray(S["in_fov"])[g] > 0)))
     return tally.summary()
 
