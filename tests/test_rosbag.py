@@ -16,7 +16,7 @@ sf = pytest.importorskip("soundfile")
 from PIL import Image
 from rosbags.highlevel import AnyReader
 
-from avsim.config import ConfigError
+from avsim.config import ConfigError, DatasetError
 from avsim.io.files import read_csv
 from avsim.io.ros import EPOCH_NS, TOPICS, export_rosbag, ingest
 from avsim.io.verify import verify
@@ -307,7 +307,7 @@ def test_truncated_bag(bags, fmt, tmp_path):
         mcap = next(bag.glob("*.mcap"))
         data = mcap.read_bytes()
         mcap.write_bytes(data[:len(data) // 2])
-    with pytest.raises(ConfigError, match="truncated"):
+    with pytest.raises(DatasetError, match="truncated"):
         ingest(bag, tmp_path / "out")
     _nothing_left(tmp_path, tmp_path / "out")
 
@@ -333,7 +333,7 @@ def test_missing_topic(fmt, tmp_path):
     String = typestore(fmt).types["std_msgs/msg/String"]
     bag = tmp_path / ("chatter.bag" if fmt == "ros1" else "chatter")
     _write_bag(bag, fmt, [("/chatter", "std_msgs/msg/String", EPOCH_NS, String(data="hi"))])
-    with pytest.raises(ConfigError, match="missing topic for audio.*/audio/audio_stamped.*/chatter"):
+    with pytest.raises(DatasetError, match="missing topic for audio.*/audio/audio_stamped.*/chatter"):
         ingest(bag, tmp_path / "out")
     _nothing_left(tmp_path, tmp_path / "out")
 
@@ -353,7 +353,7 @@ def test_missing_camera_topic_and_require(rig, tmp_path):
         for c, t, raw in r.messages():
             if c.id in conns:
                 w.write(conns[c.id], t, raw)
-    with pytest.raises(ConfigError, match="missing topic for camera"):
+    with pytest.raises(DatasetError, match="missing topic for camera"):
         ingest(dst, tmp_path / "out")
     _nothing_left(tmp_path, tmp_path / "out")
     ingest(dst, tmp_path / "out", require=("audio", "lidar"))
@@ -377,7 +377,7 @@ def test_export_bad_input(rig, tmp_path):
     broken = tmp_path / "broken"
     shutil.copytree(rig, broken)
     (broken / "session_000" / "lidar" / "000005.npz").unlink()
-    with pytest.raises(ConfigError, match="000005.npz"):
+    with pytest.raises(DatasetError, match="000005.npz"):
         export_rosbag(broken, tmp_path / "o2", "ros1")
     assert not (tmp_path / "o2").exists() or not any((tmp_path / "o2").iterdir())
     # an existing bag is not replaced without overwrite

@@ -31,10 +31,10 @@ def _table(path: Path, needed: tuple[str, ...]) -> dict[str, np.ndarray]:
     try:
         cols = read_csv(path)
     except (OSError, IndexError, ValueError) as exc:
-        raise ConfigError(f"{path}: unreadable ({exc})") from None
+        raise DatasetError(f"{path}: unreadable ({exc})") from None
     missing = [c for c in needed if c not in cols]
     if missing:
-        raise ConfigError(f"{path}: missing column(s) {', '.join(missing)}")
+        raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}")
     return cols
 
 
@@ -63,20 +63,20 @@ class _Session:
             for i, t, f in zip(cols["frame"], cols["t_s"], cols["file"]):
                 p = _inside(sdir, str(f), f"{sdir / 'camera.csv'}: file")
                 if not p.is_file():
-                    raise ConfigError(f"{sdir / 'camera.csv'}: file {f!r} is missing")
+                    raise DatasetError(f"{sdir / 'camera.csv'}: file {f!r} is missing")
                 self.frames.append((int(i), float(t), p))
         if (sdir / "lidar.csv").is_file():
             cols = _table(sdir / "lidar.csv", ("scan", "t_s", "file"))
             for j, t, f in zip(cols["scan"], cols["t_s"], cols["file"]):
                 p = _inside(sdir, str(f), f"{sdir / 'lidar.csv'}: file")
                 if not p.is_file() or p.suffix not in (".npy", ".npz"):
-                    raise ConfigError(f"{sdir / 'lidar.csv'}: file {f!r} is missing or not a scan (.npz, .npy)")
+                    raise DatasetError(f"{sdir / 'lidar.csv'}: file {f!r} is missing or not a scan (.npz, .npy)")
                 self.scans.append((int(j), float(t), p))
         if self.wav is None and not self.frames and not self.scans:
-            raise ConfigError(f"{sdir}: no audio.wav, camera.csv or lidar.csv to export")
+            raise DatasetError(f"{sdir}: no audio.wav, camera.csv or lidar.csv to export")
         for key in ("mics", "camera", "lidar"):
             if not isinstance(self.meta.get(key), dict):
-                raise ConfigError(f"{sdir / 'meta.json'}: {key}: missing")
+                raise DatasetError(f"{sdir / 'meta.json'}: {key}: missing")
         if self.frames:
             self._matrix("camera", "K", (3, 3))
             self._matrix("camera", "world_from_camera", (4, 4))
@@ -87,9 +87,9 @@ class _Session:
         try:
             m = np.asarray(self.meta[key][field], dtype=float)
         except (KeyError, TypeError, ValueError):
-            raise ConfigError(f"{self.dir / 'meta.json'}: {key}.{field}: missing or not numbers") from None
+            raise DatasetError(f"{self.dir / 'meta.json'}: {key}.{field}: missing or not numbers") from None
         if m.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, m.shape)):
-            raise ConfigError(f"{self.dir / 'meta.json'}: {key}.{field}: shape {m.shape}, expected {shape}")
+            raise DatasetError(f"{self.dir / 'meta.json'}: {key}.{field}: shape {m.shape}, expected {shape}")
         return m
 
     def poses(self) -> dict[str, np.ndarray]:
@@ -131,7 +131,7 @@ def _session_events(s: _Session, epoch_ns: int, chunk_s: float, images: str, m: 
 
         info = sf.info(str(s.wav))
         if info.subtype != "PCM_16":
-            raise ConfigError(f"{s.wav}: {info.subtype}; the audio topics carry S16LE, expected PCM_16")
+            raise DatasetError(f"{s.wav}: {info.subtype}; the audio topics carry S16LE, expected PCM_16")
         fs, ch = int(info.samplerate), int(info.channels)
         pcm, _ = sf.read(str(s.wav), dtype="int16", always_2d=True)
         yield epoch_ns, TOPICS["audio_info"], "audio_common_msgs/msg/AudioInfo", lambda: m.audio_info(ch, fs)
@@ -171,10 +171,10 @@ def _session_events(s: _Session, epoch_ns: int, chunk_s: float, images: str, m: 
             try:
                 scan = read_scan(path, s.meta.get("lidar"))
             except (OSError, ValueError, KeyError) as exc:
-                raise ConfigError(f"{path}: cannot read the scan ({exc})") from None
+                raise DatasetError(f"{path}: cannot read the scan ({exc})") from None
             names = scan.dtype.names or ()
             if scan.ndim != 2 or not {"x", "y", "z", "range", "intensity", "ring", "t_offset"} <= set(names):
-                raise ConfigError(f"{path}: expected an organised (beams, columns) scan with fields x y z "
+                raise DatasetError(f"{path}: expected an organised (beams, columns) scan with fields x y z "
                                   f"range intensity ring t_offset, got {scan.shape} {names}")
             return m.points(ns, ouster_cloud(scan))
         yield ns, TOPICS["points"], "sensor_msgs/msg/PointCloud2", cloud

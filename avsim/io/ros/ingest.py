@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ... import __version__
-from ...config import ConfigError
+from ...config import ConfigError, DatasetError
 from ..files import check_output_dir, sha256, staged_dir, write_csv, write_json
 from .messages import (
     FRAMES,
@@ -44,7 +44,7 @@ def _open_reader(bag: Path):
     from rosbags.highlevel import AnyReader
 
     if not bag.exists():
-        raise ConfigError(f"{bag}: no such bag")
+        raise DatasetError(f"{bag}: no such bag")
     fmt = "ros2" if bag.is_dir() else "ros1"
     if fmt == "ros1" and bag.suffix == ".mcap":
         raise ConfigError(f"{bag}: give the ROS 2 bag's folder (with metadata.yaml), not the .mcap file")
@@ -52,7 +52,7 @@ def _open_reader(bag: Path):
         reader = AnyReader([bag], default_typestore=typestore(fmt))
         reader.open()
     except Exception as exc:
-        raise ConfigError(f"{bag}: not a readable ROS bag — truncated, unindexed or not a bag "
+        raise DatasetError(f"{bag}: not a readable ROS bag — truncated, unindexed or not a bag "
                           f"({type(exc).__name__}: {exc})") from None
     return reader, fmt
 
@@ -157,7 +157,7 @@ def ingest(bag_path: str | Path, out_dir: str | Path, *, topics: dict[str, str] 
     except ConfigError:
         raise
     except Exception as exc:
-        raise ConfigError(f"{bag}: cannot be ingested — truncated or malformed "
+        raise DatasetError(f"{bag}: cannot be ingested — truncated or malformed "
                           f"({type(exc).__name__}: {exc})") from None
     return manifest
 
@@ -226,7 +226,7 @@ def _check_required(reader, bag: Path, conns: dict, require) -> None:
             need = need + (("compressed",) if "compressed" in have else ("image",))
         missing = [r for r in need if r not in have]
         if missing:
-            raise ConfigError(f"{bag}: missing topic for {stream}: "
+            raise DatasetError(f"{bag}: missing topic for {stream}: "
                               + ", ".join(f"{TOPICS[r]} ({_TYPES[r][0]})" for r in missing)
                               + f"; the bag has {_topic_list(reader)}")
 
@@ -254,12 +254,12 @@ def _image_role(reader, bag: Path, conns: dict, images: str) -> str | None:
     have = set(conns)
     use_camera = "camera_info" in have and ("compressed" in have or "image" in have)
     if images == "compressed" and use_camera and "compressed" not in have:
-        raise ConfigError(f"{bag}: images='compressed' but the bag has no CompressedImage topic")
+        raise DatasetError(f"{bag}: images='compressed' but the bag has no CompressedImage topic")
     if images == "raw" and use_camera and "image" not in have:
-        raise ConfigError(f"{bag}: images='raw' but the bag has no Image topic")
+        raise DatasetError(f"{bag}: images='raw' but the bag has no Image topic")
     role = ("compressed" if "compressed" in have and images != "raw" else "image") if use_camera else None
     if role is None and "points" not in have and not {"audio", "audio_info"} <= have:
-        raise ConfigError(f"{bag}: no audio, camera or LIDAR topic of the rig's types (topics: {_topic_list(reader)})")
+        raise DatasetError(f"{bag}: no audio, camera or LIDAR topic of the rig's types (topics: {_topic_list(reader)})")
     return role
 
 
@@ -326,7 +326,7 @@ class _Streams:
         elif payload[:8] == b"\x89PNG\r\n\x1a\n":
             ext = "png"
         else:
-            raise ConfigError(f"{where}: compressed image {len(self.frames)} is neither JPEG nor PNG "
+            raise DatasetError(f"{where}: compressed image {len(self.frames)} is neither JPEG nor PNG "
                               f"(format {msg.format!r})")
         name = f"camera/.f{len(self.frames):06d}.{ext}"
         (self.session / name).write_bytes(payload)
@@ -346,14 +346,14 @@ class _Streams:
         if self.scan_shape is None:
             self.scan_shape = scan.shape
         elif scan.shape != self.scan_shape:
-            raise ConfigError(f"{where}: scan {len(self.scans)} is {scan.shape}, the first was {self.scan_shape}")
+            raise DatasetError(f"{where}: scan {len(self.scans)} is {scan.shape}, the first was {self.scan_shape}")
         names = pts.dtype.names or ()
         mode = self.intensity_mode
         if mode == "auto":
             mode = "intensity" if self.from_avsim or "reflectivity" not in names else "reflectivity"
         if mode == "reflectivity":
             if "reflectivity" not in names:
-                raise ConfigError(f"{where}: intensity='reflectivity' but the cloud has no reflectivity field")
+                raise DatasetError(f"{where}: intensity='reflectivity' but the cloud has no reflectivity field")
             scan["intensity"] = np.minimum(pts["reflectivity"].astype(np.float64) / REFLECTIVITY_SCALE, 1.0)
         elif "intensity" in names:
             scan["intensity"] = pts["intensity"]
@@ -370,14 +370,14 @@ class _Streams:
     def check(self, conns: dict, require, image_role: str | None) -> None:
         """Info messages for the streams read, messages in every required stream."""
         if "audio" in self.firsts and self.audio_info is None:
-            raise ConfigError(f"{self.bag}: {conns['audio_info'][0].topic}: no AudioInfo message")
+            raise DatasetError(f"{self.bag}: {conns['audio_info'][0].topic}: no AudioInfo message")
         if self.frames and self.cam_info is None:
-            raise ConfigError(f"{self.bag}: {conns['camera_info'][0].topic}: no CameraInfo message")
+            raise DatasetError(f"{self.bag}: {conns['camera_info'][0].topic}: no CameraInfo message")
         for stream, role in (("audio", "audio"), ("camera", image_role), ("lidar", "points")):
             if stream in require and role not in self.firsts:
-                raise ConfigError(f"{self.bag}: the {stream} topic holds no messages")
+                raise DatasetError(f"{self.bag}: the {stream} topic holds no messages")
         if not self.firsts:
-            raise ConfigError(f"{self.bag}: the rig's topics hold no messages")
+            raise DatasetError(f"{self.bag}: the rig's topics hold no messages")
 
 
 def _write_audio(session: Path, bag: Path, conns: dict, rec: _Streams, t0: int) -> dict:
@@ -387,14 +387,14 @@ def _write_audio(session: Path, bag: Path, conns: dict, rec: _Streams, t0: int) 
     info = rec.audio_info
     if str(info.sample_format).upper() != "S16LE" or str(info.coding_format).lower() not in (
             "wave", "wav", "raw", "pcm", ""):
-        raise ConfigError(f"{bag}: {conns['audio_info'][0].topic}: sample_format {info.sample_format!r}"
+        raise DatasetError(f"{bag}: {conns['audio_info'][0].topic}: sample_format {info.sample_format!r}"
                           f", coding_format {info.coding_format!r}; ingest reads raw S16LE PCM")
     ch, fs = int(info.channels), int(info.sample_rate)
     if ch < 1 or fs < 1:
-        raise ConfigError(f"{bag}: AudioInfo: channels {ch}, sample_rate {fs}")
+        raise DatasetError(f"{bag}: AudioInfo: channels {ch}, sample_rate {fs}")
     pcm = b"".join(rec.audio_chunks)
     if len(pcm) % (2 * ch):
-        raise ConfigError(f"{bag}: {conns['audio'][0].topic}: {len(pcm)} bytes of audio is not a whole "
+        raise DatasetError(f"{bag}: {conns['audio'][0].topic}: {len(pcm)} bytes of audio is not a whole "
                           f"number of {ch}-channel S16LE frames")
     samples = np.frombuffer(pcm, "<i2").reshape(-1, ch)
     pad = round((rec.firsts["audio"] - t0) * fs / 1e9)

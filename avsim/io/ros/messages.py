@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from ...config import ConfigError
+from ...config import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
 
@@ -215,10 +215,10 @@ def cloud_to_scan(msg, where: str) -> tuple[np.ndarray, np.ndarray]:
 
     fields = {f.name: f for f in msg.fields}
     if not {"x", "y", "z"} <= set(fields):
-        raise ConfigError(f"{where}: PointCloud2 without x, y, z fields ({', '.join(fields)})")
+        raise DatasetError(f"{where}: PointCloud2 without x, y, z fields ({', '.join(fields)})")
     h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
     if h < 2:
-        raise ConfigError(f"{where}: the point cloud is not organised (height {h}); ingest needs the "
+        raise DatasetError(f"{where}: the point cloud is not organised (height {h}); ingest needs the "
                           "driver's organised (beams × columns) cloud")
     end = "<" if not msg.is_bigendian else ">"
     names, formats, offsets = [], [], []
@@ -230,7 +230,7 @@ def cloud_to_scan(msg, where: str) -> tuple[np.ndarray, np.ndarray]:
         offsets.append(int(f.offset))
     data = np.asarray(msg.data, np.uint8)
     if data.size < h * w * step:
-        raise ConfigError(f"{where}: PointCloud2 holds {data.size} bytes, expected {h}×{w}×{step}")
+        raise DatasetError(f"{where}: PointCloud2 holds {data.size} bytes, expected {h}×{w}×{step}")
     pts = np.frombuffer(data.tobytes()[:h * w * step], np.dtype(
         {"names": names, "formats": formats, "offsets": offsets, "itemsize": step})).reshape(h, w)
     out = np.zeros((h, w), SCAN_DTYPE)
@@ -258,12 +258,12 @@ def decode_raw_image(msg, where: str) -> np.ndarray:
     enc = str(msg.encoding).lower()
     ch = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1}.get(enc)
     if ch is None:
-        raise ConfigError(f"{where}: image encoding {msg.encoding!r} is not supported (rgb8, bgr8, rgba8, "
+        raise DatasetError(f"{where}: image encoding {msg.encoding!r} is not supported (rgb8, bgr8, rgba8, "
                           "bgra8, mono8)")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, np.uint8)
     if data.size < h * step or step < w * ch:
-        raise ConfigError(f"{where}: image data holds {data.size} bytes, expected {h}×{step}")
+        raise DatasetError(f"{where}: image data holds {data.size} bytes, expected {h}×{step}")
     img = data[:h * step].reshape(h, step)[:, :w * ch].reshape(h, w, ch)
     if enc in ("bgr8", "bgra8"):
         img = img[..., [2, 1, 0]]
