@@ -6,6 +6,20 @@
 __version__ = "0.1.0"
 
 
+def _plain_checkout() -> None:
+    """Run from a checkout that is not installed, ``avsim.train``, ``avsim.scenes`` and ``avsim.footsteps``
+    (mapped from the top-level ``train/``, ``scenes/`` and ``footsteps/`` when installed) are those folders."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    if importlib.util.find_spec("avsim.train") is None and (root / "train" / "__init__.py").is_file():
+        __path__.append(str(root))  # type: ignore[name-defined]  # the package's own search path
+
+
+_plain_checkout()
+
+
 def open(path):
     """Open a dataset folder: ``avsim.open(DIR).sessions[0].samples``. See :mod:`avsim.dataset`."""
     from .dataset import open as _open

@@ -186,6 +186,12 @@ def test_a_plain_checkout_that_is_not_installed_loads_its_scenes_and_footsteps(t
     lines = out.stdout.split()
     assert lines[0] == str(plain / "avsim" / "__init__.py") and int(lines[1]) == len(list_presets())
     assert float(lines[2]) == 4.5 and float(lines[3]) > 0
+    # the command line too, the student's commands (avsim.train, from train/) included
+    shutil.copytree(root / "train", plain / "train", ignore=shutil.ignore_patterns("__pycache__"))
+    cli = "import sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; sys.argv[1:] = ['train', '--help']; " \
+          "from avsim.cli import main; main()"
+    out = subprocess.run([sys.executable, "-S", "-c", cli, str(plain), site], capture_output=True, text=True)
+    assert out.returncode == 0 and "--settings" in out.stdout, out.stderr
     shutil.rmtree(plain / "scenes")
     out = subprocess.run([sys.executable, "-S", "-c", code, str(plain), site], capture_output=True, text=True)
     assert out.returncode != 0 and "install the project" in out.stderr
