@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from .config import ConfigError, list_presets
+from .dataset import MANIFEST
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -111,7 +112,7 @@ def _add_footsteps(sub) -> None:
 def _verify(args: argparse.Namespace) -> int:
     from .io.verify import verify
 
-    if not (Path(args.dir) / "dataset.json").is_file():
+    if not (Path(args.dir) / MANIFEST).is_file():
         raise ConfigError(f"{args.dir}: not an avsim dataset (no dataset.json)")
     with _bar("verify", "files", not args.quiet) as progress:
         problems = verify(Path(args.dir), progress)

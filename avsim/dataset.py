@@ -16,6 +16,10 @@ import numpy as np
 from .config import DatasetError
 from .io.files import read_csv, read_json, safe_join
 
+#: The file names of the layout (DATASET.md): the dataset's manifest and each session's metadata.
+MANIFEST = "dataset.json"
+META = "meta.json"
+
 
 def _inside(root: Path, rel: str) -> Path:
     return safe_join(root, rel, f"{root}: path")
@@ -23,7 +27,7 @@ def _inside(root: Path, rel: str) -> Path:
 
 def read_manifest(root: str | Path, error: type[Exception] = DatasetError) -> dict:
     """``root/dataset.json`` as a dict, or ``error`` naming the file."""
-    path = Path(root) / "dataset.json"
+    path = Path(root) / MANIFEST
     if not path.is_file():
         raise error(f"{Path(root)}: not an avsim dataset (dataset.json missing)")
     return read_json(path, error)
@@ -36,15 +40,15 @@ def session_dirs(root: str | Path, manifest: dict | None = None, *, error: type[
     holding ``meta.json``; ``id`` defaults to the folder's name. With ``session_ok`` a session folder itself
     (meta.json, no dataset.json) is a dataset of one. Anything else raises ``error`` naming the entry."""
     root = Path(root)
-    if session_ok and (root / "meta.json").is_file() and not (root / "dataset.json").is_file():
+    if session_ok and (root / META).is_file() and not (root / MANIFEST).is_file():
         return [(root.resolve().name, root.resolve(), {})]
     if not root.is_dir():
         raise error(f"{root}: not a folder")
     if manifest is None:
-        if session_ok and not (root / "dataset.json").is_file():
+        if session_ok and not (root / MANIFEST).is_file():
             raise error(f"{root}: neither an avsim dataset (dataset.json) nor a session (meta.json)")
         manifest = read_manifest(root, error)
-    where = root / "dataset.json"
+    where = root / MANIFEST
     sessions = manifest.get("sessions")
     if not isinstance(sessions, list):
         raise error(f"{where}: sessions: expected a list")
@@ -56,7 +60,7 @@ def session_dirs(root: str | Path, manifest: dict | None = None, *, error: type[
         path = safe_join(root, rel, f"{where}: sessions[{i}].dir", error)
         if not re.fullmatch(r"[A-Za-z0-9_.-]+", path.name) or path.name.startswith("."):
             raise error(f"{where}: sessions[{i}].dir: {rel!r} is not a plain folder name")
-        if not (path / "meta.json").is_file():
+        if not (path / META).is_file():
             raise error(f"{where}: sessions[{i}].dir: {rel!r} is not a session folder (no meta.json)")
         out.append((str(s.get("id", path.name)), path, s))
     return out
@@ -75,7 +79,7 @@ class Session:
 
     @cached_property
     def meta(self) -> dict:
-        return json.loads((self.dir / "meta.json").read_text())
+        return json.loads((self.dir / META).read_text())
 
     @property
     def n_mics(self) -> int:

@@ -24,6 +24,7 @@ import numpy as np
 
 from . import __version__
 from .config import ConfigError, SceneConfig, SceneSpec, load_scene
+from .dataset import MANIFEST, META
 from .geometry import arrival_times, mic_positions
 from .io.files import output_lock, sha256, write_csv, write_json
 from .rng import draw_root_seed, stream
@@ -223,7 +224,7 @@ def run_session(req: Request, index: int, report=None) -> dict:
     write_csv(tmp / "samples.csv", sample_columns(world, audio, cfg.mics.fs_hz,
                                                   stream(req.seed, "session", index, "split")),
               SAMPLE_FORMATS)
-    write_json(tmp / "meta.json", meta)
+    write_json(tmp / META, meta)
     final = req.out / name
     os.replace(tmp, final)
     # Hashed here, in the worker, while the files are still in the page cache (a 6-minute session is
@@ -319,7 +320,7 @@ def prepare_output(req: Request, overwrite: bool, resume: bool) -> None:
     if not overwrite:
         raise ConfigError(f"--out {out}: exists and is not empty; pass --overwrite to replace it or "
                           "--resume to continue it")
-    if not (run_file.is_file() or (out / "dataset.json").is_file()):
+    if not (run_file.is_file() or (out / MANIFEST).is_file()):
         raise ConfigError(f"--overwrite: {out} does not look like an avsim output (no {RUN_FILE} or "
                           "dataset.json); refusing to delete it")
 
@@ -367,7 +368,7 @@ def _generate(req: Request, overwrite: bool, resume: bool, command: str, progres
     out = req.out
     n = len(req.sessions)
     # sessions to write: all of them, or with --resume those without a finished meta.json
-    todo = [i for i in range(n) if not (resume and (out / session_name(i) / "meta.json").is_file())]
+    todo = [i for i in range(n) if not (resume and (out / session_name(i) / META).is_file())]
     check_free_space(req, todo, overwrite)
     if overwrite:
         for p in out.iterdir():  # everything but the lock this process holds
@@ -399,7 +400,7 @@ def _generate(req: Request, overwrite: bool, resume: bool, command: str, progres
     for i in range(n):  # sessions finished by an earlier run (--resume) are hashed now
         files.update(results[i].pop("files", None) or session_files(out, results[i]["dir"]))
     data = manifest(req, [results[i] for i in range(n)], command, files)
-    write_json(out / "dataset.json", data)
+    write_json(out / MANIFEST, data)
     return data
 
 
@@ -456,7 +457,7 @@ def _run_on_ray(req: Request, todo: list[int], advance) -> dict[int, dict]:
             done, _ = ray.wait(list(pending), num_returns=1)
             i = pending.pop(done[0])
             out[i] = ray.get(done[0])
-            if not (req.out / session_name(i) / "meta.json").is_file():
+            if not (req.out / session_name(i) / META).is_file():
                 raise ConfigError(f"--ray: session {i} finished on a node whose {req.out} is not this "
                                   "machine's; the output must be on storage shared by every node")
             advance(i)

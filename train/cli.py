@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 from avsim.config import ConfigError
+from avsim.dataset import MANIFEST
 
 from .settings import BACKBONE_NAMES, BOX_LOSSES, D_TARGETS, SCHEDULES, SETTINGS, WEIGHTS, settings
 
@@ -231,7 +232,7 @@ def suite_name(path: Path) -> str:
     import json
 
     try:
-        scene = json.loads((path / "dataset.json").read_text()).get("scene")
+        scene = json.loads((path / MANIFEST).read_text()).get("scene")
     except (OSError, ValueError):
         scene = None
     return str(scene) if scene else path.resolve().name

@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
+from ..dataset import META
 from ..samples import LABEL_BOXES
 from .files import check_output_dir, staged_dir, write_csv, write_json
 
@@ -101,7 +102,7 @@ def export_avpedaware(dataset_dir: str | Path, out_dir: str | Path, *, kept_only
     # check every session before writing anything
     for s in ds.sessions:
         where = s.dir
-        if not (where / "meta.json").is_file():
+        if not (where / META).is_file():
             raise ConfigError(f"{where}: meta.json missing")
         for name, why in (("samples.csv", "the samples"), ("audio.wav", "the audio clips"),
                           ("camera.csv", "the images (camera disabled?)")):

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import DatasetError
+from ..dataset import META
 from .files import read_json, read_rows, safe_join, write_text
 from .scans import read_scan
 
@@ -161,7 +162,7 @@ def iter_frames(dataset_dir: Path, min_points: int = 1, progress=None,
     simulated_s_total)`` after each."""
     from ..sensors.lidar import flat_points
 
-    sessions = [(sid, sdir, read_json(sdir / "meta.json", ExportError)) for sid, sdir in session_dirs(dataset_dir)]
+    sessions = [(sid, sdir, read_json(sdir / META, ExportError)) for sid, sdir in session_dirs(dataset_dir)]
     total_s = sum(float(m.get("duration_s", 0.0)) for _, _, m in sessions)
     done_s = 0.0
     for sid, sdir, meta in sessions:

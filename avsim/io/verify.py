@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
+from ..dataset import MANIFEST, META
 from ..io.files import read_csv, safe_join, sha256
 
 
@@ -16,7 +17,7 @@ def verify(root: str | Path, progress=None) -> list[str]:
     dataset names are untrusted: one that leaves its folder is reported, never opened."""
     root = Path(root).resolve()
     problems: list[str] = []
-    path = root / "dataset.json"
+    path = root / MANIFEST
     if not path.is_file():
         return [f"{path}: missing (not an avsim dataset)"]
     try:
@@ -73,7 +74,7 @@ def _check_session(root: Path, d: Path) -> list[str]:
     out: list[str] = []
     name = d.relative_to(root).as_posix()
     try:
-        meta = json.loads((d / "meta.json").read_text())
+        meta = json.loads((d / META).read_text())
     except (OSError, ValueError) as exc:
         return [f"{name}/meta.json: unreadable ({exc})"]
     if (d / "audio.wav").is_file():

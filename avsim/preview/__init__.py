@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dataset import MANIFEST, META
 from ..io.files import read_csv
 
 
@@ -30,7 +31,7 @@ def map_png(session_dir: Path, out_png: Path) -> Path:
 
     from ..config.occluders import Occluder
 
-    meta = json.loads((session_dir / "meta.json").read_text())
+    meta = json.loads((session_dir / META).read_text())
     traj = read_csv(session_dir / "trajectory.csv")
     steps = read_csv(session_dir / "footsteps.csv")
     (x0, y0, _), (x1, y1, _) = meta["room"]["bounds_m"]
@@ -97,6 +98,6 @@ def preview(path: Path, out: Path | None = None) -> list[Path]:
     """Write the preview PNGs for a dataset or session folder; returns their paths."""
     path = Path(path)
     sessions = _sessions(path)
-    out = Path(out) if out else (path / "preview" if (path / "dataset.json").is_file()
+    out = Path(out) if out else (path / "preview" if (path / MANIFEST).is_file()
                                  else path.parent / "preview")
     return [map_png(s, out / f"{s.name}_map.png") for s in sessions]

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import DatasetError
+from ..dataset import META
 from ..io.files import read_json, read_rows, safe_join
 from ..io.scan_labels import Trajectories
 
@@ -62,7 +63,7 @@ def contact_sheet(session_dir, out_png, n: int = 12, columns: int = 4, thumb_wid
     from PIL import Image, ImageDraw
 
     session_dir, out_png = Path(session_dir), Path(out_png)
-    meta = read_json(session_dir / "meta.json")
+    meta = read_json(session_dir / META)
     cam = meta["camera"]
     K, T = np.array(cam["K"]), np.array(cam["world_from_camera"])
     dist = np.array(cam.get("distortion", {}).get("coeffs", [0.0] * 5))

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
+from ..dataset import META
 from ..geometry import box_corners
 from ..io.files import read_rows, safe_join
 from ..io.scan_labels import ExportError, Trajectories, scan_labels
@@ -46,8 +47,8 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
         raise ConfigError(f"scan_index: scan {scan_index} is not in {sdir / 'lidar.csv'}")
     row = rows[0]
     meta = {}
-    if (sdir / "meta.json").is_file():
-        meta = json.loads((sdir / "meta.json").read_text())
+    if (sdir / META).is_file():
+        meta = json.loads((sdir / META).read_text())
     scan = read_scan(safe_join(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file", ExportError), meta.get("lidar"))
     t_s = float(row["t_s"])
     ok = scan["range"] > 0

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dataset import MANIFEST, META
 from ..io.files import read_csv, write_text
 from . import _sessions, map_png
 
@@ -78,7 +79,7 @@ def tdoa_b64(session_dir: Path, max_events: int = 300) -> tuple[str | None, dict
         mic_pairs,
     )
 
-    meta = json.loads((session_dir / "meta.json").read_text())
+    meta = json.loads((session_dir / META).read_text())
     x, fs = soundfile.read(session_dir / "audio.wav", dtype="float32", always_2d=True)
     steps = read_csv(session_dir / "footsteps.csv")
     heel = np.flatnonzero(steps["kind"] == "heel")[:max_events]
@@ -122,7 +123,7 @@ def html_report(dataset_dir: Path, out_html: Path | None = None) -> Path:
     sessions = _sessions(dataset_dir)
     out_html = Path(out_html) if out_html else dataset_dir / "preview" / "report.html"
     parts = [f"<h1>avsim dataset: {html.escape(str(dataset_dir))}</h1>"]
-    manifest = dataset_dir / "dataset.json"
+    manifest = dataset_dir / MANIFEST
     if manifest.is_file():
         data = json.loads(manifest.read_text())
         parts.append(f"<p>{len(sessions)} sessions, seed {data.get('seed')}, scene "
@@ -131,7 +132,7 @@ def html_report(dataset_dir: Path, out_html: Path | None = None) -> Path:
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         for s in sessions:
-            meta = json.loads((s / "meta.json").read_text())
+            meta = json.loads((s / META).read_text())
             walkers = ", ".join(f"person {w['person']} ({w['height_m']:.2f} m, {w['footwear']}, "
                                 f"{w['speed_mps']:.2f} m/s)" for w in meta["walkers"])
             rt60 = meta["room"].get("rt60_s")

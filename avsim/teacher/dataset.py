@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, DatasetError
+from ..dataset import MANIFEST
 from ..samples import BOX_COLUMNS
 from .detect import BoxDetector, Detector, TeacherParams
 from .session import TEACHER_FORMATS, label_session
@@ -36,7 +37,7 @@ def refresh_checksums(dataset_dir: str | Path, paths: list[str] | None = None) -
     from ..io.files import safe_join, sha256, write_json
 
     root = Path(dataset_dir).resolve()
-    manifest_path = root / "dataset.json"
+    manifest_path = root / MANIFEST
     manifest = read_manifest(root)
     files = dict(manifest.get("files", {}))
     if paths is None:
@@ -211,6 +212,6 @@ def _write_teacher_copy(data, dst: Path) -> dict:
     manifest = dict(data.manifest)
     manifest["labels"] = {"source": "teacher", "teacher_copy_of": str(src)}
     manifest["files"] = dict(sorted(files.items()))
-    write_json(dst / "dataset.json", manifest)
+    write_json(dst / MANIFEST, manifest)
     (dst / TEACHER_COPY_MARKER).write_text(str(src) + "\n")
     return counts

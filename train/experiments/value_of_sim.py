@@ -46,6 +46,7 @@ from typing import TypedDict
 import numpy as np
 
 from avsim.config import ConfigError
+from avsim.dataset import MANIFEST
 from avsim.io.files import write_json, write_text
 from avsim.teacher import TEACHER_COPY_MARKER, teacher_copy
 
@@ -134,9 +135,9 @@ def avsim(*args: object, log=print, capture: bool = False) -> str:
 def generate(out: Path, scene: str, sessions: tuple[int, float], seed: int, sets: list[str], *,
              concurrent: int = 1, workers: int = 1, log=print) -> Path:
     """``avsim generate`` into ``out`` (kept when already complete, continued when interrupted)."""
-    if (out / "dataset.json").is_file():  # written last: the run is complete
+    if (out / MANIFEST).is_file():  # written last: the run is complete
         try:
-            done = json.loads((out / "dataset.json").read_text())
+            done = json.loads((out / MANIFEST).read_text())
             if len(done.get("sessions", [])) * concurrent >= sessions[0]:
                 log(f"{out.name}: generated already")
                 return out

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from avsim.config import ConfigError
+from avsim.dataset import MANIFEST
 from avsim.io.files import write_json, write_text
 
 from .paper_tables import _load_arrays, _scored
@@ -41,7 +42,7 @@ def _data_command(folder: Path) -> str | None:
     """The training data's ``avsim generate`` command, from the folder's results.json."""
     try:
         data = json.loads((folder / "results.json").read_text())["data"]
-        return json.loads((Path(data) / "dataset.json").read_text())["command"]
+        return json.loads((Path(data) / MANIFEST).read_text())["command"]
     except (OSError, KeyError, ValueError, TypeError):
         return None
 

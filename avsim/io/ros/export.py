@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ...config import ConfigError, DatasetError
+from ...dataset import META
 from ..files import one_writer, read_csv, read_json, safe_join, write_json
 from ..scans import read_scan
 from .messages import EPOCH_NS, FRAMES, MIC_FRAME, TOPICS, Messages, ouster_cloud
@@ -54,7 +55,7 @@ class _Session:
 
     def __init__(self, sdir: Path):
         self.dir = sdir
-        self.meta = read_json(sdir / "meta.json")
+        self.meta = read_json(sdir / META)
         self.wav = sdir / "audio.wav" if (sdir / "audio.wav").is_file() else None
         self.frames: list[tuple[int, float, Path]] = []
         self.scans: list[tuple[int, float, Path]] = []

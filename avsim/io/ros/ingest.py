@@ -13,6 +13,7 @@ import numpy as np
 
 from ... import __version__
 from ...config import ConfigError, DatasetError
+from ...dataset import MANIFEST, META
 from ..files import check_output_dir, sha256, staged_dir, write_csv, write_json
 from .messages import (
     FRAMES,
@@ -22,7 +23,7 @@ from .messages import (
     decode_raw_image,
     tf_edges,
     tf_pose,
-        typestore,
+    typestore,
 )
 
 _TYPES = {
@@ -146,7 +147,7 @@ def ingest(bag_path: str | Path, out_dir: str | Path, *, topics: dict[str, str] 
     bad = sorted(set(require) - set(_STREAMS))
     if bad:
         raise ConfigError(f"require: unknown stream(s) {', '.join(bad)}; streams are audio, camera, lidar")
-    check_output_dir(out, overwrite, "dataset.json", "an avsim dataset")
+    check_output_dir(out, overwrite, MANIFEST, "an avsim dataset")
     reader, fmt = _open_reader(bag)
     try:
         with staged_dir(out) as tmp:
@@ -482,14 +483,14 @@ def _write_session(tmp: Path, session: Path, meta: dict, cam_rows, scan_rows) ->
     from ...samples import FORMATS
 
     write_csv(session / "samples.csv", _samples(session, meta, cam_rows, scan_rows), FORMATS)
-    write_json(session / "meta.json", meta)
+    write_json(session / META, meta)
     files = {p.relative_to(tmp).as_posix(): sha256(p) for p in sorted(session.rglob("*")) if p.is_file()}
     manifest = {"schema_version": 1, "avsim_version": __version__, "command": "ingest",
                 "source": meta["source"], "labels": False,
                 "sessions": [{"id": "session_000", "dir": "session_000", "walkers": 0, "persons": [],
                               "duration_s": meta["duration_s"]}],
                 "files": files}
-    write_json(tmp / "dataset.json", manifest)
+    write_json(tmp / MANIFEST, manifest)
     return manifest
 
 
