@@ -6,7 +6,6 @@ Paths read from the dataset's own files are resolved inside the session folder a
 
 from __future__ import annotations
 
-import json
 import re
 from functools import cached_property
 from pathlib import Path
@@ -79,7 +78,7 @@ class Session:
 
     @cached_property
     def meta(self) -> dict:
-        return json.loads((self.dir / META).read_text())
+        return read_json(self.dir / META)
 
     @property
     def n_mics(self) -> int:

@@ -4,14 +4,13 @@ views (:mod:`.lidar`) and the one-page HTML report (:mod:`.report`, ``--html``).
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from ..dataset import MANIFEST, META
-from ..io.files import read_csv
+from ..io.files import read_csv, read_json
 
 
 def _sessions(path: Path) -> list[Path]:
@@ -31,7 +30,7 @@ def map_png(session_dir: Path, out_png: Path) -> Path:
 
     from ..config.occluders import Occluder
 
-    meta = json.loads((session_dir / META).read_text())
+    meta = read_json(session_dir / META)
     traj = read_csv(session_dir / "trajectory.csv")
     steps = read_csv(session_dir / "footsteps.csv")
     (x0, y0, _), (x1, y1, _) = meta["room"]["bounds_m"]

@@ -6,7 +6,6 @@ box at the median firing time of its points, in the LIDAR frame. Needs matplotli
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -16,7 +15,7 @@ import numpy as np
 from ..config import ConfigError
 from ..dataset import META
 from ..geometry import box_corners
-from ..io.files import read_rows, safe_join
+from ..io.files import read_json, read_rows, safe_join
 from ..io.scan_labels import ExportError, Trajectories, scan_labels
 from ..io.scans import read_scan
 
@@ -48,7 +47,7 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
     row = rows[0]
     meta = {}
     if (sdir / META).is_file():
-        meta = json.loads((sdir / META).read_text())
+        meta = read_json(sdir / META, ExportError)
     scan = read_scan(safe_join(sdir, row.get("file", ""), f"{sdir / 'lidar.csv'}: file", ExportError), meta.get("lidar"))
     t_s = float(row["t_s"])
     ok = scan["range"] > 0

@@ -10,14 +10,13 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..dataset import MANIFEST, META
-from ..io.files import read_csv, write_text
+from ..io.files import read_csv, read_json, write_text
 from . import _sessions, map_png
 
 
@@ -79,7 +78,7 @@ def tdoa_b64(session_dir: Path, max_events: int = 300) -> tuple[str | None, dict
         mic_pairs,
     )
 
-    meta = json.loads((session_dir / META).read_text())
+    meta = read_json(session_dir / META)
     x, fs = soundfile.read(session_dir / "audio.wav", dtype="float32", always_2d=True)
     steps = read_csv(session_dir / "footsteps.csv")
     heel = np.flatnonzero(steps["kind"] == "heel")[:max_events]
@@ -125,14 +124,14 @@ def html_report(dataset_dir: Path, out_html: Path | None = None) -> Path:
     parts = [f"<h1>avsim dataset: {html.escape(str(dataset_dir))}</h1>"]
     manifest = dataset_dir / MANIFEST
     if manifest.is_file():
-        data = json.loads(manifest.read_text())
+        data = read_json(manifest)
         parts.append(f"<p>{len(sessions)} sessions, seed {data.get('seed')}, scene "
                      f"{html.escape(str(data.get('scene')))}, avsim {data.get('avsim_version')}; "
                      f"command <code>{html.escape(str(data.get('command')))}</code></p>")
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         for s in sessions:
-            meta = json.loads((s / META).read_text())
+            meta = read_json(s / META)
             walkers = ", ".join(f"person {w['person']} ({w['height_m']:.2f} m, {w['footwear']}, "
                                 f"{w['speed_mps']:.2f} m/s)" for w in meta["walkers"])
             rt60 = meta["room"].get("rt60_s")
