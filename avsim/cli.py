@@ -17,7 +17,7 @@ def _generate(args: argparse.Namespace) -> int:
     from .generate import generate, make_request
 
     req = make_request(args.out, args.people, args.minutes, args.seed, args.scene, args.set,
-                       args.concurrent, args.workers, args.ray)
+                       args.concurrent, args.workers, args.ray, flags=True)
     command = "avsim " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     data = generate(req, overwrite=args.overwrite, resume=args.resume, command=command,
                     progress=not args.quiet)

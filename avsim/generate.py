@@ -78,27 +78,30 @@ def session_name(i: int) -> str:
 
 def make_request(out: str | Path, people: int, minutes: float, seed: int | None = None,
                  scene: str | Path | SceneSpec = "pedaware-lab", sets: list[str] | tuple[str, ...] = (), concurrent: int = 1,
-                 workers: int = 1, ray: str | None = None) -> Request:
-    """Validate arguments; raise :class:`ConfigError` naming the bad one (as the parameter and the
-    command-line flag). ``scene``: a preset name, a TOML path or a :class:`SceneSpec`; ``sets``:
+                 workers: int = 1, ray: str | None = None, *, flags: bool = False) -> Request:
+    """Validate arguments; raise :class:`ConfigError` naming the bad one: the parameter, or with ``flags``
+    (the command line) its flag. ``scene``: a preset name, a TOML path or a :class:`SceneSpec`; ``sets``:
     ``--set`` strings applied to it."""
+    def name(param: str) -> str:
+        return f"--{param}" if flags else param
+
     if isinstance(people, bool) or not isinstance(people, int) or people < 1:
-        raise ConfigError(f"people (--people): {people!r} must be a whole number >= 1")
+        raise ConfigError(f"{name('people')}: {people!r} must be a whole number >= 1")
     if isinstance(minutes, bool) or not isinstance(minutes, (int, float)) or not math.isfinite(minutes) \
             or minutes <= 0:
-        raise ConfigError(f"minutes (--minutes): {minutes!r} must be a number > 0")
+        raise ConfigError(f"{name('minutes')}: {minutes!r} must be a number > 0")
     if minutes * 60 < 2.0:
-        raise ConfigError(f"minutes (--minutes): {minutes!r} is shorter than the 2 s minimum session")
+        raise ConfigError(f"{name('minutes')}: {minutes!r} is shorter than the 2 s minimum session")
     if minutes > 24 * 60:
-        raise ConfigError(f"minutes (--minutes): {minutes!r} exceeds the 1440-minute maximum per session")
+        raise ConfigError(f"{name('minutes')}: {minutes!r} exceeds the 1440-minute maximum per session")
     if isinstance(concurrent, bool) or not isinstance(concurrent, int) or not 1 <= concurrent <= 8:
-        raise ConfigError(f"concurrent (--concurrent): {concurrent!r} must be a whole number in [1, 8]")
+        raise ConfigError(f"{name('concurrent')}: {concurrent!r} must be a whole number in [1, 8]")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers (--workers): {workers!r} must be a whole number >= 1")
+        raise ConfigError(f"{name('workers')}: {workers!r} must be a whole number >= 1")
     if seed is None:
         seed = draw_root_seed()
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
-        raise ConfigError(f"seed (--seed): {seed!r} must be a whole number in [0, 2**63)")
+        raise ConfigError(f"{name('seed')}: {seed!r} must be a whole number in [0, 2**63)")
     if isinstance(scene, SceneSpec):
         spec = scene.with_overrides(list(sets)) if sets else scene
     else:
@@ -110,7 +113,7 @@ def make_request(out: str | Path, people: int, minutes: float, seed: int | None 
         try:
             import ray as _ray  # noqa: F401
         except ImportError:
-            raise ConfigError("--ray: Ray is not installed; pip install 'avsim[ray]'") from None
+            raise ConfigError(f"{name('ray')}: Ray is not installed; pip install 'avsim[ray]'") from None
     return Request(Path(out), people, float(minutes), seed, spec, concurrent, workers, ray)
 
 

@@ -235,7 +235,8 @@ def test_the_python_api_writes_what_the_command_writes(tmp_path):
     assert [k for k in a if a[k] != b[k]] == ["dataset.json"]
     assert _manifest_without_command(tmp_path / "cli") == _manifest_without_command(tmp_path / "api")
     for kwargs, word in (({"people": 0}, "people"), ({"minutes": -1}, "minutes"), ({"seed": -3}, "seed"),
-                         ({"values": {"audio.snr_db": "loud"}}, "audio.snr_db")):
-        with pytest.raises(ConfigError, match=word):
+                         ({"scene": "no-such-room"}, "scene"), ({"values": {"audio.snr_db": "loud"}}, "audio.snr_db")):
+        with pytest.raises(ConfigError, match=f"^{word}\\b") as err:  # the parameter, not a command-line flag
             avsim.generate_dataset(tmp_path / "bad", **kwargs)
+        assert "--" not in str(err.value)
         assert not (tmp_path / "bad").exists()

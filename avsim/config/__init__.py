@@ -227,7 +227,7 @@ def _read_preset(name: str, seen: tuple = ()) -> dict:
     else:
         entry = _preset_dir() / f"{name}.toml"
         if "/" in name or not entry.is_file():
-            raise ConfigError(f"--scene {name!r}: unknown scene; presets are "
+            raise ConfigError(f"scene {name!r}: unknown scene; presets are "
                               + ", ".join(list_presets()) + " (or give a path to a .toml file)")
         text = entry.read_text()
     try:
