@@ -6,7 +6,12 @@ geodesic distance field on a grid: :class:`Navigator`), slows to a stop before a
 away from walls, the rig, the occluders and the other walkers; a walker held up by another one for
 ``BLOCKED_S`` turns back (a new goal on its far side), so walkers meeting head-on beside the rig do not
 deadlock. Accelerations are bounded; speeds are
-exactly zero while paused. A walker's centre never comes closer than ``occluders.walker_clearance_m``
+exactly zero while paused.
+
+Why two routers: around the keep-out disc alone the tangent route is the exact shortest way, and the grid
+router forced onto that room (``bench/bench_router.py``) is 1.13× slower for one walker and 1.33× for three,
+with the same walking speed and stops for one walker (0.770 vs 0.775 m/s) but fewer stops for three (3.4 vs 4.2
+a walking minute); it would also change the default scene's bytes. The grid serves any occluder layout. A walker's centre never comes closer than ``occluders.walker_clearance_m``
 to an occluder's footprint.
 """
 
