@@ -52,13 +52,11 @@ def test_layout_and_manifest(motion_dataset):
     assert w0["person"] == 0 and w1["person"] == 1 and w0["height_m"] != w1["height_m"]
 
 
-def test_same_seed_same_bytes_whatever_the_workers(tmp_path):
-    gen(tmp_path / "a", "--workers", "1")
-    gen(tmp_path / "b", "--workers", "2")
-    fa, fb = _files(tmp_path / "a"), _files(tmp_path / "b")
-    fa.pop("dataset.json"), fb.pop("dataset.json")
-    assert fa == fb
-    assert _manifest_without_command(tmp_path / "a") == _manifest_without_command(tmp_path / "b")
+def test_another_seed_writes_other_walks(tmp_path):
+    """(The same seed writes the same bytes whatever the workers: test_dataset's
+    test_workers_do_not_change_the_files, with every sensor on.)"""
+    gen(tmp_path / "a")
+    fa = _files(tmp_path / "a")
     gen(tmp_path / "c", seed="6")
     fc = _files(tmp_path / "c")
     assert fc["session_000/trajectory.csv"] != fa["session_000/trajectory.csv"]
