@@ -1,6 +1,7 @@
 """One box geometry for every user: corners, edges and near-plane clipping (avsim.geometry) against
-independent math, and the users — teacher, camera labels, KITTI export, previews, metrics — giving the
-same corners."""
+independent math. The teacher, the camera labels, the KITTI and OpenPCDet exports and the previews all take
+their corners from avsim.geometry.box_corners (the only corner construction); the tests below check it, and
+the two users that reorder or project it: the metrics' footprint and the camera's 2D rectangle."""
 
 from __future__ import annotations
 
