@@ -456,8 +456,9 @@ def _epoch(net, model, ema, opt, loader, epoch: int, tc: TrainConfig, device, lo
     return sums, n_seen
 
 
+@torch.no_grad()
 def validate(model, ds: AVSamples, device, batch_size: int, loss_kw: dict) -> dict:
-    """Validation losses and the mean horizontal centre error (m)."""
+    """Validation losses and the mean horizontal centre error (m), without autograd."""
     model.eval()
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False)
     sums: dict[str, float] = {}
