@@ -195,3 +195,27 @@ def test_a_plain_checkout_that_is_not_installed_loads_its_scenes_and_footsteps(t
     shutil.rmtree(plain / "scenes")
     out = subprocess.run([sys.executable, "-S", "-c", code, str(plain), site], capture_output=True, text=True)
     assert out.returncode != 0 and "install the project" in out.stderr
+
+
+def test_the_varied_dark_lab_changes_only_the_dark_sessions_frames(tmp_path):
+    """pedaware-lab-varied-dark draws the dark camera per session and nothing else: with the same seed its light
+    sessions, every session's sounds and samples are the lab's bytes, and its dark frames differ."""
+    import json
+
+    from conftest import tiny
+
+    for scene in ("pedaware-lab", "pedaware-lab-varied-dark"):
+        tiny(tmp_path / scene, "--scene", scene, "--set", "camera.lighting=random", "--set", "lidar.enabled=false",
+             people="4", minutes="0.05")
+    lab, varied = tmp_path / "pedaware-lab", tmp_path / "pedaware-lab-varied-dark"
+    kinds = set()
+    for s in sorted(lab.glob("session_*")):
+        v = varied / s.name
+        dark = json.loads((v / "meta.json").read_text())["camera"]["lighting"] == "dark"
+        kinds.add(dark)
+        for name in ("audio.wav", "samples.csv", "trajectory.csv", "footsteps.csv"):
+            assert (s / name).read_bytes() == (v / name).read_bytes(), (s.name, name)
+        frames = sorted(p.name for p in (s / "camera").glob("*.jpg"))
+        same = [(s / "camera" / f).read_bytes() == (v / "camera" / f).read_bytes() for f in frames]
+        assert frames and (not any(same) if dark else all(same)), (s.name, dark)
+    assert kinds == {True, False}  # light and dark sessions both drawn
