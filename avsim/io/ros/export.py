@@ -176,7 +176,7 @@ def _session_events(s: _Session, epoch_ns: int, chunk_s: float, images: str, m: 
             names = scan.dtype.names or ()
             if scan.ndim != 2 or not {"x", "y", "z", "range", "intensity", "ring", "t_offset"} <= set(names):
                 raise DatasetError(f"{path}: expected an organised (beams, columns) scan with fields x y z "
-                                  f"range intensity ring t_offset, got {scan.shape} {names}")
+                                   f"range intensity ring t_offset, got {scan.shape} {names}")
             return m.points(ns, ouster_cloud(scan))
         yield ns, TOPICS["points"], "sensor_msgs/msg/PointCloud2", cloud
 

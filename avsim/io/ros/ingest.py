@@ -54,7 +54,7 @@ def _open_reader(bag: Path):
         reader.open()
     except Exception as exc:
         raise DatasetError(f"{bag}: not a readable ROS bag — truncated, unindexed or not a bag "
-                          f"({type(exc).__name__}: {exc})") from None
+                           f"({type(exc).__name__}: {exc})") from None
     return reader, fmt
 
 
@@ -159,7 +159,7 @@ def ingest(bag_path: str | Path, out_dir: str | Path, *, topics: dict[str, str] 
         raise
     except Exception as exc:
         raise DatasetError(f"{bag}: cannot be ingested — truncated or malformed "
-                          f"({type(exc).__name__}: {exc})") from None
+                           f"({type(exc).__name__}: {exc})") from None
     return manifest
 
 
@@ -228,8 +228,8 @@ def _check_required(reader, bag: Path, conns: dict, require) -> None:
         missing = [r for r in need if r not in have]
         if missing:
             raise DatasetError(f"{bag}: missing topic for {stream}: "
-                              + ", ".join(f"{TOPICS[r]} ({_TYPES[r][0]})" for r in missing)
-                              + f"; the bag has {_topic_list(reader)}")
+                               + ", ".join(f"{TOPICS[r]} ({_TYPES[r][0]})" for r in missing)
+                               + f"; the bag has {_topic_list(reader)}")
 
 
 def _topic_list(reader) -> str:
@@ -328,7 +328,7 @@ class _Streams:
             ext = "png"
         else:
             raise DatasetError(f"{where}: compressed image {len(self.frames)} is neither JPEG nor PNG "
-                              f"(format {msg.format!r})")
+                               f"(format {msg.format!r})")
         name = f"camera/.f{len(self.frames):06d}.{ext}"
         (self.session / name).write_bytes(payload)
         self.frames.append((ns, name))
@@ -389,14 +389,14 @@ def _write_audio(session: Path, bag: Path, conns: dict, rec: _Streams, t0: int) 
     if str(info.sample_format).upper() != "S16LE" or str(info.coding_format).lower() not in (
             "wave", "wav", "raw", "pcm", ""):
         raise DatasetError(f"{bag}: {conns['audio_info'][0].topic}: sample_format {info.sample_format!r}"
-                          f", coding_format {info.coding_format!r}; ingest reads raw S16LE PCM")
+                           f", coding_format {info.coding_format!r}; ingest reads raw S16LE PCM")
     ch, fs = int(info.channels), int(info.sample_rate)
     if ch < 1 or fs < 1:
         raise DatasetError(f"{bag}: AudioInfo: channels {ch}, sample_rate {fs}")
     pcm = b"".join(rec.audio_chunks)
     if len(pcm) % (2 * ch):
         raise DatasetError(f"{bag}: {conns['audio'][0].topic}: {len(pcm)} bytes of audio is not a whole "
-                          f"number of {ch}-channel S16LE frames")
+                           f"number of {ch}-channel S16LE frames")
     samples = np.frombuffer(pcm, "<i2").reshape(-1, ch)
     pad = round((rec.firsts["audio"] - t0) * fs / 1e9)
     if pad:

@@ -219,7 +219,7 @@ def cloud_to_scan(msg, where: str) -> tuple[np.ndarray, np.ndarray]:
     h, w, step = int(msg.height), int(msg.width), int(msg.point_step)
     if h < 2:
         raise DatasetError(f"{where}: the point cloud is not organised (height {h}); ingest needs the "
-                          "driver's organised (beams × columns) cloud")
+                           "driver's organised (beams × columns) cloud")
     end = "<" if not msg.is_bigendian else ">"
     names, formats, offsets = [], [], []
     for f in msg.fields:
@@ -259,7 +259,7 @@ def decode_raw_image(msg, where: str) -> np.ndarray:
     ch = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1}.get(enc)
     if ch is None:
         raise DatasetError(f"{where}: image encoding {msg.encoding!r} is not supported (rgb8, bgr8, rgba8, "
-                          "bgra8, mono8)")
+                           "bgra8, mono8)")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, np.uint8)
     if data.size < h * step or step < w * ch:
