@@ -378,8 +378,7 @@ def train(tc: TrainConfig, progress: bool = True, log=print) -> dict:
             if sampler is not None:
                 sampler.set_epoch(epoch)
             t0 = time.perf_counter()
-            task = bar.add_task(f"epoch {epoch + 1}/{tc.epochs}", total=len(loader), info="") if bar else None
-            sums, n_seen = _epoch(net, model, ema, opt, loader, epoch, tc, device, loss_kw, bar, task)
+            sums, n_seen = _epoch(net, model, ema, opt, loader, epoch, tc, device, loss_kw, bar)
             dt = time.perf_counter() - t0
             rec = {"epoch": epoch + 1, "samples_per_s": n_seen / max(dt, 1e-9), "lr": opt.param_groups[0]["lr"],
                    **{f"train_{k}": v / max(n_seen, 1) for k, v in sums.items()}}
@@ -424,13 +423,14 @@ def _processes(tc: TrainConfig) -> tuple[int, bool, torch.device]:
     return rank, ddp, device
 
 
-def _epoch(net, model, ema, opt, loader, epoch: int, tc: TrainConfig, device, loss_kw: dict, bar,
-           task) -> tuple[dict[str, float], int]:
+def _epoch(net, model, ema, opt, loader, epoch: int, tc: TrainConfig, device, loss_kw: dict,
+           bar) -> tuple[dict[str, float], int]:
     """One epoch of optimiser steps (the learning rate set per step by the schedule, bf16 autocast on
     CUDA with ``amp``, the weight average updated after each): (sample-weighted loss sums, samples seen)."""
     amp = bool(tc.amp and device.type == "cuda")
     total_steps = tc.epochs * len(loader)
     warmup_steps = round(tc.warmup_epochs * len(loader))
+    task = bar.add_task(f"epoch {epoch + 1}/{tc.epochs}", total=len(loader), info="") if bar else None
     net.train()
     sums: dict[str, float] = {}
     n_seen = 0
