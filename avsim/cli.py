@@ -279,6 +279,7 @@ def _add_label(sub) -> None:
 
 def _fit(args: argparse.Namespace) -> int:
     from .fit.report import write_report
+    from .fit.reverb import parse_t30
     from .fit.twin import fit_dataset, scene_toml
     from .io.files import write_text
 
@@ -289,9 +290,10 @@ def _fit(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out: {out} exists; pass --overwrite to replace it")
     if not 60.0 <= args.full_scale_db_spl <= 160.0:
         raise ConfigError(f"--full-scale-db-spl: {args.full_scale_db_spl} is outside 60 … 160")
+    t30 = parse_t30(args.t30) if args.t30 is not None else None
     with _bar("fit", "sessions", not args.quiet) as progress:
         fit = fit_dataset(Path(args.dir), full_scale_db_spl=args.full_scale_db_spl,
-                          run_teacher=not args.no_teacher, progress=progress)
+                          run_teacher=not args.no_teacher, t30=t30, progress=progress)
     text = scene_toml(fit, args.name or out.stem, str(args.dir), spread=args.spread)
     from .config import load_scene
 
@@ -325,6 +327,10 @@ def _add_fit(sub) -> None:
                     help="write each measured number as a range around it (twice the sessions' spread, at least "
                          "about twice the fit's worst error on simulated rooms), so each generated session is "
                          "another twin")
+    ft.add_argument("--t30", default=None, metavar="BAND=S,...",
+                    help="the room's measured reverberation time per octave band (e.g. 250=0.62,1000=0.55,"
+                         "4000=0.48; bands 125 … 8000 Hz): the twin's room.band_absorption makes the engine ring "
+                         "as long in the fitted room")
     ft.add_argument("--overwrite", action="store_true", help="replace --out")
     ft.add_argument("--quiet", action="store_true", help="no progress bar")
     ft.set_defaults(func=_fit)

@@ -312,6 +312,33 @@ def test_tail_calibration_equals_pyroomacoustics_ism_band_energy(materials):
             assert abs(e_ours / e_ref - 1) < 0.1, (b, lo, e_ours / e_ref)
 
 
+def test_band_absorption_reaches_every_surface_per_band():
+    """room.band_absorption: each octave band's value on all six surfaces (16 kHz takes 8 kHz's); the same
+    value in every band is Sabine's flat room; a more absorbing band rings shorter."""
+    flat = load_scene("pedaware-lab", ["room.sabine_rt60_s=0.6"]).draw(np.random.default_rng(0))
+    a = flat.room.sabine_absorption(343.0)
+    same = load_scene("pedaware-lab", [f"room.band_absorption=[{', '.join([repr(a)] * 7)}]"]).draw(
+        np.random.default_rng(0))
+    np.testing.assert_allclose(engine_for(room_spec(same)).absorption, engine_for(room_spec(flat)).absorption,
+                               rtol=1e-9)
+    table = [0.3, 0.2, 0.1, 0.1, 0.05, 0.05, 0.1]
+    cfg = load_scene("pedaware-lab", [f"room.band_absorption={table}"]).draw(np.random.default_rng(0))
+    eng = engine_for(room_spec(cfg))
+    assert eng.centers_hz[:8].tolist() == [125, 250, 500, 1000, 2000, 4000, 8000, 16000]
+    np.testing.assert_allclose(eng.absorption[:, :8], np.tile(table + [0.1], (6, 1)), atol=1e-9)
+    from avsim.sensors.acoustics.render import eng_rt60
+
+    t30 = dict(zip(eng_rt60(eng)["bands_hz"], eng_rt60(eng)["t30_s"]))
+    assert t30[250.0] < 0.6 * t30[2000.0], t30  # α 0.2 against 0.05
+    with pytest.raises(ConfigError, match=r"room.band_absorption: .* mixes zeros"):
+        load_scene("pedaware-lab", ["room.band_absorption=[0.1, 0, 0, 0, 0, 0, 0]"]).draw(np.random.default_rng(0))
+    with pytest.raises(ConfigError, match=r"room.band_absorption and room.sabine_rt60_s"):
+        load_scene("pedaware-lab", [f"room.band_absorption={table}", "room.sabine_rt60_s=0.6"]).draw(
+            np.random.default_rng(0))
+    with pytest.raises(ConfigError, match=r"room.band_absorption: expected 7 values"):
+        load_scene("pedaware-lab", ["room.band_absorption=[0.1, 0.1]"])
+
+
 def test_write_rir(tmp_path):
     cfg = scene("mics.fs_hz=16000")
     src = [1.13, 0.41, cfg.audio.footstep_source_height_m]  # generic: no coincident images

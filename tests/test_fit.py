@@ -249,3 +249,28 @@ def test_spread_writes_ranges_around_the_fit_and_each_session_draws_a_twin(hidde
              for i in range(2)]
     lo, hi = spread["room"]["length_x_m"]["uniform"]
     assert all(lo <= r["length_x_m"] <= hi for r in drawn) and drawn[0]["length_x_m"] != drawn[1]["length_x_m"]
+
+
+def test_t30_through_the_engine_and_the_twin_rings_as_measured(hidden_room, tmp_path):
+    """--t30: the twin's band absorption makes the engine ring as measured in the fitted room, and a session
+    generated from the twin reports those T30s; bad --t30 exits 2 and writes nothing."""
+    d = hidden_room
+    t30 = {250: 0.5, 1000: 0.8, 4000: 0.4}
+    arg = ",".join(f"{f}={t}" for f, t in t30.items())
+    p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "t.toml"), "--t30", arg, "--no-teacher", "--quiet")
+    assert p.returncode == 0, p.stderr
+    scene = tomllib.loads((tmp_path / "t.toml").read_text())
+    assert len(scene["room"]["band_absorption"]) == 7
+    p = _cli("generate", "--scene", str(tmp_path / "t.toml"), "--people", "1", "--minutes", "0.05", "--seed", "1",
+             "--out", str(tmp_path / "twin"), "--quiet", "--set", "lidar.enabled=false", "--set",
+             "camera.enabled=false")
+    assert p.returncode == 0, p.stderr
+    rt = json.loads((tmp_path / "twin" / "session_000" / "meta.json").read_text())["audio"]["rt60_s"]
+    got = dict(zip(rt["bands_hz"], rt["t30_s"]))
+    for f, t in t30.items():
+        assert abs(got[f] / t - 1) <= 0.03, (f, got[f], t)
+    assert got[500.0] > got[4000.0]  # between 0.5 and 0.8 s: interpolated absorption, longer than 4 kHz's
+    for bad, says in (("300=0.5", "not an octave band"), ("1000=20", "outside 0.05"), ("1000", "BAND=SECONDS")):
+        p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "bad.toml"), "--t30", bad, "--no-teacher", "--quiet")
+        assert p.returncode == 2 and "--t30" in p.stderr and says in p.stderr, p.stderr
+        assert not (tmp_path / "bad.toml").exists()

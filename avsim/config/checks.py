@@ -48,6 +48,12 @@ def check_scene(cfg) -> None:
         shortest = rt60 * cfg.room.sabine_absorption(cfg.audio.speed_of_sound_mps)
         raise ConfigError(f"room.sabine_rt60_s: {rt60} s is shorter than this room can ring (Sabine needs an "
                           f"absorption above 1); use at least {shortest:.3f} s, or 0 for the materials")
+    band = cfg.room.band_absorption
+    if any(band) and not all(band):
+        raise ConfigError(f"room.band_absorption: {list(band)} mixes zeros and absorptions; give every band a "
+                          "value in (0, 0.99], or all 0 for the materials")
+    if any(band) and rt60 > 0:
+        raise ConfigError("room.band_absorption and room.sabine_rt60_s are both set; keep one (the other 0)")
     lo, hi = cfg.audio.snr_band_hz
     if (lo, hi) != (0.0, 0.0) and not (hi > lo and hi <= cfg.mics.fs_hz / 2):
         raise ConfigError(f"audio.snr_band_hz: [{lo}, {hi}] must have low < high <= fs/2 = "

@@ -19,6 +19,9 @@ CEILING_MATERIALS = ("ceiling_plasterboard", "ceiling_fibre_absorber", "ceiling_
                      "ceiling_perforated_gypsum_board", "ceiling_metal_panel", "plasterboard",
                      "rough_concrete", "hard_surface")
 
+#: The octave centres of ``room.band_absorption``.
+BAND_ABSORPTION_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0)
+
 
 @dataclass(frozen=True)
 class RoomConfig:
@@ -35,6 +38,11 @@ class RoomConfig:
     sabine_rt60_s: float = param(0.0, 0.0, 10.0,
                                  doc="> 0: every surface gets one flat absorption, from Sabine's formula for "
                                      "this reverberation time, instead of the materials; 0 = the materials")
+    band_absorption: tuple = param((0.0,) * 7, 0.0, 0.99, length=7,
+                                   doc="every surface's energy absorption in the octave bands "
+                                       f"{', '.join(f'{f:g}' for f in BAND_ABSORPTION_HZ)} Hz (higher bands take "
+                                       "the last), instead of the materials, e.g. as `avsim fit` finds it; all 0 "
+                                       "= the materials")
 
     @property
     def bounds_m(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

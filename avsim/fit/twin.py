@@ -149,13 +149,15 @@ def _spread(values, kind: str) -> float:
     return round(max(SPREAD_FLOOR[kind], 2 * sd), 3)
 
 
-def combine(sessions: list[dict]) -> dict:
-    """The scene's values from every session's measurements: {"scene": {section: {field: value}},
-    "evidence": {"section.field": text}, "spread": {"section.field": half-width}, "not_fitted": [text]}."""
+def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict:
+    """The scene's values from every session's measurements (and the room's measured ``t30``, {band Hz: s}):
+    {"scene": {section: {field: value}}, "evidence": {"section.field": text}, "spread": {"section.field":
+    half-width}, "not_fitted": [text]}."""
     fit = _Fitted()
     _combine_geometry(fit, sessions)
     _combine_audio(fit, sessions)
     _combine_people(fit, sessions)
+    _combine_reverb(fit, t30)
     return {"sessions": len(sessions), "scene": fit.scene, "evidence": fit.why, "spread": fit.unc,
             "not_fitted": fit.missing}
 
@@ -256,7 +258,27 @@ def _combine_audio(fit: _Fitted, sessions: list[dict]) -> None:
                            "length, and mapping it back is not done yet")
     else:
         missing.append("audio, mics: no audio")
-    missing.append("room materials: reverberation time (T30 per band) is not fitted yet")
+
+
+def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
+    """``room.band_absorption`` at which the engine rings as the measured T30 in the fitted room."""
+    if not t30:
+        fit.missing.append("room.band_absorption: the reverberation time is not read from the recording (footstep "
+                           "decays give an early-decay time, not T30: avsim.fit.reverb); pass --t30 with the "
+                           "room's measured T30 per octave band")
+        return
+    from avsim.config import load_scene
+
+    from .reverb import solve_absorption
+
+    spec = load_scene(BASE_PRESET).with_values({f"{sec}.{k}": v for sec, fields in fit.scene.items()
+                                                for k, v in fields.items()})
+    sol = solve_absorption(spec, t30)
+    got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
+    fit.put("room", "band_absorption", sol["absorption"],
+            "the engine's T30 in the fitted room meets the measured one (--t30): "
+            + ", ".join(f"{f:g} Hz {t:g} s → {got[f]:.3f} s" for f, t in sorted(t30.items()))
+            + f"; broadband {sol['engine']['broadband_t30_s']:.3f} s ({sol['iterations']} engine builds)")
 
 
 def _combine_people(fit: _Fitted, sessions: list[dict]) -> None:
@@ -313,8 +335,9 @@ def scene_toml(fit: dict, name: str, source: str, spread: bool = False) -> str:
 
 
 def fit_dataset(path: str | Path, *, full_scale_db_spl: float = 110.0, run_teacher: bool = True,
-                progress=None) -> dict:
-    """{"dataset", "sessions": [fit_session()], **combine()} for a dataset folder."""
+                t30: dict[float, float] | None = None, progress=None) -> dict:
+    """{"dataset", "sessions": [fit_session()], **combine()} for a dataset folder; ``t30``: the room's
+    measured T30, {octave band Hz: s}."""
     import avsim
 
     ds = avsim.open(path)
@@ -325,4 +348,4 @@ def fit_dataset(path: str | Path, *, full_scale_db_spl: float = 110.0, run_teach
             progress(i + 1, len(ds.sessions))
     if not sessions:
         raise ConfigError(f"{path}: the dataset has no sessions")
-    return {"dataset": str(path), "per_session": sessions, **combine(sessions)}
+    return {"dataset": str(path), "per_session": sessions, **combine(sessions, t30)}

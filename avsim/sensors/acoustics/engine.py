@@ -102,6 +102,8 @@ class RoomEngine:
         nb = len(self.centers_hz)
         alpha = np.zeros((6, nb))
         for i, name in enumerate(spec.materials):
+            if isinstance(name, tuple):  # ((centre Hz, absorption), ...)
+                name = {"center_freqs": [f for f, _ in name], "coeffs": [a for _, a in name]}
             mat = pra.Material(name)
             mat.resample(self.bank)
             alpha[i] = np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")

@@ -15,8 +15,8 @@ class RoomSpec:
     """Plain-data room description the engine is built from (hashable, so engines are cached).
 
     size_m : (3,) float, room extent along x, y, z; origin_m : (3,) float, world position of the room
-    corner (xmin, ymin, 0); materials : 6 pyroomacoustics material names or flat energy absorptions
-    (west, east, south, north, floor, ceiling).
+    corner (xmin, ymin, 0); materials : 6 pyroomacoustics material names, flat energy absorptions or
+    ((centre Hz, absorption), ...) octave-band tables (west, east, south, north, floor, ceiling).
     """
 
     size_m: tuple
@@ -49,6 +49,12 @@ def room_spec(cfg, positions_m: np.ndarray | None = None, **over) -> RoomSpec:
     mats = (r.wall_material,) * 4 + (r.floor_material, r.ceiling_material)
     if r.sabine_rt60_s > 0:  # one flat absorption everywhere (pyroomacoustics takes a number as a material)
         mats = (round(r.sabine_absorption(float(a.speed_of_sound_mps)), 12),) * 6
+    elif any(r.band_absorption):
+        from avsim.config.room import BAND_ABSORPTION_HZ
+
+        # the last band's value again an octave up: pyroomacoustics would extrapolate the slope
+        mats = (tuple(zip((*BAND_ABSORPTION_HZ, 2 * BAND_ABSORPTION_HZ[-1]),
+                          (*r.band_absorption, r.band_absorption[-1]))),) * 6
     pos = mic_positions(cfg) if positions_m is None else positions_m
     kw: dict = dict(size_m=(r.length_x_m, r.width_y_m, r.height_z_m), origin_m=(x0, y0, 0.0), materials=mats,
               fs_hz=int(cfg.mics.fs_hz), c_mps=float(a.speed_of_sound_mps), order=int(a.ism_order),
