@@ -184,7 +184,7 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     rows = {r["quantity"]: r for r in compare(fit["per_session"][0], truth(avsim.open(d / "sim").sessions[0]))}
     for q in ("room length (m)", "room width (m)", "room centre x (m)", "room centre y (m)", "LIDAR yaw (deg)",
               "mains (Hz)", "mic gain, worst mic (dB)", "faulty mic", "noise level (dB SPL)",
-              "cadence (steps/s, share)"):
+              "cadence (steps/s, share)", "footstep level at 1 m (dB SPL)", "SNR (dB)", "footwear on floor"):
         assert rows[q]["ok"], rows[q]
     # the teacher's path speed: within 15 % of the pelvis's here (the goal, 10 %, is missed on some sessions)
     assert rows["walking speed (m/s, share)"]["error"] < 0.15
@@ -193,6 +193,10 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     assert scene["extends"] == "pedaware-lab"
     assert scene["audio"]["mains_hz"] == 60 and scene["mics"]["fault_kind"] == "noisy"
     assert scene["mics"]["fault_mic"] == 2
+    assert scene["audio"]["noise_mode"] == "level"
+    lo, hi = scene["walkers"]["level_range_db"]  # the heels' true level within 3 dB of the twin's range
+    heel = rows["footstep level at 1 m (dB SPL)"]["truth"]
+    assert lo - 3 < heel < hi + 3 and hi - lo > 3.9
     assert scene["lidar"]["yaw_deg"] == pytest.approx(4.0, abs=0.5)
     assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
     # the twin is a scene like any other
@@ -214,6 +218,9 @@ def test_fit_without_lidar_fits_the_audio_and_says_what_it_could_not(hidden_room
     assert p.returncode == 0, p.stderr
     text = (tmp_path / "a.toml").read_text()
     assert "no session had LIDAR walls" in text and "mains_hz = 60" in text
+    # without tracks the steps have no places: no footstep level or preset, said so; the noise level stands
+    assert "walkers.level_range_db: no session had enough footsteps" in text and "level_range_db =" not in text
+    assert "ambient_level_db =" in text
     fit = json.loads((tmp_path / "rep" / "fit.json").read_text())
     assert any("room: not fitted" in n for n in fit["per_session"][0]["notes"])
 
@@ -274,3 +281,37 @@ def test_t30_through_the_engine_and_the_twin_rings_as_measured(hidden_room, tmp_
         p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "bad.toml"), "--t30", bad, "--no-teacher", "--quiet")
         assert p.returncode == 2 and "--t30" in p.stderr and says in p.stderr, p.stderr
         assert not (tmp_path / "bad.toml").exists()
+
+
+def test_step_level_and_snr_from_spherical_spreading():
+    """Free field, no floor: white-noise steps of known level at 1 m, heard at 1/d, over a known noise floor:
+    the level at 1 m, the SNR and the +3 dB/octave profile of white noise come back."""
+    from avsim.fit.steps import measure
+
+    fs, full_scale = 48000, 110.0
+    rng = np.random.default_rng(3)
+    mics = np.array([[0.5, 0, 1.0], [0, 0.5, 1.0], [-0.5, 0, 1.0], [0, -0.5, 1.0]])
+    n = fs * 20
+    noise_rms = 10 ** ((40.0 - full_scale) / 20)          # 40 dB SPL at every mic
+    x = rng.normal(0, noise_rms, (n, 4))
+    level_1m = 70.0
+    steps_t = np.arange(1.0, 19.0, 0.6)
+    xy = np.stack([1.5 * np.cos(steps_t), 1.5 * np.sin(steps_t)], 1)
+    w = int(0.05 * fs)
+    for t, p in zip(steps_t, xy):
+        d = np.linalg.norm(mics - np.array([p[0], p[1], 0.0]), axis=1)
+        burst = rng.normal(0, 1, w)
+        burst *= 10 ** ((level_1m - full_scale) / 20) / np.sqrt(np.mean(burst ** 2))
+        a = int(t * fs)
+        x[a:a + w] += burst[:, None] / d[None, :]
+    x_int = np.round(np.clip(x, -1, 1) * 32767).astype(np.int16)
+    got = measure(x_int, fs, steps_t, xy, mics, [40.0] * 4, [0.0] * 4, full_scale)
+    assert got["steps"] == len(steps_t)
+    assert got["level_db"] == pytest.approx(level_1m, abs=0.3)
+    d_all = np.linalg.norm(mics[None] - np.c_[xy, np.zeros(len(xy))][:, None], axis=2)
+    snr = np.median(level_1m - 20 * np.log10(d_all) - 40.0)
+    assert got["snr_db"] == pytest.approx(snr, abs=0.5)
+    steps_db = np.diff(got["profile_db"][1:])  # white: each octave twice the bandwidth of the one below
+    assert np.all(np.abs(steps_db - 10 * np.log10(2)) < 0.6), got["profile_db"]
+    none = measure(x_int, fs, steps_t[:5], xy[:5], mics, [40.0] * 4, [0.0] * 4, full_scale)
+    assert none["level_db"] is None and none["steps"] == 5  # too few steps: not claimed

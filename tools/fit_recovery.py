@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -51,6 +52,7 @@ def recover(scene: str, seed: int, sets: list[str], minutes: float, work: Path) 
     if not (ing / "dataset.json").is_file():
         _run("export", "rosbag", str(sim), str(bag), "--no-session-meta", "--overwrite", "--quiet")
         _run("ingest", str(bag / "session_000"), str(ing), "--overwrite")
+        shutil.rmtree(bag)  # ~1 GB a minute; the ingested copy holds what the fit reads
     t1 = time.perf_counter()
     _run("fit", str(ing), "--out", str(d / "twin.toml"), "--report", str(d / "report"), "--overwrite", "--quiet")
     t_fit = time.perf_counter() - t1

@@ -112,8 +112,8 @@ def mains(x: np.ndarray, fs: int) -> dict:
             "prominence_db": {str(k): round(v, 2) for k, v in score.items()}}
 
 
-def cadence(x: np.ndarray, fs: int, healthy=None) -> dict:
-    """{"cadence_sps": steps per second or None (fewer than 5 step intervals), "steps": peaks found}."""
+def step_times(x: np.ndarray, fs: int, healthy=None) -> np.ndarray:
+    """Times (s, the 10 ms frames' starts) of the array level's step peaks (see the module's doc)."""
     from scipy.signal import butter, find_peaks, sosfilt
 
     cols = x if healthy is None else x[:, healthy]
@@ -125,9 +125,15 @@ def cadence(x: np.ndarray, fs: int, healthy=None) -> dict:
     floor = np.percentile(level, 100 * QUIET_SHARE)
     peaks, _ = find_peaks(level, height=floor + STEP_PROMINENCE_DB, distance=int(MIN_STEP_S / STEP_FRAME_S),
                           prominence=STEP_PROMINENCE_DB)
-    d = np.diff(peaks) * STEP_FRAME_S
-    d = d[(d >= MIN_STEP_S) & (d <= MAX_STEP_S)]
-    return {"cadence_sps": float(1 / np.median(d)) if len(d) >= 5 else None, "steps": int(len(peaks))}
+    return peaks * STEP_FRAME_S
+
+
+def cadence(x: np.ndarray, fs: int, healthy=None) -> dict:
+    """{"cadence_sps": steps per second or None (fewer than 5 step intervals), "steps": peaks found}."""
+    t = step_times(x, fs, healthy)
+    d = np.diff(t)
+    d = d[(d >= MIN_STEP_S - 1e-9) & (d <= MAX_STEP_S + 1e-9)]
+    return {"cadence_sps": float(1 / np.median(d)) if len(d) >= 5 else None, "steps": int(len(t))}
 
 
 def fit_audio(x_int: np.ndarray, fs: int, full_scale_db_spl: float = 110.0) -> dict:

@@ -9,13 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 from .people import link_speeds, walking
+from .steps import quiet_level
 
 #: (quantity, tolerance, unit): the issue's recovery goals.
 TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m)": 0.05,
               "room centre y (m)": 0.05, "room height (m)": 0.05, "LIDAR height (m)": 0.02,
               "LIDAR yaw (deg)": 1.0, "noise level (dB SPL)": 2.0, "mains (Hz)": 0.0,
               "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10,
-              "cadence (steps/s, share)": 0.05}
+              "cadence (steps/s, share)": 0.05, "footstep level at 1 m (dB SPL)": 3.0, "SNR (dB)": 3.0,
+              "footwear on floor": 0.0}
 
 
 def truth(sim_session) -> dict:
@@ -27,9 +29,7 @@ def truth(sim_session) -> dict:
     noise = a.get("noise", {})
     amb = noise.get("ambient_level_db_spl")
     self_db = noise.get("self_noise_db_spl")
-    level = None
-    if amb is not None and self_db is not None:
-        level = float(10 * np.log10(10 ** (amb / 10) + 10 ** (self_db / 10)))
+    level = quiet_level(amb, self_db) if amb is not None and self_db is not None else None
     g = np.asarray(a["mic_errors"]["gain_db"], float)
     fault = a.get("mic_fault", {"kind": "none"})
     healthy = [i for i in range(len(g)) if not (fault["kind"] != "none" and i == fault.get("mic"))]
@@ -42,7 +42,21 @@ def truth(sim_session) -> dict:
             "gain_db": [float(rel[i]) if i in healthy else None for i in range(len(g))],
             "fault": {"kind": fault["kind"], "mic": fault.get("mic")},
             "walking_speed_mps": _pelvis_speed(sim_session), "cadence_sps": _cadence(sim_session),
-            "lighting": cfg["camera"]["lighting"]}
+            "lighting": cfg["camera"]["lighting"], **_footsteps(sim_session),
+            "preset": " ".join(sorted({str(w.get("footwear")) for w in m.get("walkers", [])})) + " on "
+                      + str(cfg["room"]["floor_surface"])}
+
+
+def _footsteps(session) -> dict:
+    """The heels' median level at 1 m and the median SNR over contacts and mics (footsteps.csv), as
+    the simulator defines them."""
+    f = session.footsteps
+    if not f:
+        return {"footstep_level_db": None, "snr_db": None}
+    heel = np.asarray(f["kind"]).astype(str) == "heel"
+    snr = np.concatenate([np.asarray(f[k], float) for k in f if k.startswith("snr_db_mic")])
+    return {"footstep_level_db": float(np.median(np.asarray(f["level_db"], float)[heel])),
+            "snr_db": float(np.median(snr))}
 
 
 def _pelvis_speed(session) -> float | None:
@@ -96,7 +110,8 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
         row("LIDAR height (m)", room["floor_below_lidar_m"], tr["lidar_height_m"])
         row("LIDAR yaw (deg)", room["yaw_deg"], tr["lidar_yaw_deg"])
     if au:
-        row("noise level (dB SPL)", au["noise_level_db_spl"], tr["noise_level_db_spl"])
+        row("noise level (dB SPL)", au.get("fitted_noise_level_db_spl", au["noise_level_db_spl"]),
+            tr["noise_level_db_spl"])
         row("mains (Hz)", au["mains_hz"], tr["mains_hz"],
             err=0.0 if au["mains_hz"] == tr["mains_hz"] else float("inf"))
         pairs = [(f, t) for f, t in zip(au["gain_db"], tr["gain_db"]) if f is not None and t is not None]
@@ -109,6 +124,13 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
                 err=abs(au["cadence_sps"] / tr["cadence_sps"] - 1))
         row("faulty mic", f"{ff['kind']} {ff.get('mic', '')}".strip(), f"{tf_['kind']} {tf_.get('mic', '')}".strip()
             if tf_["kind"] != "none" else "none", err=0.0 if same else 1.0)
+    st = session_fit.get("steps", {})
+    if st.get("fitted_level_db") is not None and tr["footstep_level_db"] is not None:
+        row("footstep level at 1 m (dB SPL)", st["fitted_level_db"], round(tr["footstep_level_db"], 2))
+        row("SNR (dB)", st["fitted_snr_db"], round(tr["snr_db"], 2))
+    if st.get("preset"):
+        got = st["preset"].replace("_", " on ")
+        row("footwear on floor", got, tr["preset"], err=0.0 if got == tr["preset"] else 1.0)
     if pe and pe.get("walking_speed_mps") is not None and tr["walking_speed_mps"]:
         share = abs(pe["walking_speed_mps"] / tr["walking_speed_mps"] - 1)
         row("walking speed (m/s, share)", round(pe["walking_speed_mps"], 3), round(tr["walking_speed_mps"], 3),

@@ -54,12 +54,16 @@ def write_report(fit: dict, out: Path, toml_text: str) -> list[Path]:
     lines += ["", "## Not fitted", ""] + [f"- {m}" for m in fit["not_fitted"]]
     lines += ["", "## Per session", "",
               "| session | room x × y m | LIDAR yaw ° | floor below LIDAR m | noise dB SPL | noise slope dB/oct "
-              "| mains Hz (50/60 prominence dB) | mic gains dB | fault | walking m/s (cadence) | pauses | lighting (level) |",
-              "|" + "---|" * 12]
+              "| mains Hz (50/60 prominence dB) | mic gains dB | fault | walking m/s (cadence) | pauses | lighting (level) "
+              "| heel dB SPL at 1 m / SNR dB (apparent) |",
+              "|" + "---|" * 13]
     for s in fit["per_session"]:
         r, a, p, c = s.get("room"), s.get("audio"), s.get("people"), s.get("camera", {})
+        st = s.get("steps", {})
         cells = [s["session"], "—", "—", "—", "—", "—", "—", "—", "—", "—", "—",
-                 f"{c.get('lighting') or '—'} ({_f(c.get('mean_level'), '{:.0f}')})"]
+                 f"{c.get('lighting') or '—'} ({_f(c.get('mean_level'), '{:.0f}')})",
+                 f"{_f(st.get('fitted_level_db'), '{:.1f}')} / {_f(st.get('fitted_snr_db'), '{:.1f}')} "
+                 f"({_f(st.get('level_db'), '{:.1f}')} / {_f(st.get('snr_db'), '{:.1f}')}, {st.get('steps', 0)} steps)"]
         if r:
             cells[1:4] = [f"{r['length_x_m']:.3f} × {r['width_y_m']:.3f}", f"{r['yaw_deg']:+.2f}",
                           _f(r["floor_below_lidar_m"])]
@@ -75,10 +79,12 @@ def write_report(fit: dict, out: Path, toml_text: str) -> list[Path]:
             cells[9] += f" ({_f(a.get('cadence_sps'), '{:.2f}')} steps/s)"
         lines.append("| " + " | ".join(cells) + " |")
         for note in s["notes"]:
-            lines.append(f"|  | {note} |" + " |" * 10)
+            lines.append(f"|  | {note} |" + " |" * 11)
     lines += ["", "Noise level: the mean power of the quietest 20 % of 200 ms frames (self-noise included), "
               "in dB SPL by the rig's full-scale level "
-              f"({fit['per_session'][0].get('audio', {}).get('full_scale_db_spl', '—')} dB SPL).", ""]
+              f"({fit['per_session'][0].get('audio', {}).get('full_scale_db_spl', '—')} dB SPL). Heel level and "
+              "SNR: the steps at the mics at the teacher's track, calibrated through a simulated session of the "
+              "twin (`avsim.fit.steps`); in brackets as measured, before the calibration.", ""]
     for s in fit["per_session"]:
         if "room" in s and "background_xy" in s:
             png = out / f"room_{s['session']}.png"

@@ -4,7 +4,10 @@ Only what a rig records is read: the LIDAR's points, the audio samples, the came
 (as ingest put it in meta.json: ``lidar.world_from_lidar``, ``mics.positions_m``,
 ``camera.world_from_camera``) and the LIDAR teacher's boxes (``teacher.csv``, or the teacher run in
 memory). A simulated dataset's ``config`` and ``audio`` truths are never looked at; the recovery table
-(:mod:`avsim.fit.recovery`) compares with them afterwards.
+(:mod:`avsim.fit.recovery`) compares with them afterwards. Where a measurement is not yet the simulator's
+number, the engine calibrates it: a short simulated session of the twin so far for the levels
+(:mod:`avsim.fit.steps`), the engine's impulse response for the absorption of a measured T30
+(:mod:`avsim.fit.reverb`).
 """
 
 from __future__ import annotations
@@ -71,6 +74,10 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
         out["people_source"] = "the LIDAR teacher, run by fit"
     if cols is not None:
         out["people"] = fit_people(cols)
+        if "audio" in out:
+            out["steps"] = _steps(session, out["audio"], cols)
+            if out["steps"]["level_db"] is None:
+                out["notes"].append(f"footsteps: too few steps with a teacher track ({out['steps']['steps']})")
     else:
         out["notes"].append("people: not fitted (no teacher labels and no LIDAR samples to label)")
     if len(session.frames.get("frame", [])):
@@ -79,6 +86,22 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
         out["notes"].append("camera: lighting not fitted (no frames)")
     out["tf"] = _tf(meta)
     return out
+
+
+def _steps(session, audio_fit: dict, cols: dict) -> dict:
+    """The footsteps' apparent level and SNR (:func:`avsim.fit.steps.measure_session`) at the teacher's track,
+    turned from the LIDAR frame into the world's with the bag's TF."""
+    from avsim.geometry import transform
+
+    from .steps import measure_session
+
+    meta = session.meta
+    det = np.asarray(cols["det"], int) >= 0
+    xyz = np.stack([np.asarray(cols[k], float)[det] for k in ("x", "y", "z")], 1)
+    world = transform(np.asarray(meta["lidar"]["world_from_lidar"], float), xyz)
+    x, fs = session.audio()
+    return measure_session(x, fs, audio_fit, np.asarray(cols["t_center_s"], float)[det], world[:, :2],
+                           np.asarray(meta["mics"]["positions_m"], float))
 
 
 def _tf(meta: dict) -> dict:
@@ -158,6 +181,8 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     _combine_audio(fit, sessions)
     _combine_people(fit, sessions)
     _combine_reverb(fit, t30)
+    _combine_presets(fit, sessions)
+    _combine_levels(fit, sessions)
     return {"sessions": len(sessions), "scene": fit.scene, "evidence": fit.why, "spread": fit.unc,
             "not_fitted": fit.missing}
 
@@ -249,8 +274,6 @@ def _combine_audio(fit: _Fitted, sessions: list[dict]) -> None:
         if sd is not None:
             put("mics", "gain_sd_db", round(sd, 2), "spread of the mics' gains in quiet frames",
                 _spread([a["gain_sd_db"] for a in audios], "db"))
-        missing.append("audio.snr_db, walkers.level_range_db: the footstep level and SNR are not fitted yet "
-                       "(the noise level is in the report)")
         cad = _median(a.get("cadence_sps") for a in audios)
         if cad is not None:
             missing.append(f"walkers.step_length_factor_range: the steps come at {cad:.2f} per second (median of "
@@ -260,6 +283,108 @@ def _combine_audio(fit: _Fitted, sessions: list[dict]) -> None:
         missing.append("audio, mics: no audio")
 
 
+def _twin_so_far(fit: _Fitted, extra: dict | None = None):
+    """The base preset with every value fitted so far (and ``extra``): the scene the engine calibrates in."""
+    from avsim.config import load_scene
+
+    return load_scene(BASE_PRESET).with_values(
+        {**{f"{sec}.{k}": v for sec, fields in fit.scene.items() for k, v in fields.items()}, **(extra or {})})
+
+
+def _combine_presets(fit: _Fitted, sessions: list[dict]) -> None:
+    """The floor (the room's) and the footwear (each session's walker) whose simulated steps' octave profile
+    is nearest the recorded one (:func:`avsim.fit.steps.preset_profiles`)."""
+    from avsim.config.walkers import FOOTWEAR
+
+    from .steps import FIRST_OFFSET_DB, nearest_preset, preset_profiles
+
+    found = [s for s in sessions if s.get("steps", {}).get("profile_db") is not None]
+    if not found:
+        fit.missing.append("room.floor_surface, walkers.footwear: no session had footsteps on a teacher track")
+        return
+    level = float(np.median([s["steps"]["level_db"] for s in found])) + FIRST_OFFSET_DB
+    refs = preset_profiles(_twin_so_far(fit, {"audio.noise_mode": "level",
+                                              "audio.ambient_level_db": _ambient_guess(sessions)}), round(level, 2))
+    for s in found:
+        s["steps"]["preset"], s["steps"]["preset_rms_db"] = nearest_preset(s["steps"]["profile_db"], refs)
+    picks = [s["steps"]["preset"].split("_") for s in found]
+    floors = [fl for _, fl in picks]
+    floor = max(set(floors), key=floors.count)
+    wear = [fw for fw in FOOTWEAR if any(p[0] == fw for p in picks)]
+    fit.put("room", "floor_surface", floor, f"the steps' octave profile nearest the engine's for this floor in "
+            f"{floors.count(floor)} of {len(found)} session(s)")
+    fit.put("walkers", "footwear", wear, "the steps' octave profile nearest the engine's for this footwear "
+            f"(per session: {', '.join(p[0] for p in picks)})")
+
+
+def _ambient_guess(sessions: list[dict]) -> float:
+    """The ambient level before the calibration: the quiet frames' median less the mics' self-noise."""
+    return _ambient(float(np.median([s["audio"]["noise_level_db_spl"] for s in sessions if "audio" in s])))
+
+
+def _ambient(noise_db: float) -> float:
+    """The machinery and diffuse field at the mics: a quiet level (dB SPL) less the mics' self-noise."""
+    from avsim.config import load_scene
+
+    self_db = float(load_scene(BASE_PRESET).draw(np.random.default_rng(0)).mics.self_noise_db_spl)
+    return round(10 * math.log10(max(10 ** (noise_db / 10) - 10 ** (self_db / 10), 10 ** ((noise_db - 20) / 10))), 2)
+
+
+def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
+    """The ambient level (``audio.noise_mode = "level"``) and the walkers' footstep level, calibrated through
+    the engine in the twin so far (:mod:`avsim.fit.steps`); the SNR they give, as measured, in the evidence."""
+    from .steps import FIRST_OFFSET_DB, LEVEL_HALF_WIDTH_DB, calibration
+
+    audios = [s["audio"] for s in sessions if "audio" in s]
+    if not audios:
+        return
+    noise = float(np.median([a["noise_level_db_spl"] for a in audios]))
+    why = f"quiet frames: {noise:.2f} dB SPL at the mics (median of {len(audios)} session(s))"
+    apparent = [s["steps"] for s in sessions if s.get("steps", {}).get("level_db") is not None]
+    cal = None
+    if apparent:
+        spec = _twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)})
+        measured = float(np.median([a["level_db"] for a in apparent]))
+        used = measured + FIRST_OFFSET_DB
+        for _ in range(2):  # again at the fitted level when the guess was more than 1 dB off
+            again = calibration(spec, round(used, 2))
+            if again["apparent"]["level_db"] is None:  # too few steps heard: keep the pass before, if any
+                break
+            cal = again
+            fitted = measured + cal["level_db"] - cal["apparent"]["level_db"]
+            if abs(fitted - used) <= 1.0:
+                break
+            used = fitted
+    if cal is not None:
+        d_noise = cal["noise_db"] - cal["apparent_noise_db"]
+        why += f", {d_noise:+.2f} dB as the engine's twin session needs"
+        noise += d_noise
+        for a in audios:
+            a["fitted_noise_level_db_spl"] = round(a["noise_level_db_spl"] + d_noise, 2)
+    fit.put("audio", "noise_mode", "level", "the ambient level is measured (below)")
+    fit.put("audio", "ambient_level_db", _ambient(noise), f"{why}, less the mics' self-noise",
+            _spread([a["noise_level_db_spl"] for a in audios], "db"))
+    if cal is None:
+        fit.missing.append("walkers.level_range_db: " + (
+            "the engine's twin session had too few steps above its noise to calibrate the level" if apparent else
+            "no session had enough footsteps on a teacher track (the footstep level and SNR need both the audio "
+            "and the LIDAR)"))
+        return
+    d_level = cal["level_db"] - cal["apparent"]["level_db"]
+    d_snr = cal["snr_db"] - cal["apparent"]["snr_db"]
+    for s in sessions:
+        if s.get("steps", {}).get("level_db") is not None:
+            s["steps"].update(fitted_level_db=round(s["steps"]["level_db"] + d_level, 2),
+                              fitted_snr_db=round(s["steps"]["snr_db"] + d_snr, 2))
+    levels = [a["fitted_level_db"] for a in apparent]
+    level, snr = float(np.median(levels)), float(np.median([a["fitted_snr_db"] for a in apparent]))
+    half = max(LEVEL_HALF_WIDTH_DB, _spread(levels, "db"))
+    fit.put("walkers", "level_range_db", [round(level - half, 1), round(level + half, 1)],
+            f"heel level at 1 m {level:.1f} dB SPL (median of {len(levels)} session(s)) ± {half:g} dB: the steps' "
+            f"level at the mics at the teacher's track, {d_level:+.1f} dB as the engine's twin session needs; the "
+            f"footsteps' SNR {snr:.1f} dB ({d_snr:+.1f} dB likewise)")
+
+
 def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
     """``room.band_absorption`` at which the engine rings as the measured T30 in the fitted room."""
     if not t30:
@@ -267,13 +392,9 @@ def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
                            "decays give an early-decay time, not T30: avsim.fit.reverb); pass --t30 with the "
                            "room's measured T30 per octave band")
         return
-    from avsim.config import load_scene
-
     from .reverb import solve_absorption
 
-    spec = load_scene(BASE_PRESET).with_values({f"{sec}.{k}": v for sec, fields in fit.scene.items()
-                                                for k, v in fields.items()})
-    sol = solve_absorption(spec, t30)
+    sol = solve_absorption(_twin_so_far(fit), t30)
     got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
     fit.put("room", "band_absorption", sol["absorption"],
             "the engine's T30 in the fitted room meets the measured one (--t30): "
