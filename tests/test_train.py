@@ -707,7 +707,9 @@ def test_paper_tables_script_runs_at_tiny_settings(student_data, tmp_path):
     args = ["--data", str(student_data), "--out", str(out), "--settings", "tiny", "--threads", "1", "--quiet",
             "--seeds", "0,1", "--bootstrap", "50", "--heldout-darker", str(student_data),
             "--only", "visualnet,audionet,avpedaware"]
-    assert main(args) == 0
+    assert main([*args, "--jobs", "2"]) == 0  # two processes side by side, then the report
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["jobs"] == 2 and timing["exit_codes"] == [0, 0] and timing["wall_s"] > 0
     text = (out / "report.md").read_text()
     assert "## held-out, darker dark" in text and "## same walkers" in text
     assert "Table I" in text and "Table II" in text and "Table III" in text

@@ -2,7 +2,7 @@
 beside ours, each trained with several seeds and scored with intervals, beside the paper's own numbers.
 
     python -m avsim.train.experiments.paper_tables --data TRAIN_DIR --heldout TEST_DIR --out REPORT_DIR \\
-        [--heldout-darker DIR] [--settings cpu|paper|tiny] [--seeds 0,1,2] [--part K/N] [--report-only]
+        [--heldout-darker DIR] [--settings cpu|paper|tiny] [--seeds 0,1,2] [--jobs N | --part K/N] [--report-only]
 
 Settings (:mod:`avsim.train.settings`, stated in the report): ``cpu`` — a small CNN trained from scratch
 (no ImageNet weights can be had offline; simulation is the backbone's pretraining), 96 × 160 images,
@@ -27,6 +27,7 @@ generated again with a darker dark (e.g. ``--set camera.dark_lux=0.1``): how muc
 
 Resumable and splittable: each (run, seed) is trained into ``OUT/runs/RUN/seedS`` (a finished one is
 skipped, an interrupted one resumed) and its per-sample scores are saved beside it (``eval.npz``);
+``--jobs N`` runs N such processes itself, then the report, and writes the wall time to ``timing.json``.
 ``--part K/N`` takes every N-th job from the K-th (N processes side by side), and every process writes
 ``OUT/results.json`` and ``OUT/report.md`` from all the jobs finished so far.
 """
@@ -342,6 +343,34 @@ def _part(text: str) -> tuple[int, int]:
     return k, n
 
 
+def _side_by_side(argv: list[str], n: int, data: Path, heldout: Path | None, out: Path) -> None:
+    """Run this command's jobs in ``n`` processes (``--part k/n``) and wait for all; a failed one is raised
+    after the others have finished (their runs are kept for a resume). Writes ``out/timing.json``."""
+    drop = {"--jobs": 1, "--part": 1, "--generate": 0, "--data": 1, "--heldout": 1, "--report-only": 0}
+    rest, i = [], 0
+    while i < len(argv):
+        key = argv[i].split("=", 1)[0]
+        if key in drop:
+            i += 1 + (drop[key] if "=" not in argv[i] else 0)
+            continue
+        rest.append(argv[i])
+        i += 1
+    rest += ["--data", str(data)] + (["--heldout", str(heldout)] if heldout else [])
+    if not any(a.split("=", 1)[0] == "--threads" for a in rest):
+        rest += ["--threads", "1"]
+    t0 = time.time()
+    procs = [subprocess.Popen([sys.executable, "-m", "avsim.train.experiments.paper_tables", *rest,
+                               "--part", f"{k}/{n}"]) for k in range(n)]
+    codes = [p.wait() for p in procs]
+    wall = time.time() - t0
+    write_text(out / "timing.json", json.dumps({"jobs": n, "wall_s": round(wall, 1), "exit_codes": codes,
+                                                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
+                                                "command": rest}, indent=1) + "\n")
+    if any(codes):
+        raise ConfigError(f"--jobs: part(s) {[k for k, c in enumerate(codes) if c]} of {n} failed (see above); "
+                          "run the command again to resume")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default=None, help="the training dataset (or --generate)")
@@ -378,6 +407,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="auto", help="auto (a GPU when present), cpu, cuda …")
     ap.add_argument("--only", default=None, help="comma-separated run ids")
     ap.add_argument("--part", default="0/1", help="K/N: this process trains every N-th job from the K-th")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="N processes side by side (each --part K/N, --threads 1 unless given), then the report; "
+                         "the wall time goes to OUT/timing.json")
     ap.add_argument("--report-only", action="store_true", help="write the report from the finished jobs")
     ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap draws per interval")
     ap.add_argument("--seed", type=int, default=2026, help="the generated training data's seed (--generate)")
@@ -405,6 +437,11 @@ def main(argv: list[str] | None = None) -> int:
                     raise ConfigError("dataset generation failed (see above)")
         if data is None:
             raise ConfigError("--data DIR or --generate is required")
+        if args.jobs < 1:
+            raise ConfigError(f"--jobs: {args.jobs} must be a whole number >= 1")
+        if args.jobs > 1 and not args.report_only:
+            _side_by_side(list(sys.argv[1:] if argv is None else argv), args.jobs, data, heldout, out)
+            args.report_only = True
         res = run_all(data, out, args.settings, heldout=heldout, heldout_darker=heldout_darker, seeds=seeds, epochs=args.epochs,
                       max_samples=args.max_samples, threads=args.threads,
                       only=args.only.split(",") if args.only else None, gcc=not args.no_gcc, tight=args.tight_row,
