@@ -315,3 +315,14 @@ def test_step_level_and_snr_from_spherical_spreading():
     assert np.all(np.abs(steps_db - 10 * np.log10(2)) < 0.6), got["profile_db"]
     none = measure(x_int, fs, steps_t[:5], xy[:5], mics, [40.0] * 4, [0.0] * 4, full_scale)
     assert none["level_db"] is None and none["steps"] == 5  # too few steps: not claimed
+
+
+def test_track_positions_between_detections_only():
+    from avsim.fit.steps import track_xy
+
+    t = np.array([0.0, 0.5, 1.0, 1.0, 1.5, 3.0])             # two detections at 1.0 s: ambiguous, not used
+    xy = np.array([[0, 0], [1, 0], [5, 5], [6, 6], [2, 0], [3, 0]], float)
+    got = track_xy(t, xy, np.array([0.25, 1.0, 1.25, 2.0, -0.1]))
+    np.testing.assert_allclose(got[0], [0.5, 0.0])
+    np.testing.assert_allclose(got[1:3], [[1.5, 0.0], [1.75, 0.0]])  # from 0.5 s (1 m) to 1.5 s (2 m)
+    assert np.isnan(got[3]).all() and np.isnan(got[4]).all()            # a 1.5 s gap; before the first

@@ -45,21 +45,18 @@ def track_xy(t_s: np.ndarray, xy: np.ndarray, at: np.ndarray) -> np.ndarray:
     """(len(at), 2) position at each time of ``at`` from detections (t_s, xy) of one walker at a time:
     linear between consecutive sample times at most :data:`MAX_GAP_S` apart with exactly one detection each,
     NaN elsewhere."""
-    t_s, xy = np.asarray(t_s, float), np.asarray(xy, float)
+    t_s, xy, at = np.asarray(t_s, float), np.asarray(xy, float), np.asarray(at, float)
     times, counts = np.unique(t_s, return_counts=True)
-    single = times[counts == 1]
-    keep = np.isin(t_s, single)
+    keep = np.isin(t_s, times[counts == 1])
     order = np.argsort(t_s[keep])
     tt, pp = t_s[keep][order], xy[keep][order]
     out = np.full((len(at), 2), np.nan)
-    k = np.searchsorted(tt, at) - 1
-    ok = (k >= 0) & (k < len(tt) - 1)
-    k = np.where(ok, k, 0)
-    ok &= (tt[np.minimum(k + 1, len(tt) - 1)] - tt[k]) <= MAX_GAP_S
-    if len(tt) >= 2:
-        w = np.clip((at - tt[k]) / np.maximum(tt[np.minimum(k + 1, len(tt) - 1)] - tt[k], 1e-9), 0, 1)[:, None]
-        pos = pp[k] * (1 - w) + pp[np.minimum(k + 1, len(tt) - 1)] * w
-        out[ok] = pos[ok]
+    if len(tt) < 2:
+        return out
+    k = np.clip(np.searchsorted(tt, at), 1, len(tt) - 1)   # tt[k - 1] <= at <= tt[k]
+    ok = (at >= tt[0]) & (at <= tt[-1]) & (tt[k] - tt[k - 1] <= MAX_GAP_S)
+    for j in range(2):
+        out[ok, j] = np.interp(at[ok], tt, pp[:, j])
     return out
 
 
