@@ -130,7 +130,10 @@ def step_times(x: np.ndarray, fs: int, healthy=None) -> np.ndarray:
 
 def cadence(x: np.ndarray, fs: int, healthy=None) -> dict:
     """{"cadence_sps": steps per second or None (fewer than 5 step intervals), "steps": peaks found}."""
-    t = step_times(x, fs, healthy)
+    return _cadence(step_times(x, fs, healthy))
+
+
+def _cadence(t: np.ndarray) -> dict:
     d = np.diff(t)
     d = d[(d >= MIN_STEP_S - 1e-9) & (d <= MAX_STEP_S + 1e-9)]
     return {"cadence_sps": float(1 / np.median(d)) if len(d) >= 5 else None, "steps": int(len(t))}
@@ -161,11 +164,12 @@ def fit_audio(x_int: np.ndarray, fs: int, full_scale_db_spl: float = 110.0) -> d
     band_db = 10 * np.log10(qp[healthy, 1:].mean(axis=0) / (np.array([hi - lo for lo, hi in octs])))
     slope = float(np.polyfit(np.log2(np.array(GAIN_OCTAVES_HZ[:len(octs)])), band_db, 1)[0]) if len(octs) > 1 \
         else None
+    steps = step_times(x, fs, healthy)
     return {"noise_level_db_spl": float(10 * np.log10(np.mean(10 ** (level_db[healthy] / 10)))),
             "noise_level_per_mic_db_spl": [round(float(v), 2) for v in level_db],
             "quiet_frames": int(quiet.sum()), "frames": int(len(quiet)),
             "noise_slope_db_per_oct": slope,
             "gain_db": [None if i not in healthy else round(float(g), 3) for i, g in enumerate(gains)],
             "gain_sd_db": float(np.std(gains[healthy], ddof=1)) if len(healthy) > 2 else None,
-            "fault": fault, **mains(x[:, healthy], fs), **cadence(x, fs, healthy),
+            "fault": fault, **mains(x[:, healthy], fs), **_cadence(steps), "step_times_s": steps.round(3).tolist(),
             "full_scale_db_spl": full_scale_db_spl}

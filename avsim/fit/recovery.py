@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .people import link_speeds, walking
-from .steps import quiet_level
+from .steps import footstep_truth, quiet_level
 
 #: (quantity, tolerance, unit): the issue's recovery goals.
 TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m)": 0.05,
@@ -48,15 +48,11 @@ def truth(sim_session) -> dict:
 
 
 def _footsteps(session) -> dict:
-    """The heels' median level at 1 m and the median SNR over contacts and mics (footsteps.csv), as
-    the simulator defines them."""
-    f = session.footsteps
-    if not f:
+    """The heels' level at 1 m and the SNR as the simulator defines them (:func:`avsim.fit.steps.footstep_truth`)."""
+    if not session.footsteps:
         return {"footstep_level_db": None, "snr_db": None}
-    heel = np.asarray(f["kind"]).astype(str) == "heel"
-    snr = np.concatenate([np.asarray(f[k], float) for k in f if k.startswith("snr_db_mic")])
-    return {"footstep_level_db": float(np.median(np.asarray(f["level_db"], float)[heel])),
-            "snr_db": float(np.median(snr))}
+    t = footstep_truth(session.footsteps)
+    return {"footstep_level_db": t["level_db"], "snr_db": t["snr_db"]}
 
 
 def _pelvis_speed(session) -> float | None:

@@ -18,6 +18,8 @@ not carry over to such a room (tried: −72 … −80 % in every band).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 TOLERANCE = 0.03
@@ -75,8 +77,9 @@ def solve_absorption(spec, t30: dict[float, float], *, iterations: int = 10) -> 
 
     r = spec.draw(np.random.default_rng(SEED))
     lx, ly, lz = r.room.length_x_m, r.room.width_y_m, r.room.height_z_m
-    sabine = 24 * np.log(10) * lx * ly * lz / (float(r.audio.speed_of_sound_mps) * 2 * (lx * ly + lx * lz + ly * lz))
-    alpha = {f: float(np.clip(sabine / t, 0.01, 0.95)) for f, t in t30.items()}
+    c = float(r.audio.speed_of_sound_mps)
+    alpha = {f: float(np.clip(dataclasses.replace(r.room, sabine_rt60_s=t).sabine_absorption(c), 0.01, 0.95))
+             for f, t in t30.items()}
     lo = {f: (np.log(ALPHA_RANGE[1]), None) for f in t30}   # (log α, log T) ringing too short ...
     hi = {f: (np.log(ALPHA_RANGE[0]), None) for f in t30}   # ... and too long
     best: dict = {}

@@ -74,6 +74,8 @@ def measure(x_int: np.ndarray, fs: int, steps_t: np.ndarray, steps_xy: np.ndarra
     bands = octave_bands(PROFILE_HZ, fs)
     levels, snrs, profiles = [], [], []
     use = [i for i, g in enumerate(gain_db) if g is not None]
+    quiet = {i: 10 ** ((quiet_db_spl[i] - full_scale_db_spl) / 10) for i in use}
+    mics = np.asarray(mics_m, float)
     for t, p in zip(steps_t, steps_xy):
         if not np.all(np.isfinite(p)):
             continue
@@ -86,14 +88,12 @@ def measure(x_int: np.ndarray, fs: int, steps_t: np.ndarray, steps_xy: np.ndarra
             c = np.concatenate([[0.0], np.cumsum(seg ** 2)])
             sums = c[w::h] - c[:-w:h][: len(c[w::h])]
             k = int(np.argmax(sums))
-            power = sums[k] / w
-            quiet = 10 ** ((quiet_db_spl[i] - full_scale_db_spl) / 10)
-            step = power - quiet
+            step = sums[k] / w - quiet[i]
             if step <= 0:
                 continue
-            d = float(np.linalg.norm(np.asarray(mics_m[i], float) - src))
+            d = float(np.linalg.norm(mics[i] - src))
             levels.append(10 * np.log10(step / 10 ** (gain_db[i] / 10)) + full_scale_db_spl + 20 * np.log10(d))
-            snrs.append(10 * np.log10(step / quiet))
+            snrs.append(10 * np.log10(step / quiet[i]))
             at = a + k * h
             e = band_energies(x_int[at - margin: at + w + margin, i].astype(np.float64) / 32767.0, fs, bands,
                               core=(margin, margin + w))[0]
@@ -106,21 +106,17 @@ def measure(x_int: np.ndarray, fs: int, steps_t: np.ndarray, steps_xy: np.ndarra
 
 
 def measure_session(x_int, fs, audio_fit: dict, t_s, xy_world, mics_m) -> dict:
-    """:func:`measure` for one session: its step peaks, the walker's track (t_s, xy_world) and the fitted
-    audio (quiet levels, gains, full scale)."""
-    from .audio import step_times
-
-    healthy = [i for i, g in enumerate(audio_fit["gain_db"]) if g is not None]
-    t = step_times(x_int.astype(np.float32) / 32767.0, fs, healthy)
+    """:func:`measure` for one session: the step peaks and quiet levels, gains and full scale its fitted audio
+    found (:func:`avsim.fit.audio.fit_audio`) and the walker's track (t_s, xy_world)."""
+    t = np.asarray(audio_fit["step_times_s"], float)
     return measure(x_int, fs, t, track_xy(t_s, xy_world, t), mics_m, audio_fit["noise_level_per_mic_db_spl"],
                    audio_fit["gain_db"], audio_fit["full_scale_db_spl"])
 
 
 def calibration(spec, level_db: float, minutes: float = CALIBRATION_MINUTES, values: dict | None = None) -> dict:
     """{"apparent": measure_session() on a simulated audio-only session of ``spec`` with walkers at
-    ``level_db`` (and ``values``, e.g. a footstep preset), "level_db": its heels' median level, "snr_db": its median SNR over contacts and mics,
-    "apparent_noise_db": its quiet level as :func:`avsim.fit.audio.fit_audio` reads it, "noise_db": the
-    truth}."""
+    ``level_db`` (and ``values``, e.g. a footstep preset), **footstep_truth() there, "apparent_noise_db": its
+    quiet level as :func:`avsim.fit.audio.fit_audio` reads it, "noise_db": the truth}."""
     import avsim
 
     from .audio import fit_audio
@@ -135,13 +131,18 @@ def calibration(spec, level_db: float, minutes: float = CALIBRATION_MINUTES, val
         tr = s.trajectory
         xy = np.stack([np.asarray(tr["pelvis_x"], float), np.asarray(tr["pelvis_y"], float)], 1)
         app = measure_session(x, fs, au, np.asarray(tr["t_s"], float), xy, np.asarray(s.meta["mics"]["positions_m"]))
-        f = s.footsteps
-        kind = np.asarray(f["kind"]).astype(str)
-        snr = np.concatenate([np.asarray(f[k], float) for k in f if k.startswith("snr_db_mic")])
         noise = s.meta["audio"]["noise"]
-        return {"apparent": app, "level_db": float(np.median(np.asarray(f["level_db"], float)[kind == "heel"])),
-                "snr_db": float(np.median(snr)), "apparent_noise_db": au["noise_level_db_spl"],
+        return {"apparent": app, **footstep_truth(s.footsteps), "apparent_noise_db": au["noise_level_db_spl"],
                 "noise_db": quiet_level(noise["ambient_level_db_spl"], noise["self_noise_db_spl"])}
+
+
+def footstep_truth(footsteps: dict) -> dict:
+    """{"level_db": the heels' median level at 1 m, "snr_db": the median SNR over contacts and mics}, as the
+    simulator defines them (footsteps.csv's columns)."""
+    heel = np.asarray(footsteps["kind"]).astype(str) == "heel"
+    snr = np.concatenate([np.asarray(footsteps[k], float) for k in footsteps if k.startswith("snr_db_mic")])
+    return {"level_db": float(np.median(np.asarray(footsteps["level_db"], float)[heel])),
+            "snr_db": float(np.median(snr))}
 
 
 def quiet_level(ambient_db_spl: float, self_noise_db_spl: float) -> float:

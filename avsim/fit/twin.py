@@ -75,7 +75,7 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     if cols is not None:
         out["people"] = fit_people(cols)
         if "audio" in out:
-            out["steps"] = _steps(session, out["audio"], cols)
+            out["steps"] = _steps(session, x, fs, out["audio"], cols)
             if out["steps"]["level_db"] is None:
                 out["notes"].append(f"footsteps: too few steps with a teacher track ({out['steps']['steps']})")
     else:
@@ -88,7 +88,7 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     return out
 
 
-def _steps(session, audio_fit: dict, cols: dict) -> dict:
+def _steps(session, x: np.ndarray, fs: int, audio_fit: dict, cols: dict) -> dict:
     """The footsteps' apparent level and SNR (:func:`avsim.fit.steps.measure_session`) at the teacher's track,
     turned from the LIDAR frame into the world's with the bag's TF."""
     from avsim.geometry import transform
@@ -99,7 +99,6 @@ def _steps(session, audio_fit: dict, cols: dict) -> dict:
     det = np.asarray(cols["det"], int) >= 0
     xyz = np.stack([np.asarray(cols[k], float)[det] for k in ("x", "y", "z")], 1)
     world = transform(np.asarray(meta["lidar"]["world_from_lidar"], float), xyz)
-    x, fs = session.audio()
     return measure_session(x, fs, audio_fit, np.asarray(cols["t_center_s"], float)[det], world[:, :2],
                            np.asarray(meta["mics"]["positions_m"], float))
 
@@ -303,8 +302,9 @@ def _combine_presets(fit: _Fitted, sessions: list[dict]) -> None:
         fit.missing.append("room.floor_surface, walkers.footwear: no session had footsteps on a teacher track")
         return
     level = float(np.median([s["steps"]["level_db"] for s in found])) + FIRST_OFFSET_DB
-    refs = preset_profiles(_twin_so_far(fit, {"audio.noise_mode": "level",
-                                              "audio.ambient_level_db": _ambient_guess(sessions)}), round(level, 2))
+    noise = float(np.median([s["audio"]["noise_level_db_spl"] for s in found]))
+    refs = preset_profiles(_twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)}),
+                           round(level, 2))
     for s in found:
         s["steps"]["preset"], s["steps"]["preset_rms_db"] = nearest_preset(s["steps"]["profile_db"], refs)
     picks = [s["steps"]["preset"].split("_") for s in found]
@@ -315,11 +315,6 @@ def _combine_presets(fit: _Fitted, sessions: list[dict]) -> None:
             f"{floors.count(floor)} of {len(found)} session(s)")
     fit.put("walkers", "footwear", wear, "the steps' octave profile nearest the engine's for this footwear "
             f"(per session: {', '.join(p[0] for p in picks)})")
-
-
-def _ambient_guess(sessions: list[dict]) -> float:
-    """The ambient level before the calibration: the quiet frames' median less the mics' self-noise."""
-    return _ambient(float(np.median([s["audio"]["noise_level_db_spl"] for s in sessions if "audio" in s])))
 
 
 def _ambient(noise_db: float) -> float:
