@@ -43,9 +43,45 @@ def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
+def to_frame(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``points`` (..., 3) given in the outer frame of 4×4 ``T`` (``T`` maps its frame → the outer frame),
+    expressed in ``T``'s frame: :func:`transform` by :func:`invert` ``(T)``, without forming the inverse."""
+    return (points - T[:3, 3]) @ T[:3, :3]
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     R, t = T[:3, :3], T[:3, 3]
     return pose(R.T, -R.T @ t)
+
+
+def boxes_to_frame(T: np.ndarray, boxes) -> np.ndarray:
+    """Boxes ``(..., 7)`` (see :func:`box_corners`) given in the outer frame of ``T`` → in ``T``'s frame
+    (for example world → LIDAR with ``T`` = world_from_lidar): the centre by :func:`to_frame`, the size kept,
+    the yaw that of the box's heading seen in ``T``'s frame, in (−π, π]. Exact for a ``T`` that turns
+    about z; for a tilted one the yaw is the heading's projection on ``T``'s x-y plane."""
+    b = np.asarray(boxes, float)
+    head = np.stack([np.cos(b[..., 6]), np.sin(b[..., 6]), np.zeros_like(b[..., 6])], axis=-1) @ T[:3, :3]
+    return np.concatenate([to_frame(T, b[..., :3]), b[..., 3:6],
+                           np.arctan2(head[..., 1], head[..., 0])[..., None]], axis=-1)
+
+
+def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix (3, 3) → unit quaternion (x, y, z, w) with w ≥ 0 (ROS's order; MuJoCo's is w first)."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(R, float)).as_quat(canonical=True)
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+
+def matrix_from_quat(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """Quaternion (x, y, z, w) → rotation matrix (3, 3), normalised first; a zero or non-finite one is a
+    ValueError saying so."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.array([x, y, z, w], float)
+    if not np.all(np.isfinite(q)) or not np.any(q):
+        raise ValueError("zero quaternion" if np.all(np.isfinite(q)) else "non-finite quaternion")
+    return Rotation.from_quat(q).as_matrix()
 
 
 #: A box's corners in OpenPCDet's order (``boxes_to_corners_3d``) in box units: the bottom face 0–3 (+x+y,

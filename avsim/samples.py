@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from .config import SamplesConfig, SceneConfig
-from .geometry import in_view, invert, transform, world_from_lidar
+from .geometry import boxes_to_frame, in_view, world_from_lidar
 
 #: A 3D box's columns (centre x, y, z; size l, w, h; yaw) in samples.csv, teacher.csv and trajectory.csv.
 BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
@@ -108,14 +108,9 @@ def sample_columns(world, audio: np.ndarray | None, fs: int, rng: np.random.Gene
     starts, centres, energy, kept, split = (seg[k] for k in ("t_start_s", "t_center_s", "energy", "kept", "split"))
     frames = nearest_frames(centres, cfg.camera.fps, world.duration_s)
     scans = covering_scans(centres, cfg.lidar.rate_hz, world.duration_s)
-    lidar_from_world = invert(world_from_lidar(cfg))
-    lidar_yaw = math.radians(cfg.lidar.yaw_deg)
+    wfl = world_from_lidar(cfg)
     cols: dict[str, list] = {k: [] for k in SAMPLE_COLUMNS}
     n = len(starts)
-
-    def lidar_box(b: np.ndarray) -> np.ndarray:  # world-frame boxes (n, 7) → LIDAR frame
-        return np.c_[transform(lidar_from_world, b[:, :3]), b[:, 3:6],
-                     np.angle(np.exp(1j * (b[:, 6] - lidar_yaw)))]
 
     for w in world.walkers:
         box = w.box(centres) if n else np.zeros((0, 7))
@@ -123,7 +118,8 @@ def sample_columns(world, audio: np.ndarray | None, fs: int, rng: np.random.Gene
         for name, v in (("sample", np.arange(n)), ("walker", np.full(n, w.index)), ("t_start_s", starts),
                         ("t_center_s", centres), ("energy", energy), ("kept", kept), ("split", split),
                         ("frame", frames), ("scan", scans), ("in_fov", in_view(cfg, box[:, :3])),
-                        *zip(BOX_COLUMNS, lidar_box(box).T), *zip(PED_COLUMNS, lidar_box(ped).T)):
+                        *zip(BOX_COLUMNS, boxes_to_frame(wfl, box).T),
+                        *zip(PED_COLUMNS, boxes_to_frame(wfl, ped).T)):
             cols[name].append(v)
     out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
     order = np.lexsort((out["walker"], out["sample"]))

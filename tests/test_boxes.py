@@ -104,3 +104,51 @@ def test_camera_rect_is_the_hull_of_the_projected_corners(tmp_path):
     pc = (box_corners(box) - T[:3, 3]) @ T[:3, :3]
     uv = pc[:, :2] / pc[:, 2:3] * np.diag(cam.K)[:2] + cam.K[:2, 2]
     np.testing.assert_allclose(rect, np.r_[uv.min(0) - 1, uv.max(0) + 1], atol=1e-9)
+
+
+def _random_pose(rng: np.random.Generator, tilt: bool) -> np.ndarray:
+    from avsim.geometry import pose, rot_z
+    R = rot_z(rng.uniform(-math.pi, math.pi))
+    if tilt:
+        a = rng.uniform(-0.3, 0.3)
+        R = R @ np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    return pose(R, rng.uniform(-2, 2, 3))
+
+
+def test_to_frame_undoes_transform():
+    from avsim.geometry import invert, to_frame, transform
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        T = _random_pose(rng, tilt=True)
+        p = rng.uniform(-5, 5, (7, 3))
+        np.testing.assert_allclose(to_frame(T, transform(T, p)), p, atol=1e-12)
+        np.testing.assert_allclose(to_frame(T, p), transform(invert(T), p), atol=1e-12)
+
+
+def test_a_box_moved_into_a_frame_keeps_its_corners():
+    """boxes_to_frame's box has the corners of the outer box carried point by point into the frame, in the
+    same order (a yaw wrapped by 2π gives the same corners), for any turn about z."""
+    from avsim.geometry import boxes_to_frame, to_frame
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        T = _random_pose(rng, tilt=False)
+        boxes = np.c_[rng.uniform(-3, 3, (5, 3)), rng.uniform(0.2, 1.5, (5, 3)), rng.uniform(-9, 9, 5)]
+        inner = boxes_to_frame(T, boxes)
+        assert np.all(np.abs(inner[:, 6]) <= math.pi)
+        np.testing.assert_array_equal(inner[:, 3:6], boxes[:, 3:6])
+        np.testing.assert_allclose(box_corners(inner), to_frame(T, box_corners(boxes)), atol=1e-12)
+
+
+def test_quaternions_match_known_rotations_and_round_trip():
+    from avsim.geometry import matrix_from_quat, quat_from_matrix, rot_z
+    h = math.sqrt(0.5)
+    np.testing.assert_allclose(quat_from_matrix(rot_z(math.pi / 2)), (0, 0, h, h), atol=1e-15)
+    np.testing.assert_allclose(quat_from_matrix(np.diag([1.0, -1.0, -1.0])), (1, 0, 0, 0), atol=1e-15)
+    assert quat_from_matrix(rot_z(-3.0))[3] >= 0  # w ≥ 0 whatever the turn
+    np.testing.assert_allclose(matrix_from_quat(0, 0, 2 * h, 2 * h), rot_z(math.pi / 2), atol=1e-15)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        R = _random_pose(rng, tilt=True)[:3, :3]
+        np.testing.assert_allclose(matrix_from_quat(*quat_from_matrix(R)), R, atol=1e-12)
+    with pytest.raises(ValueError):
+        matrix_from_quat(0, 0, 0, 0)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import box_corners
+from ..geometry import box_corners, invert
 from .files import one_writer, write_bytes, write_text
 from .scan_labels import CLASS, Frame, box_growth, export_frames, split_counts, write_sidecars
 
@@ -52,9 +52,7 @@ def kitti_calib(meta: dict, world_from_lidar: np.ndarray) -> tuple[np.ndarray, n
     if wfc is not None:
         wfc = np.asarray(wfc, dtype=float)
         if wfc.shape == (4, 4):
-            R, t = wfc[:3, :3], wfc[:3, 3]
-            cam_from_world = np.c_[R.T, -R.T @ t]
-            cfl = cam_from_world @ np.vstack([np.asarray(world_from_lidar)[:3], [0, 0, 0, 1]])
+            cfl = (invert(wfc) @ np.vstack([np.asarray(world_from_lidar)[:3], [0, 0, 0, 1]]))[:3]
             if np.allclose(cfl[:, :3], KITTI_CAM_FROM_LIDAR, atol=1e-6):
                 Tr, which = cfl, "rig"
     return np.c_[K, np.zeros(3)], Tr, which

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import box_corners
+from ..geometry import box_corners, to_frame
 from .files import one_writer, write_bytes, write_text
 from .scan_labels import CLASS, Frame, Written, box_growth, export_frames, split_counts, write_sidecars
 
@@ -31,7 +31,7 @@ def openpcdet_yaml(frames: list[Written], voxel_xy: float = 0.05, voxel_z: float
             T = np.asarray(f.meta["lidar"]["world_from_lidar"], float)
             c = np.array([[x, y, z] for x in (bounds[0][0], bounds[1][0]) for y in (bounds[0][1], bounds[1][1])
                           for z in (bounds[0][2], bounds[1][2])], float)
-            pts.append((c - T[:3, 3]) @ T[:3, :3])
+            pts.append(to_frame(T, c))
     every = np.concatenate(pts)
     # x, y: symmetric (360°), 2·X / voxel_xy a multiple of 16 → X a multiple of 8 voxels
     unit = 8 * voxel_xy

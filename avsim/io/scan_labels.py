@@ -27,6 +27,7 @@ import numpy as np
 
 from ..config import DatasetError
 from ..dataset import META
+from ..geometry import boxes_to_frame
 from .files import read_json, read_rows, safe_join, write_text
 from .scans import read_scan
 
@@ -73,15 +74,6 @@ class Trajectories:
         out = np.array([np.interp(t, tt, bb[:, i]) for i in range(7)])
         out[6] = math.remainder(out[6], 2 * math.pi)
         return out
-
-
-def world_box_to_lidar(box: np.ndarray, world_from_lidar: np.ndarray) -> np.ndarray:
-    """(7,) world box → LIDAR frame (x, y, z centre; l, w, h; yaw about the LIDAR's z)."""
-    T = np.asarray(world_from_lidar, float)
-    R, p = T[:3, :3], T[:3, 3]
-    c = R.T @ (box[:3] - p)
-    head = R.T @ np.array([math.cos(box[6]), math.sin(box[6]), 0.0])
-    return np.r_[c, box[3:6], math.atan2(head[1], head[0])]
 
 
 @dataclass
@@ -136,7 +128,7 @@ def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_
         if np.issubdtype(scan.dtype["t_offset"], np.integer):  # uint32 ns, Ouster-style
             t_off = t_off * 1e-9
         t_label = t_scan + float(np.median(t_off))
-        tight = world_box_to_lidar(traj.at(k - 1, t_label), world_from_lidar)
+        tight = boxes_to_frame(np.asarray(world_from_lidar, float), traj.at(k - 1, t_label))
         box = tight
         if enclose_returns:
             pts = np.stack([scan[a].reshape(-1)[ok & (inst == k)] for a in "xyz"], axis=1).astype(float)

@@ -22,8 +22,8 @@ COLORS = ((255, 64, 64), (64, 200, 255), (255, 210, 0), (120, 255, 90), (255, 90
 
 def _box_edges_2d(box: np.ndarray, K: np.ndarray, T: np.ndarray, dist: np.ndarray) -> list:
     """Pixel segments of the box's 12 edges, clipped to the camera's near plane (z > 5 cm)."""
-    from ..geometry import BOX_EDGES, box_corners, distort
-    pc = (box_corners(box) - T[:3, 3]) @ T[:3, :3]
+    from ..geometry import BOX_EDGES, box_corners, distort, to_frame
+    pc = to_frame(T, box_corners(box))
     segs = []
     for i, j in BOX_EDGES:
         a, b = pc[i].copy(), pc[j].copy()

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..config import ConfigError
 from ..dataset import META
-from ..geometry import box_corners
+from ..geometry import box_corners, to_frame
 from ..io.files import read_json, read_rows, safe_join
 from ..io.scan_labels import ExportError, Trajectories, scan_labels
 from ..io.scans import read_scan
@@ -78,7 +78,7 @@ def bev_png(session_dir, scan_index: int, out_png, extent_m: float | None = None
     if bounds is not None:
         (x0, y0, _), (x1, y1, _) = bounds
         corners = np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0], [x0, y0, 0]], float)
-        local = (corners - T[:3, 3]) @ T[:3, :3]
+        local = to_frame(T, corners)
         ax.plot(-local[:, 1], local[:, 0], color="k", lw=0.6, ls=":")
     ax.plot([0], [0], marker="^", color="k", ms=6)
     if extent_m is None:

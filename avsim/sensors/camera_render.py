@@ -43,6 +43,7 @@ from ..geometry import (
     clip_box_near,
     distortion_coeffs,
     in_image,
+    to_frame,
     world_from_camera,
 )
 from .camera_sensor import Exposure, Sensor, lens_map, remap_bilinear, remap_nearest
@@ -483,8 +484,7 @@ class CameraRenderer:
         """(T, 4) render-pixel rects around world box ``corners`` (T, 8, 3) clipped to the near plane
         (z ≥ 1 cm): the projections of the corners in front and of the edges' crossings of the plane.
         Boxes wholly behind get an empty rect (x0 > x1)."""
-        R, tc = self.world_from_camera[:3, :3], self.world_from_camera[:3, 3]
-        pts, ok = clip_box_near((corners - tc) @ R, MIN_DEPTH_M)  # camera frame
+        pts, ok = clip_box_near(to_frame(self.world_from_camera, corners), MIN_DEPTH_M)  # camera frame
         z = np.where(ok, pts[..., 2], 1.0)
         xy = pts[..., :2] / z[..., None]
         uv = xy * np.diag(self.K)[:2] + self.K[:2, 2] + np.array([self.lens.pad_x, self.lens.pad_y])

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import SceneConfig
-from ..geometry import world_from_camera
+from ..geometry import quat_from_matrix, world_from_camera
 from ..world.static import static_parts
 
 RIG_GROUP, WALKER_GROUP, ROOM_GROUP = 0, 1, 2  # room surfaces can never hide a walker
@@ -64,13 +64,6 @@ def color_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
     rgb = np.clip([r, g, b], 0, 255) / 255.0
     r, g, b = (float(c) for c in rgb / rgb.max())
     return r, g, b
-
-
-def _quat_from_mat(R: np.ndarray) -> list:
-    import mujoco
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
-    return q.tolist()
 
 
 def _texture(spec, name: str, kind: str, rgb: tuple, contrast: float, tile_m: float):
@@ -346,7 +339,8 @@ class _SceneBuilder:
         c = self.wb.add_camera()
         c.name = "rgb"
         c.pos = T[:3, 3].tolist()
-        c.quat = _quat_from_mat(T[:3, :3] @ np.diag([1.0, -1.0, -1.0]))
+        x, y, z, w = quat_from_matrix(T[:3, :3] @ np.diag([1.0, -1.0, -1.0]))  # OpenCV → MuJoCo's camera axes
+        c.quat = [w, x, y, z]
         c.fovy = float(fovy_deg)
 
     def walkers(self, shapes: list[WalkerShape]) -> list[dict]:

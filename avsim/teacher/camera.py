@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import ConfigError
-from ..geometry import box_corners, clip_box_near, in_image, project_distorted, transform
+from ..geometry import box_corners, clip_box_near, in_image, project_distorted, to_frame, transform
 
 
 @dataclass(frozen=True)
@@ -62,14 +62,13 @@ def box_silhouette(box: np.ndarray, calib: Calibration, near_m: float = 0.05) ->
     from scipy.spatial import ConvexHull, QhullError
 
     world = transform(calib.world_from_lidar, box_corners(box))
-    cam = (world - calib.world_from_camera[:3, 3]) @ calib.world_from_camera[:3, :3]
+    cam = to_frame(calib.world_from_camera, world)
     pts, valid = clip_box_near(cam, near_m)
     verts = pts[valid]
     mask = np.zeros((calib.height, calib.width), bool)
     if len(verts) < 3:
         return mask
-    world_v = verts @ calib.world_from_camera[:3, :3].T + calib.world_from_camera[:3, 3]
-    lidar_v = (world_v - calib.world_from_lidar[:3, 3]) @ calib.world_from_lidar[:3, :3]
+    lidar_v = to_frame(calib.world_from_lidar, transform(calib.world_from_camera, verts))
     uv, _ = calib.project_lidar(lidar_v)
     lim = 4.0 * max(calib.width, calib.height)
     uv = np.clip(uv, -lim, lim)

@@ -5,11 +5,11 @@ back into avsim arrays. The bag layout is described in :mod:`avsim.io.ros`."""
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 
 from ...config import ConfigError, DatasetError
+from ...geometry import matrix_from_quat, quat_from_matrix
 
 log = logging.getLogger(__name__)
 
@@ -151,40 +151,6 @@ class Messages:
 
     def string(self, text: str):
         return self.T["std_msgs/msg/String"](data=text)
-
-
-def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix (3, 3) → unit quaternion (x, y, z, w), w ≥ 0."""
-    R = np.asarray(R, float)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q: tuple = ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s)
-    else:
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-300))
-        v = [0.0, 0.0, 0.0]
-        v[i] = 0.25 * s
-        v[j] = (R[j, i] + R[i, j]) / s
-        v[k] = (R[k, i] + R[i, k]) / s
-        q = (*v, (R[k, j] - R[j, k]) / s)
-    u = np.asarray(q) / np.linalg.norm(q)
-    if u[3] < 0:
-        u = -u
-    return float(u[0]), float(u[1]), float(u[2]), float(u[3])
-
-
-def matrix_from_quat(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """Quaternion (x, y, z, w) → rotation matrix (3, 3) (normalised first)."""
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if n == 0:
-        raise ValueError("zero quaternion")
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
 
 
 def ouster_cloud(scan: np.ndarray) -> np.ndarray:
