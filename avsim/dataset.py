@@ -95,29 +95,66 @@ class Session:
     def duration_s(self) -> float:
         return float(self.meta["duration_s"])
 
-    def _table(self, name: str) -> dict[str, np.ndarray]:
+    def table(self, name: str, needed: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+        """The columns of the session's CSV ``name`` ({} when it is absent). A file that does not parse, or
+        lacks one of the ``needed`` columns, is a DatasetError naming it."""
         path = self.dir / name
-        return read_csv(path) if path.is_file() else {}
+        if not path.is_file():
+            return {}
+        try:
+            cols = read_csv(path)
+        except (OSError, IndexError, ValueError) as exc:
+            raise DatasetError(f"{path}: unreadable ({exc})") from None
+        missing = [c for c in needed if c not in cols]
+        if missing:
+            raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}")
+        return cols
+
+    def sensor_files(self, name: str, key: str, suffixes: tuple[str, ...] = ()) -> list[tuple[int, float, Path]]:
+        """(id, t_s, file) of each row of the sensor table ``name`` (``camera.csv`` with ``key`` "frame",
+        ``lidar.csv`` with "scan"; [] when absent), every file resolved inside the session folder and present
+        (with one of ``suffixes`` when given): a DatasetError naming the table and the file otherwise."""
+        cols = self.table(name, (key, "t_s", "file"))
+        out = []
+        for i, t, f in zip(cols.get(key, ()), cols.get("t_s", ()), cols.get("file", ())):
+            where = f"{self.dir / name}: file"
+            path = safe_join(self.dir, str(f), where, DatasetError)
+            if not path.is_file() or (suffixes and path.suffix not in suffixes):
+                kind = f" or not {', '.join(suffixes)}" if suffixes else ""
+                raise DatasetError(f"{where} {f!r} is missing{kind}")
+            out.append((int(i), float(t), path))
+        return out
+
+    def matrix(self, key: str, field: str, shape: tuple[int | None, ...]) -> np.ndarray:
+        """meta.json's ``key.field`` as a float array of ``shape`` (None: any length), or a DatasetError
+        naming the field."""
+        try:
+            m = np.asarray(self.meta[key][field], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            raise DatasetError(f"{self.dir / META}: {key}.{field}: missing or not numbers") from None
+        if m.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, m.shape)):
+            raise DatasetError(f"{self.dir / META}: {key}.{field}: shape {m.shape}, expected {shape}")
+        return m
 
     @cached_property
     def samples(self) -> dict[str, np.ndarray]:
-        return self._table("samples.csv")
+        return self.table("samples.csv")
 
     @cached_property
     def trajectory(self) -> dict[str, np.ndarray]:
-        return self._table("trajectory.csv")
+        return self.table("trajectory.csv")
 
     @cached_property
     def footsteps(self) -> dict[str, np.ndarray]:
-        return self._table("footsteps.csv")
+        return self.table("footsteps.csv")
 
     @cached_property
     def frames(self) -> dict[str, np.ndarray]:
-        return self._table("camera.csv")
+        return self.table("camera.csv")
 
     @cached_property
     def scans(self) -> dict[str, np.ndarray]:
-        return self._table("lidar.csv")
+        return self.table("lidar.csv")
 
     @cached_property
     def _audio(self) -> tuple[np.ndarray, int]:

@@ -260,3 +260,40 @@ def test_bad_input_files_are_dataset_errors_naming_the_file(tmp_path):
     with pytest.raises(DatasetError, match="dataset.json: not valid JSON"):
         avsim.open(tmp_path)
     assert issubclass(DatasetError, ConfigError)
+
+
+def test_one_csv_reader_reads_both_dialects_and_names_bad_tables(tmp_path):
+    """One writer: write_csv (columns) and write_rows (rows) give the same bytes for the same cells (LF, a
+    cell with a comma quoted); read_csv and read_rows parse them and a CRLF file from elsewhere to the same
+    cells; a session table that does not parse, lacks a column or names a file outside the session is a
+    DatasetError naming the table."""
+    from avsim.config import DatasetError
+    from avsim.dataset import Session
+    from avsim.io.files import read_csv, read_rows, write_csv, write_rows
+
+    write_csv(tmp_path / "a.csv", {"frame": np.array([0, 1]), "t_s": np.array([0.0, 0.05]),
+                                   "file": np.array(["camera/0.jpg", "camera/1.jpg"])})
+    assert (tmp_path / "a.csv").read_bytes() == b"frame,t_s,file\n0,0.000000,camera/0.jpg\n1,0.050000,camera/1.jpg\n"
+    write_rows(tmp_path / "b.csv", ["frame", "t_s", "file"], [[0, "0.000000", "camera/0.jpg"],
+                                                               [1, "0.050000", "camera/a,b.jpg"]])
+    assert (tmp_path / "b.csv").read_bytes().endswith(b'1,0.050000,"camera/a,b.jpg"\n')
+    (tmp_path / "c.csv").write_bytes((tmp_path / "b.csv").read_bytes().replace(b"\n", b"\r\n"))
+    a, b, c = (read_csv(tmp_path / f"{k}.csv") for k in "abc")
+    np.testing.assert_array_equal(a["t_s"], b["t_s"])
+    assert list(b["file"]) == list(c["file"]) == ["camera/0.jpg", "camera/a,b.jpg"]
+    assert read_rows(tmp_path / "c.csv")[1] == {"frame": "1", "t_s": "0.050000", "file": "camera/a,b.jpg"}
+
+    s = Session(tmp_path, {})
+    (tmp_path / "camera").mkdir()
+    (tmp_path / "camera" / "0.jpg").write_bytes(b"x")
+    (tmp_path / "camera.csv").write_text("frame,t_s,file\n0,0.0,camera/0.jpg\n")
+    assert s.sensor_files("camera.csv", "frame") == [(0, 0.0, (tmp_path / "camera" / "0.jpg").resolve())]
+    (tmp_path / "camera.csv").write_text("frame,t_s\n0,0.0\n")
+    with pytest.raises(DatasetError, match="camera.csv: missing column"):
+        s.sensor_files("camera.csv", "frame")
+    (tmp_path / "camera.csv").write_text("frame,t_s,file\n0,0.0\n")
+    with pytest.raises(DatasetError, match="camera.csv: unreadable"):
+        s.sensor_files("camera.csv", "frame")
+    (tmp_path / "camera.csv").write_text("frame,t_s,file\n0,0.0,../outside.jpg\n")
+    with pytest.raises(DatasetError, match="camera.csv: file"):
+        s.sensor_files("camera.csv", "frame")

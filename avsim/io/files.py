@@ -182,51 +182,55 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def csv_text(columns: dict[str, np.ndarray], formats: dict[str, str] | None = None) -> str:
-    """A CSV with a header row; floats as ``%.6f`` unless ``formats`` says otherwise (deterministic)."""
-    formats = formats or {}
-    names = list(columns)
-    n = len(next(iter(columns.values()))) if columns else 0
-    cols = []
-    for name in names:
-        v = np.asarray(columns[name])
-        if v.dtype.kind == "f":
-            fmt = formats.get(name, "%.6f")
-            cols.append(np.char.mod(fmt, v))
-        elif v.dtype.kind == "b":
-            cols.append(v.astype(np.int8).astype(str))
-        else:
-            cols.append(v.astype(str))
-    lines = [",".join(names)]
-    if n:
-        table = np.stack(cols, axis=1)
-        lines.extend(",".join(row) for row in table)
-    return "\n".join(lines) + "\n"
-
-
 def write_csv(path: Path, columns: dict[str, np.ndarray], formats: dict[str, str] | None = None) -> None:
-    """Columns as a CSV (:func:`csv_text`), written atomically."""
-    write_text(path, csv_text(columns, formats))
+    """Columns as a CSV (:func:`write_rows`): floats as ``%.6f`` unless ``formats`` names a column's format
+    (fixed decimals: the same values give the same bytes), booleans as 0/1."""
+    formats = formats or {}
+    cells = []
+    for name, col in columns.items():
+        v = np.asarray(col)
+        if v.dtype.kind == "f":
+            cells.append(np.char.mod(formats.get(name, "%.6f"), v))
+        elif v.dtype.kind == "b":
+            cells.append(v.astype(np.int8).astype(str))
+        else:
+            cells.append(v.astype(str))
+    rows = np.stack(cells, axis=1).tolist() if cells and len(cells[0]) else []
+    write_rows(path, list(columns), rows)
 
 
 def write_rows(path: Path, header: list[str], rows: list[list]) -> None:
-    """Rows of cells as a CSV in the csv module's dialect (quoted where needed, CRLF line ends), written
-    atomically: camera.csv and lidar.csv."""
+    """A CSV with a header row, written atomically — every CSV avsim writes: the csv module's dialect with
+    LF line ends (a cell holding a comma, quote or line end is quoted)."""
     import csv
     import io
 
     buf = io.StringIO()
-    w = csv.writer(buf)
+    w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     w.writerows(rows)
     write_text(path, buf.getvalue())
 
 
+def _csv_cells(path: Path) -> tuple[list[str], list[list[str]]]:
+    """(header, rows) of a CSV in the csv module's dialect (:func:`write_rows`'s, and any other's: quoted
+    cells, any line ends); blank lines skipped. ValueError if it has no header."""
+    import csv
+
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = [r for r in csv.reader(fh) if r]
+    if not rows:
+        raise ValueError("no header row")
+    return rows[0], rows[1:]
+
+
 def read_csv(path: Path) -> dict[str, np.ndarray]:
-    """Read a CSV written by :func:`csv_text` into columns (numbers as float, else str)."""
-    lines = Path(path).read_text().splitlines()
-    names = lines[0].split(",")
-    rows = [line.split(",") for line in lines[1:] if line]
+    """The columns of a CSV (:func:`_csv_cells`): numbers as float, else str. A row with fewer cells than
+    the header is a ValueError naming it; OSError and csv.Error pass through for the caller to name."""
+    names, rows = _csv_cells(path)
+    for k, r in enumerate(rows):
+        if len(r) < len(names):
+            raise ValueError(f"row {k + 1} has {len(r)} cells, the header {len(names)}")
     out = {}
     for i, name in enumerate(names):
         vals = [r[i] for r in rows]
@@ -238,17 +242,20 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def read_rows(path: Path, error: type[Exception] | None = None) -> list[dict[str, str]]:
-    """The rows of a CSV from elsewhere (the csv module's dialect: quoted cells, any line ends) as dicts of
-    strings, keyed by the header; a file that cannot be read raises ``error`` (default DatasetError)."""
+    """The rows of a CSV from elsewhere (:func:`_csv_cells`) as dicts of strings keyed by the header (a
+    short row's missing cells are empty strings; an empty file has no rows); a file that
+    cannot be read raises ``error`` (default DatasetError) naming it."""
     import csv
 
     from ..config import DatasetError
 
+    if Path(path).is_file() and Path(path).stat().st_size == 0:
+        return []
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            return list(csv.DictReader(fh))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        names, rows = _csv_cells(path)
+    except (OSError, UnicodeDecodeError, csv.Error, ValueError) as exc:
         raise (error or DatasetError)(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    return [{n: (r[i] if i < len(r) else "") for i, n in enumerate(names)} for r in rows]
 
 
 def sha256(path: Path) -> str:

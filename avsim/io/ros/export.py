@@ -15,97 +15,51 @@ from typing import Any
 import numpy as np
 
 from ...config import ConfigError, DatasetError
-from ...dataset import META
-from ..files import one_writer, read_csv, read_json, safe_join, write_json
+from ...dataset import MANIFEST, META, Session, session_dirs
+from ...geometry import pose
+from ..files import one_writer, write_json
 from ..scans import read_scan
 from .messages import EPOCH_NS, FRAMES, MIC_FRAME, TOPICS, Messages, ouster_cloud
 
 
-# ---------------------------------------------------------------------------------------------------
-# Reading the dataset (every path checked to stay inside)
-# ---------------------------------------------------------------------------------------------------
-def _inside(root: Path, rel: Any, what: str) -> Path:
-    return safe_join(root, rel, what)
-
-
-def _table(path: Path, needed: tuple[str, ...]) -> dict[str, np.ndarray]:
-    try:
-        cols = read_csv(path)
-    except (OSError, IndexError, ValueError) as exc:
-        raise DatasetError(f"{path}: unreadable ({exc})") from None
-    missing = [c for c in needed if c not in cols]
-    if missing:
-        raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}")
-    return cols
-
-
 def dataset_sessions(dataset_dir: str | Path) -> list[tuple[str, Path]]:
     """(name, folder) of each session of a dataset folder — or of a single session folder."""
-    from ...dataset import session_dirs
-
     d = Path(dataset_dir)
     out = [(path.name, path) for _, path, _ in session_dirs(d, session_ok=True)]
     if not out:
-        raise DatasetError(f"{d / 'dataset.json'}: sessions: the dataset has no sessions")
+        raise DatasetError(f"{d / MANIFEST}: sessions: the dataset has no sessions")
     return out
 
 
-class _Session:
-    """What an export needs from one session folder, checked before anything is written."""
+class _Session(Session):
+    """What an export needs from one session folder, checked before anything is written: the audio, the
+    frames' and scans' files (each inside the folder), and the calibration."""
 
     def __init__(self, sdir: Path):
-        self.dir = sdir
-        self.meta = read_json(sdir / META)
+        super().__init__(sdir, {})
         self.wav = sdir / "audio.wav" if (sdir / "audio.wav").is_file() else None
-        self.frames: list[tuple[int, float, Path]] = []
-        self.scans: list[tuple[int, float, Path]] = []
-        if (sdir / "camera.csv").is_file():
-            cols = _table(sdir / "camera.csv", ("frame", "t_s", "file"))
-            for i, t, f in zip(cols["frame"], cols["t_s"], cols["file"]):
-                p = _inside(sdir, str(f), f"{sdir / 'camera.csv'}: file")
-                if not p.is_file():
-                    raise DatasetError(f"{sdir / 'camera.csv'}: file {f!r} is missing")
-                self.frames.append((int(i), float(t), p))
-        if (sdir / "lidar.csv").is_file():
-            cols = _table(sdir / "lidar.csv", ("scan", "t_s", "file"))
-            for j, t, f in zip(cols["scan"], cols["t_s"], cols["file"]):
-                p = _inside(sdir, str(f), f"{sdir / 'lidar.csv'}: file")
-                if not p.is_file() or p.suffix not in (".npy", ".npz"):
-                    raise DatasetError(f"{sdir / 'lidar.csv'}: file {f!r} is missing or not a scan (.npz, .npy)")
-                self.scans.append((int(j), float(t), p))
-        if self.wav is None and not self.frames and not self.scans:
+        self.frame_files = self.sensor_files("camera.csv", "frame")
+        self.scan_files = self.sensor_files("lidar.csv", "scan", (".npy", ".npz"))
+        if self.wav is None and not self.frame_files and not self.scan_files:
             raise DatasetError(f"{sdir}: no audio.wav, camera.csv or lidar.csv to export")
         for key in ("mics", "camera", "lidar"):
             if not isinstance(self.meta.get(key), dict):
-                raise DatasetError(f"{sdir / 'meta.json'}: {key}: missing")
-        if self.frames:
-            self._matrix("camera", "K", (3, 3))
-            self._matrix("camera", "world_from_camera", (4, 4))
-        self._matrix("lidar", "world_from_lidar", (4, 4))
-        self._matrix("mics", "positions_m", (None, 3))
-
-    def _matrix(self, key: str, field: str, shape) -> np.ndarray:
-        try:
-            m = np.asarray(self.meta[key][field], dtype=float)
-        except (KeyError, TypeError, ValueError):
-            raise DatasetError(f"{self.dir / 'meta.json'}: {key}.{field}: missing or not numbers") from None
-        if m.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, m.shape)):
-            raise DatasetError(f"{self.dir / 'meta.json'}: {key}.{field}: shape {m.shape}, expected {shape}")
-        return m
+                raise DatasetError(f"{sdir / META}: {key}: missing")
+        if self.frame_files:
+            self.matrix("camera", "K", (3, 3))
+            self.matrix("camera", "world_from_camera", (4, 4))
+        self.matrix("lidar", "world_from_lidar", (4, 4))
+        self.matrix("mics", "positions_m", (None, 3))
 
     def poses(self) -> dict[str, np.ndarray]:
         """world → frame transforms (4, 4) of the rig's frames."""
-        out = {FRAMES["lidar"]: self._matrix("lidar", "world_from_lidar", (4, 4))}
+        out = {FRAMES["lidar"]: self.matrix("lidar", "world_from_lidar", (4, 4))}
         if isinstance(self.meta["camera"].get("world_from_camera"), list):
-            out[FRAMES["camera"]] = self._matrix("camera", "world_from_camera", (4, 4))
-        mics = self._matrix("mics", "positions_m", (None, 3))
-        T = np.eye(4)
-        T[:3, 3] = mics.mean(axis=0)
-        out[FRAMES["mic_array"]] = T
+            out[FRAMES["camera"]] = self.matrix("camera", "world_from_camera", (4, 4))
+        mics = self.matrix("mics", "positions_m", (None, 3))
+        out[FRAMES["mic_array"]] = pose(np.eye(3), mics.mean(axis=0))
         for i, p in enumerate(mics):
-            T = np.eye(4)
-            T[:3, 3] = p
-            out[MIC_FRAME.format(i)] = T
+            out[MIC_FRAME.format(i)] = pose(np.eye(3), p)
         return out
 
 
@@ -142,12 +96,12 @@ def _session_events(s: _Session, epoch_ns: int, chunk_s: float, images: str, m: 
             def chunk(ns=ns, i0=i0):  # the bytes are made when the message is written
                 return m.audio(ns, pcm[i0:i0 + n].astype("<i2").tobytes())
             yield ns, TOPICS["audio"], "audio_common_msgs/msg/AudioDataStamped", chunk
-    if s.frames:
+    if s.frame_files:
         cam = s.meta["camera"]
         K = np.asarray(cam["K"], float)
         dist = cam.get("distortion") or {}
         D = np.asarray(dist.get("coeffs", [0.0] * 5), float)
-        for i, t, path in s.frames:
+        for i, t, path in s.frame_files:
             ns = _ns(epoch_ns, t)
             kind = "png" if path.suffix.lower() == ".png" else "jpeg"
 
@@ -165,7 +119,7 @@ def _session_events(s: _Session, epoch_ns: int, chunk_s: float, images: str, m: 
                     with Image.open(path) as im:
                         return m.image(ns, np.asarray(im.convert("RGB")))
                 yield ns, TOPICS["image"], "sensor_msgs/msg/Image", raw
-    for j, t, path in s.scans:
+    for j, t, path in s.scan_files:
         ns = _ns(epoch_ns, t)
 
         def cloud(ns=ns, path=path):
