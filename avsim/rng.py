@@ -30,6 +30,12 @@ def substream(seed: int, *keys: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), *(int(k) for k in keys)])))
 
 
+def fixed(purpose: str) -> np.random.Generator:
+    """A Generator for a draw that no run varies, named by its ``purpose``: a fixed scene's validation draw,
+    the fit's reading of its base preset (a fixed scene draws nothing from it but its occluders)."""
+    return stream(0, "fixed", 0, purpose)
+
+
 def draw_root_seed() -> int:
     """A fresh root seed from the OS, for runs that give none (it is recorded in the output)."""
     return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] & MAX_SEED)

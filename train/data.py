@@ -42,7 +42,8 @@ import torch.nn.functional as F
 import avsim
 from avsim.config import ConfigError, DatasetError
 from avsim.features import log_mel, mic_pairs, stft_frames
-from avsim.io.files import safe_join
+from avsim.io.files import atomic_path, safe_join
+from avsim.rng import substream
 from avsim.samples import LABEL_BOXES
 
 from .settings import D_TARGETS
@@ -193,11 +194,8 @@ class FeatureCache:
         return np.load(self.path(key, level)).astype(np.float32)
 
     def save(self, key: str, level: float, feat: np.ndarray) -> None:
-        p = self.path(key, level)
-        tmp = p.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.tmp")
-        with open(tmp, "wb") as fh:
+        with atomic_path(self.path(key, level)) as tmp, open(tmp, "wb") as fh:
             np.save(fh, feat.astype(np.float16))
-        tmp.replace(p)
 
 
 def resize_image(img: np.ndarray, size) -> np.ndarray:
@@ -369,7 +367,7 @@ class AVSamples(torch.utils.data.Dataset):
             return float(self.fixed_factor)
         if not self.augment:
             return 1.0
-        rng = np.random.default_rng([self.seed, self.epoch, i])
+        rng = substream(self.seed, self.epoch, i)
         if rng.uniform() >= self.cfg.dark_prob:
             return 1.0
         if self.cache is not None:

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from avsim.rng import substream
+
 from .metrics import IOU_THRESHOLDS, iou_3d_pairs
 
 CLUSTER_S = 10.0   # default bootstrap cluster: one session's 10 s of samples
@@ -105,7 +107,7 @@ def summarize(runs: list[dict], sel: np.ndarray, clusters: np.ndarray, key: str,
     per_seed = [metric(r, np.flatnonzero(sel), key) for r in runs]
     out = {"mean": float(np.mean(per_seed)), "seeds": per_seed,
            "sd": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else 0.0, "n": int(sel.sum())}
-    rng = np.random.default_rng(seed)
+    rng = substream(seed)
     boots = _boot_means(runs, sel, _cluster_weights(sel, clusters, n_boot, rng), key, rng) if sel.any() \
         else np.full(n_boot, np.nan)
     out["lo"], out["hi"] = _interval(boots, level)
@@ -131,7 +133,7 @@ def compare(a: list[dict], b: list[dict], sel: np.ndarray, clusters: np.ndarray,
         return float(np.mean([metric(r, np.flatnonzero(s), key) for r in runs]))
 
     diff = mean(a, sel) - mean(b, sel_b)
-    rng = np.random.default_rng(seed)
+    rng = substream(seed)
     if sel.any() and sel_b.any():
         wa = _cluster_weights(sel, clusters, n_boot, rng)
         wb = wa if paired else _cluster_weights(sel_b, clusters_b, n_boot, rng)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ..rng import fixed
 from .audio import AudioConfig, MicArrayConfig
 from .camera import CameraConfig
 from .core import ConfigError, DatasetError, build, check_value, to_dict
@@ -173,7 +174,7 @@ class SceneSpec:
                 else:
                     check_value(f"{section}.{name}", fields[name], value)
         if not self.is_random:
-            self.draw(np.random.default_rng(0))
+            self.draw(fixed("validate"))
 
     def draw(self, rng: np.random.Generator) -> SceneConfig:
         """One session's config: each distribution drawn in a fixed (sorted) order. A random draw that

@@ -22,8 +22,9 @@ import dataclasses
 
 import numpy as np
 
+from ..rng import fixed
+
 TOLERANCE = 0.03
-SEED = 0
 ALPHA_RANGE = (0.002, 0.99)
 
 
@@ -58,7 +59,7 @@ def engine_t30(spec, absorption=None) -> dict:
 
     if absorption is not None:
         spec = spec.with_values({"room.sabine_rt60_s": 0.0, "room.band_absorption": [float(a) for a in absorption]})
-    cfg = spec.draw(np.random.default_rng(SEED))
+    cfg = spec.draw(fixed("fit.reverb"))
     rt = eng_rt60(engine_for(room_spec(cfg)))
     return {"bands_hz": list(rt["bands_hz"]), "t30_s": list(rt["t30_s"]), "broadband_t30_s": rt["broadband_t30_s"]}
 
@@ -75,7 +76,7 @@ def solve_absorption(spec, t30: dict[float, float], *, iterations: int = 10) -> 
     from avsim.config import ConfigError
     from avsim.config.room import BAND_ABSORPTION_HZ
 
-    r = spec.draw(np.random.default_rng(SEED))
+    r = spec.draw(fixed("fit.reverb"))
     lx, ly, lz = r.room.length_x_m, r.room.width_y_m, r.room.height_z_m
     c = float(r.audio.speed_of_sound_mps)
     alpha = {f: float(np.clip(dataclasses.replace(r.room, sabine_rt60_s=t).sabine_absorption(c), 0.01, 0.95))

@@ -21,6 +21,7 @@ import numpy as np
 from avsim.config import ConfigError
 from avsim.io.files import read_csv
 
+from ..rng import fixed
 from .audio import fit_audio
 from .people import fit_lighting, fit_people
 from .room import background_points, fit_room
@@ -144,7 +145,7 @@ def _walker_corridor(room: dict, put, unc: dict) -> None:
     itself is exactly at the limit)."""
     from avsim.config import load_scene
 
-    w = load_scene(BASE_PRESET).draw(np.random.default_rng(0)).walkers
+    w = load_scene(BASE_PRESET).draw(fixed("fit.base")).walkers
 
     def u(f):
         return unc.get(f"room.{f}", 0.0)
@@ -321,7 +322,7 @@ def _ambient(noise_db: float) -> float:
     """The machinery and diffuse field at the mics: a quiet level (dB SPL) less the mics' self-noise."""
     from avsim.config import load_scene
 
-    self_db = float(load_scene(BASE_PRESET).draw(np.random.default_rng(0)).mics.self_noise_db_spl)
+    self_db = float(load_scene(BASE_PRESET).draw(fixed("fit.base")).mics.self_noise_db_spl)
     return round(10 * math.log10(max(10 ** (noise_db / 10) - 10 ** (self_db / 10), 10 ** ((noise_db - 20) / 10))), 2)
 
 

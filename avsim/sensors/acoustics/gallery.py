@@ -21,6 +21,7 @@ import numpy as np
 
 from ...config import ConfigError
 from ...io.files import check_output_dir, staged_dir, write_json
+from ...rng import stream
 from .footsteps import FLOORS, FOOTWEARS, P_REF, load_preset, synth_contacts
 from .levels import OCTAVES_HZ as SNR_OCTAVES_HZ
 from .levels import band_energies, octave_bands
@@ -68,7 +69,7 @@ def write_gallery(out_dir: str | Path, names: list[str] | None = None, *, level_
     check_output_dir(out, overwrite, "footsteps.json", "a footstep gallery")
     summary: dict = {"level_db": level_db, "toe_offset_db": toe_offset_db, "fs_hz": fs, "seed": seed,
                      "window_s": window_s, "octaves_hz": list(OCTAVES_HZ), "presets": {}}
-    rng = np.random.default_rng(seed)
+    rng = stream(seed, "gallery", 0, "footsteps")
     with staged_dir(out) as tmp:
         for fw, fl in chosen:
             preset = load_preset(fw, fl)
