@@ -88,11 +88,9 @@ def _bar(label: str, unit: str, enabled: bool):
     if not enabled:
         yield None
         return
-    from rich import progress as rp
+    from .progress import rich_bar
 
-    with rp.Progress(rp.TextColumn(label), rp.BarColumn(),
-                     rp.TextColumn(f"{{task.completed:.0f}}/{{task.total:.0f}} {unit}"),
-                     rp.TimeElapsedColumn(), rp.TimeRemainingColumn()) as bar:
+    with rich_bar(unit) as bar:
         task = bar.add_task(label, total=0)
         yield lambda done, total: bar.update(task, completed=done, total=total)
         bar.update(task, completed=bar.tasks[0].total)  # finished: the last item ends before the total

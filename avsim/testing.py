@@ -184,9 +184,10 @@ def footstep_clip(scene: str = "pedaware-lab", seconds: float = 5.0, seed: int =
     sets / overrides : any scene field, as ``sets={"mics.radius_m": 0.3}`` or ``mics__radius_m=0.3``.
     Bad input raises :class:`~avsim.config.ConfigError` naming the argument or field.
     """
-    from .generate import _rng_for, footstep_columns
+    from .generate import _rng_for
     from .rng import stream
     from .sensors.acoustics import render_session
+    from .tables import footstep_columns
     from .world import build_world, draw_individual
 
     seconds = _number("seconds", seconds)

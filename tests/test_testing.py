@@ -13,8 +13,8 @@ import soundfile as sf
 
 from avsim.config import ConfigError
 from avsim.features import gcc_phat_tdoa
-from avsim.generate import footstep_formats
 from avsim.io.files import write_csv
+from avsim.tables import footstep_formats
 from avsim.testing import _pieces, assert_tdoa_close, footstep_clip, source_clip
 from conftest import impulse_peak, run_cli
 

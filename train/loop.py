@@ -194,10 +194,9 @@ def make_cache(tc: TrainConfig, mcfg: ModelConfig, root: Path, backbone=None) ->
 def _progress_bar(enabled: bool):
     if not enabled:
         return None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from avsim.progress import rich_bar
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[info]}"), TimeRemainingColumn(), transient=False)
+    return rich_bar("", info=True)
 
 
 def to_device(batch: dict, device) -> dict:
@@ -308,7 +307,7 @@ def _fill_features(tc: TrainConfig, mcfg: ModelConfig, model, train_ds: AVSample
     task = None
     if bar:
         bar.start()
-        task = bar.add_task("backbone features", total=None, info="")
+        task = bar.add_task("backbone features", total=0, info="")
     cb = (lambda d, n: bar.update(task, completed=d, total=n)) if bar else None
     if rank == 0:
         fill_cache([train_ds], model.visual.backbone, cache, levels, device=device, progress=cb)
