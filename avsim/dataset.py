@@ -103,7 +103,7 @@ class Session:
             return {}
         try:
             cols = read_csv(path)
-        except (OSError, IndexError, ValueError) as exc:
+        except (OSError, ValueError) as exc:
             raise DatasetError(f"{path}: unreadable ({exc})") from None
         missing = [c for c in needed if c not in cols]
         if missing:
@@ -115,9 +115,8 @@ class Session:
         ``lidar.csv`` with "scan"; [] when absent), every file resolved inside the session folder and present
         (with one of ``suffixes`` when given): a DatasetError naming the table and the file otherwise."""
         cols = self.table(name, (key, "t_s", "file"))
-        out = []
+        where, out = f"{self.dir / name}: file", []
         for i, t, f in zip(cols.get(key, ()), cols.get("t_s", ()), cols.get("file", ())):
-            where = f"{self.dir / name}: file"
             path = safe_join(self.dir, str(f), where, DatasetError)
             if not path.is_file() or (suffixes and path.suffix not in suffixes):
                 kind = f" or not {', '.join(suffixes)}" if suffixes else ""

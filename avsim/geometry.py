@@ -59,7 +59,7 @@ def boxes_to_frame(T: np.ndarray, boxes) -> np.ndarray:
     (for example world → LIDAR with ``T`` = world_from_lidar): the centre by :func:`to_frame`, the size kept,
     the yaw that of the box's heading seen in ``T``'s frame, in (−π, π]. Exact for a ``T`` that turns
     about z; for a tilted one the yaw is the heading's projection on ``T``'s x-y plane."""
-    b = np.asarray(boxes, float)
+    b, T = np.asarray(boxes, float), np.asarray(T, float)
     head = np.stack([np.cos(b[..., 6]), np.sin(b[..., 6]), np.zeros_like(b[..., 6])], axis=-1) @ T[:3, :3]
     return np.concatenate([to_frame(T, b[..., :3]), b[..., 3:6],
                            np.arctan2(head[..., 1], head[..., 0])[..., None]], axis=-1)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 
-def rich_bar(unit: str, info: bool = False, transient: bool = False):
+def rich_bar(unit: str, info: bool = False):
     """A ``rich.progress.Progress`` showing each task's description, its bar, done/total in ``unit``
     ("simulated s", "batches", …), the elapsed time and the time remaining; with ``info`` also the task's
     ``info`` field (e.g. the last loss), which every task must then set. A task's total must be a number
@@ -14,4 +14,4 @@ def rich_bar(unit: str, info: bool = False, transient: bool = False):
                rp.TextColumn("{task.completed:.0f}/{task.total:.0f}" + (f" {unit}" if unit else ""))]
     if info:
         columns.append(rp.TextColumn("{task.fields[info]}"))
-    return rp.Progress(*columns, rp.TimeElapsedColumn(), rp.TimeRemainingColumn(), transient=transient)
+    return rp.Progress(*columns, rp.TimeElapsedColumn(), rp.TimeRemainingColumn())

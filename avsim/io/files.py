@@ -214,20 +214,24 @@ def write_rows(path: Path, header: list[str], rows: list[list]) -> None:
 
 def _csv_cells(path: Path) -> tuple[list[str], list[list[str]]]:
     """(header, rows) of a CSV in the csv module's dialect (:func:`write_rows`'s, and any other's: quoted
-    cells, any line ends); blank lines skipped. ValueError if it has no header."""
+    cells, any line ends); blank lines skipped, ([], []) for a file without any. A file that is not such
+    a CSV (bad quoting, not UTF-8) is a ValueError; OSError passes through."""
     import csv
 
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.reader(fh) if r]
-    if not rows:
-        raise ValueError("no header row")
-    return rows[0], rows[1:]
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.reader(fh) if r]
+    except csv.Error as exc:
+        raise ValueError(str(exc)) from None
+    return (rows[0], rows[1:]) if rows else ([], [])
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
     """The columns of a CSV (:func:`_csv_cells`): numbers as float, else str. A row with fewer cells than
-    the header is a ValueError naming it; OSError and csv.Error pass through for the caller to name."""
+    the header, or a file without a header, is a ValueError; OSError passes through. Callers name the file."""
     names, rows = _csv_cells(path)
+    if not names:
+        raise ValueError("no header row")
     for k, r in enumerate(rows):
         if len(r) < len(names):
             raise ValueError(f"row {k + 1} has {len(r)} cells, the header {len(names)}")
@@ -245,15 +249,11 @@ def read_rows(path: Path, error: type[Exception] | None = None) -> list[dict[str
     """The rows of a CSV from elsewhere (:func:`_csv_cells`) as dicts of strings keyed by the header (a
     short row's missing cells are empty strings; an empty file has no rows); a file that
     cannot be read raises ``error`` (default DatasetError) naming it."""
-    import csv
-
     from ..config import DatasetError
 
-    if Path(path).is_file() and Path(path).stat().st_size == 0:
-        return []
     try:
         names, rows = _csv_cells(path)
-    except (OSError, UnicodeDecodeError, csv.Error, ValueError) as exc:
+    except (OSError, ValueError) as exc:
         raise (error or DatasetError)(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     return [{n: (r[i] if i < len(r) else "") for i, n in enumerate(names)} for r in rows]
 

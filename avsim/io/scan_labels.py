@@ -128,7 +128,7 @@ def scan_labels(scan: np.ndarray, t_scan: float, traj: Trajectories, world_from_
         if np.issubdtype(scan.dtype["t_offset"], np.integer):  # uint32 ns, Ouster-style
             t_off = t_off * 1e-9
         t_label = t_scan + float(np.median(t_off))
-        tight = boxes_to_frame(np.asarray(world_from_lidar, float), traj.at(k - 1, t_label))
+        tight = boxes_to_frame(world_from_lidar, traj.at(k - 1, t_label))
         box = tight
         if enclose_returns:
             pts = np.stack([scan[a].reshape(-1)[ok & (inst == k)] for a in "xyz"], axis=1).astype(float)
