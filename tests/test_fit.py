@@ -153,10 +153,11 @@ def test_walking_speed_from_linked_detections():
 
 @pytest.fixture(scope="module")
 def hidden_room(tmp_path_factory):
-    """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2), 30 s,
-    exported without the simulator's meta topic and ingested."""
+    """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2, the camera
+    tilted down 4° with a 80° barrel lens), 30 s, exported without the simulator's meta topic and ingested."""
     d = tmp_path_factory.mktemp("fit")
-    sets = ["camera.width_px=160", "camera.height_px=90", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
+    sets = ["camera.width_px=160", "camera.height_px=90", "camera.pitch_deg=-4", "camera.hfov_deg=80",
+            "camera.k1=-0.05", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
             "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
     p = _cli("generate", "--people", "1", "--minutes", "0.5", "--seed", "9", "--out", str(d / "sim"), "--quiet",
              *[a for s in sets for a in ("--set", s)])
@@ -184,7 +185,8 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     rows = {r["quantity"]: r for r in compare(fit["per_session"][0], truth(avsim.open(d / "sim").sessions[0]))}
     for q in ("room length (m)", "room width (m)", "room centre x (m)", "room centre y (m)", "LIDAR yaw (deg)",
               "mains (Hz)", "mic gain, worst mic (dB)", "faulty mic", "noise level (dB SPL)",
-              "cadence (steps/s, share)", "footstep level at 1 m (dB SPL)", "SNR (dB)", "footwear on floor"):
+              "cadence (steps/s, share)", "footstep level at 1 m (dB SPL)", "SNR (dB)", "footwear on floor",
+              "camera pitch (deg)", "camera field of view (deg)"):
         assert rows[q]["ok"], rows[q]
     # the teacher's path speed: within 15 % of the pelvis's here (the goal, 10 %, is missed on some sessions)
     assert rows["walking speed (m/s, share)"]["error"] < 0.15
@@ -198,6 +200,10 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     heel = rows["footstep level at 1 m (dB SPL)"]["truth"]
     assert lo - 3 < heel < hi + 3 and hi - lo > 3.9
     assert scene["lidar"]["yaw_deg"] == pytest.approx(4.0, abs=0.5)
+    # the camera from the bag's TF and CameraInfo: its tilt, its field of view and its lens
+    cam = scene["camera"]
+    assert cam["pitch_deg"] == pytest.approx(-4.0, abs=0.01) and cam["hfov_deg"] == pytest.approx(80.0, abs=0.01)
+    assert cam["k1"] == pytest.approx(-0.05) and cam["k2"] == cam["p1"] == 0.0
     assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
     # the twin is a scene like any other
     p = _cli("generate", "--scene", str(d / "twin.toml"), "--people", "1", "--minutes", "0.1", "--seed", "1",

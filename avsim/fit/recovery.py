@@ -17,7 +17,7 @@ TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m
               "LIDAR yaw (deg)": 1.0, "noise level (dB SPL)": 2.0, "mains (Hz)": 0.0,
               "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10,
               "cadence (steps/s, share)": 0.05, "footstep level at 1 m (dB SPL)": 3.0, "SNR (dB)": 3.0,
-              "footwear on floor": 0.0}
+              "footwear on floor": 0.0, "camera pitch (deg)": 0.1, "camera field of view (deg)": 0.1}
 
 
 def truth(sim_session) -> dict:
@@ -38,6 +38,7 @@ def truth(sim_session) -> dict:
     return {"length_x_m": x1 - x0, "width_y_m": y1 - y0, "centre_xy_m": [(x0 + x1) / 2, (y0 + y1) / 2],
             "height_z_m": z1 - z0, "lidar_height_m": float(cfg["lidar"]["height_m"]),
             "lidar_yaw_deg": float(cfg["lidar"]["yaw_deg"]), "noise_level_db_spl": level,
+            "camera_pitch_deg": float(cfg["camera"]["pitch_deg"]), "camera_hfov_deg": float(cfg["camera"]["hfov_deg"]),
             "mains_hz": int(machines[0]["mains_hz"]) if machines else None,
             "gain_db": [float(rel[i]) if i in healthy else None for i in range(len(g))],
             "fault": {"kind": fault["kind"], "mic": fault.get("mic")},
@@ -105,6 +106,10 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
         row("room height (m)", room["height_z_m"], tr["height_z_m"])
         row("LIDAR height (m)", room["floor_below_lidar_m"], tr["lidar_height_m"])
         row("LIDAR yaw (deg)", room["yaw_deg"], tr["lidar_yaw_deg"])
+    if "camera_pitch_deg" in tf:
+        row("camera pitch (deg)", round(tf["camera_pitch_deg"], 3), tr["camera_pitch_deg"])
+    if session_fit.get("lens"):
+        row("camera field of view (deg)", round(session_fit["lens"]["hfov_deg"], 3), tr["camera_hfov_deg"])
     if au:
         row("noise level (dB SPL)", au.get("fitted_noise_level_db_spl", au["noise_level_db_spl"]),
             tr["noise_level_db_spl"])

@@ -86,6 +86,11 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     else:
         out["notes"].append("camera: lighting not fitted (no frames)")
     out["tf"] = _tf(meta)
+    lens = _lens(meta)
+    if lens is not None:
+        out["lens"] = lens
+    else:
+        out["notes"].append("camera: no CameraInfo (K) in the session meta: field of view and lens not fitted")
     return out
 
 
@@ -127,7 +132,27 @@ def _tf(meta: dict) -> dict:
         out["camera_z_m"] = float(C[2, 3])
         fwd = C[:3, 2]  # the optical axis (OpenCV z)
         out["camera_yaw_deg"] = float(np.degrees(math.atan2(fwd[1], fwd[0])))
+        up = L[:3, :3].T @ fwd  # its elevation above the LIDAR's horizontal plane (the fitted floor's)
+        out["camera_pitch_deg"] = float(np.degrees(math.asin(np.clip(up[2], -1.0, 1.0))))
     return out
+
+
+#: CameraInfo's Brown–Conrady coefficients, as the simulator's camera names them.
+LENS_TERMS = ("k1", "k2", "p1", "p2", "k3")
+
+
+def _lens(meta: dict) -> dict | None:
+    """The camera's horizontal field of view (from CameraInfo's K and width) and its distortion terms."""
+    cam = meta.get("camera") or {}
+    if cam.get("K") is None or not cam.get("width"):
+        return None
+    fx = float(np.asarray(cam["K"], float)[0, 0])
+    if not fx > 0:
+        return None
+    dist = cam.get("distortion") or {}
+    return {"hfov_deg": float(np.degrees(2 * math.atan(float(cam["width"]) / (2 * fx)))),
+            "width_px": int(cam["width"]), "height_px": int(cam.get("height") or 0),
+            **{k: float(dist.get(k) or 0.0) for k in LENS_TERMS}}
 
 
 def _median(values) -> float | None:
@@ -178,6 +203,7 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     half-width}, "not_fitted": [text]}."""
     fit = _Fitted()
     _combine_geometry(fit, sessions)
+    _combine_lens(fit, sessions)
     _combine_audio(fit, sessions)
     _combine_people(fit, sessions)
     _combine_reverb(fit, t30)
@@ -251,6 +277,30 @@ def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
             rel = (tf[f"{sec}_yaw_deg"] - tf["lidar_yaw_deg"] + 180) % 360 - 180
             put(sec, "yaw_deg", round(yaw + rel, 2), "the LIDAR's fitted yaw + the TF turn from the LIDAR",
                 _spread([r["yaw_deg"] for r in rooms], "deg"))
+    if "camera_pitch_deg" in tf:
+        put("camera", "pitch_deg", round(tf["camera_pitch_deg"], 2),
+            "the TF: the optical axis' elevation above the LIDAR's horizontal plane", _spread([], "deg"))
+
+
+def _combine_lens(fit: _Fitted, sessions: list[dict]) -> None:
+    """The camera's field of view and lens distortion from CameraInfo (the first session that has it)."""
+    lens = next((s["lens"] for s in sessions if s.get("lens")), None)
+    if lens is None:
+        fit.missing.append("camera.hfov_deg, camera.k1 ... k3: no session had a CameraInfo")
+        return
+    import dataclasses
+
+    from avsim.config.camera import CameraConfig
+
+    allowed = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(CameraConfig)}
+    src = f"CameraInfo ({lens['width_px']} x {lens['height_px']} px)"
+    for k, v, how in (("hfov_deg", round(lens["hfov_deg"], 3), "2 atan(width / 2 fx)"),
+                      *((k, lens[k], f"D, the Brown–Conrady {k}") for k in LENS_TERMS)):
+        lo, hi = allowed[k]
+        if lo <= v <= hi:
+            fit.put("camera", k, v, f"{src}: {how}")
+        else:
+            fit.missing.append(f"camera.{k}: {src} gives {v:g}, outside the simulator's {lo:g} … {hi:g}")
 
 
 def _combine_audio(fit: _Fitted, sessions: list[dict]) -> None:
