@@ -148,6 +148,22 @@ def test_value_of_sim_verdict_follows_the_significance_rule(tmp_path):
     assert value_of_sim_report.verdict(res).startswith("No verdict")
 
 
+def test_twin_section_compares_the_twin_with_each_pretraining_and_says_what_was_fitted(tmp_path):
+    _save_runs(tmp_path, {"twin+target": 0.7, "rand+target": 0.2, "lab+target": 0.7, "target": 0.2}, "{run}-s{i}", 1)
+    res = _fake([0.30, 0.34], [0.10, 0.12])
+    res["runs"]["twin+target"] = res["runs"]["rand+target"]
+    res["twin_fit"] = {"scene": {"room": {"length_x_m": 7.5}, "camera": {"pitch_deg": -5.0}},
+                       "not_fitted": ["room.band_absorption: no T30"]}
+    res["twin_comparison"] = {f"{a} vs {b}": value_of_sim_report.compare_runs(tmp_path, a, b, [0, 1], n_boot=200)
+                              for a, b in value_of_sim.TWIN_PAIRS}
+    text = value_of_sim_report.report(res)
+    lines = {line.split(" | ")[0]: line for line in text.splitlines() if " vs " in line and line.startswith("|")}
+    assert "→ holds" in lines["| twin+target vs rand+target"].split(" | ")[1]   # AP@avg: 0.7 against 0.2
+    assert "→ not shown" in lines["| twin+target vs lab+target"].split(" | ")[1]  # the same hit rate
+    assert "- `room`: length_x_m = 7.5" in text and "- room.band_absorption: no T30" in text
+    assert "| (d) fitted twin sim → fine-tune on target |" in text
+
+
 def test_report_tables_hold_every_run_and_condition():
     text = value_of_sim_report.report(_fake([0.30, 0.34], [0.10, 0.12]))
     row = next(line for line in text.splitlines() if line.startswith("| (c)"))

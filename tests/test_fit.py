@@ -190,6 +190,8 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
         assert rows[q]["ok"], rows[q]
     # the teacher's path speed: within 15 % of the pelvis's here (the goal, 10 %, is missed on some sessions)
     assert rows["walking speed (m/s, share)"]["error"] < 0.15
+    # the simulator's own gait numbers, through the calibration walker: cruise speed and height
+    assert rows["cruise speed (m/s, share)"]["error"] < 0.15 and rows["walker height (m)"]["ok"], rows
     assert rows["LIDAR height (m)"]["ok"] is None  # the lab's floor is out of the LIDAR's view: not claimed
     scene = tomllib.loads((d / "twin.toml").read_text())
     assert scene["extends"] == "pedaware-lab"
@@ -199,6 +201,13 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     lo, hi = scene["walkers"]["level_range_db"]  # the heels' true level within 3 dB of the twin's range
     heel = rows["footstep level at 1 m (dB SPL)"]["truth"]
     assert lo - 3 < heel < hi + 3 and hi - lo > 3.9
+    walker = avsim.open(d / "sim").sessions[0].meta["walkers"][0]
+    lo, hi = scene["walkers"]["speed_range_mps"]
+    assert lo * 0.9 < walker["speed_mps"] < hi * 1.1 and hi - lo >= 0.099
+    lo, hi = scene["walkers"]["height_range_m"]
+    assert lo - 0.05 < walker["height_m"] < hi + 0.05
+    lo, hi = scene["walkers"]["step_length_factor_range"]
+    assert 0.9 * lo < walker["step_length_m"] / walker["height_m"] < 1.1 * hi
     assert scene["lidar"]["yaw_deg"] == pytest.approx(4.0, abs=0.5)
     # the camera from the bag's TF and CameraInfo: its tilt, its field of view and its lens
     cam = scene["camera"]

@@ -9,11 +9,17 @@ the others' share.
 This is the walkers' *path* speed as a rig sees it, turns and starts included, and the teacher's centre
 sits on the visible side of a walker (nearer the rig): on simulated sessions it reads 5–13 % below the
 pelvis's path speed by the same rule, and both are 10–25 % below the simulator's nominal
-``walkers.speed_range_mps`` (the cruise speed). So the fit reports it and does not yet write the
-speed range.
+``walkers.speed_range_mps`` (the cruise speed). The teacher's box height is likewise not the walker's
+height. So :func:`gait_calibration` walks one walker of a known cruise speed, height and step length
+through a short simulated session of the twin so far and reads it the same way (the teacher's path speed
+and box height, the heels' cadence): the ratios turn the recording's readings into the simulator's
+numbers (:func:`avsim.fit.twin.combine`).
 """
 
 from __future__ import annotations
+
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +27,10 @@ GATE_M = 1.0
 #: Faster is walking; slower is standing, starting or stopping (the teacher's centre jitters by ~0.1 m).
 MOVING_MPS = 0.5
 BASELINE = 2
+#: A track's own speed and height need this many walking links (about 2 s of walking at 10 Hz samples).
+TRACK_LINKS = 8
+GAIT_MINUTES = 1.0
+GAIT_SEED = 0
 #: A frame whose mean 8-bit level is below this is dark (simulated dark frames average ≈ 2, lit ≈ 60-120).
 DARK_LEVEL = 20.0
 
@@ -61,15 +71,55 @@ def walking(speeds: np.ndarray) -> dict:
 
 
 def fit_people(teacher_cols: dict) -> dict:
-    """Walking from the teacher's columns (teacher.csv or :func:`avsim.teacher.label_session`)."""
+    """Walking from the teacher's columns (teacher.csv or :func:`avsim.teacher.label_session`); per track with
+    at least :data:`TRACK_LINKS` walking links, its median walking speed and box height (one person each)."""
     det = np.asarray(teacher_cols["det"], int) >= 0
     t = np.asarray(teacher_cols["t_center_s"], float)[det]
     xy = np.stack([np.asarray(teacher_cols["x"], float), np.asarray(teacher_cols["y"], float)], 1)[det]
     h = np.asarray(teacher_cols["h"], float)[det]
     out = walking(link_speeds(t, xy))
+    speeds, heights = [], []
+    for tr in tracks(t, xy) if len(t) else []:
+        s = link_speeds(t[tr], xy[tr])
+        if np.sum(s > MOVING_MPS) >= TRACK_LINKS:
+            speeds.append(float(np.median(s[s > MOVING_MPS])))
+            heights.append(float(np.median(h[tr])))
     out.update(detections=int(det.sum()), samples=int(len(np.unique(np.asarray(teacher_cols["sample"])))),
-               box_height_m=float(np.median(h)) if len(h) else None)
+               box_height_m=float(np.median(h)) if len(h) else None, track_speeds_mps=speeds,
+               track_heights_m=heights)
     return out
+
+
+def heel_cadence(footsteps: dict) -> float | None:
+    """One over the median interval between consecutive heel strikes (of either foot) up to 1 s apart, from
+    footsteps.csv's columns."""
+    if not footsteps:
+        return None
+    t = np.sort(np.asarray(footsteps["t_s"], float)[np.asarray(footsteps["kind"]).astype(str) == "heel"])
+    d = np.diff(t)
+    d = d[d <= 1.0]
+    return float(1 / np.median(d)) if len(d) else None
+
+
+def gait_calibration(spec, speed_mps: float, height_m: float, step_factor: float,
+                     minutes: float = GAIT_MINUTES) -> dict:
+    """{"speed_mps": the teacher's path speed, "height_m": its box height, "cadence_sps": the heels'
+    cadence} of one walker at exactly ``speed_mps`` (cruise), ``height_m`` and ``step_factor`` (step length
+    / height) in a simulated LIDAR-only session of the twin so far (``spec``), labelled by the teacher."""
+    import avsim
+    from avsim.teacher import label_session
+
+    one = lambda v: [float(v), float(v)]  # a range that draws exactly v
+    with tempfile.TemporaryDirectory(prefix="avsim-fit-") as tmp:
+        avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=minutes, seed=GAIT_SEED, scene=spec,
+                               values={"camera.enabled": False, "audio.enabled": False, "samples.sensors": "samples",
+                                       "walkers.speed_range_mps": one(speed_mps), "walkers.height_range_m": one(height_m),
+                                       "walkers.step_length_factor_range": one(step_factor)})
+        s = avsim.open(Path(tmp) / "d").sessions[0]
+        cols, _ = label_session(s)
+        p = fit_people(cols)
+        return {"speed_mps": p["walking_speed_mps"], "height_m": p["box_height_m"],
+                "cadence_sps": heel_cadence(s.footsteps)}
 
 
 def fit_lighting(session, frames: int = 24) -> dict:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .people import link_speeds, walking
+from .people import heel_cadence, link_speeds, walking
 from .steps import footstep_truth, quiet_level
 
 #: (quantity, tolerance, unit): the issue's recovery goals.
@@ -17,7 +17,8 @@ TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m
               "LIDAR yaw (deg)": 1.0, "noise level (dB SPL)": 2.0, "mains (Hz)": 0.0,
               "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10,
               "cadence (steps/s, share)": 0.05, "footstep level at 1 m (dB SPL)": 3.0, "SNR (dB)": 3.0,
-              "footwear on floor": 0.0, "camera pitch (deg)": 0.1, "camera field of view (deg)": 0.1}
+              "footwear on floor": 0.0, "camera pitch (deg)": 0.1, "camera field of view (deg)": 0.1,
+              "cruise speed (m/s, share)": 0.10, "walker height (m)": 0.05}
 
 
 def truth(sim_session) -> dict:
@@ -42,10 +43,17 @@ def truth(sim_session) -> dict:
             "mains_hz": int(machines[0]["mains_hz"]) if machines else None,
             "gain_db": [float(rel[i]) if i in healthy else None for i in range(len(g))],
             "fault": {"kind": fault["kind"], "mic": fault.get("mic")},
-            "walking_speed_mps": _pelvis_speed(sim_session), "cadence_sps": _cadence(sim_session),
+            "walking_speed_mps": _pelvis_speed(sim_session),
+            "cruise_mps": _walkers_median(m, "speed_mps"), "height_m": _walkers_median(m, "height_m"), "cadence_sps": heel_cadence(sim_session.footsteps),
             "lighting": cfg["camera"]["lighting"], **_footsteps(sim_session),
             "preset": " ".join(sorted({str(w.get("footwear")) for w in m.get("walkers", [])})) + " on "
                       + str(cfg["room"]["floor_surface"])}
+
+
+def _walkers_median(meta: dict, key: str) -> float | None:
+    """The median of one of the walkers' drawn values (meta.json's ``walkers``)."""
+    v = [float(w[key]) for w in meta.get("walkers", []) if w.get(key) is not None]
+    return float(np.median(v)) if v else None
 
 
 def _footsteps(session) -> dict:
@@ -70,17 +78,6 @@ def _pelvis_speed(session) -> float | None:
         xy = np.stack([np.interp(t, tt, np.asarray(tr[k], float)[sel]) for k in ("pelvis_x", "pelvis_y")], 1)
         speeds.append(link_speeds(t, xy))
     return walking(np.concatenate(speeds))["walking_speed_mps"] if speeds else None
-
-
-def _cadence(session) -> float | None:
-    """One over the median interval between consecutive heel strikes (of either foot) up to 1 s apart."""
-    f = session.footsteps
-    if not f:
-        return None
-    t = np.sort(np.asarray(f["t_s"], float)[np.asarray(f["kind"]).astype(str) == "heel"])
-    d = np.diff(t)
-    d = d[d <= 1.0]
-    return float(1 / np.median(d)) if len(d) else None
 
 
 def compare(session_fit: dict, tr: dict) -> list[dict]:
@@ -136,4 +133,9 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
         share = abs(pe["walking_speed_mps"] / tr["walking_speed_mps"] - 1)
         row("walking speed (m/s, share)", round(pe["walking_speed_mps"], 3), round(tr["walking_speed_mps"], 3),
             err=share)
+    if pe and pe.get("fitted_cruise_mps") is not None and tr["cruise_mps"]:
+        row("cruise speed (m/s, share)", pe["fitted_cruise_mps"], round(tr["cruise_mps"], 3),
+            err=abs(pe["fitted_cruise_mps"] / tr["cruise_mps"] - 1))
+    if pe and pe.get("fitted_height_m") is not None and tr["height_m"]:
+        row("walker height (m)", pe["fitted_height_m"], round(tr["height_m"], 3))
     return rows

@@ -17,6 +17,16 @@ labels. Compared, all AV-PedAware at one setting:
 * references: ``rand`` (the pretrained model as it is) and ``target-exact`` (as (a) but with the
   target's exact labels: what the teacher's label noise costs).
 
+``--twin`` adds the fitted twin (issue: ``avsim fit``): the target's training sessions, as the teacher
+labelled them, are fitted (``avsim fit``: what a rig records, never the simulator's config) into
+``OUT/twin.toml``; a simulated dataset of that twin, as large as the others, pretrains
+
+* (d) ``twin+target`` — pretrained on the fitted twin, fine-tuned on the target with (a)'s budget;
+* (e) ``lab+target`` — pretrained on ``pedaware-lab`` (the model of (b)), fine-tuned likewise;
+* reference: ``twin`` (the twin's pretrained model as it is),
+
+and the report compares (d) with (c) and with (e) on the held-out target, with intervals.
+
 ``--curve`` adds the data-saving curve: (a) and (c) again at each amount of target data (the first
 sessions of target-train, at least ``min_steps`` optimiser steps each), AP@avg with intervals per point,
 a plot (``curve.png``) and the headline "pretraining reaches the target-only model's largest-amount AP with
@@ -200,14 +210,15 @@ def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | 
 def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall", target_train: str = "4x2",
         target_test: str = "2x2", sim: str = "8x2", seeds: list[int] | None = None, sim_epochs: int | None = None,
         target_epochs: int | None = None, workers: int = 1, data_seed: int = 2026,
-        curve: list[float] | None = None, jobs: int = 1, log=print) -> dict:
+        curve: list[float] | None = None, jobs: int = 1, twin: bool = False, log=print) -> dict:
     """Generate, label, train and evaluate everything; write ``out/results.json`` and ``out/report.md``.
 
     ``curve``: target-data minutes (e.g. 0.5, 1, 2, 4, 8) at which (a) and (c) are also trained on the
     first sessions of target-train only (each a whole number of its sessions; at least ``min_steps``
     optimiser steps, so that a small set is not also a short schedule): the data-saving curve.
-    ``jobs``: training runs (each ``avsim train --threads 1``, then its evaluation) at a time; the two
-    simulation runs go first, then every target-side run."""
+    ``jobs``: training runs (each ``avsim train --threads 1``, then its evaluation) at a time; the
+    simulation runs go first, then every target-side run. ``twin``: also fit the target's teacher-labelled
+    training sessions and pretrain on their twin, arms (d) and (e)."""
     if settings not in SETTINGS:
         raise ConfigError(f"--settings: {settings!r} is not one of {', '.join(SETTINGS)}")
     s = SETTINGS[settings]
@@ -232,6 +243,7 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         return r
 
     tt, te, lab, rnd, tcopy = _datasets(out, s, sizes, target_scene, data_seed, workers, timed, log)
+    twin_data = _twin_dataset(out, s, sizes, tt, data_seed, workers, timed, log) if twin else None
     teacher = json.loads((out / "teacher_eval.json").read_text())
     copy_counts = json.loads((out / "teacher_copy.json").read_text())
 
@@ -243,8 +255,11 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
                      "target_epochs": target_epochs, "seeds": seeds, "jobs": jobs, "target_scene": target_scene,
                      "sizes": {k: list(v) for k, v in sizes.items()}, "gen_sets": s["gen"], "data_seed": data_seed,
                      "teacher": teacher, "teacher_copy": copy_counts, "datasets": {}, "runs": {}}
-    for name, path in (("target-train", tt), ("target-test", te), ("sim-lab", lab), ("sim-randomized", rnd)):
+    named = [("target-train", tt), ("target-test", te), ("sim-lab", lab), ("sim-randomized", rnd)]
+    for name, path in named + ([("sim-twin", twin_data)] if twin_data else []):
         results["datasets"][name] = dataset_summary(path)
+    if twin_data:
+        results["twin_fit"] = _fit_summary(out)
 
     def one(run_id, seed, data, epochs, init=None, extra=None):
         ck = timed("train", train, data, runs_dir / f"{run_id}-s{seed}", flags, epochs, seed, init=init,
@@ -257,16 +272,23 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
         return ck
 
     # the simulation runs once (first seed); the target-side runs once per seed, (c) from that one model
-    _lab, pre = concurrently(jobs, [partial(one, "lab", seeds[0], lab, sim_epochs),
-                                    partial(one, "rand", seeds[0], rnd, sim_epochs)])
+    sims = [partial(one, "lab", seeds[0], lab, sim_epochs), partial(one, "rand", seeds[0], rnd, sim_epochs)]
+    if twin_data:
+        sims.append(partial(one, "twin", seeds[0], twin_data, sim_epochs))
+    pre_lab, pre, *pre_twin = concurrently(jobs, sims)
     tasks = []
     for seed in seeds:
         tasks += [partial(one, "rand+target", seed, tcopy, target_epochs, init=pre),
                   partial(one, "target", seed, tcopy, target_epochs),
                   partial(one, "target-exact", seed, tt, target_epochs)]
+        if pre_twin:
+            tasks += [partial(one, "twin+target", seed, tcopy, target_epochs, init=pre_twin[0]),
+                      partial(one, "lab+target", seed, tcopy, target_epochs, init=pre_lab)]
     ids = _curve_tasks(tasks, one, curve_sessions, sizes, s, flags, tcopy, target_epochs, seeds, pre)
     concurrently(jobs, tasks)
     results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
+    if pre_twin:
+        results["twin_comparison"] = {f"{a} vs {b}": compare_runs(evals_dir, a, b, seeds) for a, b in TWIN_PAIRS}
     if ids:
         results["curve"] = curve_results(evals_dir, ids, seeds)
         plot_curve(results["curve"], out / "curve.png")
@@ -298,6 +320,26 @@ def _datasets(out: Path, s: Setting, sizes: dict, target_scene: str, data_seed: 
     if not (tcopy / TEACHER_COPY_MARKER).is_file():
         write_text(out / "teacher_copy.json", json.dumps(teacher_copy(tt, tcopy)) + "\n")
     return tt, te, lab, rnd, tcopy
+
+
+#: The twin's comparisons on the held-out target: (d) against (c), (d) against (e), (d) against (a).
+TWIN_PAIRS = (("twin+target", "rand+target"), ("twin+target", "lab+target"), ("twin+target", "target"))
+
+
+def _twin_dataset(out: Path, s: Setting, sizes: dict, tt: Path, data_seed: int, workers: int, timed, log) -> Path:
+    """``avsim fit`` of target-train (its teacher.csv, as :func:`_datasets` labelled it) into ``twin.toml``
+    (report in ``fit-report/``), then the twin's simulated dataset, as large as the other two (LIDAR off)."""
+    scene = out / "twin.toml"
+    if not scene.is_file():
+        timed("fit", avsim, "fit", tt, "--out", scene, "--report", out / "fit-report", "--quiet", log=log)
+    return timed("generate", generate, out / "data" / "sim-twin", str(scene), sizes["sim"], data_seed + 5,
+                 s["gen"] + ["lidar.enabled=false"], workers=workers, log=log)
+
+
+def _fit_summary(out: Path) -> dict:
+    """What the fit wrote (section → field → value) and what it could not fit, from its report's JSON."""
+    fit = json.loads((out / "fit-report" / "fit.json").read_text())
+    return {"scene": fit["scene"], "not_fitted": fit["not_fitted"]}
 
 
 def _curve_tasks(tasks: list, one, curve_sessions: dict, sizes: dict, s: Setting, flags: list, tcopy: Path,
@@ -384,6 +426,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--curve", default=None, metavar="MINUTES",
                     help="target-data minutes of the data-saving curve, e.g. 0.5,1,2,4,8 (with --target-train "
                          "16x0.5); each point trains (a) and (c) on that many minutes")
+    ap.add_argument("--twin", action="store_true",
+                    help="also fit the target's teacher-labelled training sessions (avsim fit) and pretrain on "
+                         "the fitted twin: arms (d) twin+target and (e) lab+target")
     ap.add_argument("--report", default=None, help="also copy report.md here")
     args = ap.parse_args(argv)
     try:
@@ -395,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
                   target_test=args.target_test, sim=args.sim, seeds=parse_seeds(args.seeds),
                   sim_epochs=args.sim_epochs, target_epochs=args.target_epochs, workers=args.workers,
                   data_seed=args.data_seed, curve=parse_minutes(args.curve) if args.curve else None,
-                  jobs=args.jobs)
+                  jobs=args.jobs, twin=args.twin)
     except ConfigError as exc:
         print(f"value_of_sim: error: {exc}", file=sys.stderr)
         return 2

@@ -15,7 +15,10 @@ RUNS = {"target": ("(a) target alone", "target sessions, teacher labels"),
         "lab": ("(b) pedaware-lab sim alone", "simulated lab, exact labels"),
         "rand+target": ("(c) randomized sim → fine-tune on target", "pretrained on `rand`, then (a)'s data and epochs"),
         "rand": ("ref: randomized sim alone", "the pretrained model of (c), not fine-tuned"),
-        "target-exact": ("ref: target alone, exact labels", "as (a) with the simulator's labels (oracle)")}
+        "target-exact": ("ref: target alone, exact labels", "as (a) with the simulator's labels (oracle)"),
+        "twin+target": ("(d) fitted twin sim → fine-tune on target", "pretrained on `twin`, then (a)'s data and epochs"),
+        "lab+target": ("(e) pedaware-lab sim → fine-tune on target", "the model of (b), then (a)'s data and epochs"),
+        "twin": ("ref: fitted twin sim alone", "the pretrained model of (d), not fine-tuned")}
 CONDITIONS = (("light", "all (light)"), ("light in view", "in view"), ("light out of view", "out of view"),
               ("dark", "dark"))
 
@@ -185,7 +188,7 @@ def report(res: dict) -> str:
           f"(and the fine-tune) {res['target_epochs']} epochs; the simulation runs use seed {res['seeds'][0]}, the "
           f"target-side runs (a), (c) and the oracle each seed of {res['seeds']}.",
           f"Generation: `--set {' --set '.join(res['gen_sets'])}` (sim and target-test: LIDAR off); data seed "
-          f"{res['data_seed']} (+1 target-train, +2 target-test, +3 lab, +4 randomized).",
+          f"{res['data_seed']} (+1 target-train, +2 target-test, +3 lab, +4 randomized, +5 twin).",
           f"Dark: {res.get('dark_source', '–')}.", "", "## Datasets", "",
           "| dataset | sessions | minutes | kept train | kept val | in view | RT60 s |", "|---|---|---|---|---|---|---|"]
     for name, d in res["datasets"].items():
@@ -221,6 +224,8 @@ def report(res: dict) -> str:
     L += ["", "AP: precision–recall AP over predictions ranked by the score head, 3D rotated-box IoU; mean AP over "
           "IoU 0.20 … 0.50 step 0.05; Dx, Dy: mean absolute centre error (m), LIDAR frame.", "",
           "## Verdict", "", verdict(res), "", verdict(res, key="AP@0.30"), ""]
+    if res.get("twin_comparison"):
+        L += twin_section(res)
     curve = res.get("curve")
     if curve:
         L += ["## How much target data pretraining saves", "", curve_headline(curve), "",
@@ -246,6 +251,28 @@ def report(res: dict) -> str:
         L += ["## Wall time", "", " · ".join(f"{k} {v / 60:.1f} min" for k, v in res["timings_s"].items())
               + f" (train and eval summed over the runs, {res.get('jobs', 1)} at a time; total: wall)", ""]
     return "\n".join(L)
+
+
+def twin_section(res: dict) -> list[str]:
+    """The fitted twin: what the fit set, and (d) against (c), (e) and (a) with intervals."""
+    L = ["## The fitted twin as the pretraining scene", "",
+         "`avsim fit` of target-train (the teacher's labels; the simulator's config is never read) wrote "
+         "`twin.toml`, which extends `pedaware-lab` with:", ""]
+    for section, fields in res["twin_fit"]["scene"].items():
+        L.append(f"- `{section}`: " + ", ".join(f"{k} = {v}" for k, v in fields.items()))
+    L += ["", "Not fitted (the lab's values stand):", ""] + [f"- {m}" for m in res["twin_fit"]["not_fitted"]]
+    L += ["", "Held-out target, light samples; difference of means over seeds [95 % interval over seeds and 10 s "
+          "sample clusters]:", "", "| comparison | AP@avg points | AP@0.30 points | Dx m | Dy m |", "|---|---|---|---|---|"]
+    for name, comp in res["twin_comparison"].items():
+        def cell(k, comp=comp):
+            c = comp[k]
+            scale = 100 if k.startswith("AP") else 1
+            return f"{scale * c['diff']:+.2f} [{scale * c['lo']:+.2f}, {scale * c['hi']:+.2f}] → {c['verdict']}"
+
+        L.append(f"| {name} | " + " | ".join(cell(k) for k in ("AP@avg", "AP@0.30", "Dx", "Dy")) + " |")
+    L += ["", "Dx, Dy: the difference of the mean centre errors, metres (negative: the first is closer). \"holds\": "
+          "the interval excludes zero in the first run's favour; \"contradicted\": in the second's.", ""]
+    return L
 
 
 def _ms(per_seed: dict, cond: str, key: str):
