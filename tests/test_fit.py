@@ -154,9 +154,10 @@ def test_walking_speed_from_linked_detections():
 @pytest.fixture(scope="module")
 def hidden_room(tmp_path_factory):
     """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2, the camera
-    tilted down 4° with a 80° barrel lens), 30 s, exported without the simulator's meta topic and ingested."""
+    tilted down 4° with a 80° barrel lens, exposed 15 ms), 30 s, exported without the simulator's meta topic and ingested."""
     d = tmp_path_factory.mktemp("fit")
     sets = ["camera.width_px=160", "camera.height_px=90", "camera.pitch_deg=-4", "camera.hfov_deg=80",
+            "camera.normal_exposure_ms=15",
             "camera.k1=-0.05", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
             "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
     p = _cli("generate", "--people", "1", "--minutes", "0.5", "--seed", "9", "--out", str(d / "sim"), "--quiet",
@@ -213,6 +214,8 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     cam = scene["camera"]
     assert cam["pitch_deg"] == pytest.approx(-4.0, abs=0.01) and cam["hfov_deg"] == pytest.approx(80.0, abs=0.01)
     assert cam["k1"] == pytest.approx(-0.05) and cam["k2"] == cam["p1"] == 0.0
+    # the exposure at which the twin's frames are as bright as the recording's (the lab's look, 15 ms)
+    assert cam["normal_exposure_ms"] == pytest.approx(15.0, rel=0.08)
     assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
     # the twin is a scene like any other
     p = _cli("generate", "--scene", str(d / "twin.toml"), "--people", "1", "--minutes", "0.1", "--seed", "1",

@@ -209,6 +209,7 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     _combine_reverb(fit, t30)
     _combine_presets(fit, sessions)
     _combine_levels(fit, sessions)
+    _combine_exposure(fit, sessions)
     return {"sessions": len(sessions), "scene": fit.scene, "evidence": fit.why, "spread": fit.unc,
             "not_fitted": fit.missing}
 
@@ -454,6 +455,34 @@ def _combine_people(fit: _Fitted, sessions: list[dict]) -> None:
     if lights:
         fit.put("camera", "lighting", lights[0] if len(set(lights)) == 1 else "random",
                 f"frame brightness: {lights.count('normal')} lit, {lights.count('dark')} dark session(s)")
+
+
+def _combine_exposure(fit: _Fitted, sessions: list[dict]) -> None:
+    """``camera.normal_exposure_ms`` (lit sessions) and ``dark_exposure_ms`` (dark ones) at which the twin's
+    frames are as bright as the recording's on average: the sensor is linear below saturation, so the
+    exposure scales by the ratio of the levels, and once more where the first step saturated.
+    Everything else about the look (the walls' colours and texture, the lamps, the noise) stays the base's."""
+    from avsim.config import load_scene
+
+    from .people import frame_level
+
+    base = load_scene(BASE_PRESET).draw(fixed("fit.base")).camera
+    for lighting, field in (("normal", "normal_exposure_ms"), ("dark", "dark_exposure_ms")):
+        levels = [s["camera"]["mean_level"] for s in sessions if s.get("camera", {}).get("lighting") == lighting]
+        if not levels:
+            continue
+        goal = float(np.median(levels))
+        exposure, lo, hi = float(getattr(base, field)), 0.05, 100.0
+        for attempt in range(3):
+            got = frame_level(_twin_so_far(fit), {"camera.lighting": lighting, f"camera.{field}": exposure})
+            if not got > 0 or abs(got / goal - 1) <= 0.03 or attempt == 2:
+                break
+            exposure = float(np.clip(exposure * goal / got, lo, hi))
+        if not got > 0:
+            fit.missing.append(f"camera.{field}: the twin's {lighting} frames are black at any exposure")
+            continue
+        fit.put("camera", field, round(exposure, 3), f"{lighting} frames' mean level {goal:.1f} (median of "
+                f"{len(levels)} session(s)); the twin's frames {got:.1f} at this exposure")
 
 
 #: A walker's value drawn uniformly from [a, b] has standard deviation (b - a) / sqrt(12): the half-width
