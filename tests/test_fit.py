@@ -210,6 +210,7 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     lo, hi = scene["walkers"]["step_length_factor_range"]
     assert 0.9 * lo < walker["step_length_m"] / walker["height_m"] < 1.1 * hi
     assert scene["lidar"]["yaw_deg"] == pytest.approx(4.0, abs=0.5)
+    assert scene["occluders"]["placed"] == []  # an empty lab: no furniture, and the rig is not one
     # the camera from the bag's TF and CameraInfo: its tilt, its field of view and its lens
     cam = scene["camera"]
     assert cam["pitch_deg"] == pytest.approx(-4.0, abs=0.01) and cam["hfov_deg"] == pytest.approx(80.0, abs=0.01)
@@ -344,3 +345,40 @@ def test_track_positions_between_detections_only():
     np.testing.assert_allclose(got[0], [0.5, 0.0])
     np.testing.assert_allclose(got[1:3], [[1.5, 0.0], [1.75, 0.0]])  # from 0.5 s (1 m) to 1.5 s (2 m)
     assert np.isnan(got[3]).all() and np.isnan(got[4]).all()            # a 1.5 s gap; before the first
+
+
+def test_furniture_from_the_lidar_empty_room_becomes_the_twin_s_placed_boxes(tmp_path):
+    """Three pieces of furniture 2.4 m from the rig (the LIDAR sees their tops): each found as a box of its
+    footprint, yaw and height, written to the twin as ``occluders.placed`` that a scene loads."""
+    import avsim
+    from avsim.config import load_scene
+    from avsim.config.occluders import Occluder
+    from avsim.fit.recovery import compare, truth
+    from avsim.fit.twin import fit_dataset, scene_toml
+
+    placed = [{"kind": "cabinet", "x_m": 2.0, "y_m": 1.3, "yaw_deg": 20.0, "length_m": 0.6, "width_m": 0.4,
+               "height_m": 1.2},
+              {"kind": "box", "x_m": -2.0, "y_m": -1.3, "yaw_deg": 0.0, "length_m": 0.5, "width_m": 0.4, "height_m": 0.8},
+              {"kind": "table", "x_m": -2.0, "y_m": 1.3, "yaw_deg": 90.0, "length_m": 0.8, "width_m": 0.5,
+               "height_m": 0.75}]
+    avsim.generate_dataset(tmp_path / "d", people=1, minutes=0.1, seed=4,
+                           values={"camera.enabled": False, "audio.enabled": False, "occluders.placed": placed,
+                                   "room.length_x_m": 6.5, "room.width_y_m": 5.0})
+    fit = fit_dataset(tmp_path / "d", run_teacher=False)
+    found = fit["per_session"][0]["furniture"]
+    assert len(found) == 3
+    for want in placed:
+        got = min(found, key=lambda f: np.hypot(f["x_m"] - want["x_m"], f["y_m"] - want["y_m"]))
+        assert np.hypot(got["x_m"] - want["x_m"], got["y_m"] - want["y_m"]) < 0.05, (got, want)
+        assert got["length_m"] == pytest.approx(want["length_m"], abs=0.05)
+        assert got["width_m"] == pytest.approx(want["width_m"], abs=0.05)
+        assert got["height_m"] == pytest.approx(want["height_m"], abs=0.03) and got["top_seen"]
+        assert abs((got["yaw_deg"] - want["yaw_deg"] + 90) % 180 - 90) < 2.0
+    rows = {r["quantity"]: r for r in compare(fit["per_session"][0], truth(avsim.open(tmp_path / "d").sessions[0]))}
+    for q in ("furniture (objects missed or extra)", "furniture centre, worst (m)",
+              "furniture height, worst top seen (m)"):
+        assert rows[q]["ok"], rows[q]
+    (tmp_path / "twin.toml").write_text(scene_toml(fit, "twin", "test"))
+    occ = load_scene(str(tmp_path / "twin.toml")).draw(np.random.default_rng(0)).occluders
+    assert occ.count == 0 and len(occ.placed) == 3 and all(isinstance(o, Occluder) and o.kind == "box"
+                                                            for o in occ.placed)

@@ -18,7 +18,8 @@ TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m
               "mic gain, worst mic (dB)": 1.0, "faulty mic": 0.0, "walking speed (m/s, share)": 0.10,
               "cadence (steps/s, share)": 0.05, "footstep level at 1 m (dB SPL)": 3.0, "SNR (dB)": 3.0,
               "footwear on floor": 0.0, "camera pitch (deg)": 0.1, "camera field of view (deg)": 0.1,
-              "cruise speed (m/s, share)": 0.10, "walker height (m)": 0.05}
+              "cruise speed (m/s, share)": 0.10, "walker height (m)": 0.05, "furniture (objects missed or extra)": 0,
+              "furniture centre, worst (m)": 0.10, "furniture height, worst top seen (m)": 0.05}
 
 
 def truth(sim_session) -> dict:
@@ -26,28 +27,43 @@ def truth(sim_session) -> dict:
     m = sim_session.meta
     cfg = m["config"]
     (x0, y0, z0), (x1, y1, z1) = m["room"]["bounds_m"]
-    a = m["audio"]
+    return {"length_x_m": x1 - x0, "width_y_m": y1 - y0, "centre_xy_m": [(x0 + x1) / 2, (y0 + y1) / 2],
+            "height_z_m": z1 - z0, "lidar_height_m": float(cfg["lidar"]["height_m"]),
+            "lidar_yaw_deg": float(cfg["lidar"]["yaw_deg"]), "furniture": _furniture(cfg),
+            "camera_pitch_deg": float(cfg["camera"]["pitch_deg"]), "camera_hfov_deg": float(cfg["camera"]["hfov_deg"]),
+            **_audio(m.get("audio")), "walking_speed_mps": _pelvis_speed(sim_session),
+            "cruise_mps": _walkers_median(m, "speed_mps"), "height_m": _walkers_median(m, "height_m"),
+            "cadence_sps": heel_cadence(sim_session.footsteps), "lighting": cfg["camera"]["lighting"],
+            **_footsteps(sim_session),
+            "preset": " ".join(sorted({str(w.get("footwear")) for w in m.get("walkers", [])})) + " on "
+                      + str(cfg["room"]["floor_surface"])}
+
+
+def _audio(a: dict | None) -> dict:
+    """The quiet level, the hum, the mics' relative gains and the fault of meta.json's ``audio`` (None: no audio)."""
+    if not a:
+        return {"noise_level_db_spl": None, "mains_hz": None, "gain_db": [], "fault": {"kind": "none"}}
     noise = a.get("noise", {})
     amb = noise.get("ambient_level_db_spl")
     self_db = noise.get("self_noise_db_spl")
-    level = quiet_level(amb, self_db) if amb is not None and self_db is not None else None
     g = np.asarray(a["mic_errors"]["gain_db"], float)
     fault = a.get("mic_fault", {"kind": "none"})
     healthy = [i for i in range(len(g)) if not (fault["kind"] != "none" and i == fault.get("mic"))]
     rel = g - g[healthy].mean()
     machines = noise.get("machines") or []
-    return {"length_x_m": x1 - x0, "width_y_m": y1 - y0, "centre_xy_m": [(x0 + x1) / 2, (y0 + y1) / 2],
-            "height_z_m": z1 - z0, "lidar_height_m": float(cfg["lidar"]["height_m"]),
-            "lidar_yaw_deg": float(cfg["lidar"]["yaw_deg"]), "noise_level_db_spl": level,
-            "camera_pitch_deg": float(cfg["camera"]["pitch_deg"]), "camera_hfov_deg": float(cfg["camera"]["hfov_deg"]),
+    return {"noise_level_db_spl": quiet_level(amb, self_db) if amb is not None and self_db is not None else None,
             "mains_hz": int(machines[0]["mains_hz"]) if machines else None,
             "gain_db": [float(rel[i]) if i in healthy else None for i in range(len(g))],
-            "fault": {"kind": fault["kind"], "mic": fault.get("mic")},
-            "walking_speed_mps": _pelvis_speed(sim_session),
-            "cruise_mps": _walkers_median(m, "speed_mps"), "height_m": _walkers_median(m, "height_m"), "cadence_sps": heel_cadence(sim_session.footsteps),
-            "lighting": cfg["camera"]["lighting"], **_footsteps(sim_session),
-            "preset": " ".join(sorted({str(w.get("footwear")) for w in m.get("walkers", [])})) + " on "
-                      + str(cfg["room"]["floor_surface"])}
+            "fault": {"kind": fault["kind"], "mic": fault.get("mic")}}
+
+
+def _furniture(cfg: dict) -> list:
+    """Every occluder of the session (placed and drawn) as an :class:`avsim.config.occluders.Occluder`."""
+    from avsim.config.occluders import Occluder
+
+    occ = cfg.get("occluders") or {}
+    return [Occluder(**{**o, "rgb": tuple(o.get("rgb", (0.5, 0.4, 0.3)))})
+            for o in list(occ.get("placed") or []) + list(occ.get("drawn") or [])]
 
 
 def _walkers_median(meta: dict, key: str) -> float | None:
@@ -58,7 +74,7 @@ def _walkers_median(meta: dict, key: str) -> float | None:
 
 def _footsteps(session) -> dict:
     """The heels' level at 1 m and the SNR as the simulator defines them (:func:`avsim.fit.steps.footstep_truth`)."""
-    if not session.footsteps:
+    if not session.footsteps or "audio" not in session.meta:
         return {"footstep_level_db": None, "snr_db": None}
     t = footstep_truth(session.footsteps)
     return {"footstep_level_db": t["level_db"], "snr_db": t["snr_db"]}
@@ -103,6 +119,8 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
         row("room height (m)", room["height_z_m"], tr["height_z_m"])
         row("LIDAR height (m)", room["floor_below_lidar_m"], tr["lidar_height_m"])
         row("LIDAR yaw (deg)", room["yaw_deg"], tr["lidar_yaw_deg"])
+    if room and "furniture" in session_fit:
+        _furniture_rows(row, session_fit["furniture"], tr["furniture"], tf.get("lidar_xy_m", [0.0, 0.0]))
     if "camera_pitch_deg" in tf:
         row("camera pitch (deg)", round(tf["camera_pitch_deg"], 3), tr["camera_pitch_deg"])
     if session_fit.get("lens"):
@@ -139,3 +157,27 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
     if pe and pe.get("fitted_height_m") is not None and tr["height_m"]:
         row("walker height (m)", pe["fitted_height_m"], round(tr["height_m"], 3))
     return rows
+
+
+def _furniture_rows(row, found: list[dict], true: list, lidar_xy) -> None:
+    """Each true occluder matched to the nearest found object whose centre lies within 0.3 m of its footprint:
+    the count of the unmatched on either side, the worst centre error, the worst height error where the
+    object's top was in the beams."""
+    left = list(range(len(found)))
+    centre, height = [], []
+    xy = [np.array([f["x_m"] + lidar_xy[0], f["y_m"] + lidar_xy[1]]) for f in found]
+    for occ in true:
+        near = sorted(left, key=lambda i: float(occ.distance(xy[i])))
+        if not near or float(occ.distance(xy[near[0]])) > 0.3:
+            continue
+        i = near[0]
+        left.remove(i)
+        centre.append(float(np.hypot(xy[i][0] - occ.x_m, xy[i][1] - occ.y_m)))
+        if found[i]["top_seen"]:
+            height.append(abs(found[i]["height_m"] - occ.height_m))
+    missed = len(true) - len(centre)
+    row("furniture (objects missed or extra)", len(found), len(true), err=float(missed + len(left)))
+    if centre:
+        row("furniture centre, worst (m)", round(max(centre), 3), 0.0, err=max(centre))
+    if height:
+        row("furniture height, worst top seen (m)", round(max(height), 3), 0.0, err=max(height))

@@ -15,7 +15,7 @@ def _f(v, fmt="{:.3f}") -> str:
 
 
 def room_picture(session_fit: dict, path: Path) -> None:
-    """Top view of the empty room's LIDAR points (room axes) and the fitted walls."""
+    """Top view of the empty room's LIDAR points (room axes), the fitted walls and the furniture found."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,13 +29,19 @@ def room_picture(session_fit: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 5.4), dpi=110)
     ax.scatter(r[:, 0], r[:, 1], s=0.3, c="0.35", label="empty-room returns (median range)")
     ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "r-", lw=1, label="fitted walls")
+    from avsim.config.occluders import Occluder
+
+    for i, f in enumerate(session_fit.get("furniture", [])):
+        c = Occluder("box", f["x_m"], f["y_m"], f["yaw_deg"], f["length_m"], f["width_m"], f["height_m"]).corners()
+        ax.fill(c[:, 0], c[:, 1], fc="orange", ec="darkorange", alpha=0.6, label="furniture (box)" if i == 0 else None)
+        ax.annotate(f"{f['height_m']:.2f} m", (f["x_m"], f["y_m"]), fontsize=7, ha="center")
     ax.plot(0, 0, "b^", ms=8, label="LIDAR")
     ax.set_aspect("equal")
     ax.set_xlabel("room x (m)")
     ax.set_ylabel("room y (m)")
     ax.set_title(f"{session_fit['session']}: {room['length_x_m']:.3f} x {room['width_y_m']:.3f} m, "
                  f"LIDAR yaw {room['yaw_deg']:+.2f} deg")
-    leg = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7, frameon=False)
+    leg = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4, fontsize=7, frameon=False)
     leg.legend_handles[0].set_sizes([12])  # type: ignore[union-attr]  # the scatter's handle
     fig.tight_layout()
     fig.savefig(path)

@@ -23,6 +23,7 @@ from avsim.io.files import read_csv
 
 from ..rng import fixed
 from .audio import fit_audio
+from .furniture import find_furniture, same_furniture
 from .people import fit_lighting, fit_people
 from .room import background_points, fit_room
 
@@ -51,6 +52,10 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
                            "floor_points": room.floor_points, "ceiling_points": room.ceiling_points,
                            "scans_used": room.scans_used}
             out["background_xy"] = pts[::7, :2].tolist()  # for the report's picture only
+            floor = room.floor_m if room.floor_m is not None else float(np.asarray(lid["world_from_lidar"])[2, 3])
+            alt = lid.get("beam_altitude_deg")
+            up = float(np.nanmax(alt)) if isinstance(alt, list) and alt else 22.5
+            out["furniture"] = find_furniture(pts, room, floor, up)
         except ValueError as exc:
             out["notes"].append(f"room: not fitted ({exc})")
     else:
@@ -247,6 +252,7 @@ def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
         put("room", f, round(v, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis",
             _spread([r["centre_from_lidar_m"][k] for r in rooms], "m"))
     _walker_corridor(fit.scene["room"], put, fit.unc)
+    _combine_furniture(fit, sessions, tf)
     yaw = float(np.median([r["yaw_deg"] for r in rooms]))
     put("lidar", "yaw_deg", round(yaw, 2), "LIDAR walls: the turn that lines them up with the room",
         _spread([r["yaw_deg"] for r in rooms], "deg"))
@@ -281,6 +287,31 @@ def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
     if "camera_pitch_deg" in tf:
         put("camera", "pitch_deg", round(tf["camera_pitch_deg"], 2),
             "the TF: the optical axis' elevation above the LIDAR's horizontal plane", _spread([], "deg"))
+
+
+def _combine_furniture(fit: _Fitted, sessions: list[dict], tf: dict) -> None:
+    """``occluders.placed``: the objects the LIDAR's empty room shows in at least half the sessions
+    (:mod:`avsim.fit.furniture`), as boxes from the floor up, in the world frame (the room's axes, the TF's
+    LIDAR place); ``count = 0``, so that no furniture is drawn besides."""
+    seen = [s["furniture"] for s in sessions if "furniture" in s]
+    if not seen:
+        return
+    found = same_furniture(seen)
+    lx, ly = tf.get("lidar_xy_m", [0.0, 0.0])
+    placed = [{"kind": "box", "x_m": round(o["x_m"] + lx, 3), "y_m": round(o["y_m"] + ly, 3),
+               "yaw_deg": round(o["yaw_deg"], 1), "length_m": round(o["length_m"], 3),
+               "width_m": round(o["width_m"], 3), "height_m": round(o["height_m"], 3)} for o in found]
+    moved = sum(len(f) for f in seen) - sum(o["sessions"] for o in found)
+    text = (f"the LIDAR's empty room: {len(placed)} object(s) standing between the walls in at least half of "
+            f"{len(seen)} session(s), each a box over its visible faces (a face seen head-on is a thin slab)")
+    low = [i for i, o in enumerate(found) if not o["top_seen"]]
+    if low:
+        text += f"; object(s) {', '.join(map(str, low))} reach the top of the beams: at least that tall"
+    fit.put("occluders", "count", 0, "no furniture is drawn besides the placed")
+    fit.put("occluders", "placed", placed, text)
+    if moved:
+        fit.missing.append(f"occluders: {moved} sighting(s) of objects in fewer than half the sessions (moved "
+                           "between sessions, or a person standing still) are not placed")
 
 
 def _combine_lens(fit: _Fitted, sessions: list[dict]) -> None:
@@ -549,6 +580,8 @@ def _combine_gait(fit: _Fitted, sessions: list[dict]) -> None:
 
 
 def _toml_value(v) -> str:
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
