@@ -552,3 +552,36 @@ def test_compact_scans_decode_to_the_cast_scans_bit_for_bit(tmp_path, sets):
         assert np.abs(np.where(hit, got["intensity"] - inten, 0)).max() <= 0.5 / 65535 + 1e-7
     size = np.mean([p.stat().st_size for p in (tmp_path / "lidar").glob("*.npz")])
     assert size < 32 * 512 * 28 / 8  # at least 8x smaller than the 28-byte records
+
+
+def test_recorded_scans_keep_every_field_bit_for_bit_in_a_fraction_of_the_space(tmp_path):
+    """An ingested scan's points follow no beam table (a real sensor's calibration, its own noise), so the
+    points layout keeps every field: decoded equal to the array, with no meta.json needed, and smaller than
+    the structured ``.npy``; a damaged file is a DatasetError naming it."""
+    from avsim.config import DatasetError
+    from avsim.io.scans import POINTS_FORMAT, decode_points, encode_points, read_scan
+
+    rng = np.random.default_rng(5)
+    B, W = 64, 1024
+    scan = np.zeros((B, W), L.SCAN_DTYPE)
+    hit = rng.uniform(size=(B, W)) < 0.9
+    r = np.where(hit, rng.uniform(0.5, 6.0, (B, W)), 0).astype(np.float32)
+    el = np.deg2rad(np.linspace(22.5, -22.5, B))[:, None] + rng.normal(0, 1e-3, (B, W))  # not a table
+    az = 2 * np.pi * (1 - np.arange(W) / W)[None]
+    scan["x"], scan["y"], scan["z"] = r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)
+    scan["range"], scan["intensity"] = r, np.where(hit, rng.uniform(0, 1, (B, W)), 0)
+    scan["ring"] = np.arange(B)[:, None]
+    scan["t_offset"] = (np.arange(W) / (W * 10.0))[None]
+    data = encode_points(scan)
+    assert decode_points(data).tobytes() == scan.tobytes()
+    assert encode_points(scan) == data  # the same bytes every time
+    path = tmp_path / "000000.npz"
+    path.write_bytes(data)
+    np.save(tmp_path / "000000.npy", scan)
+    assert read_scan(path, {"scan_file_format": POINTS_FORMAT}).tobytes() == scan.tobytes()
+    assert path.stat().st_size < 0.75 * (tmp_path / "000000.npy").stat().st_size
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match="000000.npz"):
+        read_scan(path, {"scan_file_format": POINTS_FORMAT})
+    with pytest.raises(DatasetError, match="expected a"):
+        encode_points(scan.reshape(-1))

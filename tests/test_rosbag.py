@@ -261,7 +261,7 @@ def test_ingest_raw_images_and_a_bag_without_avsim_meta(rig, tmp_path):
         assert cd["file"][i].endswith(".png")
         with Image.open(src / cs["file"][i]) as a, Image.open(dst / cd["file"][i]) as b:
             assert np.array_equal(np.asarray(a.convert("RGB")), np.asarray(b))
-    scan_s, scan_d = load_scan(src / "lidar" / "000004.npz"), load_scan(dst / "lidar" / "000004.npy")
+    scan_s, scan_d = load_scan(src / "lidar" / "000004.npz"), load_scan(dst / "lidar" / "000004.npz")
     assert np.max(np.abs(scan_s["intensity"] - scan_d["intensity"])) <= 0.005 + 1e-7
     # the beam table recovered from the points' elevations (beam origins off the axis shift it a little)
     est = np.array([np.nan if a is None else a for a in md["lidar"]["beam_altitude_deg"]])
@@ -482,7 +482,7 @@ def test_ingest_a_rig_style_bag(fmt, tmp_path):
     assert np.allclose(meta["lidar"]["world_from_lidar"], np.eye(4))
     assert np.allclose(meta["camera"]["world_from_camera"], cam_pose)
     # LIDAR: organised 4 × 16, intensity from the reflectivity (0.37 → 37 / 100), beam table estimated
-    got = np.load(d / "lidar" / "000002.npy")
+    got = load_scan(d / "lidar" / "000002.npz")  # every field kept: the points are the bag's own
     assert got.shape == (4, 16) and np.allclose(got["intensity"], 0.37)
     assert np.allclose(got["range"], 2.0) and np.allclose(got["t_offset"], scan["t_offset"], atol=1e-9)
     assert np.allclose(meta["lidar"]["beam_altitude_deg"], [10, 3, -3, -10], atol=1e-4)

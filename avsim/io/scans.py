@@ -16,6 +16,10 @@ every little-endian value, which deflate compresses better than interleaved byte
 :func:`read_scan` returns the same structured array the writer had: x, y, z, range, intensity, ring,
 t_offset and instance bit for bit (a test decodes every scan of a session against the cast).
 Datasets of ``schema_version`` 1 (one ``.npy`` of the structured array per scan) read the same way.
+
+A recorded scan (``avsim ingest``) has x, y, z that no beam table gives back, so :func:`encode_points` keeps
+every field, each as its byte planes (``x`` … ``instance``, (itemsize, B, W) uint8), in the same kind of
+``.npz`` (:data:`POINTS_FORMAT`): lossless, and the reader needs no meta.json to decode it.
 """
 
 from __future__ import annotations
@@ -40,6 +44,9 @@ SCAN_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("range", "<f4"
 INTENSITY_LEVELS = 65535
 SUFFIX = ".npz"
 FORMAT = "avsim-scan-npz-1"
+POINTS_FORMAT = "avsim-scan-npz-points-1"
+#: The fields a points-layout file holds, one member each.
+SCAN_FIELDS: tuple[str, ...] = tuple(SCAN_DTYPE.names or ())
 
 
 def intensity_code(x: np.ndarray) -> np.ndarray:
@@ -160,15 +167,45 @@ def encode_scan(scan: np.ndarray, layout: ScanLayout) -> bytes:
     if scan["instance"].max(initial=0) > 255:
         raise DatasetError("encode_scan: more than 255 instances do not fit the uint8 instance plane")
     members["instance"] = scan["instance"].astype(np.uint8)
+    return _npz(members, stored)
+
+
+def encode_points(scan: np.ndarray) -> bytes:
+    """The ``.npz`` bytes of a (B, W) :data:`SCAN_DTYPE` scan with every field kept (:data:`POINTS_FORMAT`:
+    a recorded scan, whose points no beam table rebuilds)."""
+    if scan.dtype != SCAN_DTYPE or scan.ndim != 2:
+        raise DatasetError(f"encode_points: expected a (beams, columns) scan of {SCAN_DTYPE}, got {scan.dtype} "
+                           f"{scan.shape}")
+    return _npz({name: _planes(scan[name]) for name in SCAN_FIELDS}, set())
+
+
+def _npz(members: dict[str, np.ndarray], stored: set[str]) -> bytes:
+    """A standard ``.npz`` of ``members`` (deflate level 1, ``stored`` ones uncompressed), the same bytes every run."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         for name, arr in members.items():
             member = io.BytesIO()
             np.lib.format.write_array(member, arr, allow_pickle=False)
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))  # same bytes every run
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             zf.writestr(info, member.getvalue(), compresslevel=1,
                         compress_type=zipfile.ZIP_STORED if name in stored else zipfile.ZIP_DEFLATED)
     return buf.getvalue()
+
+
+def decode_points(source) -> np.ndarray:
+    """The (B, W) :data:`SCAN_DTYPE` scan of :func:`encode_points`' bytes or a path."""
+    with np.load(io.BytesIO(source) if isinstance(source, bytes) else source, allow_pickle=False) as z:
+        missing = [n for n in SCAN_FIELDS if n not in z.files]
+        if missing:
+            raise DatasetError(f"not an avsim points scan: no {', '.join(missing)} member")
+        fields = {n: _unplanes(z[n], SCAN_DTYPE[n]) for n in SCAN_FIELDS}
+    shape = fields["x"].shape
+    if len(shape) != 2 or any(f.shape != shape for f in fields.values()):
+        raise DatasetError(f"points scan: the fields' shapes differ ({sorted({f.shape for f in fields.values()})})")
+    out = np.empty(shape, SCAN_DTYPE)
+    for n, f in fields.items():
+        out[n] = f
+    return out
 
 
 def decode_scan(source, layout: ScanLayout) -> np.ndarray:
@@ -199,12 +236,14 @@ def read_scan(path: str | Path, lidar_meta: dict | None = None) -> np.ndarray:
     (schema_version 1 and ingested bags: the structured array itself). :class:`DatasetError` says what is wrong."""
     path = Path(path)
     if path.suffix == SUFFIX:
-        if not lidar_meta:
-            raise DatasetError(f"{path}: a compact scan needs meta.json's lidar block to decode")
         try:
+            if (lidar_meta or {}).get("scan_file_format") == POINTS_FORMAT:
+                return decode_points(path)
+            if not lidar_meta:
+                raise DatasetError(f"{path}: a compact scan needs meta.json's lidar block to decode")
             return decode_scan(path, ScanLayout.from_meta(lidar_meta))
-        except DatasetError:
-            raise
+        except DatasetError as exc:
+            raise DatasetError(f"{path}: {exc}") from None
         except (zipfile.BadZipFile, KeyError, ValueError, EOFError) as exc:
             raise DatasetError(f"{path}: not a readable avsim scan ({type(exc).__name__}: {exc})") from None
     if path.suffix == ".npy":

@@ -135,11 +135,18 @@ def _check_session(root: Path, d: Path) -> list[str]:
 def _check_scan(p: Path, shape: tuple[int, int], name: str) -> list[str]:
     """A scan file's layout without decoding it (the checksum already vouches for its bytes)."""
     if p.suffix == ".npz":
+        from .scans import SCAN_FIELDS
+
         with np.load(p, allow_pickle=False) as z:
             members = set(z.files)
-            need = {"intensity_code", "instance"} | ({"range_lo", "range_hi"} if "range_lo" in members
-                                                      else {"range"})
-            if not need <= members or z["instance"].shape != shape:
+            if "x" in members:  # a recorded scan, every field's byte planes (itemsize, B, W)
+                need = set(SCAN_FIELDS)
+                ok = need <= members and all(z[k].shape[1:] == shape for k in need)
+            else:
+                need = {"intensity_code", "instance"} | ({"range_lo", "range_hi"} if "range_lo" in members
+                                                          else {"range"})
+                ok = need <= members and z["instance"].shape == shape
+            if not ok:
                 return [f"{name}: members {sorted(members)}; expected {sorted(need)} of shape {shape}"]
         return []
     arr = np.load(p, mmap_mode="r", allow_pickle=False)

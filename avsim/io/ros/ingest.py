@@ -15,6 +15,7 @@ from ... import __version__
 from ...config import ConfigError, DatasetError
 from ...dataset import MANIFEST, META
 from ..files import check_output_dir, sha256, staged_dir, write_csv, write_json
+from ..scans import POINTS_FORMAT, encode_points
 from .messages import (
     FRAMES,
     REFLECTIVITY_SCALE,
@@ -363,8 +364,8 @@ class _Streams:
         if len(self.elevations) < 20 and ok.any():
             el = np.degrees(np.arctan2(scan["z"], np.hypot(scan["x"], scan["y"])))
             self.elevations.append(np.where(ok, el, np.nan))
-        name = f"lidar/.s{len(self.scans):06d}.npy"
-        np.save(self.session / name, scan)
+        name = f"lidar/.s{len(self.scans):06d}.npz"
+        (self.session / name).write_bytes(encode_points(scan))
         self.scans.append((ns, name, int(ok.sum())))
         self.lidar_frame = self.lidar_frame or str(msg.header.frame_id)
 
@@ -473,7 +474,8 @@ def _write_lidar(session: Path, conns: dict, rec: _Streams, t0: int, src_meta: d
     return rows, {"beams": beams, "columns": columns, "rate_hz": rate,
                   "beam_altitude_deg": alt, "beam_altitude_source": alt_source,
                   "world_from_lidar": world_from_lidar, "frame_id": rec.lidar_frame,
-                  "scans_written": len(rec.scans), "file_pattern": "lidar/{scan:06d}.npy",
+                  "scans_written": len(rec.scans), "file_pattern": "lidar/{scan:06d}.npz",
+                  "scan_file_format": POINTS_FORMAT,
                   "t_offset_unit": "s", "intensity_source": rec.intensity_used,
                   "instance": "0 everywhere (no labels)", "source": conns["points"][0].topic}
 
