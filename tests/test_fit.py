@@ -154,10 +154,11 @@ def test_walking_speed_from_linked_detections():
 @pytest.fixture(scope="module")
 def hidden_room(tmp_path_factory):
     """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2, the camera
-    tilted down 4° with a 80° barrel lens, exposed 15 ms), 30 s, exported without the simulator's meta topic and ingested."""
+    tilted down 4° with a 80° barrel lens, exposed 15 ms; a noise spectrum 4 dB/octave steeper than the
+    lab's), 30 s, exported without the simulator's meta topic and ingested."""
     d = tmp_path_factory.mktemp("fit")
     sets = ["camera.width_px=160", "camera.height_px=90", "camera.pitch_deg=-4", "camera.hfov_deg=80",
-            "camera.normal_exposure_ms=15",
+            "camera.normal_exposure_ms=15", "audio.diffuse_slope_db_per_oct=-8", "audio.machine_slope_db_per_oct=-9",
             "camera.k1=-0.05", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
             "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
     p = _cli("generate", "--people", "1", "--minutes", "0.5", "--seed", "9", "--out", str(d / "sim"), "--quiet",
@@ -199,6 +200,8 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     assert scene["audio"]["mains_hz"] == 60 and scene["mics"]["fault_kind"] == "noisy"
     assert scene["mics"]["fault_mic"] == 2
     assert scene["audio"]["noise_mode"] == "level"
+    # the quiet spectrum's slope: both noise sources tilted steeper than the lab's (-4, -5 dB/octave)
+    assert scene["audio"]["diffuse_slope_db_per_oct"] < -4.5 and scene["audio"]["machine_slope_db_per_oct"] < -5.5
     lo, hi = scene["walkers"]["level_range_db"]  # the heels' true level within 3 dB of the twin's range
     heel = rows["footstep level at 1 m (dB SPL)"]["truth"]
     assert lo - 3 < heel < hi + 3 and hi - lo > 3.9
@@ -218,10 +221,14 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     # the exposure at which the twin's frames are as bright as the recording's (the lab's look, 15 ms)
     assert cam["normal_exposure_ms"] == pytest.approx(15.0, rel=0.08)
     assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
-    # the twin is a scene like any other
-    p = _cli("generate", "--scene", str(d / "twin.toml"), "--people", "1", "--minutes", "0.1", "--seed", "1",
+    # the twin is a scene like any other, and its quiet spectrum slopes as the recording's (the sources'
+    # slopes themselves are not identifiable: the quiet frames hold the steps' brighter tails too)
+    p = _cli("generate", "--scene", str(d / "twin.toml"), "--people", "1", "--minutes", "0.3", "--seed", "1",
              "--out", str(d / "twin"), "--quiet", "--set", "lidar.enabled=false", "--set", "camera.enabled=false")
     assert p.returncode == 0, p.stderr
+    x, fs = avsim.open(d / "twin").sessions[0].audio()
+    twin_slope = fit_audio(x, fs)["noise_slope_db_per_oct"]
+    assert twin_slope == pytest.approx(fit["per_session"][0]["audio"]["noise_slope_db_per_oct"], abs=0.75)
 
 
 def test_fit_without_lidar_fits_the_audio_and_says_what_it_could_not(hidden_room, tmp_path):

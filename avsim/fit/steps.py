@@ -115,8 +115,9 @@ def measure_session(x_int, fs, audio_fit: dict, t_s, xy_world, mics_m) -> dict:
 
 def calibration(spec, level_db: float, minutes: float = CALIBRATION_MINUTES, values: dict | None = None) -> dict:
     """{"apparent": measure_session() on a simulated audio-only session of ``spec`` with walkers at
-    ``level_db`` (and ``values``, e.g. a footstep preset), **footstep_truth() there, "apparent_noise_db": its
-    quiet level as :func:`avsim.fit.audio.fit_audio` reads it, "noise_db": the truth}."""
+    ``level_db`` (and ``values``, e.g. a footstep preset), **footstep_truth() there, "apparent_noise_db" and
+    "apparent_slope_db_per_oct": its quiet level and spectral slope as :func:`avsim.fit.audio.fit_audio`
+    reads them, "noise_db": the truth}."""
     import avsim
 
     from .audio import fit_audio
@@ -133,6 +134,7 @@ def calibration(spec, level_db: float, minutes: float = CALIBRATION_MINUTES, val
         app = measure_session(x, fs, au, np.asarray(tr["t_s"], float), xy, np.asarray(s.meta["mics"]["positions_m"]))
         noise = s.meta["audio"]["noise"]
         return {"apparent": app, **footstep_truth(s.footsteps), "apparent_noise_db": au["noise_level_db_spl"],
+                "apparent_slope_db_per_oct": au["noise_slope_db_per_oct"],
                 "noise_db": quiet_level(noise["ambient_level_db_spl"], noise["self_noise_db_spl"])}
 
 

@@ -429,6 +429,7 @@ def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
                 break
             used = fitted
     if cal is not None:
+        _noise_slopes(fit, audios, cal)
         d_noise = cal["noise_db"] - cal["apparent_noise_db"]
         why += f", {d_noise:+.2f} dB as the engine's twin session needs"
         noise += d_noise
@@ -456,6 +457,52 @@ def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
             f"heel level at 1 m {level:.1f} dB SPL (median of {len(levels)} session(s)) ± {half:g} dB: the steps' "
             f"level at the mics at the teacher's track, {d_level:+.1f} dB as the engine's twin session needs; the "
             f"footsteps' SNR {snr:.1f} dB ({d_snr:+.1f} dB likewise)")
+
+
+#: The quiet spectrum's slope answers a tilt of the noise sources only in part (the quietest frames still
+#: hold the steps' tails, whose spectrum is brighter): below this response the slope is not fitted.
+MIN_SLOPE_RESPONSE = 0.1
+
+
+def _noise_slopes(fit: _Fitted, audios: list[dict], cal: dict) -> None:
+    """``audio.diffuse_slope_db_per_oct`` and ``machine_slope_db_per_oct``: the base's, both tilted until the
+    twin's quiet spectrum slope (500 Hz - 4 kHz, :func:`avsim.fit.audio.fit_audio`) is the recording's. The
+    calibration session ``cal`` gives the twin's slope untilted, a second one tilted by the difference, and
+    the tilt is the difference over the response between the two (one secant step)."""
+    import dataclasses
+
+    from avsim.config.audio import AudioConfig
+
+    from .steps import calibration
+
+    fields = ("diffuse_slope_db_per_oct", "machine_slope_db_per_oct")
+    slopes = [a["noise_slope_db_per_oct"] for a in audios if a.get("noise_slope_db_per_oct") is not None]
+    if not slopes or cal.get("apparent_slope_db_per_oct") is None:
+        fit.missing.append("audio.diffuse_slope_db_per_oct, machine_slope_db_per_oct: no quiet spectrum slope")
+        return
+    measured, s0 = float(np.median(slopes)), float(cal["apparent_slope_db_per_oct"])
+    base = _twin_so_far(fit).draw(fixed("fit.base")).audio
+    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(AudioConfig)}
+
+    def tilted(t: float) -> dict:
+        return {f"audio.{f}": round(float(np.clip(getattr(base, f) + t, *bounds[f])), 2) for f in fields}
+
+    tilt, how = 0.0, f"the twin reads {s0:+.2f} untilted"
+    if abs(measured - s0) > 0.25:
+        again = calibration(_twin_so_far(fit, tilted(measured - s0)), round(float(cal["level_db"]), 2))
+        s1 = again.get("apparent_slope_db_per_oct")
+        response = None if s1 is None else (s1 - s0) / (measured - s0)
+        if response is None or response < MIN_SLOPE_RESPONSE:
+            fit.missing.append(f"audio noise slopes: the twin's quiet spectrum does not follow its sources' tilt "
+                               f"(response {response}); the base's slopes stand")
+            return
+        tilt = (measured - s0) / response
+        how = (f"the twin reads {s0:+.2f} untilted and {s1:+.2f} tilted {measured - s0:+.2f} (response "
+               f"{response:.2f}): tilted {tilt:+.2f}")
+    for key, v in tilted(tilt).items():
+        field = key.split(".")[1]
+        fit.put("audio", field, v, f"quiet spectrum {measured:+.2f} dB/octave 500 Hz-4 kHz (median of "
+                f"{len(slopes)} session(s)); {how} from the base's {getattr(base, field):+.1f}", _spread(slopes, "db"))
 
 
 def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
