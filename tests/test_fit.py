@@ -154,11 +154,12 @@ def test_walking_speed_from_linked_detections():
 @pytest.fixture(scope="module")
 def hidden_room(tmp_path_factory):
     """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2, the camera
-    tilted down 4° with a 80° barrel lens, exposed 15 ms; a noise spectrum 4 dB/octave steeper than the
+    tilted down 4° with a 80° barrel lens, exposed 15 ms, blue walls and a darker floor; a noise spectrum 4 dB/octave steeper than the
     lab's), 30 s, exported without the simulator's meta topic and ingested."""
     d = tmp_path_factory.mktemp("fit")
     sets = ["camera.width_px=160", "camera.height_px=90", "camera.pitch_deg=-4", "camera.hfov_deg=80",
-            "camera.normal_exposure_ms=15", "audio.diffuse_slope_db_per_oct=-8", "audio.machine_slope_db_per_oct=-9",
+            "camera.normal_exposure_ms=15", "camera.wall_hue_deg=200", "camera.wall_saturation=0.3",
+            "camera.floor_value=0.35", "audio.diffuse_slope_db_per_oct=-8", "audio.machine_slope_db_per_oct=-9",
             "camera.k1=-0.05", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
             "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
     p = _cli("generate", "--people", "1", "--minutes", "0.5", "--seed", "9", "--out", str(d / "sim"), "--quiet",
@@ -218,8 +219,12 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     cam = scene["camera"]
     assert cam["pitch_deg"] == pytest.approx(-4.0, abs=0.01) and cam["hfov_deg"] == pytest.approx(80.0, abs=0.01)
     assert cam["k1"] == pytest.approx(-0.05) and cam["k2"] == cam["p1"] == 0.0
-    # the exposure at which the twin's frames are as bright as the recording's (the lab's look, 15 ms)
-    assert cam["normal_exposure_ms"] == pytest.approx(15.0, rel=0.08)
+    # the surfaces' colours through the renderer: the walls' hue and saturation, the floor's brightness
+    # against the walls'; an image holds albedo x exposure only, so it is their product that comes back
+    assert cam["wall_hue_deg"] == pytest.approx(200.0, abs=10) and cam["wall_saturation"] == pytest.approx(0.3, abs=0.06)
+    assert cam["floor_value"] / cam["wall_value"] == pytest.approx(0.35 / 0.82, abs=0.06)
+    product = cam["normal_exposure_ms"] * (cam["wall_value"] + cam["floor_value"]) / 2
+    assert product == pytest.approx(15.0 * (0.82 + 0.35) / 2, rel=0.1)
     assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
     # the twin is a scene like any other, and its quiet spectrum slopes as the recording's (the sources'
     # slopes themselves are not identifiable: the quiet frames hold the steps' brighter tails too)

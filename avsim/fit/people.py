@@ -132,20 +132,23 @@ def fit_lighting(session, frames: int = 24) -> dict:
     return {"lighting": "dark" if level < DARK_LEVEL else "normal", "mean_level": level, "frames_read": int(len(pick))}
 
 
-#: The exposure calibration renders this long a twin session (frames at :data:`EXPOSURE_FPS`) at this size.
+#: The camera calibrations render this long a twin session (frames at :data:`EXPOSURE_FPS`), at most this wide.
 EXPOSURE_SECONDS = 3.0
 EXPOSURE_FPS = 4.0
-EXPOSURE_SIZE_PX = (320, 180)
+EXPOSURE_WIDTH_PX = 320
 
 
-def frame_level(spec, values: dict) -> float:
-    """The mean 8-bit level of a short camera-only simulated session of ``spec`` with ``values`` (e.g. the
-    lighting and an exposure), read as :func:`fit_lighting` reads a recording."""
+def twin_frames(spec, values: dict) -> dict:
+    """{"mean_level", "median_image"} of a short camera-only simulated session of ``spec`` with ``values``
+    (e.g. the lighting and an exposure), read as a recording is (:func:`fit_lighting`,
+    :func:`avsim.fit.look.median_image`)."""
     import avsim
+
+    from .look import median_image
 
     with tempfile.TemporaryDirectory(prefix="avsim-fit-") as tmp:
         avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=EXPOSURE_SECONDS / 60, seed=GAIT_SEED, scene=spec,
                                values={"audio.enabled": False, "lidar.enabled": False, "camera.fps": EXPOSURE_FPS,
-                                       "camera.width_px": EXPOSURE_SIZE_PX[0], "camera.height_px": EXPOSURE_SIZE_PX[1],
                                        **values})
-        return float(fit_lighting(avsim.open(Path(tmp) / "d").sessions[0])["mean_level"])
+        s = avsim.open(Path(tmp) / "d").sessions[0]
+        return {"mean_level": float(fit_lighting(s)["mean_level"]), "median_image": median_image(s)}

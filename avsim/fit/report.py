@@ -99,6 +99,13 @@ def write_report(fit: dict, out: Path, toml_text: str) -> list[Path]:
             lines.append(f"![{s['session']}]({png.name})")
     lines += ["", "## The preset", "", "```toml", toml_text.rstrip(), "```", ""]
     write_text(out / "fit.md", "\n".join(lines))
-    write_json(out / "fit.json", {**fit, "per_session": [{k: v for k, v in s.items() if k != "background_xy"}
-                                                         for s in fit["per_session"]]})
+    write_json(out / "fit.json", {**fit, "per_session": [_for_json(s) for s in fit["per_session"]]})
     return [out / "fit.md", out / "fit.json", *written]
+
+
+def _for_json(session_fit: dict) -> dict:
+    """A session's fit without its pictures' inputs (the empty room's points, the median frame)."""
+    out = {k: v for k, v in session_fit.items() if k != "background_xy"}
+    if "camera" in out:
+        out["camera"] = {k: v for k, v in out["camera"].items() if k != "median_image"}
+    return out

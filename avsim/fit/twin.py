@@ -24,6 +24,7 @@ from avsim.io.files import read_csv
 from ..rng import fixed
 from .audio import fit_audio
 from .furniture import find_furniture, same_furniture
+from .look import median_image
 from .people import fit_lighting, fit_people
 from .room import background_points, fit_room
 
@@ -88,6 +89,8 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
         out["notes"].append("people: not fitted (no teacher labels and no LIDAR samples to label)")
     if len(session.frames.get("frame", [])):
         out["camera"] = fit_lighting(session)
+        if out["camera"]["lighting"] == "normal":
+            out["camera"]["median_image"] = median_image(session)
     else:
         out["notes"].append("camera: lighting not fitted (no frames)")
     out["tf"] = _tf(meta)
@@ -135,6 +138,7 @@ def _tf(meta: dict) -> dict:
     if cam is not None:
         C = np.asarray(cam, float)
         out["camera_z_m"] = float(C[2, 3])
+        out["camera_xy_m"] = [float(C[0, 3]), float(C[1, 3])]
         fwd = C[:3, 2]  # the optical axis (OpenCV z)
         out["camera_yaw_deg"] = float(np.degrees(math.atan2(fwd[1], fwd[0])))
         up = L[:3, :3].T @ fwd  # its elevation above the LIDAR's horizontal plane (the fitted floor's)
@@ -214,7 +218,9 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     _combine_reverb(fit, t30)
     _combine_presets(fit, sessions)
     _combine_levels(fit, sessions)
-    _combine_exposure(fit, sessions)
+    _combine_exposure(fit, sessions)  # first at the base's look, so that the look's renders are exposed alike
+    _combine_look(fit, sessions)
+    _combine_exposure(fit, sessions)  # then the level of the twin with its surfaces' colours
     return {"sessions": len(sessions), "scene": fit.scene, "evidence": fit.why, "spread": fit.unc,
             "not_fitted": fit.missing}
 
@@ -284,6 +290,9 @@ def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
             rel = (tf[f"{sec}_yaw_deg"] - tf["lidar_yaw_deg"] + 180) % 360 - 180
             put(sec, "yaw_deg", round(yaw + rel, 2), "the LIDAR's fitted yaw + the TF turn from the LIDAR",
                 _spread([r["yaw_deg"] for r in rooms], "deg"))
+    if "camera_xy_m" in tf:  # the TF's world is the twin's: the room's centre is placed the same way
+        for f, v in zip(("x_m", "y_m"), tf["camera_xy_m"]):
+            put("camera", f, round(v, 3) + 0.0, "the TF: the camera's place", _spread([], "m"))
     if "camera_pitch_deg" in tf:
         put("camera", "pitch_deg", round(tf["camera_pitch_deg"], 2),
             "the TF: the optical axis' elevation above the LIDAR's horizontal plane", _spread([], "deg"))
@@ -326,7 +335,8 @@ def _combine_lens(fit: _Fitted, sessions: list[dict]) -> None:
 
     allowed = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(CameraConfig)}
     src = f"CameraInfo ({lens['width_px']} x {lens['height_px']} px)"
-    for k, v, how in (("hfov_deg", round(lens["hfov_deg"], 3), "2 atan(width / 2 fx)"),
+    for k, v, how in (("width_px", lens["width_px"], "its width"), ("height_px", lens["height_px"], "its height"),
+                      ("hfov_deg", round(lens["hfov_deg"], 3), "2 atan(width / 2 fx)"),
                       *((k, lens[k], f"D, the Brown–Conrady {k}") for k in LENS_TERMS)):
         lo, hi = allowed[k]
         if lo <= v <= hi:
@@ -542,7 +552,7 @@ def _combine_exposure(fit: _Fitted, sessions: list[dict]) -> None:
     Everything else about the look (the walls' colours and texture, the lamps, the noise) stays the base's."""
     from avsim.config import load_scene
 
-    from .people import frame_level
+    from .people import EXPOSURE_WIDTH_PX, twin_frames
 
     base = load_scene(BASE_PRESET).draw(fixed("fit.base")).camera
     for lighting, field in (("normal", "normal_exposure_ms"), ("dark", "dark_exposure_ms")):
@@ -552,7 +562,8 @@ def _combine_exposure(fit: _Fitted, sessions: list[dict]) -> None:
         goal = float(np.median(levels))
         exposure, lo, hi = float(getattr(base, field)), 0.05, 100.0
         for attempt in range(3):
-            got = frame_level(_twin_so_far(fit), {"camera.lighting": lighting, f"camera.{field}": exposure})
+            got = twin_frames(_twin_so_far(fit), {"camera.lighting": lighting, f"camera.{field}": exposure,
+                                                  **_render_size(fit, EXPOSURE_WIDTH_PX)})["mean_level"]
             if not got > 0 or abs(got / goal - 1) <= 0.03 or attempt == 2:
                 break
             exposure = float(np.clip(exposure * goal / got, lo, hi))
@@ -561,6 +572,63 @@ def _combine_exposure(fit: _Fitted, sessions: list[dict]) -> None:
             continue
         fit.put("camera", field, round(exposure, 3), f"{lighting} frames' mean level {goal:.1f} (median of "
                 f"{len(levels)} session(s)); the twin's frames {got:.1f} at this exposure")
+
+
+def _render_size(fit: _Fitted, width: int) -> dict:
+    """``camera.width_px`` / ``height_px`` of a calibration render: at most ``width`` wide, the twin's aspect."""
+    cam = _twin_so_far(fit).draw(fixed("fit.base")).camera
+    w = min(width, cam.width_px)
+    return {"camera.width_px": w, "camera.height_px": max(16, round(w * cam.height_px / cam.width_px))}
+
+
+def _combine_look(fit: _Fitted, sessions: list[dict]) -> None:
+    """The floor's, walls' and ceiling's colour (``camera.floor_*``, ``wall_*``, ``ceiling_value``) at which
+    the twin's lit frames show the recording's (:mod:`avsim.fit.look`): two renders of the twin so far."""
+    from .look import SIZE_PX, SURFACES, albedo_rgb, look_values, surface_colours, surface_labels
+    from .people import EXPOSURE_WIDTH_PX, twin_frames
+
+    imgs = [s["camera"]["median_image"] for s in sessions if s.get("camera", {}).get("median_image") is not None]
+    if not imgs or "room" not in fit.scene:
+        fit.missing.append("camera.floor_*, wall_*, ceiling_value: " + (
+            "no lit frames" if not imgs else "no fitted room to tell the surfaces apart"))
+        return
+    cfg = _twin_so_far(fit).draw(fixed("fit.base"))
+    labels = surface_labels(cfg, *SIZE_PX)
+    per = [surface_colours(np.asarray(im, np.float32), labels) for im in imgs]
+    rec = {k: np.median([p[k] for p in per if p[k] is not None], axis=0) if any(p[k] is not None for p in per)
+           else None for k in SURFACES}
+    albedo = albedo_rgb(cfg.camera)
+    size = _render_size(fit, EXPOSURE_WIDTH_PX)
+    got: dict = {}
+    for _ in range(2):
+        img = twin_frames(_twin_so_far(fit, look_values(albedo)), {"camera.lighting": "normal", **size})["median_image"]
+        if img is None:
+            break
+        got = surface_colours(img, labels)
+        for k in SURFACES:
+            if rec[k] is not None and got[k] is not None:
+                albedo[k] = albedo[k] * np.asarray(rec[k]) / np.maximum(np.asarray(got[k]), 1.0)
+    # an image holds albedo x exposure only: the base's mean surface brightness stays, the exposure
+    # (fitted after this) carries the overall level
+    fitted = [k for k in SURFACES if rec[k] is not None and got.get(k) is not None]
+    base = albedo_rgb(cfg.camera)
+    scale = float(np.mean([base[k].max() for k in fitted]) / max(np.mean([albedo[k].max() for k in fitted]), 1e-6)) \
+        if fitted else 1.0
+    values = look_values({k: a * scale for k, a in albedo.items()})
+    def rgb(c) -> str:
+        return "—" if c is None else str([int(round(float(x))) for x in c])
+
+    for key, v in values.items():
+        surface = "ceiling" if "ceiling" in key else "floor" if "floor" in key else "walls"
+        if rec[surface] is not None:
+            whose = {"floor": "floor's", "walls": "walls'", "ceiling": "ceiling's"}[surface]
+            fit.put("camera", key.split(".")[1], v, f"the {whose} median colour in {len(imgs)} lit session(s) "
+                    f"RGB {rgb(rec[surface])}; the twin's, one render before this value, {rgb(got.get(surface))}; "
+                    f"the surfaces' albedo then x {scale:.3f} to the base's mean brightness, the exposure carrying "
+                    "the level (the textures stay the base's)")
+    missing = [k for k in SURFACES if rec[k] is None]
+    if missing:
+        fit.missing.append(f"camera look: the {', '.join(missing)} not in the camera's view; the base's colour stands")
 
 
 #: A walker's value drawn uniformly from [a, b] has standard deviation (b - a) / sqrt(12): the half-width
@@ -627,6 +695,8 @@ def _combine_gait(fit: _Fitted, sessions: list[dict]) -> None:
 
 
 def _toml_value(v) -> str:
+    if isinstance(v, np.generic):
+        v = v.item()
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
     if isinstance(v, bool):

@@ -1,0 +1,100 @@
+"""The room's look from the camera: the floor's, the walls' and the ceiling's colour, fitted through the renderer.
+
+Each recorded session keeps the per-pixel median of :data:`FRAMES` lit frames spread over it, shrunk to
+:data:`SIZE_PX` (:func:`median_image`; walkers move, the room stays). With the fitted room and camera (the
+twin so far), every pixel's ray is followed to the surface it meets (:func:`surface_labels`: the room is a
+box, so the nearest of its six planes), away from the surfaces' edges and corners. A surface's colour is the
+median of its pixels. The renderer's pixel is the surface's albedo times the light that reaches it, so the
+twin's albedo per colour channel is scaled by the recording's colour over the twin's own in a short render
+(:func:`avsim.fit.people.frame_level`'s session), twice, and written back as hue, saturation and value.
+The textures (panels, checker, grid), the lamps' colour and the door keep the base preset's look; the
+per-channel scale also takes in the lamps' colour, as the room's surfaces show it.
+"""
+
+from __future__ import annotations
+
+import colorsys
+
+import numpy as np
+
+FRAMES = 12
+SIZE_PX = (160, 90)
+#: A pixel counts for a surface when its ray meets it this far from the surface's edges.
+EDGE_CLEAR_M = 0.25
+SURFACES = ("floor", "walls", "ceiling")
+#: Too few pixels of a surface in view to read its colour.
+MIN_PIXELS = 40
+
+
+def median_image(session, lighting: str | None = None, frames: int = FRAMES) -> np.ndarray | None:
+    """(H, W, 3) float32: the per-pixel median of ``frames`` frames spread over the session, at :data:`SIZE_PX`."""
+    from PIL import Image
+
+    ids = np.asarray(session.frames.get("frame", []), int)
+    if len(ids) == 0:
+        return None
+    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(frames, len(ids))).round().astype(int))]
+    stack = [np.asarray(Image.fromarray(session.image(int(f))).resize(SIZE_PX, Image.Resampling.BILINEAR), np.float32)
+             for f in pick]
+    return np.median(np.stack(stack), axis=0).astype(np.float32)
+
+
+def surface_labels(cfg, width: int, height: int) -> np.ndarray:
+    """(height, width) int: the surface index (:data:`SURFACES`) each pixel of ``cfg``'s camera (shrunk to
+    ``width`` x ``height``) sees in the empty room, -1 near an edge or where the lens folds over."""
+    from avsim.geometry import camera_matrix, distortion_coeffs, pixel_rays, world_from_camera
+
+    K = camera_matrix(cfg).copy()
+    sx, sy = width / cfg.camera.width_px, height / cfg.camera.height_px
+    K[0] *= sx
+    K[1] *= sy
+    K[0, 2], K[1, 2] = (width - 1) / 2, (height - 1) / 2
+    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    xy = pixel_rays(K, u, v, distortion_coeffs(cfg.camera))
+    if xy is None:
+        xy = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]], -1)
+    T = world_from_camera(cfg)
+    d = np.concatenate([xy, np.ones((*xy.shape[:2], 1))], -1) @ T[:3, :3].T
+    o = T[:3, 3]
+    (x0, y0, z0), (x1, y1, z1) = cfg.room.bounds_m
+    lo, hi = np.array([x0, y0, z0]), np.array([x1, y1, z1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_axis = np.where(d > 0, (hi - o) / d, np.where(d < 0, (lo - o) / d, np.inf))
+    axis = np.argmin(t_axis, -1)
+    t = np.take_along_axis(t_axis, axis[..., None], -1)[..., 0]
+    p = o + d * t[..., None]
+    label = np.where(axis == 2, np.where(d[..., 2] < 0, 0, 2), 1)
+    clear = np.ones(label.shape, bool)
+    for k in range(3):  # every other coordinate of the hit point away from the box's faces
+        other = np.minimum(p[..., k] - lo[k], hi[k] - p[..., k])
+        clear &= (axis == k) | (other > EDGE_CLEAR_M)
+    return np.where(clear & np.isfinite(t), label, -1)
+
+
+def surface_colours(image: np.ndarray, labels: np.ndarray) -> dict[str, list[float] | None]:
+    """{surface: median RGB (0-255) of its pixels, None with fewer than :data:`MIN_PIXELS`}."""
+    out: dict[str, list[float] | None] = {}
+    for k, name in enumerate(SURFACES):
+        px = image[labels == k]
+        out[name] = np.median(px, axis=0).tolist() if len(px) >= MIN_PIXELS else None
+    return out
+
+
+def albedo_rgb(cam) -> dict[str, np.ndarray]:
+    """The base colours the renderer gives each surface (``camera_scene.room``)."""
+    return {"floor": np.array(colorsys.hsv_to_rgb((cam.floor_hue_deg % 360) / 360, cam.floor_saturation,
+                                                  cam.floor_value)),
+            "walls": np.array(colorsys.hsv_to_rgb((cam.wall_hue_deg % 360) / 360, cam.wall_saturation,
+                                                  cam.wall_value)),
+            "ceiling": np.full(3, cam.ceiling_value)}
+
+
+def look_values(albedo: dict[str, np.ndarray]) -> dict[str, float]:
+    """``camera.*`` values (hue, saturation, value; the ceiling's value) of surface albedos, in range."""
+    out: dict[str, float] = {}
+    for name, prefix in (("floor", "floor"), ("walls", "wall")):
+        h, s, v = colorsys.rgb_to_hsv(*(float(c) for c in np.clip(albedo[name], 0.0, 1.0)))
+        out.update({f"camera.{prefix}_hue_deg": round(360 * h, 1), f"camera.{prefix}_saturation": round(s, 3),
+                    f"camera.{prefix}_value": round(min(max(v, 0.05), 1.0), 3)})
+    out["camera.ceiling_value"] = round(float(np.clip(np.mean(albedo["ceiling"]), 0.05, 1.0)), 3)
+    return out
