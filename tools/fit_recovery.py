@@ -2,8 +2,9 @@
 
     python tools/fit_recovery.py --out bench/results/fit_recovery_DATE.md [--minutes 1] [--work DIR]
 
-For each hidden scene (five draws of ``randomized``, ``holdout-hall``, and ``stress-mic-fault`` and a
-noisy-mic variant for the faulty-mic rule): ``avsim generate`` one session (camera at 320 × 180 to save
+For each hidden scene (five draws of ``randomized``, ``holdout-hall``, ``stress-mic-fault`` and a
+noisy-mic variant for the faulty-mic rule, a larger lab with three pieces of furniture in the walking area
+and blue walls, and ``stress-occluded``'s furniture next to the rig): ``avsim generate`` one session (camera at 320 × 180 to save
 time), ``avsim export rosbag --no-session-meta`` (the bag holds only what a real rig records), ``avsim
 ingest``, ``avsim fit`` — then the fit is compared with the simulation's own truth
 (:func:`avsim.fit.recovery.truth`). Writes the markdown table and the JSON beside it. Resumable: a scene
@@ -24,7 +25,10 @@ SCENES = [("randomized", 11, []), ("randomized", 12, []), ("randomized", 13, [])
           ("randomized", 15, []), ("holdout-hall", 21, []), ("stress-mic-fault", 31, []),
           ("stress-mic-fault", 32, []),
           ("pedaware-lab", 41, ["mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.yaw_deg=4.0",
-                                "room.center_x_m=0.3"])]
+                                "room.center_x_m=0.3"]),
+          ("pedaware-lab", 42, ["room.length_x_m=6.5", "room.width_y_m=5.0", "occluders.count=3",
+                                "occluders.region=walking", "camera.wall_hue_deg=200", "camera.wall_saturation=0.3"]),
+          ("stress-occluded", 51, [])]
 CHEAP = ["camera.width_px=320", "camera.height_px=180"]
 
 
