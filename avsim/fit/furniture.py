@@ -120,3 +120,28 @@ def same_furniture(per_session: list[list[dict]]) -> list[dict]:
         med["yaw_deg"] = float(np.median([(o["yaw_deg"] - ref + 90) % 180 - 90 + ref for o in g]))
         out.append({**med, "top_seen": any(o["top_seen"] for o in g), "sessions": len(g)})
     return out
+
+
+def combine_furniture(fit, sessions: list[dict], tf: dict) -> None:
+    """``occluders.placed``: the objects the LIDAR's empty room shows in at least half the sessions
+    (:mod:`avsim.fit.furniture`), as boxes from the floor up, in the world frame (the room's axes, the TF's
+    LIDAR place); ``count = 0``, so that no furniture is drawn besides."""
+    seen = [s["furniture"] for s in sessions if "furniture" in s]
+    if not seen:
+        return
+    found = same_furniture(seen)
+    lx, ly = tf.get("lidar_xy_m", [0.0, 0.0])
+    placed = [{"kind": "box", "x_m": round(o["x_m"] + lx, 3), "y_m": round(o["y_m"] + ly, 3),
+               "yaw_deg": round(o["yaw_deg"], 1), "length_m": round(o["length_m"], 3),
+               "width_m": round(o["width_m"], 3), "height_m": round(o["height_m"], 3)} for o in found]
+    moved = sum(len(f) for f in seen) - sum(o["sessions"] for o in found)
+    text = (f"the LIDAR's empty room: {len(placed)} object(s) standing between the walls in at least half of "
+            f"{len(seen)} session(s), each a box over its visible faces (a face seen head-on is a thin slab)")
+    low = [i for i, o in enumerate(found) if not o["top_seen"]]
+    if low:
+        text += f"; object(s) {', '.join(map(str, low))} reach the top of the beams: at least that tall"
+    fit.put("occluders", "count", 0, "no furniture is drawn besides the placed")
+    fit.put("occluders", "placed", placed, text)
+    if moved:
+        fit.missing.append(f"occluders: {moved} sighting(s) of objects in fewer than half the sessions (moved "
+                           "between sessions, or a person standing still) are not placed")

@@ -18,6 +18,7 @@ numbers (:func:`avsim.fit.twin.combine`).
 
 from __future__ import annotations
 
+import math
 import tempfile
 from pathlib import Path
 
@@ -152,3 +153,64 @@ def twin_frames(spec, values: dict) -> dict:
                                        **values})
         s = avsim.open(Path(tmp) / "d").sessions[0]
         return {"mean_level": float(fit_lighting(s)["mean_level"]), "median_image": median_image(s)}
+
+
+#: A walker's value drawn uniformly from [a, b] has standard deviation (b - a) / sqrt(12): the half-width
+#: of the range that spreads as the recorded people do is sqrt(3) times their standard deviation.
+UNIFORM_HALF_WIDTH = math.sqrt(3.0)
+#: The calibration walker's first cruise speed: the path speed over this (the teacher reads 10-25 % low).
+PATH_OVER_CRUISE = 0.85
+
+
+def _range(centre: float, per_person: list[float], floor: float, lo: float, hi: float) -> list[float]:
+    """[centre - w, centre + w], w = sqrt(3) sd of the people's values (at least ``floor``), inside [lo, hi]."""
+    sd = float(np.std(per_person, ddof=1)) if len(per_person) >= 2 else 0.0
+    w = max(floor, UNIFORM_HALF_WIDTH * sd)
+    return [round(max(lo, centre - w), 3), round(min(hi, centre + w), 3)]
+
+
+def combine_gait(fit, sessions: list[dict]) -> None:
+    """``walkers.speed_range_mps``, ``height_range_m`` and ``step_length_factor_range`` from the teacher's
+    tracks (path speed, box height) and the steps' cadence, turned into the simulator's numbers by one
+    walker of known gait in the twin so far (:func:`avsim.fit.people.gait_calibration`)."""
+    from avsim.config.walkers import WalkerConfig
+
+    from .fitted import field_bounds, twin_so_far
+
+    bounds = field_bounds(WalkerConfig)
+    ppl = [s["people"] for s in sessions if s.get("people", {}).get("walking_speed_mps") is not None]
+    v = float(np.median([p["walking_speed_mps"] for p in ppl]))
+    h = float(np.median([p["box_height_m"] for p in ppl]))
+    cads = [s["audio"]["cadence_sps"] for s in sessions if s.get("audio", {}).get("cadence_sps")]
+    cad = float(np.median(cads)) if cads else None
+    v0 = float(np.clip(v / PATH_OVER_CRUISE, *bounds["speed_range_mps"]))
+    h0 = float(np.clip(h, *bounds["height_range_m"]))
+    f0 = float(np.clip(v0 / (cad * h0) if cad else 0.41, *bounds["step_length_factor_range"]))
+    cal = gait_calibration(twin_so_far(fit), v0, h0, f0)
+    if cal["speed_mps"] is None or cal["height_m"] is None:
+        fit.missing.append("walkers.speed_range_mps, height_range_m: the calibration walker was not tracked")
+        return
+    r_v, r_h = cal["speed_mps"] / v0, cal["height_m"] / h0
+    cruise, height = v / r_v, h / r_h
+    for s in sessions:
+        if s.get("people", {}).get("walking_speed_mps") is not None:
+            s["people"].update(fitted_cruise_mps=round(s["people"]["walking_speed_mps"] / r_v, 3),
+                               fitted_height_m=round(s["people"]["box_height_m"] / r_h, 3))
+    tracks_v = [x / r_v for p in ppl for x in p.get("track_speeds_mps", [])]
+    tracks_h = [x / r_h for p in ppl for x in p.get("track_heights_m", [])]
+    fit.put("walkers", "speed_range_mps", _range(cruise, tracks_v, 0.05, *bounds["speed_range_mps"]),
+            f"cruise {cruise:.3f} m/s: the teacher's path speed {v:.3f} m/s (median of {len(ppl)} session(s)) over "
+            f"{r_v:.3f}, the calibration walker's path / cruise; ± sqrt(3) sd of {len(tracks_v)} track(s)")
+    fit.put("walkers", "height_range_m", _range(height, tracks_h, 0.03, *bounds["height_range_m"]),
+            f"{height:.3f} m: the teacher's box height {h:.3f} m over {r_h:.3f}, the calibration walker's box / "
+            f"height; ± sqrt(3) sd of {len(tracks_h)} track(s)")
+    if cad is None or cal["cadence_sps"] is None:
+        fit.missing.append("walkers.step_length_factor_range: no cadence (no audio steps)")
+        return
+    r_c = cal["cadence_sps"] * f0 * h0 / v0  # the heels' cadence over cruise / step length
+    factor = cruise * r_c / (cad * height)
+    per = [s["people"]["fitted_cruise_mps"] * r_c / (s["audio"]["cadence_sps"] * s["people"]["fitted_height_m"])
+           for s in sessions if s.get("people", {}).get("fitted_cruise_mps") and s.get("audio", {}).get("cadence_sps")]
+    fit.put("walkers", "step_length_factor_range", _range(factor, per, 0.01, *bounds["step_length_factor_range"]),
+            f"{factor:.3f}: cruise / (cadence {cad:.3f} steps/s x height), {r_c:.3f} as the calibration walker "
+            f"needs; ± sqrt(3) sd of {len(per)} session(s)")

@@ -5,9 +5,12 @@ Only what a rig records is read: the LIDAR's points, the audio samples, the came
 ``camera.world_from_camera``) and the LIDAR teacher's boxes (``teacher.csv``, or the teacher run in
 memory). A simulated dataset's ``config`` and ``audio`` truths are never looked at; the recovery table
 (:mod:`avsim.fit.recovery`) compares with them afterwards. Where a measurement is not yet the simulator's
-number, the engine calibrates it: a short simulated session of the twin so far for the levels
-(:mod:`avsim.fit.steps`), the engine's impulse response for the absorption of a measured T30
-(:mod:`avsim.fit.reverb`).
+number, the simulator calibrates it in the twin so far (:mod:`avsim.fit.fitted`): short simulated sessions
+for the footstep levels, the preset and the noise slope (:mod:`avsim.fit.steps`), one walker of known gait
+for the cruise speed, height and step length (:mod:`avsim.fit.people`), renders for the exposure and the
+surfaces' colours (:mod:`avsim.fit.camera`, :mod:`avsim.fit.look`), the engine's impulse response for the
+absorption of a measured T30 (:mod:`avsim.fit.reverb`). The furniture is read off the LIDAR's empty room
+(:mod:`avsim.fit.furniture`).
 """
 
 from __future__ import annotations
@@ -23,12 +26,13 @@ from avsim.io.files import read_csv
 
 from ..rng import fixed
 from .audio import fit_audio
-from .furniture import find_furniture, same_furniture
+from .camera import combine_exposure, combine_lens, combine_look
+from .camera import lens as camera_lens
+from .fitted import BASE_PRESET, Fitted, base_config, field_bounds, median_or_none, spread, twin_so_far
+from .furniture import combine_furniture, find_furniture
 from .look import median_image
-from .people import fit_lighting, fit_people
+from .people import combine_gait, fit_lighting, fit_people
 from .room import background_points, fit_room
-
-BASE_PRESET = "pedaware-lab"
 
 
 def _yaw_deg(T: np.ndarray) -> float:
@@ -94,7 +98,7 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     else:
         out["notes"].append("camera: lighting not fitted (no frames)")
     out["tf"] = _tf(meta)
-    lens = _lens(meta)
+    lens = camera_lens(meta)
     if lens is not None:
         out["lens"] = lens
     else:
@@ -146,29 +150,6 @@ def _tf(meta: dict) -> dict:
     return out
 
 
-#: CameraInfo's Brown–Conrady coefficients, as the simulator's camera names them.
-LENS_TERMS = ("k1", "k2", "p1", "p2", "k3")
-
-
-def _lens(meta: dict) -> dict | None:
-    """The camera's horizontal field of view (from CameraInfo's K and width) and its distortion terms."""
-    cam = meta.get("camera") or {}
-    if cam.get("K") is None or not cam.get("width"):
-        return None
-    fx = float(np.asarray(cam["K"], float)[0, 0])
-    if not fx > 0:
-        return None
-    dist = cam.get("distortion") or {}
-    return {"hfov_deg": float(np.degrees(2 * math.atan(float(cam["width"]) / (2 * fx)))),
-            "width_px": int(cam["width"]), "height_px": int(cam.get("height") or 0),
-            **{k: float(dist.get(k) or 0.0) for k in LENS_TERMS}}
-
-
-def _median(values) -> float | None:
-    v = [float(x) for x in values if x is not None]
-    return float(np.median(v)) if v else None
-
-
 #: The simulator keeps walkers this far from the walls' margin and the rig's keep-out (config/checks.py).
 MIN_CORRIDOR_M = 0.3
 
@@ -177,9 +158,8 @@ def _walker_corridor(room: dict, put, unc: dict) -> None:
     """Narrow the base preset's wall margin when the measured room (at the near end of its spread, with
     ``--spread``) leaves walkers less than the simulator's corridor around the rig (the AV-PedAware lab
     itself is exactly at the limit)."""
-    from avsim.config import load_scene
 
-    w = load_scene(BASE_PRESET).draw(fixed("fit.base")).walkers
+    w = base_config().walkers
 
     def u(f):
         return unc.get(f"room.{f}", 0.0)
@@ -194,54 +174,26 @@ def _walker_corridor(room: dict, put, unc: dict) -> None:
             f"the rig in the measured room (its nearest wall {nearest:.3f} m from the rig axis)")
 
 
-#: The smallest half-width ``--spread`` gives a value, by what it is (about twice the worst error of the
-#: recovery table, bench/results/fit_recovery_2026-12-23.md): metres, degrees, dB.
-SPREAD_FLOOR = {"m": 0.01, "deg": 0.1, "db": 0.1}
-
-
-def _spread(values, kind: str) -> float:
-    """Half-width of a value's range: twice the sessions' standard deviation, at least its floor."""
-    v = [float(x) for x in values if x is not None]
-    sd = float(np.std(v, ddof=1)) if len(v) >= 2 else 0.0
-    return round(max(SPREAD_FLOOR[kind], 2 * sd), 3)
-
-
 def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict:
     """The scene's values from every session's measurements (and the room's measured ``t30``, {band Hz: s}):
     {"scene": {section: {field: value}}, "evidence": {"section.field": text}, "spread": {"section.field":
     half-width}, "not_fitted": [text]}."""
-    fit = _Fitted()
+    fit = Fitted()
     _combine_geometry(fit, sessions)
-    _combine_lens(fit, sessions)
+    combine_lens(fit, sessions)
     _combine_audio(fit, sessions)
     _combine_people(fit, sessions)
     _combine_reverb(fit, t30)
     _combine_presets(fit, sessions)
     _combine_levels(fit, sessions)
-    _combine_exposure(fit, sessions)  # first at the base's look, so that the look's renders are exposed alike
-    _combine_look(fit, sessions)
-    _combine_exposure(fit, sessions)  # then the level of the twin with its surfaces' colours
+    combine_exposure(fit, sessions)  # first at the base's look, so that the look's renders are exposed alike
+    combine_look(fit, sessions)
+    combine_exposure(fit, sessions)  # then the level of the twin with its surfaces' colours
     return {"sessions": len(sessions), "scene": fit.scene, "evidence": fit.why, "spread": fit.unc,
             "not_fitted": fit.missing}
 
 
-class _Fitted:
-    """The fitted values as they are found: each with the measurement behind it and its spread."""
-
-    def __init__(self) -> None:
-        self.scene: dict[str, dict] = {}
-        self.why: dict[str, str] = {}
-        self.unc: dict[str, float] = {}
-        self.missing: list[str] = []
-
-    def put(self, section: str, field: str, value, text: str, spread: float | None = None) -> None:
-        self.scene.setdefault(section, {})[field] = value
-        self.why[f"{section}.{field}"] = text
-        if spread is not None:
-            self.unc[f"{section}.{field}"] = spread
-
-
-def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
+def _combine_geometry(fit: Fitted, sessions: list[dict]) -> None:
     """The room's walls, floor and ceiling, the LIDAR's yaw and height, the other sensors' through the TF."""
     put, missing = fit.put, fit.missing
     rooms = [s["room"] for s in sessions if "room" in s]
@@ -251,31 +203,31 @@ def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
         return
     for f in ("length_x_m", "width_y_m"):
         put("room", f, round(float(np.median([r[f] for r in rooms])), 3) + 0.0,
-            f"LIDAR walls, median of {len(rooms)} session(s)", _spread([r[f] for r in rooms], "m"))
+            f"LIDAR walls, median of {len(rooms)} session(s)", spread([r[f] for r in rooms], "m"))
     cx = float(np.median([r["centre_from_lidar_m"][0] for r in rooms])) + tf.get("lidar_xy_m", [0, 0])[0]
     cy = float(np.median([r["centre_from_lidar_m"][1] for r in rooms])) + tf.get("lidar_xy_m", [0, 0])[1]
     for f, v, k in (("center_x_m", cx, 0), ("center_y_m", cy, 1)):
         put("room", f, round(v, 3) + 0.0, "LIDAR walls: the room's centre from the rig axis",
-            _spread([r["centre_from_lidar_m"][k] for r in rooms], "m"))
+            spread([r["centre_from_lidar_m"][k] for r in rooms], "m"))
     _walker_corridor(fit.scene["room"], put, fit.unc)
-    _combine_furniture(fit, sessions, tf)
+    combine_furniture(fit, sessions, tf)
     yaw = float(np.median([r["yaw_deg"] for r in rooms]))
     put("lidar", "yaw_deg", round(yaw, 2), "LIDAR walls: the turn that lines them up with the room",
-        _spread([r["yaw_deg"] for r in rooms], "deg"))
-    floor = _median(r["floor_below_lidar_m"] for r in rooms)
+        spread([r["yaw_deg"] for r in rooms], "deg"))
+    floor = median_or_none(r["floor_below_lidar_m"] for r in rooms)
     lidar_h: float | None
     if floor is not None:
         put("lidar", "height_m", round(floor, 3), "LIDAR floor returns",
-            _spread([r["floor_below_lidar_m"] for r in rooms], "m"))
+            spread([r["floor_below_lidar_m"] for r in rooms], "m"))
         lidar_h, h_src = floor, "measured"
     else:
         lidar_h, h_src = tf.get("lidar_z_m"), "TF"
         missing.append("lidar.height_m: the floor is not in the LIDAR's view (its beams end on the walls); "
                        "the sensors' heights are the bag's TF")
-    height = _median(r["height_z_m"] for r in rooms)
+    height = median_or_none(r["height_z_m"] for r in rooms)
     if height is not None:
         put("room", "height_z_m", round(height, 3), "LIDAR floor and ceiling returns",
-            _spread([r["height_z_m"] for r in rooms], "m"))
+            spread([r["height_z_m"] for r in rooms], "m"))
     else:
         missing.append("room.height_z_m: the LIDAR sees the floor and the ceiling only in rooms wider than "
                        "its vertical field of view reaches; the base preset's height is kept")
@@ -284,68 +236,21 @@ def _combine_geometry(fit: _Fitted, sessions: list[dict]) -> None:
             if f"{sec}_z_m" in tf:
                 put(sec, "height_m", round(lidar_h + tf[f"{sec}_z_m"] - tf["lidar_z_m"], 3),
                     ("LIDAR floor" if h_src == "measured" else "the bag's TF") + " + the TF offset from the LIDAR",
-                    _spread([], "m"))
+                    spread([], "m"))
     for sec in ("mics", "camera"):
         if f"{sec}_yaw_deg" in tf and "lidar_yaw_deg" in tf:
             rel = (tf[f"{sec}_yaw_deg"] - tf["lidar_yaw_deg"] + 180) % 360 - 180
             put(sec, "yaw_deg", round(yaw + rel, 2), "the LIDAR's fitted yaw + the TF turn from the LIDAR",
-                _spread([r["yaw_deg"] for r in rooms], "deg"))
+                spread([r["yaw_deg"] for r in rooms], "deg"))
     if "camera_xy_m" in tf:  # the TF's world is the twin's: the room's centre is placed the same way
         for f, v in zip(("x_m", "y_m"), tf["camera_xy_m"]):
-            put("camera", f, round(v, 3) + 0.0, "the TF: the camera's place", _spread([], "m"))
+            put("camera", f, round(v, 3) + 0.0, "the TF: the camera's place", spread([], "m"))
     if "camera_pitch_deg" in tf:
         put("camera", "pitch_deg", round(tf["camera_pitch_deg"], 2),
-            "the TF: the optical axis' elevation above the LIDAR's horizontal plane", _spread([], "deg"))
+            "the TF: the optical axis' elevation above the LIDAR's horizontal plane", spread([], "deg"))
 
 
-def _combine_furniture(fit: _Fitted, sessions: list[dict], tf: dict) -> None:
-    """``occluders.placed``: the objects the LIDAR's empty room shows in at least half the sessions
-    (:mod:`avsim.fit.furniture`), as boxes from the floor up, in the world frame (the room's axes, the TF's
-    LIDAR place); ``count = 0``, so that no furniture is drawn besides."""
-    seen = [s["furniture"] for s in sessions if "furniture" in s]
-    if not seen:
-        return
-    found = same_furniture(seen)
-    lx, ly = tf.get("lidar_xy_m", [0.0, 0.0])
-    placed = [{"kind": "box", "x_m": round(o["x_m"] + lx, 3), "y_m": round(o["y_m"] + ly, 3),
-               "yaw_deg": round(o["yaw_deg"], 1), "length_m": round(o["length_m"], 3),
-               "width_m": round(o["width_m"], 3), "height_m": round(o["height_m"], 3)} for o in found]
-    moved = sum(len(f) for f in seen) - sum(o["sessions"] for o in found)
-    text = (f"the LIDAR's empty room: {len(placed)} object(s) standing between the walls in at least half of "
-            f"{len(seen)} session(s), each a box over its visible faces (a face seen head-on is a thin slab)")
-    low = [i for i, o in enumerate(found) if not o["top_seen"]]
-    if low:
-        text += f"; object(s) {', '.join(map(str, low))} reach the top of the beams: at least that tall"
-    fit.put("occluders", "count", 0, "no furniture is drawn besides the placed")
-    fit.put("occluders", "placed", placed, text)
-    if moved:
-        fit.missing.append(f"occluders: {moved} sighting(s) of objects in fewer than half the sessions (moved "
-                           "between sessions, or a person standing still) are not placed")
-
-
-def _combine_lens(fit: _Fitted, sessions: list[dict]) -> None:
-    """The camera's field of view and lens distortion from CameraInfo (the first session that has it)."""
-    lens = next((s["lens"] for s in sessions if s.get("lens")), None)
-    if lens is None:
-        fit.missing.append("camera.hfov_deg, camera.k1 ... k3: no session had a CameraInfo")
-        return
-    import dataclasses
-
-    from avsim.config.camera import CameraConfig
-
-    allowed = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(CameraConfig)}
-    src = f"CameraInfo ({lens['width_px']} x {lens['height_px']} px)"
-    for k, v, how in (("width_px", lens["width_px"], "its width"), ("height_px", lens["height_px"], "its height"),
-                      ("hfov_deg", round(lens["hfov_deg"], 3), "2 atan(width / 2 fx)"),
-                      *((k, lens[k], f"D, the Brown–Conrady {k}") for k in LENS_TERMS)):
-        lo, hi = allowed[k]
-        if lo <= v <= hi:
-            fit.put("camera", k, v, f"{src}: {how}")
-        else:
-            fit.missing.append(f"camera.{k}: {src} gives {v:g}, outside the simulator's {lo:g} … {hi:g}")
-
-
-def _combine_audio(fit: _Fitted, sessions: list[dict]) -> None:
+def _combine_audio(fit: Fitted, sessions: list[dict]) -> None:
     """The mains hum (or none), the faulty mic, the mics' gain spread; what is measured but not mapped."""
     put, missing = fit.put, fit.missing
     audios = [s["audio"] for s in sessions if "audio" in s]
@@ -362,23 +267,15 @@ def _combine_audio(fit: _Fitted, sessions: list[dict]) -> None:
             f = faults[0]
             put("mics", "fault_kind", f["kind"], f"session evidence: {f['evidence']}")
             put("mics", "fault_mic", int(f["mic"]), f"found in {len(faults)} of {len(audios)} session(s)")
-        sd = _median(a["gain_sd_db"] for a in audios)
+        sd = median_or_none(a["gain_sd_db"] for a in audios)
         if sd is not None:
             put("mics", "gain_sd_db", round(sd, 2), "spread of the mics' gains in quiet frames",
-                _spread([a["gain_sd_db"] for a in audios], "db"))
+                spread([a["gain_sd_db"] for a in audios], "db"))
     else:
         missing.append("audio, mics: no audio")
 
 
-def _twin_so_far(fit: _Fitted, extra: dict | None = None):
-    """The base preset with every value fitted so far (and ``extra``): the scene the engine calibrates in."""
-    from avsim.config import load_scene
-
-    return load_scene(BASE_PRESET).with_values(
-        {**{f"{sec}.{k}": v for sec, fields in fit.scene.items() for k, v in fields.items()}, **(extra or {})})
-
-
-def _combine_presets(fit: _Fitted, sessions: list[dict]) -> None:
+def _combine_presets(fit: Fitted, sessions: list[dict]) -> None:
     """The floor (the room's) and the footwear (each session's walker) whose simulated steps' octave profile
     is nearest the recorded one (:func:`avsim.fit.steps.preset_profiles`)."""
     from avsim.config.walkers import FOOTWEAR
@@ -391,7 +288,7 @@ def _combine_presets(fit: _Fitted, sessions: list[dict]) -> None:
         return
     level = float(np.median([s["steps"]["level_db"] for s in found])) + FIRST_OFFSET_DB
     noise = float(np.median([s["audio"]["noise_level_db_spl"] for s in found]))
-    refs = preset_profiles(_twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)}),
+    refs = preset_profiles(twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)}),
                            round(level, 2))
     for s in found:
         s["steps"]["preset"], s["steps"]["preset_rms_db"] = nearest_preset(s["steps"]["profile_db"], refs)
@@ -407,13 +304,12 @@ def _combine_presets(fit: _Fitted, sessions: list[dict]) -> None:
 
 def _ambient(noise_db: float) -> float:
     """The machinery and diffuse field at the mics: a quiet level (dB SPL) less the mics' self-noise."""
-    from avsim.config import load_scene
 
-    self_db = float(load_scene(BASE_PRESET).draw(fixed("fit.base")).mics.self_noise_db_spl)
+    self_db = float(base_config().mics.self_noise_db_spl)
     return round(10 * math.log10(max(10 ** (noise_db / 10) - 10 ** (self_db / 10), 10 ** ((noise_db - 20) / 10))), 2)
 
 
-def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
+def _combine_levels(fit: Fitted, sessions: list[dict]) -> None:
     """The ambient level (``audio.noise_mode = "level"``) and the walkers' footstep level, calibrated through
     the engine in the twin so far (:mod:`avsim.fit.steps`); the SNR they give, as measured, in the evidence."""
     from .steps import FIRST_OFFSET_DB, LEVEL_HALF_WIDTH_DB, calibration
@@ -426,7 +322,7 @@ def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
     apparent = [s["steps"] for s in sessions if s.get("steps", {}).get("level_db") is not None]
     cal = None
     if apparent:
-        spec = _twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)})
+        spec = twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)})
         measured = float(np.median([a["level_db"] for a in apparent]))
         used = measured + FIRST_OFFSET_DB
         for _ in range(2):  # again at the fitted level when the guess was more than 1 dB off
@@ -447,7 +343,7 @@ def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
             a["fitted_noise_level_db_spl"] = round(a["noise_level_db_spl"] + d_noise, 2)
     fit.put("audio", "noise_mode", "level", "the ambient level is measured (below)")
     fit.put("audio", "ambient_level_db", _ambient(noise), f"{why}, less the mics' self-noise",
-            _spread([a["noise_level_db_spl"] for a in audios], "db"))
+            spread([a["noise_level_db_spl"] for a in audios], "db"))
     if cal is None:
         fit.missing.append("walkers.level_range_db: " + (
             "the engine's twin session had too few steps above its noise to calibrate the level" if apparent else
@@ -462,7 +358,7 @@ def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
                               fitted_snr_db=round(s["steps"]["snr_db"] + d_snr, 2))
     levels = [a["fitted_level_db"] for a in apparent]
     level, snr = float(np.median(levels)), float(np.median([a["fitted_snr_db"] for a in apparent]))
-    half = max(LEVEL_HALF_WIDTH_DB, _spread(levels, "db"))
+    half = max(LEVEL_HALF_WIDTH_DB, spread(levels, "db"))
     fit.put("walkers", "level_range_db", [round(level - half, 1), round(level + half, 1)],
             f"heel level at 1 m {level:.1f} dB SPL (median of {len(levels)} session(s)) ± {half:g} dB: the steps' "
             f"level at the mics at the teacher's track, {d_level:+.1f} dB as the engine's twin session needs; the "
@@ -474,13 +370,11 @@ def _combine_levels(fit: _Fitted, sessions: list[dict]) -> None:
 MIN_SLOPE_RESPONSE = 0.1
 
 
-def _noise_slopes(fit: _Fitted, audios: list[dict], cal: dict) -> None:
+def _noise_slopes(fit: Fitted, audios: list[dict], cal: dict) -> None:
     """``audio.diffuse_slope_db_per_oct`` and ``machine_slope_db_per_oct``: the base's, both tilted until the
     twin's quiet spectrum slope (500 Hz - 4 kHz, :func:`avsim.fit.audio.fit_audio`) is the recording's. The
     calibration session ``cal`` gives the twin's slope untilted, a second one tilted by the difference, and
     the tilt is the difference over the response between the two (one secant step)."""
-    import dataclasses
-
     from avsim.config.audio import AudioConfig
 
     from .steps import calibration
@@ -491,15 +385,15 @@ def _noise_slopes(fit: _Fitted, audios: list[dict], cal: dict) -> None:
         fit.missing.append("audio.diffuse_slope_db_per_oct, machine_slope_db_per_oct: no quiet spectrum slope")
         return
     measured, s0 = float(np.median(slopes)), float(cal["apparent_slope_db_per_oct"])
-    base = _twin_so_far(fit).draw(fixed("fit.base")).audio
-    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(AudioConfig)}
+    base = twin_so_far(fit).draw(fixed("fit.base")).audio
+    bounds = field_bounds(AudioConfig)
 
     def tilted(t: float) -> dict:
         return {f"audio.{f}": round(float(np.clip(getattr(base, f) + t, *bounds[f])), 2) for f in fields}
 
     tilt, how = 0.0, f"the twin reads {s0:+.2f} untilted"
     if abs(measured - s0) > 0.25:
-        again = calibration(_twin_so_far(fit, tilted(measured - s0)), round(float(cal["level_db"]), 2))
+        again = calibration(twin_so_far(fit, tilted(measured - s0)), round(float(cal["level_db"]), 2))
         s1 = again.get("apparent_slope_db_per_oct")
         response = None if s1 is None else (s1 - s0) / (measured - s0)
         if response is None or response < MIN_SLOPE_RESPONSE:
@@ -512,10 +406,10 @@ def _noise_slopes(fit: _Fitted, audios: list[dict], cal: dict) -> None:
     for key, v in tilted(tilt).items():
         field = key.split(".")[1]
         fit.put("audio", field, v, f"quiet spectrum {measured:+.2f} dB/octave 500 Hz-4 kHz (median of "
-                f"{len(slopes)} session(s)); {how} from the base's {getattr(base, field):+.1f}", _spread(slopes, "db"))
+                f"{len(slopes)} session(s)); {how} from the base's {getattr(base, field):+.1f}", spread(slopes, "db"))
 
 
-def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
+def _combine_reverb(fit: Fitted, t30: dict[float, float] | None) -> None:
     """``room.band_absorption`` at which the engine rings as the measured T30 in the fitted room."""
     if not t30:
         fit.missing.append("room.band_absorption: the reverberation time is not read from the recording (footstep "
@@ -524,7 +418,7 @@ def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
         return
     from .reverb import solve_absorption
 
-    sol = solve_absorption(_twin_so_far(fit), t30)
+    sol = solve_absorption(twin_so_far(fit), t30)
     got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
     fit.put("room", "band_absorption", sol["absorption"],
             "the engine's T30 in the fitted room meets the measured one (--t30): "
@@ -532,166 +426,17 @@ def _combine_reverb(fit: _Fitted, t30: dict[float, float] | None) -> None:
             + f"; broadband {sol['engine']['broadband_t30_s']:.3f} s ({sol['iterations']} engine builds)")
 
 
-def _combine_people(fit: _Fitted, sessions: list[dict]) -> None:
-    """The walkers' cruise speed, height and step length (:func:`_combine_gait`) and the lighting."""
+def _combine_people(fit: Fitted, sessions: list[dict]) -> None:
+    """The walkers' cruise speed, height and step length (:func:`avsim.fit.people.combine_gait`) and the lighting."""
     people = [s["people"] for s in sessions if "people" in s and s["people"]["walking_speed_mps"] is not None]
     if people:
-        _combine_gait(fit, sessions)
+        combine_gait(fit, sessions)
     else:
         fit.missing.append("walkers: no teacher tracks")
     lights = [s["camera"]["lighting"] for s in sessions if s.get("camera", {}).get("lighting")]
     if lights:
         fit.put("camera", "lighting", lights[0] if len(set(lights)) == 1 else "random",
                 f"frame brightness: {lights.count('normal')} lit, {lights.count('dark')} dark session(s)")
-
-
-def _combine_exposure(fit: _Fitted, sessions: list[dict]) -> None:
-    """``camera.normal_exposure_ms`` (lit sessions) and ``dark_exposure_ms`` (dark ones) at which the twin's
-    frames are as bright as the recording's on average: the sensor is linear below saturation, so the
-    exposure scales by the ratio of the levels, and once more where the first step saturated.
-    Everything else about the look (the walls' colours and texture, the lamps, the noise) stays the base's."""
-    from avsim.config import load_scene
-
-    from .people import EXPOSURE_WIDTH_PX, twin_frames
-
-    base = load_scene(BASE_PRESET).draw(fixed("fit.base")).camera
-    for lighting, field in (("normal", "normal_exposure_ms"), ("dark", "dark_exposure_ms")):
-        levels = [s["camera"]["mean_level"] for s in sessions if s.get("camera", {}).get("lighting") == lighting]
-        if not levels:
-            continue
-        goal = float(np.median(levels))
-        exposure, lo, hi = float(getattr(base, field)), 0.05, 100.0
-        for attempt in range(3):
-            got = twin_frames(_twin_so_far(fit), {"camera.lighting": lighting, f"camera.{field}": exposure,
-                                                  **_render_size(fit, EXPOSURE_WIDTH_PX)})["mean_level"]
-            if not got > 0 or abs(got / goal - 1) <= 0.03 or attempt == 2:
-                break
-            exposure = float(np.clip(exposure * goal / got, lo, hi))
-        if not got > 0:
-            fit.missing.append(f"camera.{field}: the twin's {lighting} frames are black at any exposure")
-            continue
-        fit.put("camera", field, round(exposure, 3), f"{lighting} frames' mean level {goal:.1f} (median of "
-                f"{len(levels)} session(s)); the twin's frames {got:.1f} at this exposure")
-
-
-def _render_size(fit: _Fitted, width: int) -> dict:
-    """``camera.width_px`` / ``height_px`` of a calibration render: at most ``width`` wide, the twin's aspect."""
-    cam = _twin_so_far(fit).draw(fixed("fit.base")).camera
-    w = min(width, cam.width_px)
-    return {"camera.width_px": w, "camera.height_px": max(16, round(w * cam.height_px / cam.width_px))}
-
-
-def _combine_look(fit: _Fitted, sessions: list[dict]) -> None:
-    """The floor's, walls' and ceiling's colour (``camera.floor_*``, ``wall_*``, ``ceiling_value``) at which
-    the twin's lit frames show the recording's (:mod:`avsim.fit.look`): two renders of the twin so far."""
-    from .look import SIZE_PX, SURFACES, albedo_rgb, look_values, surface_colours, surface_labels
-    from .people import EXPOSURE_WIDTH_PX, twin_frames
-
-    imgs = [s["camera"]["median_image"] for s in sessions if s.get("camera", {}).get("median_image") is not None]
-    if not imgs or "room" not in fit.scene:
-        fit.missing.append("camera.floor_*, wall_*, ceiling_value: " + (
-            "no lit frames" if not imgs else "no fitted room to tell the surfaces apart"))
-        return
-    cfg = _twin_so_far(fit).draw(fixed("fit.base"))
-    labels = surface_labels(cfg, *SIZE_PX)
-    per = [surface_colours(np.asarray(im, np.float32), labels) for im in imgs]
-    rec = {k: np.median([p[k] for p in per if p[k] is not None], axis=0) if any(p[k] is not None for p in per)
-           else None for k in SURFACES}
-    albedo = albedo_rgb(cfg.camera)
-    size = _render_size(fit, EXPOSURE_WIDTH_PX)
-    got: dict = {}
-    for _ in range(2):
-        img = twin_frames(_twin_so_far(fit, look_values(albedo)), {"camera.lighting": "normal", **size})["median_image"]
-        if img is None:
-            break
-        got = surface_colours(img, labels)
-        for k in SURFACES:
-            if rec[k] is not None and got[k] is not None:
-                albedo[k] = albedo[k] * np.asarray(rec[k]) / np.maximum(np.asarray(got[k]), 1.0)
-    # an image holds albedo x exposure only: the base's mean surface brightness stays, the exposure
-    # (fitted after this) carries the overall level
-    fitted = [k for k in SURFACES if rec[k] is not None and got.get(k) is not None]
-    base = albedo_rgb(cfg.camera)
-    scale = float(np.mean([base[k].max() for k in fitted]) / max(np.mean([albedo[k].max() for k in fitted]), 1e-6)) \
-        if fitted else 1.0
-    values = look_values({k: a * scale for k, a in albedo.items()})
-    def rgb(c) -> str:
-        return "—" if c is None else str([int(round(float(x))) for x in c])
-
-    for key, v in values.items():
-        surface = "ceiling" if "ceiling" in key else "floor" if "floor" in key else "walls"
-        if rec[surface] is not None:
-            whose = {"floor": "floor's", "walls": "walls'", "ceiling": "ceiling's"}[surface]
-            fit.put("camera", key.split(".")[1], v, f"the {whose} median colour in {len(imgs)} lit session(s) "
-                    f"RGB {rgb(rec[surface])}; the twin's, one render before this value, {rgb(got.get(surface))}; "
-                    f"the surfaces' albedo then x {scale:.3f} to the base's mean brightness, the exposure carrying "
-                    "the level (the textures stay the base's)")
-    missing = [k for k in SURFACES if rec[k] is None]
-    if missing:
-        fit.missing.append(f"camera look: the {', '.join(missing)} not in the camera's view; the base's colour stands")
-
-
-#: A walker's value drawn uniformly from [a, b] has standard deviation (b - a) / sqrt(12): the half-width
-#: of the range that spreads as the recorded people do is sqrt(3) times their standard deviation.
-UNIFORM_HALF_WIDTH = math.sqrt(3.0)
-#: The calibration walker's first cruise speed: the path speed over this (the teacher reads 10-25 % low).
-PATH_OVER_CRUISE = 0.85
-
-
-def _range(centre: float, per_person: list[float], floor: float, lo: float, hi: float) -> list[float]:
-    """[centre - w, centre + w], w = sqrt(3) sd of the people's values (at least ``floor``), inside [lo, hi]."""
-    sd = float(np.std(per_person, ddof=1)) if len(per_person) >= 2 else 0.0
-    w = max(floor, UNIFORM_HALF_WIDTH * sd)
-    return [round(max(lo, centre - w), 3), round(min(hi, centre + w), 3)]
-
-
-def _combine_gait(fit: _Fitted, sessions: list[dict]) -> None:
-    """``walkers.speed_range_mps``, ``height_range_m`` and ``step_length_factor_range`` from the teacher's
-    tracks (path speed, box height) and the steps' cadence, turned into the simulator's numbers by one
-    walker of known gait in the twin so far (:func:`avsim.fit.people.gait_calibration`)."""
-    import dataclasses
-
-    from avsim.config.walkers import WalkerConfig
-
-    from .people import gait_calibration
-
-    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(WalkerConfig)}
-    ppl = [s["people"] for s in sessions if s.get("people", {}).get("walking_speed_mps") is not None]
-    v = float(np.median([p["walking_speed_mps"] for p in ppl]))
-    h = float(np.median([p["box_height_m"] for p in ppl]))
-    cads = [s["audio"]["cadence_sps"] for s in sessions if s.get("audio", {}).get("cadence_sps")]
-    cad = float(np.median(cads)) if cads else None
-    v0 = float(np.clip(v / PATH_OVER_CRUISE, *bounds["speed_range_mps"]))
-    h0 = float(np.clip(h, *bounds["height_range_m"]))
-    f0 = float(np.clip(v0 / (cad * h0) if cad else 0.41, *bounds["step_length_factor_range"]))
-    cal = gait_calibration(_twin_so_far(fit), v0, h0, f0)
-    if cal["speed_mps"] is None or cal["height_m"] is None:
-        fit.missing.append("walkers.speed_range_mps, height_range_m: the calibration walker was not tracked")
-        return
-    r_v, r_h = cal["speed_mps"] / v0, cal["height_m"] / h0
-    cruise, height = v / r_v, h / r_h
-    for s in sessions:
-        if s.get("people", {}).get("walking_speed_mps") is not None:
-            s["people"].update(fitted_cruise_mps=round(s["people"]["walking_speed_mps"] / r_v, 3),
-                               fitted_height_m=round(s["people"]["box_height_m"] / r_h, 3))
-    tracks_v = [x / r_v for p in ppl for x in p.get("track_speeds_mps", [])]
-    tracks_h = [x / r_h for p in ppl for x in p.get("track_heights_m", [])]
-    fit.put("walkers", "speed_range_mps", _range(cruise, tracks_v, 0.05, *bounds["speed_range_mps"]),
-            f"cruise {cruise:.3f} m/s: the teacher's path speed {v:.3f} m/s (median of {len(ppl)} session(s)) over "
-            f"{r_v:.3f}, the calibration walker's path / cruise; ± sqrt(3) sd of {len(tracks_v)} track(s)")
-    fit.put("walkers", "height_range_m", _range(height, tracks_h, 0.03, *bounds["height_range_m"]),
-            f"{height:.3f} m: the teacher's box height {h:.3f} m over {r_h:.3f}, the calibration walker's box / "
-            f"height; ± sqrt(3) sd of {len(tracks_h)} track(s)")
-    if cad is None or cal["cadence_sps"] is None:
-        fit.missing.append("walkers.step_length_factor_range: no cadence (no audio steps)")
-        return
-    r_c = cal["cadence_sps"] * f0 * h0 / v0  # the heels' cadence over cruise / step length
-    factor = cruise * r_c / (cad * height)
-    per = [s["people"]["fitted_cruise_mps"] * r_c / (s["audio"]["cadence_sps"] * s["people"]["fitted_height_m"])
-           for s in sessions if s.get("people", {}).get("fitted_cruise_mps") and s.get("audio", {}).get("cadence_sps")]
-    fit.put("walkers", "step_length_factor_range", _range(factor, per, 0.01, *bounds["step_length_factor_range"]),
-            f"{factor:.3f}: cruise / (cadence {cad:.3f} steps/s x height), {r_c:.3f} as the calibration walker "
-            f"needs; ± sqrt(3) sd of {len(per)} session(s)")
 
 
 def _toml_value(v) -> str:

@@ -1,0 +1,135 @@
+"""The camera's part of a fit: the lens and size from CameraInfo, the exposure and the room's look from the
+frames, each through renders of the twin so far (:mod:`avsim.fit.look`, :func:`avsim.fit.people.twin_frames`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..rng import fixed
+from .fitted import Fitted, base_config, field_bounds, twin_so_far
+
+#: CameraInfo's Brown–Conrady coefficients, as the simulator's camera names them.
+LENS_TERMS = ("k1", "k2", "p1", "p2", "k3")
+
+
+def lens(meta: dict) -> dict | None:
+    """The camera's horizontal field of view (from CameraInfo's K and width) and its distortion terms."""
+    cam = meta.get("camera") or {}
+    if cam.get("K") is None or not cam.get("width"):
+        return None
+    fx = float(np.asarray(cam["K"], float)[0, 0])
+    if not fx > 0:
+        return None
+    dist = cam.get("distortion") or {}
+    return {"hfov_deg": float(np.degrees(2 * math.atan(float(cam["width"]) / (2 * fx)))),
+            "width_px": int(cam["width"]), "height_px": int(cam.get("height") or 0),
+            **{k: float(dist.get(k) or 0.0) for k in LENS_TERMS}}
+
+
+def combine_lens(fit: Fitted, sessions: list[dict]) -> None:
+    """The camera's field of view and lens distortion from CameraInfo (the first session that has it)."""
+    lens = next((s["lens"] for s in sessions if s.get("lens")), None)
+    if lens is None:
+        fit.missing.append("camera.hfov_deg, camera.k1 ... k3: no session had a CameraInfo")
+        return
+    from avsim.config.camera import CameraConfig
+
+    allowed = field_bounds(CameraConfig)
+    src = f"CameraInfo ({lens['width_px']} x {lens['height_px']} px)"
+    for k, v, how in (("width_px", lens["width_px"], "its width"), ("height_px", lens["height_px"], "its height"),
+                      ("hfov_deg", round(lens["hfov_deg"], 3), "2 atan(width / 2 fx)"),
+                      *((k, lens[k], f"D, the Brown–Conrady {k}") for k in LENS_TERMS)):
+        lo, hi = allowed[k]
+        if lo <= v <= hi:
+            fit.put("camera", k, v, f"{src}: {how}")
+        else:
+            fit.missing.append(f"camera.{k}: {src} gives {v:g}, outside the simulator's {lo:g} … {hi:g}")
+
+
+def combine_exposure(fit: Fitted, sessions: list[dict]) -> None:
+    """``camera.normal_exposure_ms`` (lit sessions) and ``dark_exposure_ms`` (dark ones) at which the twin's
+    frames are as bright as the recording's on average: the sensor is linear below saturation, so the
+    exposure scales by the ratio of the levels, and once more where the first step saturated.
+    The surfaces' colours are :func:`combine_look`'s; the textures, the lamps and the noise stay the base's."""
+    from avsim.config.camera import CameraConfig
+
+    from .people import EXPOSURE_WIDTH_PX, twin_frames
+
+    base, bounds = base_config().camera, field_bounds(CameraConfig)
+    for lighting, field in (("normal", "normal_exposure_ms"), ("dark", "dark_exposure_ms")):
+        levels = [s["camera"]["mean_level"] for s in sessions if s.get("camera", {}).get("lighting") == lighting]
+        if not levels:
+            continue
+        goal = float(np.median(levels))
+        exposure, (lo, hi) = float(getattr(base, field)), bounds[field]
+        for attempt in range(3):
+            got = twin_frames(twin_so_far(fit), {"camera.lighting": lighting, f"camera.{field}": exposure,
+                                                  **render_size(fit, EXPOSURE_WIDTH_PX)})["mean_level"]
+            if not got > 0 or abs(got / goal - 1) <= 0.03 or attempt == 2:
+                break
+            exposure = float(np.clip(exposure * goal / got, lo, hi))
+        if not got > 0:
+            fit.missing.append(f"camera.{field}: the twin's {lighting} frames are black at any exposure")
+            continue
+        fit.put("camera", field, round(exposure, 3), f"{lighting} frames' mean level {goal:.1f} (median of "
+                f"{len(levels)} session(s)); the twin's frames {got:.1f} at this exposure")
+
+
+def render_size(fit: Fitted, width: int) -> dict:
+    """``camera.width_px`` / ``height_px`` of a calibration render: at most ``width`` wide, the twin's aspect."""
+    cam = twin_so_far(fit).draw(fixed("fit.base")).camera
+    w = min(width, cam.width_px)
+    return {"camera.width_px": w, "camera.height_px": max(16, round(w * cam.height_px / cam.width_px))}
+
+
+def combine_look(fit: Fitted, sessions: list[dict]) -> None:
+    """The floor's, walls' and ceiling's colour (``camera.floor_*``, ``wall_*``, ``ceiling_value``) at which
+    the twin's lit frames show the recording's (:mod:`avsim.fit.look`): two renders of the twin so far."""
+    from .look import SIZE_PX, SURFACES, albedo_rgb, look_values, surface_colours, surface_labels
+    from .people import EXPOSURE_WIDTH_PX, twin_frames
+
+    imgs = [s["camera"]["median_image"] for s in sessions if s.get("camera", {}).get("median_image") is not None]
+    if not imgs or "room" not in fit.scene:
+        fit.missing.append("camera.floor_*, wall_*, ceiling_value: " + (
+            "no lit frames" if not imgs else "no fitted room to tell the surfaces apart"))
+        return
+    cfg = twin_so_far(fit).draw(fixed("fit.base"))
+    labels = surface_labels(cfg, *SIZE_PX)
+    per = [surface_colours(np.asarray(im, np.float32), labels) for im in imgs]
+    rec = {k: np.median([p[k] for p in per if p[k] is not None], axis=0) if any(p[k] is not None for p in per)
+           else None for k in SURFACES}
+    albedo = albedo_rgb(cfg.camera)
+    size = render_size(fit, EXPOSURE_WIDTH_PX)
+    got: dict = {}
+    for _ in range(2):
+        img = twin_frames(twin_so_far(fit, look_values(albedo)), {"camera.lighting": "normal", **size})["median_image"]
+        if img is None:
+            break
+        got = surface_colours(img, labels)
+        for k in SURFACES:
+            if rec[k] is not None and got[k] is not None:
+                albedo[k] = albedo[k] * np.asarray(rec[k]) / np.maximum(np.asarray(got[k]), 1.0)
+    # an image holds albedo x exposure only: the base's mean surface brightness stays, the exposure
+    # (fitted after this) carries the overall level
+    fitted = [k for k in SURFACES if rec[k] is not None and got.get(k) is not None]
+    base = albedo_rgb(cfg.camera)
+    scale = float(np.mean([base[k].max() for k in fitted]) / max(np.mean([albedo[k].max() for k in fitted]), 1e-6)) \
+        if fitted else 1.0
+    values = look_values({k: a * scale for k, a in albedo.items()})
+
+    def rgb(c) -> str:
+        return "—" if c is None else str([int(round(float(x))) for x in c])
+
+    for key, v in values.items():
+        surface = "ceiling" if "ceiling" in key else "floor" if "floor" in key else "walls"
+        if rec[surface] is not None:
+            whose = {"floor": "floor's", "walls": "walls'", "ceiling": "ceiling's"}[surface]
+            fit.put("camera", key.split(".")[1], v, f"the {whose} median colour in {len(imgs)} lit session(s) "
+                    f"RGB {rgb(rec[surface])}; the twin's, one render before this value, {rgb(got.get(surface))}; "
+                    f"the surfaces' albedo then x {scale:.3f} to the base's mean brightness, the exposure carrying "
+                    "the level (the textures stay the base's)")
+    missing = [k for k in SURFACES if rec[k] is None]
+    if missing:
+        fit.missing.append(f"camera look: the {', '.join(missing)} not in the camera's view; the base's colour stands")
