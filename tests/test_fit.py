@@ -256,6 +256,23 @@ def test_fit_without_lidar_fits_the_audio_and_says_what_it_could_not(hidden_room
     assert any("room: not fitted" in n for n in fit["per_session"][0]["notes"])
 
 
+def test_fit_without_audio_fits_the_room_and_camera_and_says_what_it_could_not(hidden_room, tmp_path):
+    import shutil
+
+    ds = tmp_path / "no-audio"
+    shutil.copytree(hidden_room / "ing", ds)
+    (ds / "session_000" / "audio.wav").unlink()
+    p = _cli("fit", str(ds), "--out", str(tmp_path / "a.toml"), "--report", str(tmp_path / "rep"), "--no-teacher",
+             "--quiet")
+    assert p.returncode == 0, p.stderr
+    scene = tomllib.loads((tmp_path / "a.toml").read_text())
+    assert scene["lidar"]["yaw_deg"] == pytest.approx(4.0, abs=0.5) and scene["camera"]["hfov_deg"] == pytest.approx(80)
+    assert "audio" not in scene and "level_range_db" not in scene.get("walkers", {})
+    fit = json.loads((tmp_path / "rep" / "fit.json").read_text())
+    assert "audio: not fitted (no audio.wav)" in fit["per_session"][0]["notes"]
+    assert any(m.startswith("audio, mics: no audio") for m in fit["not_fitted"])
+
+
 def test_fit_bad_input_exits_2_and_writes_nothing(tmp_path):
     p = _cli("fit", str(tmp_path / "nope"), "--out", str(tmp_path / "x.toml"))
     assert p.returncode == 2 and not (tmp_path / "x.toml").exists()
