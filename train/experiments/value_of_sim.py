@@ -289,6 +289,8 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
     results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
     if pre_twin:
         results["twin_comparison"] = {f"{a} vs {b}": compare_runs(evals_dir, a, b, seeds) for a, b in TWIN_PAIRS}
+        # the pretrained models as they are (one pretraining seed each: the interval is the samples' only)
+        results["twin_comparison"]["twin vs rand, not fine-tuned"] = compare_runs(evals_dir, "twin", "rand", seeds[:1])
     if ids:
         results["curve"] = curve_results(evals_dir, ids, seeds)
         plot_curve(results["curve"], out / "curve.png")
