@@ -411,3 +411,23 @@ def test_furniture_from_the_lidar_empty_room_becomes_the_twin_s_placed_boxes(tmp
     occ = load_scene(str(tmp_path / "twin.toml")).draw(np.random.default_rng(0)).occluders
     assert occ.count == 0 and len(occ.placed) == 3 and all(isinstance(o, Occluder) and o.kind == "box"
                                                             for o in occ.placed)
+
+
+def test_furniture_that_blocks_the_twin_s_walkers_relaxes_their_clearance_or_is_left_out():
+    """A recorded cabinet 1.6 m from the rig leaves the lab's walkers less passage than the simulator's rules
+    want: the twin relaxes the clearances; one that stands where no rule allows (on the rig) is left out, said so."""
+    from avsim.config import ConfigError
+    from avsim.fit.fitted import Fitted, twin_so_far
+    from avsim.fit.furniture import _fit_walkers_around
+
+    cabinet = {"kind": "box", "x_m": 1.6, "y_m": 1.0, "yaw_deg": 20.0, "length_m": 0.6, "width_m": 0.4, "height_m": 1.2}
+    with pytest.raises(ConfigError, match="blocks the walkers"):
+        twin_so_far(Fitted(), {"occluders.placed": [cabinet]}).draw(np.random.default_rng(0))
+    fit, placed = Fitted(), [dict(cabinet)]
+    _fit_walkers_around(fit, placed)
+    assert placed == [cabinet] and fit.scene["occluders"]["walker_clearance_m"] == 0.2
+    twin_so_far(fit, {"occluders.placed": placed}).draw(np.random.default_rng(0))  # loads
+    on_rig = {**cabinet, "x_m": 0.0, "y_m": 0.0}
+    fit, placed = Fitted(), [dict(cabinet), on_rig]
+    _fit_walkers_around(fit, placed)
+    assert placed == [cabinet] and any("(0.00, 0.00) m is left out" in m for m in fit.missing)

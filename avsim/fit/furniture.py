@@ -141,7 +141,43 @@ def combine_furniture(fit, sessions: list[dict], tf: dict) -> None:
     if low:
         text += f"; object(s) {', '.join(map(str, low))} reach the top of the beams: at least that tall"
     fit.put("occluders", "count", 0, "no furniture is drawn besides the placed")
+    _fit_walkers_around(fit, placed)
     fit.put("occluders", "placed", placed, text)
     if moved:
         fit.missing.append(f"occluders: {moved} sighting(s) of objects in fewer than half the sessions (moved "
                            "between sessions, or a person standing still) are not placed")
+
+
+#: Where the recorded furniture leaves the walkers less room than the simulator's rules want, the twin's walkers
+#: may pass it this close (the rules' smallest values), before an object is left out.
+RELAXED = {"occluders.walker_clearance_m": 0.2, "occluders.passage_m": 0.1}
+
+
+def _fit_walkers_around(fit, placed: list[dict]) -> None:
+    """Make ``placed`` a valid part of the twin (:func:`avsim.config.checks.check_occluders`): where an object
+    blocks the walkers under the base's clearances, relax them to :data:`RELAXED`; an object that still
+    cannot stand is left out of ``placed`` (in place), with a note."""
+    import re
+
+    from avsim.config import ConfigError
+
+    from ..rng import fixed
+    from .fitted import twin_so_far
+
+    relaxed = False
+    while placed:
+        try:
+            twin_so_far(fit, {"occluders.placed": placed, "occluders.count": 0}).draw(fixed("fit.furniture"))
+            return
+        except ConfigError as exc:
+            m = re.match(r"occluders\.placed\[(\d+)\]", str(exc))
+            if m is None:
+                raise
+            if not relaxed:
+                relaxed = True
+                for key, v in RELAXED.items():
+                    sec, field = key.split(".")
+                    fit.put(sec, field, v, f"relaxed so that the recorded furniture can stand ({exc})")
+                continue
+            obj = placed.pop(int(m.group(1)))
+            fit.missing.append(f"occluders: the object at ({obj['x_m']:.2f}, {obj['y_m']:.2f}) m is left out: {exc}")
