@@ -30,17 +30,17 @@ def lens(meta: dict) -> dict | None:
 
 def combine_lens(fit: Fitted, sessions: list[dict]) -> None:
     """The camera's field of view and lens distortion from CameraInfo (the first session that has it)."""
-    lens = next((s["lens"] for s in sessions if s.get("lens")), None)
-    if lens is None:
+    info = next((s["lens"] for s in sessions if s.get("lens")), None)
+    if info is None:
         fit.missing.append("camera.hfov_deg, camera.k1 ... k3: no session had a CameraInfo")
         return
     from avsim.config.camera import CameraConfig
 
     allowed = field_bounds(CameraConfig)
-    src = f"CameraInfo ({lens['width_px']} x {lens['height_px']} px)"
-    for k, v, how in (("width_px", lens["width_px"], "its width"), ("height_px", lens["height_px"], "its height"),
-                      ("hfov_deg", round(lens["hfov_deg"], 3), "2 atan(width / 2 fx)"),
-                      *((k, lens[k], f"D, the Brown–Conrady {k}") for k in LENS_TERMS)):
+    src = f"CameraInfo ({info['width_px']} x {info['height_px']} px)"
+    for k, v, how in (("width_px", info["width_px"], "its width"), ("height_px", info["height_px"], "its height"),
+                      ("hfov_deg", round(info["hfov_deg"], 3), "2 atan(width / 2 fx)"),
+                      *((k, info[k], f"D, the Brown–Conrady {k}") for k in LENS_TERMS)):
         lo, hi = allowed[k]
         if lo <= v <= hi:
             fit.put("camera", k, v, f"{src}: {how}")
