@@ -7,8 +7,7 @@ import math
 
 import numpy as np
 
-from ..rng import fixed
-from .fitted import Fitted, base_config, field_bounds, twin_so_far
+from .fitted import Fitted, base_config, field_bounds, twin_config, twin_so_far
 
 #: CameraInfo's Brown–Conrady coefficients, as the simulator's camera names them.
 LENS_TERMS = ("k1", "k2", "p1", "p2", "k3")
@@ -64,9 +63,9 @@ def combine_exposure(fit: Fitted, sessions: list[dict]) -> None:
             continue
         goal = float(np.median(levels))
         exposure, (lo, hi) = float(getattr(base, field)), bounds[field]
+        spec, size = twin_so_far(fit), render_size(fit, EXPOSURE_WIDTH_PX)
         for attempt in range(3):
-            got = twin_frames(twin_so_far(fit), {"camera.lighting": lighting, f"camera.{field}": exposure,
-                                                  **render_size(fit, EXPOSURE_WIDTH_PX)})["mean_level"]
+            got = twin_frames(spec, {"camera.lighting": lighting, f"camera.{field}": exposure, **size})["mean_level"]
             if not got > 0 or abs(got / goal - 1) <= 0.03 or attempt == 2:
                 break
             exposure = float(np.clip(exposure * goal / got, lo, hi))
@@ -79,7 +78,7 @@ def combine_exposure(fit: Fitted, sessions: list[dict]) -> None:
 
 def render_size(fit: Fitted, width: int) -> dict:
     """``camera.width_px`` / ``height_px`` of a calibration render: at most ``width`` wide, the twin's aspect."""
-    cam = twin_so_far(fit).draw(fixed("fit.base")).camera
+    cam = twin_config(fit).camera
     w = min(width, cam.width_px)
     return {"camera.width_px": w, "camera.height_px": max(16, round(w * cam.height_px / cam.width_px))}
 
@@ -95,7 +94,7 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
         fit.missing.append("camera.floor_*, wall_*, ceiling_value: " + (
             "no lit frames" if not imgs else "no fitted room to tell the surfaces apart"))
         return
-    cfg = twin_so_far(fit).draw(fixed("fit.base"))
+    cfg = twin_config(fit)
     labels = surface_labels(cfg, *SIZE_PX)
     per = [surface_colours(np.asarray(im, np.float32), labels) for im in imgs]
     rec = {k: np.median([p[k] for p in per if p[k] is not None], axis=0) if any(p[k] is not None for p in per)

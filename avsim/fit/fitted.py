@@ -53,6 +53,11 @@ def twin_so_far(fit: Fitted, extra: dict | None = None):
         {**{f"{sec}.{k}": v for sec, fields in fit.scene.items() for k, v in fields.items()}, **(extra or {})})
 
 
+def twin_config(fit: Fitted, extra: dict | None = None):
+    """:func:`twin_so_far`'s drawn config (the draw no fit varies)."""
+    return twin_so_far(fit, extra).draw(fixed("fit.base"))
+
+
 def field_bounds(config_class) -> dict[str, tuple]:
     """{field: (lo, hi)} of a config dataclass's ranged fields (:func:`avsim.config.core.param`)."""
     return {f.name: (f.metadata.get("lo"), f.metadata.get("hi")) for f in dataclasses.fields(config_class)}
@@ -60,6 +65,4 @@ def field_bounds(config_class) -> dict[str, tuple]:
 
 def base_config():
     """The base preset's drawn config (the draw no fit varies)."""
-    from avsim.config import load_scene
-
-    return load_scene(BASE_PRESET).draw(fixed("fit.base"))
+    return twin_config(Fitted())

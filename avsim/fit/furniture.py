@@ -44,6 +44,7 @@ def _rect(xy: np.ndarray) -> tuple[float, float, float, float, float]:
     except (QhullError, ValueError):  # collinear points: a face seen edge-on
         d = xy - xy.mean(0)
         angles = np.array([math.atan2(*np.linalg.svd(d, full_matrices=False)[2][0][::-1])])
+
     def along(a: float) -> tuple[np.ndarray, np.ndarray]:
         c, s = math.cos(a), math.sin(a)
         return xy @ np.array([c, s]), xy @ np.array([-s, c])
@@ -161,13 +162,12 @@ def _fit_walkers_around(fit, placed: list[dict]) -> None:
 
     from avsim.config import ConfigError
 
-    from ..rng import fixed
-    from .fitted import twin_so_far
+    from .fitted import twin_config
 
     relaxed = False
     while placed:
         try:
-            twin_so_far(fit, {"occluders.placed": placed, "occluders.count": 0}).draw(fixed("fit.furniture"))
+            twin_config(fit, {"occluders.placed": placed, "occluders.count": 0})
             return
         except ConfigError as exc:
             m = re.match(r"occluders\.placed\[(\d+)\]", str(exc))

@@ -51,16 +51,23 @@ def tracks(t_s: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
     return [idx[tid == k] for k in np.unique(tid)]
 
 
-def link_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> np.ndarray:
-    """Speeds (m/s) along each track: the centre's horizontal displacement over ``baseline`` samples
-    divided by their time apart (over two samples the teacher's centre jitter counts half)."""
+def track_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(the track's detections, the speeds along it) for each track longer than ``baseline``: the centre's
+    horizontal displacement over ``baseline`` samples divided by their time apart (over two samples the
+    teacher's centre jitter counts half)."""
     t_s, xy = np.asarray(t_s, float), np.asarray(xy, float)
     out = []
     for tr in tracks(t_s, xy):
         if len(tr) > baseline:
             d = np.linalg.norm(xy[tr[baseline:]] - xy[tr[:-baseline]], axis=1)
-            out.append(d / (t_s[tr[baseline:]] - t_s[tr[:-baseline]]))
-    return np.concatenate(out) if out else np.zeros(0)
+            out.append((tr, d / (t_s[tr[baseline:]] - t_s[tr[:-baseline]])))
+    return out
+
+
+def link_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> np.ndarray:
+    """Every track's speeds (m/s, :func:`track_speeds`), one array."""
+    parts = track_speeds(t_s, xy, baseline)
+    return np.concatenate([s for _, s in parts]) if parts else np.zeros(0)
 
 
 def walking(speeds: np.ndarray) -> dict:
@@ -78,10 +85,10 @@ def fit_people(teacher_cols: dict) -> dict:
     t = np.asarray(teacher_cols["t_center_s"], float)[det]
     xy = np.stack([np.asarray(teacher_cols["x"], float), np.asarray(teacher_cols["y"], float)], 1)[det]
     h = np.asarray(teacher_cols["h"], float)[det]
-    out = walking(link_speeds(t, xy))
+    parts = track_speeds(t, xy) if len(t) else []
+    out = walking(np.concatenate([s for _, s in parts]) if parts else np.zeros(0))
     speeds, heights = [], []
-    for tr in tracks(t, xy) if len(t) else []:
-        s = link_speeds(t[tr], xy[tr])
+    for tr, s in parts:
         if np.sum(s > MOVING_MPS) >= TRACK_LINKS:
             speeds.append(float(np.median(s[s > MOVING_MPS])))
             heights.append(float(np.median(h[tr])))

@@ -24,11 +24,19 @@ import numpy as np
 from avsim.config import ConfigError
 from avsim.io.files import read_csv
 
-from ..rng import fixed
 from .audio import fit_audio
 from .camera import combine_exposure, combine_lens, combine_look
 from .camera import lens as camera_lens
-from .fitted import BASE_PRESET, Fitted, base_config, field_bounds, median_or_none, spread, twin_so_far
+from .fitted import (
+    BASE_PRESET,
+    Fitted,
+    base_config,
+    field_bounds,
+    median_or_none,
+    spread,
+    twin_config,
+    twin_so_far,
+)
 from .furniture import combine_furniture, find_furniture
 from .look import median_image
 from .people import combine_gait, fit_lighting, fit_people
@@ -385,7 +393,7 @@ def _noise_slopes(fit: Fitted, audios: list[dict], cal: dict) -> None:
         fit.missing.append("audio.diffuse_slope_db_per_oct, machine_slope_db_per_oct: no quiet spectrum slope")
         return
     measured, s0 = float(np.median(slopes)), float(cal["apparent_slope_db_per_oct"])
-    base = twin_so_far(fit).draw(fixed("fit.base")).audio
+    base = twin_config(fit).audio
     bounds = field_bounds(AudioConfig)
 
     def tilted(t: float) -> dict:

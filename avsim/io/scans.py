@@ -231,6 +231,26 @@ def decode_scan(source, layout: ScanLayout) -> np.ndarray:
     return out
 
 
+def layout_problem(path: Path, shape: tuple[int, int]) -> str | None:
+    """What is wrong with a scan file's layout for a (beams, columns) ``shape``, without decoding it (None: nothing)."""
+    if path.suffix == SUFFIX:
+        with np.load(path, allow_pickle=False) as z:
+            members = set(z.files)
+            if "x" in members:  # the points layout: every field's byte planes (itemsize, B, W)
+                need = set(SCAN_FIELDS)
+                ok = need <= members and all(z[k].shape[1:] == shape for k in need)
+            else:
+                need = {"intensity_code", "instance"} | ({"range_lo", "range_hi"} if "range_lo" in members
+                                                          else {"range"})
+                ok = need <= members and z["instance"].shape == shape
+        return None if ok else f"members {sorted(members)}; expected {sorted(need)} of shape {shape}"
+    arr = np.load(path, mmap_mode="r", allow_pickle=False)
+    if arr.shape != shape or arr.dtype.names is None or "instance" not in arr.dtype.names:
+        return (f"shape {arr.shape}, fields {arr.dtype.names}; "
+                f"expected {shape} with x y z range intensity ring t_offset instance")
+    return None
+
+
 def read_scan(path: str | Path, lidar_meta: dict | None = None) -> np.ndarray:
     """One organised scan from its file: ``.npz`` (compact, needs meta.json's ``lidar``) or ``.npy``
     (schema_version 1 and ingested bags: the structured array itself). :class:`DatasetError` says what is wrong."""
@@ -240,7 +260,7 @@ def read_scan(path: str | Path, lidar_meta: dict | None = None) -> np.ndarray:
             if (lidar_meta or {}).get("scan_file_format") == POINTS_FORMAT:
                 return decode_points(path)
             if not lidar_meta:
-                raise DatasetError(f"{path}: a compact scan needs meta.json's lidar block to decode")
+                raise DatasetError("a compact scan needs meta.json's lidar block to decode")
             return decode_scan(path, ScanLayout.from_meta(lidar_meta))
         except DatasetError as exc:
             raise DatasetError(f"{path}: {exc}") from None

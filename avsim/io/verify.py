@@ -134,23 +134,7 @@ def _check_session(root: Path, d: Path) -> list[str]:
 
 def _check_scan(p: Path, shape: tuple[int, int], name: str) -> list[str]:
     """A scan file's layout without decoding it (the checksum already vouches for its bytes)."""
-    if p.suffix == ".npz":
-        from .scans import SCAN_FIELDS
+    from .scans import layout_problem
 
-        with np.load(p, allow_pickle=False) as z:
-            members = set(z.files)
-            if "x" in members:  # a recorded scan, every field's byte planes (itemsize, B, W)
-                need = set(SCAN_FIELDS)
-                ok = need <= members and all(z[k].shape[1:] == shape for k in need)
-            else:
-                need = {"intensity_code", "instance"} | ({"range_lo", "range_hi"} if "range_lo" in members
-                                                          else {"range"})
-                ok = need <= members and z["instance"].shape == shape
-            if not ok:
-                return [f"{name}: members {sorted(members)}; expected {sorted(need)} of shape {shape}"]
-        return []
-    arr = np.load(p, mmap_mode="r", allow_pickle=False)
-    if arr.shape != shape or arr.dtype.names is None or "instance" not in arr.dtype.names:
-        return [f"{name}: shape {arr.shape}, fields {arr.dtype.names}; "
-                f"expected {shape} with x y z range intensity ring t_offset instance"]
-    return []
+    problem = layout_problem(p, shape)
+    return [] if problem is None else [f"{name}: {problem}"]
