@@ -133,6 +133,67 @@ def _save_runs(folder, hit_rates: dict[str, float], name: str, seed: int) -> Non
             scores.save(folder / (name.format(run=run, i=i) + ".npz"), _scores(rng, 400, rate))
 
 
+def _fake_training(monkeypatch):
+    """value_of_sim's `avsim train` as a fake that writes last.pt; returns the list of runs it trained."""
+    trained = []
+
+    def fake(*args, log=print, capture=False):
+        if args[0] == "train":
+            out = args[args.index("--out") + 1]
+            init = args[args.index("--init") + 1] if "--init" in args else None
+            trained.append((out.name, None if init is None else init.parent.name))
+            out.mkdir(parents=True)
+            (out / "last.pt").write_bytes(b"")
+        return ""
+
+    monkeypatch.setattr(value_of_sim, "avsim", fake)
+    return trained
+
+
+def test_a_finished_run_is_kept_only_when_it_started_from_the_same_model(tmp_path, monkeypatch):
+    trained = _fake_training(monkeypatch)
+    run, a, b = tmp_path / "runs" / "c-s1", tmp_path / "a" / "last.pt", tmp_path / "b" / "last.pt"
+    for _ in range(2):
+        value_of_sim.train(tmp_path, run, [], 16, 1, init=a, log=lambda m: None)
+    assert trained == [("c-s1", "a")]                        # the second call kept it
+    value_of_sim.train(tmp_path, run, [], 16, 1, init=b, log=lambda m: None)
+    value_of_sim.train(tmp_path, run, [], 12, 1, init=b, log=lambda m: None)
+    assert trained[1:] == [("c-s1", "b"), ("c-s1", "b")]     # another start, then other epochs: trained again
+    (run / "done.json").write_text('{"epochs": 12}')           # written before the start was recorded
+    value_of_sim.train(tmp_path, run, [], 12, 1, init=b, log=lambda m: None)
+    assert len(trained) == 4
+
+
+@pytest.mark.parametrize("each", [False, True])
+def test_each_fine_tune_starts_from_its_seeds_pretrained_model_when_pretraining_every_seed(tmp_path, monkeypatch,
+                                                                                           each):
+    trained = _fake_training(monkeypatch)
+    data = {n: tmp_path / "data" / n for n in ("tt", "te", "lab", "rnd", "tcopy", "twin")}
+    monkeypatch.setattr(value_of_sim, "_datasets", lambda *a: tuple(data[n] for n in ("tt", "te", "lab", "rnd", "tcopy")))
+    monkeypatch.setattr(value_of_sim, "_twin_dataset", lambda *a: data["twin"])
+    monkeypatch.setattr(value_of_sim, "dataset_summary", lambda p: {})
+    monkeypatch.setattr(value_of_sim, "_fit_summary", lambda out: {})
+    monkeypatch.setattr(value_of_sim, "evaluate", lambda *a, **k: {"conditions": {}})
+    compared = []
+    monkeypatch.setattr(value_of_sim, "compare_runs", lambda ev, a, b, seeds: compared.append((a, b, seeds)) or {})
+    monkeypatch.setattr(value_of_sim, "report", lambda res: "")
+    for name in ("teacher_eval.json", "teacher_copy.json"):
+        (tmp_path / name).write_text("{}")
+    res = value_of_sim.run(tmp_path, seeds=[0, 1, 2], twin=True, pretrain_each_seed=each, log=lambda m: None)
+    starts = dict(trained)
+    pre = [0, 1, 2] if each else [0]
+    assert sorted(r for r, init in trained if init is None and not r.startswith("target")) == sorted(
+        f"{n}-s{s}" for n in ("lab", "rand", "twin") for s in pre)
+    for seed in (0, 1, 2):
+        own = seed if each else 0
+        assert starts[f"rand+target-s{seed}"] == f"rand-s{own}"
+        assert starts[f"twin+target-s{seed}"] == f"twin-s{own}"
+        assert starts[f"lab+target-s{seed}"] == f"lab-s{own}"
+        assert starts[f"target-s{seed}"] is None
+    assert res["pretrain_seeds"] == pre
+    assert ("twin", "rand", pre) in compared                   # the pretrained models, at their seeds
+
+
 def test_value_of_sim_verdict_follows_the_significance_rule(tmp_path):
     _save_runs(tmp_path, {"rand+target": 0.7, "target": 0.2, "same": 0.2}, "{run}-s{i}", 0)
     res = _fake([0.30, 0.34], [0.10, 0.12])

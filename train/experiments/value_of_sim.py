@@ -25,7 +25,9 @@ labelled them, are fitted (``avsim fit``: what a rig records, never the simulato
 * (e) ``lab+target`` — pretrained on ``pedaware-lab`` (the model of (b)), fine-tuned likewise;
 * reference: ``twin`` (the twin's pretrained model as it is),
 
-and the report compares (d) with (c) and with (e) on the held-out target, with intervals.
+and the report compares (d) with (c) and with (e) on the held-out target, with intervals. The simulation
+runs train once, at the first seed, unless ``--pretrain-each-seed`` pretrains at every seed and fine-tunes each
+seed from its own pretrained model (the intervals then cover the pretraining too).
 
 ``--curve`` adds the data-saving curve: (a) and (c) again at each amount of target data (the first
 sessions of target-train, at least ``min_steps`` optimiser steps each), AP@avg with intervals per point,
@@ -168,12 +170,15 @@ def generate(out: Path, scene: str, sessions: tuple[int, float], seed: int, sets
 
 def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, init: Path | None = None,
           cache_dir: Path | None = None, extra: list | None = None, log=print) -> Path:
-    """``avsim train`` (AV-PedAware); a finished run (``last.pt`` at ``epochs``) is kept."""
+    """``avsim train`` (AV-PedAware); a finished run (``last.pt`` at ``epochs``, started from ``init``) is kept."""
     last = out / "last.pt"
     state = out / "done.json"
-    if last.is_file() and state.is_file() and json.loads(state.read_text()).get("epochs") == epochs:
-        log(f"{out.name}: trained already")
-        return last
+    want = {"epochs": epochs, "init": None if init is None else str(init)}
+    if last.is_file() and state.is_file():
+        done = json.loads(state.read_text())
+        if {k: done.get(k) for k in want} == want:
+            log(f"{out.name}: trained already")
+            return last
     if out.exists():
         shutil.rmtree(out)
     args = ["train", "--data", data, "--out", out, "--model", "avpedaware", "--epochs", epochs, "--seed", seed,
@@ -184,7 +189,7 @@ def train(data: Path, out: Path, flags: list[str], epochs: int, seed: int, *, in
         args += ["--init", init]
     t0 = time.perf_counter()
     avsim(*args, log=log)
-    write_text(state, json.dumps({"epochs": epochs, "train_s": time.perf_counter() - t0}) + "\n")
+    write_text(state, json.dumps({**want, "train_s": time.perf_counter() - t0}) + "\n")
     return last
 
 
@@ -210,7 +215,8 @@ def evaluate(checkpoint: Path, data: Path, out_json: Path, *, cache_dir: Path | 
 def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall", target_train: str = "4x2",
         target_test: str = "2x2", sim: str = "8x2", seeds: list[int] | None = None, sim_epochs: int | None = None,
         target_epochs: int | None = None, workers: int = 1, data_seed: int = 2026,
-        curve: list[float] | None = None, jobs: int = 1, twin: bool = False, log=print) -> dict:
+        curve: list[float] | None = None, jobs: int = 1, twin: bool = False, pretrain_each_seed: bool = False,
+        log=print) -> dict:
     """Generate, label, train and evaluate everything; write ``out/results.json`` and ``out/report.md``.
 
     ``curve``: target-data minutes (e.g. 0.5, 1, 2, 4, 8) at which (a) and (c) are also trained on the
@@ -218,12 +224,15 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
     optimiser steps, so that a small set is not also a short schedule): the data-saving curve.
     ``jobs``: training runs (each ``avsim train --threads 1``, then its evaluation) at a time; the
     simulation runs go first, then every target-side run. ``twin``: also fit the target's teacher-labelled
-    training sessions and pretrain on their twin, arms (d) and (e)."""
+    training sessions and pretrain on their twin, arms (d) and (e). ``pretrain_each_seed``: pretrain on
+    each simulated dataset at every seed, and fine-tune each seed from its own pretrained model, so that the
+    intervals cover the pretraining's variance too (else every fine-tune starts from the first seed's)."""
     if settings not in SETTINGS:
         raise ConfigError(f"--settings: {settings!r} is not one of {', '.join(SETTINGS)}")
     s = SETTINGS[settings]
     check_scenes([target_scene, "pedaware-lab", "randomized"])
     seeds = seeds or [0]
+    pre_seeds = seeds if pretrain_each_seed else seeds[:1]
     sim_epochs = int(sim_epochs or s["sim_epochs"])
     target_epochs = int(target_epochs or s["target_epochs"])
     sizes = {"target-train": parse_sessions(target_train, "--target-train"),
@@ -252,7 +261,8 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
     runs_dir, evals_dir = out / "runs", out / "evals"
     evals_dir.mkdir(exist_ok=True)
     results: dict = {"settings": settings, "train_flags": flags, "sim_epochs": sim_epochs,
-                     "target_epochs": target_epochs, "seeds": seeds, "jobs": jobs, "target_scene": target_scene,
+                     "target_epochs": target_epochs, "seeds": seeds, "pretrain_seeds": pre_seeds, "jobs": jobs,
+                     "target_scene": target_scene,
                      "sizes": {k: list(v) for k, v in sizes.items()}, "gen_sets": s["gen"], "data_seed": data_seed,
                      "teacher": teacher, "teacher_copy": copy_counts, "datasets": {}, "runs": {}}
     named = [("target-train", tt), ("target-test", te), ("sim-lab", lab), ("sim-randomized", rnd)]
@@ -271,26 +281,33 @@ def run(out: Path, settings: str = "cpu", *, target_scene: str = "holdout-hall",
             write_json(out / "results.json", results)
         return ck
 
-    # the simulation runs once (first seed); the target-side runs once per seed, (c) from that one model
-    sims = [partial(one, "lab", seeds[0], lab, sim_epochs), partial(one, "rand", seeds[0], rnd, sim_epochs)]
-    if twin_data:
-        sims.append(partial(one, "twin", seeds[0], twin_data, sim_epochs))
-    pre_lab, pre, *pre_twin = concurrently(jobs, sims)
+    # the simulation runs at pre_seeds; the target-side runs at every seed, each fine-tune from its seed's
+    # pretrained model (else the first seed's)
+    sim_data = {"lab": lab, "rand": rnd, **({"twin": twin_data} if twin_data else {})}
+    sims = [(name, seed) for seed in pre_seeds for name in sim_data]
+    done = concurrently(jobs, [partial(one, name, seed, sim_data[name], sim_epochs) for name, seed in sims])
+    pre = {key: ck for key, ck in zip(sims, done)}
+
+    def pretrained(name, seed):
+        return pre[(name, seed if pretrain_each_seed else seeds[0])]
+
     tasks = []
     for seed in seeds:
-        tasks += [partial(one, "rand+target", seed, tcopy, target_epochs, init=pre),
+        tasks += [partial(one, "rand+target", seed, tcopy, target_epochs, init=pretrained("rand", seed)),
                   partial(one, "target", seed, tcopy, target_epochs),
                   partial(one, "target-exact", seed, tt, target_epochs)]
-        if pre_twin:
-            tasks += [partial(one, "twin+target", seed, tcopy, target_epochs, init=pre_twin[0]),
-                      partial(one, "lab+target", seed, tcopy, target_epochs, init=pre_lab)]
-    ids = _curve_tasks(tasks, one, curve_sessions, sizes, s, flags, tcopy, target_epochs, seeds, pre)
+        if twin_data:
+            tasks += [partial(one, "twin+target", seed, tcopy, target_epochs, init=pretrained("twin", seed)),
+                      partial(one, "lab+target", seed, tcopy, target_epochs, init=pretrained("lab", seed))]
+    ids = _curve_tasks(tasks, one, curve_sessions, sizes, s, flags, tcopy, target_epochs, seeds,
+                       partial(pretrained, "rand"))
     concurrently(jobs, tasks)
     results["comparison"] = compare_runs(evals_dir, "rand+target", "target", seeds)
-    if pre_twin:
+    if twin_data:
         results["twin_comparison"] = {f"{a} vs {b}": compare_runs(evals_dir, a, b, seeds) for a, b in TWIN_PAIRS}
-        # the pretrained models as they are (one pretraining seed each: the interval is the samples' only)
-        results["twin_comparison"]["twin vs rand, not fine-tuned"] = compare_runs(evals_dir, "twin", "rand", seeds[:1])
+        # the pretrained models as they are (with one pretraining seed the interval is the samples' only)
+        results["twin_comparison"]["twin vs rand, not fine-tuned"] = compare_runs(evals_dir, "twin", "rand",
+                                                                                 pre_seeds)
     if ids:
         results["curve"] = curve_results(evals_dir, ids, seeds)
         plot_curve(results["curve"], out / "curve.png")
@@ -346,8 +363,8 @@ def _fit_summary(out: Path) -> dict:
 
 def _curve_tasks(tasks: list, one, curve_sessions: dict, sizes: dict, s: Setting, flags: list, tcopy: Path,
                  target_epochs: int, seeds, pre) -> dict:
-    """Append the curve's runs to ``tasks``; return {minutes: {arm: run id}} (all of target-train at the
-    usual epochs is the (a) / (c) run itself)."""
+    """Append the curve's runs to ``tasks`` (``pre(seed)``: the checkpoint (c) fine-tunes from); return
+    {minutes: {arm: run id}} (all of target-train at the usual epochs is the (a) / (c) run itself)."""
     ids: dict = {}
     if curve_sessions:
         batch = settings_batch(flags)
@@ -356,7 +373,7 @@ def _curve_tasks(tasks: list, one, curve_sessions: dict, sizes: dict, s: Setting
             whole = k == sizes["target-train"][0] and epochs == target_epochs
             ids[minutes] = {arm: arm if whole else curve_run(arm, minutes) for arm in ("target", "rand+target")}
             for seed in seeds:
-                for arm, init in (("target", None), ("rand+target", pre)):
+                for arm, init in (("target", None), ("rand+target", pre(seed))):
                     if not whole:
                         tasks.append(partial(one, ids[minutes][arm], seed, tcopy, epochs, init=init,
                                              extra=["--sessions", k]))
@@ -431,6 +448,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--twin", action="store_true",
                     help="also fit the target's teacher-labelled training sessions (avsim fit) and pretrain on "
                          "the fitted twin: arms (d) twin+target and (e) lab+target")
+    ap.add_argument("--pretrain-each-seed", action="store_true",
+                    help="pretrain on each simulated dataset at every seed and fine-tune each seed from its own "
+                         "pretrained model, so the intervals cover the pretraining too (simulation runs × seeds)")
     ap.add_argument("--report", default=None, help="also copy report.md here")
     args = ap.parse_args(argv)
     try:
@@ -442,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
                   target_test=args.target_test, sim=args.sim, seeds=parse_seeds(args.seeds),
                   sim_epochs=args.sim_epochs, target_epochs=args.target_epochs, workers=args.workers,
                   data_seed=args.data_seed, curve=parse_minutes(args.curve) if args.curve else None,
-                  jobs=args.jobs, twin=args.twin)
+                  jobs=args.jobs, twin=args.twin, pretrain_each_seed=args.pretrain_each_seed)
     except ConfigError as exc:
         print(f"value_of_sim: error: {exc}", file=sys.stderr)
         return 2

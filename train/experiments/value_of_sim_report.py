@@ -185,8 +185,8 @@ def report(res: dict) -> str:
           f"(`avsim eval --split all`, kept samples).", "",
           f"Student: AV-PedAware, settings **{res['settings']}** — `avsim train {' '.join(res['train_flags'])}`, "
           f"λ1 = λ2 = 0.3, one torch thread; simulation runs {res['sim_epochs']} epochs, target runs "
-          f"(and the fine-tune) {res['target_epochs']} epochs; the simulation runs use seed {res['seeds'][0]}, the "
-          f"target-side runs (a), (c) and the oracle each seed of {res['seeds']}.",
+          f"(and the fine-tune) {res['target_epochs']} epochs; the target-side runs use each seed of {res['seeds']}; "
+          + pretraining_sentence(res),
           f"Generation: `--set {' --set '.join(res['gen_sets'])}` (sim and target-test: LIDAR off); data seed "
           f"{res['data_seed']} (+1 target-train, +2 target-test, +3 lab, +4 randomized, +5 twin).",
           f"Dark: {res.get('dark_source', '–')}.", "", "## Datasets", "",
@@ -251,6 +251,16 @@ def report(res: dict) -> str:
         L += ["## Wall time", "", " · ".join(f"{k} {v / 60:.1f} min" for k, v in res["timings_s"].items())
               + f" (train and eval summed over the runs, {res.get('jobs', 1)} at a time; total: wall)", ""]
     return "\n".join(L)
+
+
+def pretraining_sentence(res: dict) -> str:
+    """Which seeds the simulation runs used, and so what the intervals of the fine-tuned arms cover."""
+    pre = res.get("pretrain_seeds", res["seeds"][:1])
+    if len(pre) > 1:
+        return (f"the simulation runs use each seed of {pre} too, and each seed's fine-tune starts from that "
+                "seed's pretrained model: the intervals cover the pretraining's variance.")
+    return (f"the simulation runs use seed {pre[0]}, and every fine-tune starts from that one model: the intervals "
+            "cover the fine-tuning seeds and the samples, not the pretraining.")
 
 
 def twin_section(res: dict) -> list[str]:
