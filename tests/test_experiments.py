@@ -201,6 +201,9 @@ def test_value_of_sim_verdict_follows_the_significance_rule(tmp_path):
     v = value_of_sim_report.verdict(res)
     assert v.startswith("Pretraining on randomised simulation helped in AP@avg"), v
     assert res["comparison"]["Dx"]["verdict"] == "holds" and "32.0 vs 11.0%" in v
+    centre = v.split("Centre error")[1]  # metres, whatever the headline's key
+    dx = res["comparison"]["Dx"]
+    assert f"Dx {dx['diff']:+.2f} m [{dx['lo']:+.2f}, {dx['hi']:+.2f}]" in centre and "points" not in centre
     res["comparison"] = value_of_sim_report.compare_runs(tmp_path, "same", "target", [0, 1], n_boot=200)
     assert value_of_sim_report.verdict(res).startswith("A benefit of pretraining on randomised simulation is not shown")
     res["comparison"] = value_of_sim_report.compare_runs(tmp_path, "target", "rand+target", [0, 1], n_boot=200)

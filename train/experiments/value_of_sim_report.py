@@ -157,11 +157,11 @@ def verdict(res: dict, cond: str = "light", key: str = "AP@avg") -> str:
     if not comp or key not in comp:
         return "No verdict: these results carry no per-sample scores (written before intervals were kept)."
     pct = key.startswith("AP")
-    scale, unit = (100, " points") if pct else (1, " m")
+    scale = 100 if pct else 1
 
     def diff(k):
-        c = comp[k]
-        return f"{scale * c['diff']:+.2f}{unit} [{scale * c['lo']:+.2f}, {scale * c['hi']:+.2f}]"
+        c, (sc, unit) = comp[k], (100, " points") if k.startswith("AP") else (1, " m")
+        return f"{sc * c['diff']:+.2f}{unit} [{sc * c['lo']:+.2f}, {sc * c['hi']:+.2f}]"
 
     c, a = mean_metric(runs["rand+target"], cond, key)[0], mean_metric(runs["target"], cond, key)[0]
     head = {"holds": "Pretraining on randomised simulation helped",
