@@ -154,11 +154,11 @@ def test_walking_speed_from_linked_detections():
 @pytest.fixture(scope="module")
 def hidden_room(tmp_path_factory):
     """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2, the camera
-    tilted down 4° with a 80° barrel lens, exposed 15 ms, blue walls and a darker floor; a noise spectrum 4 dB/octave steeper than the
+    tilted down 4° with a 80° barrel lens, exposed 15 ms on a sensor of twice the lab's full well, blue walls and a darker floor; a noise spectrum 4 dB/octave steeper than the
     lab's), 30 s, exported without the simulator's meta topic and ingested."""
     d = tmp_path_factory.mktemp("fit")
     sets = ["camera.width_px=160", "camera.height_px=90", "camera.pitch_deg=-4", "camera.hfov_deg=80",
-            "camera.normal_exposure_ms=15", "camera.wall_hue_deg=200", "camera.wall_saturation=0.3",
+            "camera.normal_exposure_ms=15", "camera.full_well_e=12000", "camera.wall_hue_deg=200", "camera.wall_saturation=0.3",
             "camera.floor_value=0.35", "audio.diffuse_slope_db_per_oct=-8", "audio.machine_slope_db_per_oct=-9",
             "camera.k1=-0.05", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
             "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
@@ -189,7 +189,7 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     for q in ("room length (m)", "room width (m)", "room centre x (m)", "room centre y (m)", "LIDAR yaw (deg)",
               "mains (Hz)", "mic gain, worst mic (dB)", "faulty mic", "noise level (dB SPL)",
               "cadence (steps/s, share)", "footstep level at 1 m (dB SPL)", "SNR (dB)", "footwear on floor",
-              "camera pitch (deg)", "camera field of view (deg)"):
+              "camera pitch (deg)", "camera field of view (deg)", "camera DN per electron (share)"):
         assert rows[q]["ok"], rows[q]
     # the teacher's path speed: within 15 % of the pelvis's here (the goal, 10 %, is missed on some sessions)
     assert rows["walking speed (m/s, share)"]["error"] < 0.15
@@ -219,12 +219,14 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     cam = scene["camera"]
     assert cam["pitch_deg"] == pytest.approx(-4.0, abs=0.01) and cam["hfov_deg"] == pytest.approx(80.0, abs=0.01)
     assert cam["k1"] == pytest.approx(-0.05) and cam["k2"] == cam["p1"] == 0.0
+    # the sensor's full well from the frames' still pixels' noise, through the twin's JPEG (-3.5 … +2.7 % on four sensors)
+    assert cam["full_well_e"] == pytest.approx(12000, rel=0.15)
     # the surfaces' colours through the renderer: the walls' hue and saturation, the floor's brightness
-    # against the walls'; an image holds albedo x exposure only, so it is their product that comes back
+    # against the walls'; an image holds albedo x exposure / full well only, so it is that product that comes back
     assert cam["wall_hue_deg"] == pytest.approx(200.0, abs=10) and cam["wall_saturation"] == pytest.approx(0.3, abs=0.06)
     assert cam["floor_value"] / cam["wall_value"] == pytest.approx(0.35 / 0.82, abs=0.06)
-    product = cam["normal_exposure_ms"] * (cam["wall_value"] + cam["floor_value"]) / 2
-    assert product == pytest.approx(15.0 * (0.82 + 0.35) / 2, rel=0.1)
+    product = cam["normal_exposure_ms"] / cam["full_well_e"] * (cam["wall_value"] + cam["floor_value"]) / 2
+    assert product == pytest.approx(15.0 / 12000 * (0.82 + 0.35) / 2, rel=0.1)
     assert (d / "rep" / "fit.md").is_file() and (d / "rep" / "room_session_000.png").is_file()
     # the twin is a scene like any other, and its quiet spectrum slopes as the recording's (the sources'
     # slopes themselves are not identifiable: the quiet frames hold the steps' brighter tails too)
@@ -329,6 +331,42 @@ def test_t30_through_the_engine_and_the_twin_rings_as_measured(hidden_room, tmp_
         p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "bad.toml"), "--t30", bad, "--no-teacher", "--quiet")
         assert p.returncode == 2 and "--t30" in p.stderr and says in p.stderr, p.stderr
         assert not (tmp_path / "bad.toml").exists()
+
+
+def _sensor_pairs(k_dn_per_e, read_e, electrons_max, rng, pairs=8, shape=(180, 320, 3)):
+    """Frame pairs of a grey ramp (0 … electrons_max) through a linear sensor: Poisson charge plus Gaussian read
+    noise, K DN per electron, rounded to 8 bits; a dark 'walker' moves 5 px between each pair's frames."""
+    e = np.linspace(0, electrons_max, shape[1])[None, :, None] * np.ones(shape)
+    out = []
+    for i in range(pairs):
+        a, b = (np.clip(np.floor((rng.poisson(e) + rng.normal(0, read_e, shape)) * k_dn_per_e + 0.5), 0, 255)
+                .astype(np.uint8) for _ in range(2))
+        a[60:100, 100 + 5 * i:115 + 5 * i] = 30
+        b[60:100, 105 + 5 * i:120 + 5 * i] = 30
+        out.append((a, b))
+    return out
+
+
+@pytest.mark.parametrize("k, read_e, electrons_max", [(255 / 6000, 2.5, 6000), (255 / 12000, 10.0, 12000),
+                                                      (4 * 255 / 6000, 2.5, 80), (0.5, 3.0, 60)])
+def test_photon_transfer_slope_is_the_dn_per_electron_and_the_intercept_the_read_noise(k, read_e, electrons_max):
+    from avsim.fit.sensor import noise_power, photon_transfer, still
+
+    ptc = photon_transfer(_sensor_pairs(k, read_e, electrons_max, np.random.default_rng(6)))
+    assert ptc["slope"] == pytest.approx(k, rel=0.06)
+    if (k * read_e) ** 2 > 0.1:  # over the 8-bit step's 1/12 DN²: measurable
+        assert ptc["intercept"] == pytest.approx((k * read_e) ** 2, rel=0.25)
+    bins = np.array(ptc["bins"])
+    # the noise power at the ramp's levels is the line's there, and a twin's interpolated at them
+    assert noise_power(bins) == pytest.approx(np.average(k * bins[:, 0] + (k * read_e) ** 2, weights=bins[:, 2]),
+                                              rel=0.08)
+    twice = bins.copy()
+    twice[:, 1] *= 2
+    assert noise_power(bins, twice) == pytest.approx(2 * noise_power(bins))
+    assert photon_transfer(_sensor_pairs(k, read_e, 0.0, np.random.default_rng(7))) is None  # one level only
+    a, b = _sensor_pairs(k, read_e, electrons_max, np.random.default_rng(8), pairs=1)[0]
+    keep = still(a, b)  # the walker's edges that moved are not noise; the ramp away from it is
+    assert not keep[60:100, 100:105].any() and not keep[60:100, 115:120].any() and keep[:50].mean() > 0.97
 
 
 def test_step_level_and_snr_from_spherical_spreading():

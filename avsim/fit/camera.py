@@ -51,7 +51,8 @@ def combine_exposure(fit: Fitted, sessions: list[dict]) -> None:
     """``camera.normal_exposure_ms`` (lit sessions) and ``dark_exposure_ms`` (dark ones) at which the twin's
     frames are as bright as the recording's on average: the sensor is linear below saturation, so the
     exposure scales by the ratio of the levels, and once more where the first step saturated.
-    The surfaces' colours are :func:`combine_look`'s; the textures, the lamps and the noise stay the base's."""
+    The surfaces' colours are :func:`combine_look`'s, the sensor's noise :func:`avsim.fit.sensor.combine_noise`'s
+    (which moves the exposure with the full well); the textures and the lamps stay the base's."""
     from avsim.config.camera import CameraConfig
 
     from .people import EXPOSURE_WIDTH_PX, twin_frames

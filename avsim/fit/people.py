@@ -147,19 +147,21 @@ EXPOSURE_WIDTH_PX = 320
 
 
 def twin_frames(spec, values: dict) -> dict:
-    """{"mean_level", "median_image"} of a short camera-only simulated session of ``spec`` with ``values``
-    (e.g. the lighting and an exposure), read as a recording is (:func:`fit_lighting`,
-    :func:`avsim.fit.look.median_image`)."""
+    """{"mean_level", "median_image", "noise"} of a short camera-only simulated session of ``spec`` with
+    ``values`` (e.g. the lighting and an exposure), read as a recording is (:func:`fit_lighting`,
+    :func:`avsim.fit.look.median_image`, :func:`avsim.fit.sensor.session_noise`)."""
     import avsim
 
     from .look import median_image
+    from .sensor import session_noise
 
     with tempfile.TemporaryDirectory(prefix="avsim-fit-") as tmp:
         avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=EXPOSURE_SECONDS / 60, seed=GAIT_SEED, scene=spec,
                                values={"audio.enabled": False, "lidar.enabled": False, "camera.fps": EXPOSURE_FPS,
                                        **values})
         s = avsim.open(Path(tmp) / "d").sessions[0]
-        return {"mean_level": float(fit_lighting(s)["mean_level"]), "median_image": median_image(s)}
+        return {"mean_level": float(fit_lighting(s)["mean_level"]), "median_image": median_image(s),
+                "noise": session_noise(s)}
 
 
 #: A walker's value drawn uniformly from [a, b] has standard deviation (b - a) / sqrt(12): the half-width

@@ -19,7 +19,8 @@ TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m
               "cadence (steps/s, share)": 0.05, "footstep level at 1 m (dB SPL)": 3.0, "SNR (dB)": 3.0,
               "footwear on floor": 0.0, "camera pitch (deg)": 0.1, "camera field of view (deg)": 0.1,
               "cruise speed (m/s, share)": 0.10, "walker height (m)": 0.05, "furniture (objects missed or extra)": 0,
-              "furniture centre, worst (m)": 0.10, "furniture height, worst top seen (m)": 0.05}
+              "furniture centre, worst (m)": 0.10, "furniture height, worst top seen (m)": 0.05,
+              "camera DN per electron (share)": 0.15}
 
 
 def truth(sim_session) -> dict:
@@ -34,9 +35,15 @@ def truth(sim_session) -> dict:
             **_audio(m.get("audio")), "walking_speed_mps": _pelvis_speed(sim_session),
             "cruise_mps": _walkers_median(m, "speed_mps"), "height_m": _walkers_median(m, "height_m"),
             "cadence_sps": heel_cadence(sim_session.footsteps), "lighting": cfg["camera"]["lighting"],
+            "dn_per_electron": _dn_per_electron((m.get("camera") or {}).get("sensor")),
             **_footsteps(sim_session),
             "preset": " ".join(sorted({str(w.get("footwear")) for w in m.get("walkers", [])})) + " on "
                       + str(cfg["room"]["floor_surface"])}
+
+
+def _dn_per_electron(sensor: dict | None) -> float | None:
+    """The sensor's gain x 255 / full well of meta.json's ``camera.sensor`` (the slope of its photon transfer)."""
+    return None if not sensor else float(sensor["gain"]) * 255 / float(sensor["full_well_e"])
 
 
 def _audio(a: dict | None) -> dict:
@@ -156,6 +163,10 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
             err=abs(pe["fitted_cruise_mps"] / tr["cruise_mps"] - 1))
     if pe and pe.get("fitted_height_m") is not None and tr["height_m"]:
         row("walker height (m)", pe["fitted_height_m"], round(tr["height_m"], 3))
+    k = ((session_fit.get("camera") or {}).get("noise") or {}).get("fitted_dn_per_e")
+    if k is not None and tr.get("dn_per_electron"):
+        row("camera DN per electron (share)", round(k, 5), round(tr["dn_per_electron"], 5),
+            err=abs(k / tr["dn_per_electron"] - 1))
     return rows
 
 

@@ -8,7 +8,8 @@ memory). A simulated dataset's ``config`` and ``audio`` truths are never looked 
 number, the simulator calibrates it in the twin so far (:mod:`avsim.fit.fitted`): short simulated sessions
 for the footstep levels, the preset and the noise slope (:mod:`avsim.fit.steps`), one walker of known gait
 for the cruise speed, height and step length (:mod:`avsim.fit.people`), renders for the exposure and the
-surfaces' colours (:mod:`avsim.fit.camera`, :mod:`avsim.fit.look`), the engine's impulse response for the
+surfaces' colours (:mod:`avsim.fit.camera`, :mod:`avsim.fit.look`) and the sensor's noise
+(:mod:`avsim.fit.sensor`), the engine's impulse response for the
 absorption of a measured T30 (:mod:`avsim.fit.reverb`). The furniture is read off the LIDAR's empty room
 (:mod:`avsim.fit.furniture`).
 """
@@ -41,6 +42,7 @@ from .furniture import combine_furniture, find_furniture
 from .look import median_image
 from .people import combine_gait, fit_lighting, fit_people
 from .room import background_points, fit_room
+from .sensor import combine_noise, session_noise
 
 
 def _yaw_deg(T: np.ndarray) -> float:
@@ -100,7 +102,7 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     else:
         out["notes"].append("people: not fitted (no teacher labels and no LIDAR samples to label)")
     if len(session.frames.get("frame", [])):
-        out["camera"] = fit_lighting(session)
+        out["camera"] = {**fit_lighting(session), "noise": session_noise(session)}
         if out["camera"]["lighting"] == "normal":
             out["camera"]["median_image"] = median_image(session)
     else:
@@ -197,6 +199,7 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     combine_exposure(fit, sessions)  # first at the base's look, so that the look's renders are exposed alike
     combine_look(fit, sessions)
     combine_exposure(fit, sessions)  # then the level of the twin with its surfaces' colours
+    combine_noise(fit, sessions)  # the noise of those colours at that level (JPEG mixes the channels)
     return {"sessions": len(sessions), "scene": fit.scene, "evidence": fit.why, "spread": fit.unc,
             "not_fitted": fit.missing}
 
