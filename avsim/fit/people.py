@@ -146,9 +146,9 @@ EXPOSURE_FPS = 4.0
 EXPOSURE_WIDTH_PX = 320
 
 
-def twin_frames(spec, values: dict) -> dict:
-    """{"mean_level", "median_image", "noise"} of a short camera-only simulated session of ``spec`` with
-    ``values`` (e.g. the lighting and an exposure), read as a recording is (:func:`fit_lighting`,
+def twin_frames(spec, values: dict, seconds: float = EXPOSURE_SECONDS) -> dict:
+    """{"mean_level", "median_image", "noise"} of a ``seconds`` long camera-only simulated session of ``spec``
+    with ``values`` (e.g. the lighting and an exposure), read as a recording is (:func:`fit_lighting`,
     :func:`avsim.fit.look.median_image`, :func:`avsim.fit.sensor.session_noise`)."""
     import avsim
 
@@ -156,7 +156,7 @@ def twin_frames(spec, values: dict) -> dict:
     from .sensor import session_noise
 
     with tempfile.TemporaryDirectory(prefix="avsim-fit-") as tmp:
-        avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=EXPOSURE_SECONDS / 60, seed=GAIT_SEED, scene=spec,
+        avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=seconds / 60, seed=GAIT_SEED, scene=spec,
                                values={"audio.enabled": False, "lidar.enabled": False, "camera.fps": EXPOSURE_FPS,
                                        **values})
         s = avsim.open(Path(tmp) / "d").sessions[0]

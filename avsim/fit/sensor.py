@@ -11,7 +11,7 @@ bin still off the line (a level seen on moving edges only) is dropped, iterated.
 :func:`combine_noise` fits ``camera.full_well_e`` to the lit frames' noise (at the base's ``normal_gain``) and
 ``dark_gain`` to the dark frames'. Recorded frames are usually JPEG, which smooths the noise and bends the
 curve (the simulator's own JPEG at quality 90 keeps a quarter to a half of the variance), so the values are
-found through short renders of the twin so far, written in the recording's format: a secant search until
+found through short renders of the twin so far, written in the recording's format, size and rate: a secant search until
 the twin's noise power at the recording's levels is the recording's. For lossless frames the slope alone
 would do (PNG: within 6 % of K). The JPEG quality stays the twin's (``camera.jpeg_quality``); a recording's
 own quality is not read, and the read noise is not fitted (a tenth of a DN in lit frames).
@@ -117,18 +117,22 @@ def _line_bins(mean, var, n, ok, tolerance: float = 0.5) -> np.ndarray:
 
 
 def session_noise(session, pairs: int = PAIRS) -> dict | None:
-    """:func:`photon_transfer` of ``pairs`` pairs of a session's consecutive frames, with the frames' format
-    and rate (a pair's walkers move by one frame interval)."""
+    """:func:`photon_transfer` of ``pairs`` pairs of a session's consecutive frames, with the frames' format,
+    rate (a pair's walkers move by one frame interval) and size (JPEG smooths the noise of a scene the
+    more, the more pixels it has)."""
     ids = pair_ids(session.frames.get("frame", []), pairs)
     out = photon_transfer((session.image(a), session.image(b)) for a, b in ids)
     if out is not None:
         cam = session.meta.get("camera") or {}
-        out["image_format"], out["fps"] = cam.get("image_format"), cam.get("fps")
+        height, width = session.image(ids[0][0]).shape[:2]
+        out.update(image_format=cam.get("image_format"), fps=cam.get("fps"), size_px=[int(width), int(height)])
     return out
 
 
-#: Renders of the twin per lighting in the noise's secant search.
+#: Renders of the twin per lighting in the noise's secant search, each this long (at the recording's size
+#: and rate: PAIRS pairs need PAIRS + 1 frames at least).
 RENDERS = 3
+RENDER_SECONDS = 2.0  # the simulator's shortest session
 #: The twin's noise power within this of the recording's ends the search.
 POWER_TOLERANCE = 0.03
 
@@ -150,16 +154,15 @@ def combine_noise(fit, sessions: list[dict]) -> None:
     """``camera.full_well_e`` (the lit sessions' noise, at the base's ``normal_gain``) and ``dark_gain`` (the
     dark ones', at that full well; with no lit session the dark noise sets the full well at the base's
     ``dark_gain``): each the value at which a short render of the twin so far, in the recording's image
-    format and frame rate, is as noisy as the recording at the recording's levels (:func:`noise_power`),
+    format, frame rate and size, is as noisy as the recording at the recording's levels (:func:`noise_power`),
     found by a secant search in log value over :data:`RENDERS` renders (:func:`avsim.fit.people.twin_frames`;
     their exposure keeps the twin's fitted level). The variance goes as 1 / full well and as the gain for a
     linear sensor, less fast through JPEG, whose chroma subsampling mixes the channels: so the twin needs the
     recording's colours and level first (:func:`avsim.fit.camera.combine_look`, ``combine_exposure``)."""
     from avsim.config.camera import CameraConfig
 
-    from .camera import render_size
     from .fitted import field_bounds, twin_config, twin_so_far
-    from .people import EXPOSURE_WIDTH_PX, twin_frames
+    from .people import twin_frames
 
     rec: dict[str, dict] = {}
     for lighting in ("normal", "dark"):
@@ -169,13 +172,14 @@ def combine_noise(fit, sessions: list[dict]) -> None:
             bins = sorted(b for p in ptc for b in p["bins"])
             rec[lighting] = {"bins": bins, "power": noise_power(bins), "sessions": len(ptc),
                              "image_format": ptc[0].get("image_format"), "fps": ptc[0].get("fps"),
+                             "size_px": ptc[0].get("size_px"),
                              "slope": float(np.median([p["slope"] for p in ptc]))}
     if not rec:
         fit.missing.append("camera.full_well_e, dark_gain: no session's frames showed enough still levels for "
                            "a photon-transfer curve")
         return
     # the twin so far is exposed as the recording (combine_exposure); its renders keep that level
-    before, bounds, size = twin_config(fit).camera, field_bounds(CameraConfig), render_size(fit, EXPOSURE_WIDTH_PX)
+    before, bounds = twin_config(fit).camera, field_bounds(CameraConfig)
     for lighting, r in rec.items():
         field = "full_well_e" if lighting == "normal" or "normal" not in rec else "dark_gain"
         sign = -1.0 if field == "full_well_e" else 1.0          # the noise falls with the full well
@@ -189,11 +193,12 @@ def combine_noise(fit, sessions: list[dict]) -> None:
             sensor = {"full_well_e": cam.full_well_e, gain_field: getattr(cam, gain_field), field: value}
             exposure = (getattr(before, exp_field) * sensor["full_well_e"] / before.full_well_e
                         * getattr(before, gain_field) / sensor[gain_field])
+            size = {"camera.width_px": r["size_px"][0], "camera.height_px": r["size_px"][1]} if r["size_px"] else {}
             values = {"camera.lighting": lighting, f"camera.{field}": value, **size,
                       f"camera.{exp_field}": float(np.clip(exposure, *bounds[exp_field])),
                       **({"camera.image_format": r["image_format"]} if r["image_format"] else {}),
                       **({"camera.fps": float(r["fps"])} if r["fps"] else {})}
-            noise = twin_frames(twin_so_far(fit), values)["noise"]
+            noise = twin_frames(twin_so_far(fit), values, seconds=RENDER_SECONDS)["noise"]
             power = noise_power(r["bins"], noise["bins"]) if noise else None
             if not power or power <= 0:
                 break
