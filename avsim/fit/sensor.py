@@ -157,8 +157,9 @@ def combine_noise(fit, sessions: list[dict]) -> None:
     format, frame rate and size, is as noisy as the recording at the recording's levels (:func:`noise_power`),
     found by a secant search in log value over :data:`RENDERS` renders (:func:`avsim.fit.people.twin_frames`;
     their exposure keeps the twin's fitted level). The variance goes as 1 / full well and as the gain for a
-    linear sensor, less fast through JPEG, whose chroma subsampling mixes the channels: so the twin needs the
-    recording's colours and level first (:func:`avsim.fit.camera.combine_look`, ``combine_exposure``)."""
+    linear sensor, less fast through JPEG, whose smoothing depends on the scene (its size, colours and
+    textures): so the twin has the recording's colours and level first (:func:`avsim.fit.camera.combine_look`,
+    ``combine_exposure``)."""
     from avsim.config.camera import CameraConfig
 
     from .fitted import field_bounds, twin_config, twin_so_far
@@ -189,10 +190,9 @@ def combine_noise(fit, sessions: list[dict]) -> None:
         tried: list[tuple[float, float]] = []                   # (log value, log power)
         value = float(getattr(cam, field))
         for _ in range(RENDERS):
-            # the exposure keeps the level while the sensor moves (DN = electrons x gain x 255 / well)
             sensor = {"full_well_e": cam.full_well_e, gain_field: getattr(cam, gain_field), field: value}
-            exposure = (getattr(before, exp_field) * sensor["full_well_e"] / before.full_well_e
-                        * getattr(before, gain_field) / sensor[gain_field])
+            exposure = getattr(before, exp_field) * _level_keeping(before, sensor["full_well_e"], gain_field,
+                                                                   sensor[gain_field])
             size = {"camera.width_px": r["size_px"][0], "camera.height_px": r["size_px"][1]} if r["size_px"] else {}
             values = {"camera.lighting": lighting, f"camera.{field}": value, **size,
                       f"camera.{exp_field}": float(np.clip(exposure, *bounds[exp_field])),
@@ -229,12 +229,20 @@ def combine_noise(fit, sessions: list[dict]) -> None:
     cam = twin_config(fit).camera
     for exp_field, gain_field in (("normal_exposure_ms", "normal_gain"), ("dark_exposure_ms", "dark_gain")):
         if exp_field in fit.scene.get("camera", {}):
-            scale = cam.full_well_e / before.full_well_e * getattr(before, gain_field) / getattr(cam, gain_field)
+            scale = _level_keeping(before, cam.full_well_e, gain_field, getattr(cam, gain_field))
             if abs(scale - 1) > 1e-9:
                 exposure = float(np.clip(getattr(before, exp_field) * scale, *bounds[exp_field]))
                 fit.put("camera", exp_field, round(exposure, 3), fit.why[f"camera.{exp_field}"] + f"; then x "
                         f"{scale:.3f} with the fitted sensor (the level is exposure x gain / full well)")
     fit.missing.append("camera.read_noise_e: not fitted (under a DN in lit frames; JPEG hides it in dark ones)")
-    if "dark" not in rec or "normal" not in rec:
-        fit.missing.append(f"camera.{'dark_gain' if 'dark' not in rec else 'normal_gain'}: no "
-                           f"{'dark' if 'dark' not in rec else 'lit'} session")
+    if "dark" not in rec:
+        fit.missing.append("camera.dark_gain: no dark session with a photon-transfer curve")
+    elif "normal" not in rec:
+        fit.missing.append("camera.dark_gain: no lit session to tell it from the full well (the dark frames set "
+                           "the full well at the base's dark gain)")
+
+
+def _level_keeping(before, full_well_e: float, gain_field: str, gain: float) -> float:
+    """The factor on ``before``'s exposure that keeps its image level at this full well and gain (DN =
+    electrons x gain x 255 / full well, electrons in proportion to the exposure)."""
+    return full_well_e / before.full_well_e * getattr(before, gain_field) / gain
