@@ -11,10 +11,11 @@ bin still off the line (a level seen on moving edges only) is dropped, iterated.
 :func:`combine_noise` fits ``camera.full_well_e`` to the lit frames' noise (at the base's ``normal_gain``) and
 ``dark_gain`` to the dark frames'. Recorded frames are usually JPEG, which smooths the noise and bends the
 curve (the simulator's own JPEG at quality 90 keeps a quarter to a half of the variance), so the values are
-found through short renders of the twin so far, written in the recording's format, size and rate: a secant search until
-the twin's noise power at the recording's levels is the recording's. For lossless frames the slope alone
-would do (PNG: within 6 % of K). The JPEG quality stays the twin's (``camera.jpeg_quality``); a recording's
-own quality is not read, and the read noise is not fitted (a tenth of a DN in lit frames).
+found through short renders of the twin so far, written in the recording's format, size and rate: a secant
+search until the twin's noise power at the recording's levels is the recording's. For lossless frames the
+slope alone would do (PNG lab sessions: 2–3 % under K). The JPEG quality stays the twin's
+(``camera.jpeg_quality``); a recording's own quality is not read, and the read noise is not fitted (a tenth
+of a DN in lit frames).
 """
 
 from __future__ import annotations
@@ -68,22 +69,24 @@ def photon_transfer(pairs) -> dict | None:
     ``pairs`` of same-sized uint8 images, or None when too few levels are seen for a line. The variance is
     half the pair difference's, less the 8-bit step's 1/12 (Sheppard's correction)."""
     n_bins = int(math.ceil(256 / BIN_DN))
-    d_all, b_all, used = [], [], 0
+    # the differences are integers in -255 … 255: one histogram per level bin holds every pixel
+    hist = np.zeros((n_bins, 511), np.int64)
+    used = 0
     for a, b in pairs:
         a, b = np.asarray(a, np.int16), np.asarray(b, np.int16)
         keep = (a > 0) & (a < 255) & (b > 0) & (b < 255) & still(a, b)
-        d_all.append((a - b)[keep].astype(np.float32))
-        b_all.append(((a + b)[keep] / (2 * BIN_DN)).astype(np.int32))
+        level = ((a + b)[keep] / (2 * BIN_DN)).astype(np.int64)
+        hist += np.bincount(level * 511 + (a - b)[keep] + 255, minlength=n_bins * 511).reshape(n_bins, 511)
         used += 1
     if not used:
         return None
-    d, b = np.concatenate(d_all), np.concatenate(b_all)
+    diff = np.abs(np.arange(-255, 256, dtype=np.float64))
     mean = (np.arange(n_bins) + 0.5) * BIN_DN
     cut = np.full(n_bins, FIRST_CUT_DN)
     for _ in range(CUT_ITERATIONS):
-        inside = np.abs(d) <= cut[b]
-        n = np.bincount(b[inside], minlength=n_bins)
-        var = np.bincount(b[inside], weights=d[inside] ** 2, minlength=n_bins) / np.maximum(n, 1) / 2 - 1 / 12
+        inside = hist * (diff[None, :] <= cut[:, None])
+        n = inside.sum(axis=1)
+        var = (inside * diff ** 2).sum(axis=1) / np.maximum(n, 1) / 2 - 1 / 12
         ok = np.flatnonzero(n >= MIN_PIXELS)
         if not _a_line(mean[ok]) or not _a_line(mean[ok := _line_bins(mean, var, n, ok)]):
             return None
