@@ -244,6 +244,15 @@ class Dataset:
         return {k: v[keep] for k, v in out.items()}
 
 
+def spread_over(ids, k: int) -> np.ndarray:
+    """At most ``k`` of ``ids``, evenly spread over them, the first and the last included (a session's frames
+    or scans read as a sample of the whole)."""
+    ids = np.asarray(ids)
+    if len(ids) == 0:
+        return ids
+    return ids[np.unique(np.linspace(0, len(ids) - 1, min(k, len(ids))).round().astype(int))]
+
+
 def open(path: str | Path) -> Dataset:
     """Open a dataset folder written by ``avsim generate`` or ``avsim ingest``."""
     return Dataset(path)

@@ -297,3 +297,11 @@ def test_one_csv_reader_reads_both_dialects_and_names_bad_tables(tmp_path):
     (tmp_path / "camera.csv").write_text("frame,t_s,file\n0,0.0,../outside.jpg\n")
     with pytest.raises(DatasetError, match="camera.csv: file"):
         s.sensor_files("camera.csv", "frame")
+
+
+def test_spread_over_takes_evenly_spaced_items_first_and_last_included():
+    from avsim.dataset import spread_over
+
+    assert spread_over(np.arange(10, 20), 4).tolist() == [10, 13, 16, 19]
+    assert spread_over(np.arange(3), 8).tolist() == [0, 1, 2]  # never more than there are, none twice
+    assert len(spread_over(np.zeros(0, int), 5)) == 0

@@ -6,7 +6,7 @@ twin so far), every pixel's ray is followed to the surface it meets (:func:`surf
 box, so the nearest of its six planes), away from the surfaces' edges and corners. A surface's colour is the
 median of its pixels. The renderer's pixel is the surface's albedo times the light that reaches it, so the
 twin's albedo per colour channel is scaled by the recording's colour over the twin's own in a short render
-(:func:`avsim.fit.people.frame_level`'s session), twice, and written back as hue, saturation and value.
+(:func:`avsim.fit.people.twin_frames`), twice, and written back as hue, saturation and value.
 The textures (panels, checker, grid), the lamps' colour and the door keep the base preset's look; the
 per-channel scale also takes in the lamps' colour, as the room's surfaces show it.
 """
@@ -26,14 +26,15 @@ SURFACES = ("floor", "walls", "ceiling")
 MIN_PIXELS = 40
 
 
-def median_image(session, lighting: str | None = None, frames: int = FRAMES) -> np.ndarray | None:
+def median_image(session, frames: int = FRAMES) -> np.ndarray | None:
     """(H, W, 3) float32: the per-pixel median of ``frames`` frames spread over the session, at :data:`SIZE_PX`."""
     from PIL import Image
 
-    ids = np.asarray(session.frames.get("frame", []), int)
-    if len(ids) == 0:
+    from avsim.dataset import spread_over
+
+    pick = spread_over(np.asarray(session.frames.get("frame", []), int), frames)
+    if len(pick) == 0:
         return None
-    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(frames, len(ids))).round().astype(int))]
     stack = [np.asarray(Image.fromarray(session.image(int(f))).resize(SIZE_PX, Image.Resampling.BILINEAR), np.float32)
              for f in pick]
     return np.median(np.stack(stack), axis=0).astype(np.float32)

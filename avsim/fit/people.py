@@ -66,7 +66,10 @@ def track_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> l
 
 def link_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> np.ndarray:
     """Every track's speeds (m/s, :func:`track_speeds`), one array."""
-    parts = track_speeds(t_s, xy, baseline)
+    return _joined(track_speeds(t_s, xy, baseline))
+
+
+def _joined(parts: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     return np.concatenate([s for _, s in parts]) if parts else np.zeros(0)
 
 
@@ -86,7 +89,7 @@ def fit_people(teacher_cols: dict) -> dict:
     xy = np.stack([np.asarray(teacher_cols["x"], float), np.asarray(teacher_cols["y"], float)], 1)[det]
     h = np.asarray(teacher_cols["h"], float)[det]
     parts = track_speeds(t, xy) if len(t) else []
-    out = walking(np.concatenate([s for _, s in parts]) if parts else np.zeros(0))
+    out = walking(_joined(parts))
     speeds, heights = [], []
     for tr, s in parts:
         if np.sum(s > MOVING_MPS) >= TRACK_LINKS:
@@ -132,10 +135,11 @@ def gait_calibration(spec, speed_mps: float, height_m: float, step_factor: float
 
 def fit_lighting(session, frames: int = 24) -> dict:
     """{"lighting": normal | dark | None, "mean_level"}: the mean 8-bit level of frames spread over the session."""
-    ids = np.asarray(session.frames.get("frame", []), int)
-    if len(ids) == 0:
+    from avsim.dataset import spread_over
+
+    pick = spread_over(np.asarray(session.frames.get("frame", []), int), frames)
+    if len(pick) == 0:
         return {"lighting": None, "mean_level": None}
-    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(frames, len(ids))).round().astype(int))]
     level = float(np.mean([session.image(int(f)).mean() for f in pick]))
     return {"lighting": "dark" if level < DARK_LEVEL else "normal", "mean_level": level, "frames_read": int(len(pick))}
 

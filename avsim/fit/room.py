@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from avsim.dataset import spread_over
 from avsim.geometry import rot_z
 from avsim.teacher import background_model
 
@@ -72,7 +73,7 @@ def background_points(session, max_scans: int = 200) -> tuple[np.ndarray, int]:
     ids = np.asarray(session.scans.get("scan", []), int)
     if len(ids) == 0:
         raise ValueError("no LIDAR scans")
-    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(max_scans, len(ids))).round().astype(int))]
+    pick = spread_over(ids, max_scans)
     scans = [session.scan(int(j)) for j in pick]
     ranges = np.stack([s["range"] for s in scans]).astype(np.float32)
     bg = background_model(ranges, percentile=50.0)

@@ -46,11 +46,10 @@ MIN_SPAN_DN = 6.0
 
 def pair_ids(frames: np.ndarray, pairs: int = PAIRS) -> list[tuple[int, int]]:
     """``pairs`` pairs of consecutive frame ids (f, f + 1 in the session's order), spread over ``frames``."""
+    from avsim.dataset import spread_over
+
     ids = np.asarray(frames, int)
-    if len(ids) < 2:
-        return []
-    starts = np.unique(np.linspace(0, len(ids) - 2, min(pairs, len(ids) - 1)).round().astype(int))
-    return [(int(ids[i]), int(ids[i + 1])) for i in starts]
+    return [(int(ids[i]), int(ids[i + 1])) for i in spread_over(np.arange(len(ids) - 1), pairs)]
 
 
 def still(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -164,6 +163,7 @@ def combine_noise(fit, sessions: list[dict]) -> None:
     textures): so the twin has the recording's colours and level first (:func:`avsim.fit.camera.combine_look`,
     ``combine_exposure``)."""
     from avsim.config.camera import CameraConfig
+    from avsim.sensors.camera_sensor import Exposure
 
     from .fitted import field_bounds, twin_config, twin_so_far
     from .people import twin_frames
@@ -184,12 +184,12 @@ def combine_noise(fit, sessions: list[dict]) -> None:
         return
     # the twin so far is exposed as the recording (combine_exposure); its renders keep that level
     before, bounds = twin_config(fit).camera, field_bounds(CameraConfig)
+    cam = before                                                # the twin's camera as fitted so far
     for lighting, r in rec.items():
         field = "full_well_e" if lighting == "normal" or "normal" not in rec else "dark_gain"
         sign = -1.0 if field == "full_well_e" else 1.0          # the noise falls with the full well
         exp_field, gain_field = (("normal_exposure_ms", "normal_gain") if lighting == "normal"
                                  else ("dark_exposure_ms", "dark_gain"))
-        cam = twin_config(fit).camera
         tried: list[tuple[float, float]] = []                   # (log value, log power)
         value = float(getattr(cam, field))
         for _ in range(RENDERS):
@@ -225,11 +225,11 @@ def combine_noise(fit, sessions: list[dict]) -> None:
                 f"pooled, {r['image_format'] or 'frames'}; photon-transfer slope {r['slope']:.3g}); the twin's "
                 f"{math.exp(p):.3g} DN² at this value ({len(tried)} render(s))")
         cam = twin_config(fit).camera
+        k = Exposure.from_config(cam, lighting).dn_per_electron
         for s in sessions:  # the sensor's DN per electron each session's lighting now has (the recovery's row)
             if s.get("camera", {}).get("lighting") == lighting and s["camera"].get("noise"):
-                s["camera"]["noise"]["fitted_dn_per_e"] = getattr(cam, gain_field) * 255 / cam.full_well_e
+                s["camera"]["noise"]["fitted_dn_per_e"] = k
     # the level is exposure x gain / full well: each fitted exposure follows the sensor exactly (to saturation)
-    cam = twin_config(fit).camera
     for exp_field, gain_field in (("normal_exposure_ms", "normal_gain"), ("dark_exposure_ms", "dark_gain")):
         if exp_field in fit.scene.get("camera", {}):
             scale = _level_keeping(before, cam.full_well_e, gain_field, getattr(cam, gain_field))

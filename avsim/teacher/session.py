@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..config import ConfigError
+from ..dataset import spread_over
 from ..samples import BOX_COLUMNS
 from .camera import Calibration, box_in_view, person_mask
 from .detect import (
@@ -34,7 +35,7 @@ def _session_background(session, params: TeacherParams, max_scans: int = 400) ->
     ids = np.asarray(scans.get("scan", []), int)
     if len(ids) == 0:
         raise ConfigError(f"{session.dir}: lidar.csv lists no scans; the teacher needs the LIDAR")
-    pick = ids[np.unique(np.linspace(0, len(ids) - 1, min(max_scans, len(ids))).round().astype(int))]
+    pick = spread_over(ids, max_scans)
     ranges = np.stack([session.scan(int(j))["range"] for j in pick])
     return background_model(ranges, params.percentile)
 
