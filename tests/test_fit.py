@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from avsim.fit.audio import cadence, find_fault, fit_audio, mains
-from avsim.fit.people import link_speeds, tracks, walking
+from avsim.fit.people import link_speeds, pause_calibration, pause_episodes, track_speeds, tracks, walking
 from avsim.fit.room import fit_room
 
 
@@ -149,6 +149,45 @@ def test_walking_speed_from_linked_detections():
     assert w["walking_speed_mps"] == pytest.approx(1.0, abs=0.21)  # the median of 1.2s and 0.8s
     assert np.all(np.isclose(s, 0) | np.isclose(s, 0.8) | np.isclose(s, 1.2) | np.isclose(s, 0.4))
     assert w["pause_share"] == pytest.approx(10 / 56, abs=0.02)  # 9 standing + 1 starting
+
+
+def test_pauses_between_walking_counted_and_cut_or_short_ones_not():
+    """Seen every 0.1 s: standing 2 s (cut by the track's start), walking 5 s, standing 3 s with the teacher's
+    0.03 m jitter, walking 4 s, stopping 0.6 s (too short), walking 3 s, standing 2 s, walking 2 s, standing
+    to the end (cut)."""
+    legs = [(2, 0.0), (5, 1.0), (3, 0.0), (4, 1.0), (0.6, 0.0), (3, 1.0), (2, 0.0), (2, 1.0), (2, 0.0)]
+    v = np.concatenate([np.full(round(d / 0.1), s) for d, s in legs])
+    t = np.arange(len(v)) * 0.1
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * 0.1)]) + np.random.default_rng(0).normal(0, 0.03, len(v))
+    xy = np.stack([x, np.zeros_like(x)], 1)
+    pauses, walking_s = pause_episodes(t, track_speeds(t, xy))
+    assert len(pauses) == 2
+    assert pauses == pytest.approx([3.0, 2.0], abs=0.25)  # the two-sample baseline blurs each end by a sample
+    assert walking_s == pytest.approx(5 + 4 + 0.6 + 3 + 2, abs=0.6)
+
+
+@pytest.mark.parametrize("p", [0.0, 0.4])
+def test_pause_probability_is_the_pause_rate_over_a_walker_who_pauses_at_every_goal(p):
+    """The lab's walker pausing at a share ``p`` of its goals, 15 minutes of its motion read at 0.1 s: its
+    pauses per walking second over the calibration's give ``p`` (no pass-through goal reads as a pause)."""
+    from avsim.config import load_scene
+    from avsim.rng import fixed
+    from avsim.world.individuals import draw_individual
+    from avsim.world.motion import simulate_tracks
+
+    spec = load_scene("pedaware-lab")
+    cfg = spec.with_values({"walkers.pause_probability": p}).draw(fixed("test"))
+    track = simulate_tracks(cfg, [draw_individual(0, cfg.walkers, np.random.default_rng(3))], 900.0,
+                            np.random.default_rng(4))[0]
+    t = np.arange(0, track.t_s[-1], 0.1)
+    xy = np.stack([np.interp(t, track.t_s, track.xy_m[:, j]) for j in range(2)], 1)
+    pauses, walking_s = pause_episodes(t, track_speeds(t, xy))
+    cal = pause_calibration(spec, 0.1)
+    assert cal["pauses"] > 50 and 0.5 < cal["overhead_s"] < 3.0  # slowing and starting: 2.4 s here, 1.2 s in the hall
+    if p == 0:
+        assert pauses == []
+    else:
+        assert len(pauses) / walking_s / cal["pauses_per_walking_s"] == pytest.approx(p, abs=0.1)
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,10 @@ Walking speed: the teacher's detections of consecutive samples are linked into t
 :data:`GATE_M`, each detection used once); a speed is the centre's horizontal displacement over
 :data:`BASELINE` samples divided by their time apart. Speeds above :data:`MOVING_MPS` are walking, the
 rest standing, starting or stopping; the walking speed is the walking speeds' median and the pause share
-the others' share.
+the others' share. A pause is a run of slow links at least :data:`PAUSE_MIN_S` long with walking on both sides
+(:func:`pause_episodes`); the walkers' pause probability is the recording's pauses per walking second times
+the walking seconds per goal of a walker who pauses at every goal, simulated in the twin so far (its motion
+alone: :func:`pause_calibration`).
 
 This is the walkers' *path* speed as a rig sees it, turns and starts included, and the teacher's centre
 sits on the visible side of a walker (nearer the rig): on simulated sessions it reads 5–13 % below the
@@ -32,6 +35,14 @@ BASELINE = 2
 TRACK_LINKS = 8
 GAIT_MINUTES = 1.0
 GAIT_SEED = 0
+#: A pause: the links at or below MOVING_MPS for at least this long, with walking links on both sides.
+PAUSE_MIN_S = 1.0
+#: ... and walking this short between two slow runs is the teacher's centre jitter, not a restart.
+JITTER_S = 0.5
+#: The pause calibration walks one walker this long (motion only: about 76 goals at the lab's defaults).
+PAUSE_MINUTES = 10.0
+#: Fewer complete pauses than this in the recording leave the pauses at the base's values.
+MIN_PAUSES = 8
 #: A frame whose mean 8-bit level is below this is dark (simulated dark frames average ≈ 2, lit ≈ 60-120).
 DARK_LEVEL = 20.0
 
@@ -64,6 +75,38 @@ def track_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> l
     return out
 
 
+def pause_episodes(t_s: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]],
+                   baseline: int = BASELINE) -> tuple[list[float], float]:
+    """(the pauses' lengths in s, the walking seconds) along :func:`track_speeds` ``parts``: a pause is a
+    maximal run of links at or below :data:`MOVING_MPS` lasting at least :data:`PAUSE_MIN_S`, with walking
+    before and after it on the same track (a pause cut by a track's end is not counted); each link lasts the
+    sample period, and walking shorter than :data:`JITTER_S` between two slow runs is the teacher's jitter
+    (the runs are one pause)."""
+    t_s = np.asarray(t_s, float)
+    pauses, walking_s = [], 0.0
+    for tr, s in parts:
+        if len(s) < 2:
+            continue
+        dt = float(np.median(np.diff(t_s[tr])))
+        slow = s <= MOVING_MPS
+        walking_s += float(np.sum(~slow)) * dt
+        cut = np.flatnonzero(np.diff(slow.astype(np.int8))) + 1
+        runs = [[bool(r[0]), len(r)] for r in np.split(slow, cut)]  # [slow?, links], in order
+        merged: list[list] = []
+        for k, (is_slow, n) in enumerate(runs):
+            inner = 0 < k < len(runs) - 1
+            if not is_slow and inner and n * dt < JITTER_S:
+                is_slow = True
+            if merged and merged[-1][0] == is_slow:
+                merged[-1][1] += n
+            else:
+                merged.append([is_slow, n])
+        for k in range(1, len(merged) - 1):
+            if merged[k][0] and merged[k][1] * dt >= PAUSE_MIN_S - 1e-9:
+                pauses.append(round(merged[k][1] * dt, 3))
+    return pauses, walking_s
+
+
 def link_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> np.ndarray:
     """Every track's speeds (m/s, :func:`track_speeds`), one array."""
     return _joined(track_speeds(t_s, xy, baseline))
@@ -90,12 +133,15 @@ def fit_people(teacher_cols: dict) -> dict:
     h = np.asarray(teacher_cols["h"], float)[det]
     parts = track_speeds(t, xy) if len(t) else []
     out = walking(_joined(parts))
+    out["pauses_s"], out["walking_s"] = pause_episodes(t, parts)
     speeds, heights = [], []
     for tr, s in parts:
         if np.sum(s > MOVING_MPS) >= TRACK_LINKS:
             speeds.append(float(np.median(s[s > MOVING_MPS])))
             heights.append(float(np.median(h[tr])))
+    times = np.unique(np.asarray(teacher_cols["t_center_s"], float))
     out.update(detections=int(det.sum()), samples=int(len(np.unique(np.asarray(teacher_cols["sample"])))),
+               sample_dt_s=float(np.median(np.diff(times))) if len(times) > 1 else None,
                box_height_m=float(np.median(h)) if len(h) else None, track_speeds_mps=speeds,
                track_heights_m=heights)
     return out
@@ -131,6 +177,65 @@ def gait_calibration(spec, speed_mps: float, height_m: float, step_factor: float
         p = fit_people(cols)
         return {"speed_mps": p["walking_speed_mps"], "height_m": p["box_height_m"],
                 "cadence_sps": heel_cadence(s.footsteps)}
+
+
+def pause_calibration(spec, sample_dt_s: float, minutes: float = PAUSE_MINUTES) -> dict:
+    """{"pauses_per_walking_s", "overhead_s", "pauses"} of one walker of ``spec`` who pauses at every goal
+    (``walkers.pause_probability`` = 1), its motion alone (:func:`avsim.world.motion.simulate_tracks`), its
+    pelvis read at the recording's sample period ``sample_dt_s`` by :func:`pause_episodes`: the pauses per
+    walking second, and how much longer a read pause is than the simulator's (its slowing and starting)."""
+    from avsim.rng import fixed
+    from avsim.world.individuals import draw_individual
+    from avsim.world.motion import simulate_tracks
+
+    cfg = spec.with_values({"walkers.pause_probability": 1.0}).draw(fixed("fit.pauses"))
+    person = draw_individual(0, cfg.walkers, fixed("fit.pauses.person"))
+    track = simulate_tracks(cfg, [person], minutes * 60.0, fixed("fit.pauses.walk"))[0]
+    t = np.arange(0.0, track.t_s[-1], sample_dt_s)
+    xy = np.stack([np.interp(t, track.t_s, track.xy_m[:, j]) for j in range(2)], 1)
+    read, walking_s = pause_episodes(t, track_speeds(t, xy))
+    w = track.walking.astype(np.int8)
+    starts, ends = np.flatnonzero(np.diff(w) == -1), np.flatnonzero(np.diff(w) == 1)
+    true = [(e - s) / cfg.walkers.trajectory_rate_hz for s, e in zip(starts, ends[ends > starts[0]])] if len(starts) else []
+    if not read or not true or walking_s <= 0:
+        return {"pauses_per_walking_s": None, "overhead_s": None, "pauses": len(read)}
+    return {"pauses_per_walking_s": len(read) / walking_s, "overhead_s": float(np.mean(read) - np.mean(true)),
+            "pauses": len(read)}
+
+
+def combine_pauses(fit, sessions: list[dict]) -> None:
+    """``walkers.pause_probability`` and ``pause_range_s`` from the teacher's tracks' pauses
+    (:func:`pause_episodes`), through one walker who pauses at every goal in the twin so far
+    (:func:`pause_calibration`): the probability is the recording's pauses per walking second over the
+    calibration's, the lengths the recorded ones less the calibration's overhead (mean ± sqrt(3) sd)."""
+    from avsim.config.walkers import WalkerConfig
+
+    from .fitted import field_bounds, twin_so_far
+
+    ppl = [s["people"] for s in sessions if s.get("people", {}).get("walking_s")]
+    pauses = [d for p in ppl for d in p.get("pauses_s", [])]
+    walking_s = float(sum(p["walking_s"] for p in ppl))
+    if len(pauses) < MIN_PAUSES:
+        fit.missing.append(f"walkers.pause_probability, pause_range_s: {len(pauses)} complete pause(s) in "
+                           f"{walking_s / 60:.1f} walking minute(s) of teacher tracks; at least {MIN_PAUSES} needed")
+        return
+    dts = [p["sample_dt_s"] for p in ppl if p.get("sample_dt_s")]
+    cal = pause_calibration(twin_so_far(fit), float(np.median(dts)) if dts else 0.1)
+    if not cal["pauses_per_walking_s"]:
+        fit.missing.append("walkers.pause_probability: the calibration walker made no pause")
+        return
+    rate = len(pauses) / walking_s
+    p = float(np.clip(rate / cal["pauses_per_walking_s"], 0.0, 1.0))
+    fit.put("walkers", "pause_probability", round(p, 3),
+            f"{len(pauses)} pause(s) in {walking_s / 60:.1f} walking minute(s) of teacher tracks "
+            f"({rate * 60:.2f} a minute) over {cal['pauses_per_walking_s'] * 60:.2f} a minute for a walker who "
+            f"pauses at every goal ({cal['pauses']} pauses in {PAUSE_MINUTES:g} min of the twin's motion)",
+            round(p * math.sqrt(1 / len(pauses) + 1 / cal["pauses"]), 3))
+    lo, hi = field_bounds(WalkerConfig)["pause_range_s"]
+    true = np.asarray(pauses) - cal["overhead_s"]
+    fit.put("walkers", "pause_range_s", _range(float(np.mean(true)), list(true), 0.1, lo, hi),
+            f"the recorded pauses' mean {np.mean(pauses):.2f} s less {cal['overhead_s']:.2f} s, the calibration "
+            f"walker's slowing and starting; ± sqrt(3) sd of {len(pauses)} pause(s)")
 
 
 def fit_lighting(session, frames: int = 24) -> dict:

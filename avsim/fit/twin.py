@@ -40,7 +40,7 @@ from .fitted import (
 )
 from .furniture import combine_furniture, find_furniture
 from .look import median_image
-from .people import combine_gait, fit_lighting, fit_people
+from .people import combine_gait, combine_pauses, fit_lighting, fit_people
 from .room import background_points, fit_room
 from .sensor import combine_noise, session_noise
 
@@ -438,10 +438,12 @@ def _combine_reverb(fit: Fitted, t30: dict[float, float] | None) -> None:
 
 
 def _combine_people(fit: Fitted, sessions: list[dict]) -> None:
-    """The walkers' cruise speed, height and step length (:func:`avsim.fit.people.combine_gait`) and the lighting."""
+    """The walkers' cruise speed, height and step length (:func:`avsim.fit.people.combine_gait`), their pauses
+    (:func:`avsim.fit.people.combine_pauses`) and the lighting."""
     people = [s["people"] for s in sessions if "people" in s and s["people"]["walking_speed_mps"] is not None]
     if people:
         combine_gait(fit, sessions)
+        combine_pauses(fit, sessions)
     else:
         fit.missing.append("walkers: no teacher tracks")
     lights = [s["camera"]["lighting"] for s in sessions if s.get("camera", {}).get("lighting")]
