@@ -20,7 +20,8 @@ TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m
               "footwear on floor": 0.0, "camera pitch (deg)": 0.1, "camera field of view (deg)": 0.1,
               "cruise speed (m/s, share)": 0.10, "walker height (m)": 0.05, "furniture (objects missed or extra)": 0,
               "furniture centre, worst (m)": 0.10, "furniture height, worst top seen (m)": 0.05,
-              "camera DN per electron (share)": 0.15}
+              "camera DN per electron (share)": 0.15,
+              **{f"T30 {b:g} Hz (share)": 0.15 for b in (250, 500, 1000, 2000, 4000)}, "T30 broadband (share)": 0.10}
 
 
 def truth(sim_session) -> dict:
@@ -36,9 +37,18 @@ def truth(sim_session) -> dict:
             "cruise_mps": _walkers_median(m, "speed_mps"), "height_m": _walkers_median(m, "height_m"),
             "cadence_sps": heel_cadence(sim_session.footsteps), "lighting": cfg["camera"]["lighting"],
             "dn_per_electron": _dn_per_electron((m.get("camera") or {}).get("sensor")),
+            **_reverb((m.get("audio") or {}).get("rt60_s")),
             **_footsteps(sim_session),
             "preset": " ".join(sorted({str(w.get("footwear")) for w in m.get("walkers", [])})) + " on "
                       + str(cfg["room"]["floor_surface"])}
+
+
+def _reverb(rt: dict | None) -> dict:
+    """The engine's band and broadband T30 of meta.json's ``audio.rt60_s`` (None: no audio)."""
+    if not rt:
+        return {"t30_s": {}, "broadband_t30_s": None}
+    return {"t30_s": {float(b): t for b, t in zip(rt["bands_hz"], rt["t30_s"]) if t is not None},
+            "broadband_t30_s": rt.get("broadband_t30_s")}
 
 
 def _dn_per_electron(sensor: dict | None) -> float | None:
@@ -167,6 +177,14 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
     if k is not None and tr.get("dn_per_electron"):
         row("camera DN per electron (share)", round(k, 5), round(tr["dn_per_electron"], 5),
             err=abs(k / tr["dn_per_electron"] - 1))
+    dec = session_fit.get("decay") or {}
+    for b, t in (dec.get("fitted_t30_s") or {}).items():
+        true = tr["t30_s"].get(float(b))
+        if true:
+            row(f"T30 {float(b):g} Hz (share)", round(t, 3), round(true, 3), err=abs(t / true - 1))
+    if dec.get("fitted_broadband_t30_s") and tr.get("broadband_t30_s"):
+        row("T30 broadband (share)", dec["fitted_broadband_t30_s"], round(tr["broadband_t30_s"], 3),
+            err=abs(dec["fitted_broadband_t30_s"] / tr["broadband_t30_s"] - 1))
     return rows
 
 

@@ -9,10 +9,11 @@ fitted room, each band's absorption is bracketed and refined until the engine's 
 (a few engine builds of about 3 s each). Bands without a measurement are interpolated in log absorption
 from their neighbours; the end bands take the nearest.
 
-Why not from the recording's footsteps: after a step's peak, 15–25 dB of decay stand above the noise in
-an octave band, so a decay read from footsteps is an early-decay time, not T30. In the engine's rooms the
-two differ by up to 6× (the AV-PedAware lab: EDT 0.12–0.24 s, T30 0.68–0.77 s at 1–4 kHz, the flutter of a
-reflective floor and ceiling between absorbing walls, at 1.4 m), and a calibration with uniform rooms does
+Without ``--t30`` the fit reads the reverberation from the recorded footsteps instead, through the engine's
+step envelopes (:mod:`avsim.fit.decay`): after a step's peak, 15–25 dB of decay stand above the noise in an
+octave band, so a decay read off the footsteps alone is an early-decay time, not T30. In the engine's rooms
+the two differ by up to 6× (the AV-PedAware lab: EDT 0.12–0.24 s, T30 0.68–0.77 s at 1–4 kHz, the flutter of
+a reflective floor and ceiling between absorbing walls, at 1.4 m), and a calibration with uniform rooms does
 not carry over to such a room (tried: −72 … −80 % in every band).
 """
 

@@ -10,7 +10,8 @@ for the footstep levels, the preset and the noise slope (:mod:`avsim.fit.steps`)
 for the cruise speed, height and step length (:mod:`avsim.fit.people`), renders for the exposure and the
 surfaces' colours (:mod:`avsim.fit.camera`, :mod:`avsim.fit.look`) and the sensor's noise
 (:mod:`avsim.fit.sensor`), the engine's impulse response for the
-absorption of a measured T30 (:mod:`avsim.fit.reverb`). The furniture is read off the LIDAR's empty room
+absorption of a measured T30 (:mod:`avsim.fit.reverb`) or, without one, the materials whose engine rings as
+the recorded steps do (:mod:`avsim.fit.decay`). The furniture is read off the LIDAR's empty room
 (:mod:`avsim.fit.furniture`).
 """
 
@@ -43,6 +44,7 @@ from .look import median_image
 from .people import combine_gait, combine_pauses, fit_lighting, fit_people
 from .room import background_points, fit_room
 from .sensor import combine_noise, session_noise
+from .steps import measure_session
 
 
 def _yaw_deg(T: np.ndarray) -> float:
@@ -96,9 +98,11 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     if cols is not None:
         out["people"] = fit_people(cols)
         if "audio" in out:
-            out["steps"] = _steps(session, x, fs, out["audio"], cols)
+            t_det, xy_det = _teacher_world_xy(session, cols)
+            out["steps"] = measure_session(x, fs, out["audio"], t_det, xy_det, np.asarray(meta["mics"]["positions_m"]))
             if out["steps"]["level_db"] is None:
                 out["notes"].append(f"footsteps: too few steps with a teacher track ({out['steps']['steps']})")
+            out["decay"] = _decay(x, fs, out["audio"], t_det, xy_det, meta)
     else:
         out["notes"].append("people: not fitted (no teacher labels and no LIDAR samples to label)")
     if len(session.frames.get("frame", [])):
@@ -116,19 +120,28 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     return out
 
 
-def _steps(session, x: np.ndarray, fs: int, audio_fit: dict, cols: dict) -> dict:
-    """The footsteps' apparent level and SNR (:func:`avsim.fit.steps.measure_session`) at the teacher's track,
-    turned from the LIDAR frame into the world's with the bag's TF."""
+def _teacher_world_xy(session, cols: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The teacher's detections: their sample times and floor positions, turned from the LIDAR frame into the
+    world's with the bag's TF."""
     from avsim.geometry import transform
 
-    from .steps import measure_session
-
-    meta = session.meta
     det = np.asarray(cols["det"], int) >= 0
     xyz = np.stack([np.asarray(cols[k], float)[det] for k in ("x", "y", "z")], 1)
-    world = transform(np.asarray(meta["lidar"]["world_from_lidar"], float), xyz)
-    return measure_session(x, fs, audio_fit, np.asarray(cols["t_center_s"], float)[det], world[:, :2],
-                           np.asarray(meta["mics"]["positions_m"], float))
+    world = transform(np.asarray(session.meta["lidar"]["world_from_lidar"], float), xyz)
+    return np.asarray(cols["t_center_s"], float)[det], world[:, :2]
+
+
+def _decay(x: np.ndarray, fs: int, audio_fit: dict, t_det, xy_det, meta: dict) -> dict:
+    """The step envelope (:func:`avsim.fit.decay.step_envelopes`) at the array's step peaks with a teacher
+    track, over the healthy mics, and those mics' places."""
+    from .decay import step_envelopes
+    from .steps import track_xy
+
+    t = np.asarray(audio_fit["step_times_s"], float)
+    healthy = [i for i, g in enumerate(audio_fit["gain_db"]) if g is not None]
+    out = step_envelopes(x, fs, t, track_xy(t_det, xy_det, t), healthy)
+    out["mics_m"] = np.asarray(meta["mics"]["positions_m"], float)[healthy].tolist()
+    return out
 
 
 def _tf(meta: dict) -> dict:
@@ -193,7 +206,7 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     combine_lens(fit, sessions)
     _combine_audio(fit, sessions)
     _combine_people(fit, sessions)
-    _combine_reverb(fit, t30)
+    _combine_reverb(fit, sessions, t30)
     _combine_presets(fit, sessions)
     _combine_levels(fit, sessions)
     combine_exposure(fit, sessions)  # first at the base's look, so that the look's renders are exposed alike
@@ -420,21 +433,45 @@ def _noise_slopes(fit: Fitted, audios: list[dict], cal: dict) -> None:
                 f"{len(slopes)} session(s)); {how} from the base's {getattr(base, field):+.1f}", spread(slopes, "db"))
 
 
-def _combine_reverb(fit: Fitted, t30: dict[float, float] | None) -> None:
-    """``room.band_absorption`` at which the engine rings as the measured T30 in the fitted room."""
-    if not t30:
-        fit.missing.append("room.band_absorption: the reverberation time is not read from the recording (footstep "
-                           "decays give an early-decay time, not T30: avsim.fit.reverb); pass --t30 with the "
-                           "room's measured T30 per octave band")
-        return
-    from .reverb import solve_absorption
+def _combine_reverb(fit: Fitted, sessions: list[dict], t30: dict[float, float] | None) -> None:
+    """The room's reverberation: with a measured ``t30``, ``room.band_absorption`` at which the engine rings as
+    long in the fitted room (:mod:`avsim.fit.reverb`); else the walls', floor's and ceiling's materials whose
+    engine rings as the recorded steps do (:mod:`avsim.fit.decay`)."""
+    if t30:
+        from .reverb import solve_absorption
 
-    sol = solve_absorption(twin_so_far(fit), t30)
-    got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
-    fit.put("room", "band_absorption", sol["absorption"],
-            "the engine's T30 in the fitted room meets the measured one (--t30): "
-            + ", ".join(f"{f:g} Hz {t:g} s → {got[f]:.3f} s" for f, t in sorted(t30.items()))
-            + f"; broadband {sol['engine']['broadband_t30_s']:.3f} s ({sol['iterations']} engine builds)")
+        sol = solve_absorption(twin_so_far(fit), t30)
+        got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
+        fit.put("room", "band_absorption", sol["absorption"],
+                "the engine's T30 in the fitted room meets the measured one (--t30): "
+                + ", ".join(f"{f:g} Hz {t:g} s → {got[f]:.3f} s" for f, t in sorted(t30.items()))
+                + f"; broadband {sol['engine']['broadband_t30_s']:.3f} s ({sol['iterations']} engine builds)")
+        return
+    from .decay import BANDS_HZ, MIN_STEPS, fit_materials, heel_sound, pooled
+
+    parts = [s["decay"] for s in sessions if s.get("decay")]
+    meas = pooled(parts)
+    steps = meas["steps"] if meas else 0
+    if meas is None or steps < MIN_STEPS:
+        fit.missing.append(f"room materials (the reverberation): {steps} step(s) with a teacher track and audio, "
+                           f"at least {MIN_STEPS} needed; or pass --t30 with the room's measured T30 per octave band")
+        return
+    cfg = twin_config(fit)
+    w = cfg.walkers
+    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float),
+                        heel_sound(w.footwear[0], cfg.room.floor_surface, int(cfg.mics.fs_hz)))
+    for s in sessions:
+        if s.get("decay"):
+            s["decay"].update(fitted_t30_s=got["t30_s"], fitted_broadband_t30_s=got["broadband_t30_s"])
+    why = (f"the engine's step envelope with these materials matches the recorded one ({steps} steps; misfit "
+           + ", ".join(f"{b:g} Hz {got['score_db2'][b]:.2f}" for b in BANDS_HZ) + " dB²): T30 "
+           + ", ".join(f"{b:g} Hz {got['t30_s'][b]:.2f} s" for b in BANDS_HZ)
+           + f", broadband {got['broadband_t30_s']:.2f} s ({got['builds']} engine builds); next by the fast model's "
+           + "summed misfit: " + "; ".join(f"{' / '.join(k)} ({v:.2f})" for k, v in got["runners_up"]))
+    wall, floor, ceiling = got["materials"]
+    fit.put("room", "wall_material", wall, why)
+    fit.put("room", "floor_material", floor, "with the walls' and the ceiling's (room.wall_material)")
+    fit.put("room", "ceiling_material", ceiling, "with the walls' and the floor's (room.wall_material)")
 
 
 def _combine_people(fit: Fitted, sessions: list[dict]) -> None:

@@ -1,0 +1,83 @@
+"""The reverberation from the recorded steps (avsim.fit.decay): the image-energy model against Eyring's decay,
+the step mix's search, and the materials of a simulated room found from its footsteps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avsim.fit import decay
+
+
+def test_image_energy_decays_as_eyring_in_a_uniform_room():
+    """Every surface absorbing a little (α = 0.02): the images' summed 1 / d² per frame, each weighted (1 - α)
+    per reflection, falls by c S ln(1 - α) / (4 V) nepers a second after the first reflections (the mean free
+    path 4 V / S; with more absorption a shoebox's images decay slower than Eyring late, along its axes), and
+    the first frame holds the direct sound and the floor's image of a source on the floor."""
+    size, alpha, c = np.array([6.0, 5.0, 3.0]), 0.02, 343.0
+    h = decay.image_energy(size, np.zeros(3), c, np.array([[2.0, 2.5]]), np.array([[4.0, 2.5, 1.2]]), 0.0)
+    w = (1 - alpha) ** np.arange(h.shape[1])
+    ceil = (1 - alpha) ** np.arange(h.shape[2])
+    floor = (1 - alpha) ** np.maximum(np.arange(h.shape[2])[:, None] + np.arange(3)[None] - 1, 0)
+    e = np.einsum("twce,w,c,ce->t", h, w, ceil, floor)
+    d0 = math.hypot(2.0, 1.2)
+    assert e[0] == pytest.approx((1 + (1 - alpha)) / d0**2, rel=1e-6)  # the direct sound and its floor image (float32)
+    t = np.arange(len(e)) * decay.FRAME_S
+    late = (t > 0.05) & (t < 1.0)
+    slope = np.polyfit(t[late], np.log(e[late]), 1)[0]
+    volume, surface = size.prod(), 2 * (size[0] * size[1] + size[0] * size[2] + size[1] * size[2])
+    assert slope == pytest.approx(c * surface * math.log(1 - alpha) / (4 * volume), rel=0.05)
+
+
+def test_score_finds_the_mix_of_heel_forefoot_and_noise():
+    """An envelope made of a decaying step with neighbours 0.6 s either side, the same 0.1 s later at a
+    third, and a floor: the score finds the delay and the weights, and misfits nothing."""
+    ne, n_after = decay._frames()
+    t = np.arange(ne) * decay.FRAME_S
+    model = np.where(t >= decay.PRE_FRAMES * decay.FRAME_S, np.exp(-t * 12.0), 0.0)
+    shifts = np.zeros(2 * n_after + 1)
+    shifts[n_after + 120] = shifts[n_after - 120] = 1.0
+    mixed = model + np.concatenate([np.zeros(120), model[:-120]]) + np.concatenate([model[120:], np.zeros(120)])
+    env = 2.0 * mixed + 0.6 * np.concatenate([np.zeros(20), mixed[:-20]]) + 1e-3
+    err, how = decay.score(model, env, shifts)
+    assert err < 1e-8
+    assert how["toe_frames"] == 20
+    assert how["weights"] == pytest.approx([2.0, 0.6, 1e-3], rel=1e-5)
+
+
+def test_the_materials_of_a_room_from_its_footsteps():
+    """A 4.5 x 3.5 x 3 m room of wood, an audience floor and fissured ceiling tiles (the held-out hall's) and
+    one walker, a minute of audio: the step envelope at the walker's own track finds materials whose engine
+    T30 is the room's within 15 % per octave 250 Hz – 4 kHz and 10 % broadband, and the walls' wood."""
+    import tempfile
+    from pathlib import Path
+
+    import avsim
+    from avsim.config import load_scene
+    from avsim.fit.audio import fit_audio
+    from avsim.fit.steps import track_xy
+    from avsim.rng import fixed
+
+    hall = {"room.wall_material": "wood_16mm", "room.floor_material": "audience_floor",
+            "room.ceiling_material": "ceiling_fissured_tile"}
+    with tempfile.TemporaryDirectory() as tmp:
+        avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=1.0, seed=5, scene="pedaware-lab",
+                               values={"camera.enabled": False, "lidar.enabled": False, **hall})
+        s = avsim.open(Path(tmp) / "d").sessions[0]
+        x, fs = s.audio()
+        steps = np.asarray(fit_audio(x, fs)["step_times_s"], float)
+        tr = s.trajectory
+        xy = track_xy(np.asarray(tr["t_s"], float), np.stack([tr["pelvis_x"], tr["pelvis_y"]], 1), steps)
+        meas = decay.pooled([decay.step_envelopes(x.astype(float), fs, steps, xy, range(x.shape[1]))])
+        rt = s.meta["audio"]["rt60_s"]
+        mics = np.asarray(s.meta["mics"]["positions_m"], float)
+    assert meas["steps"] >= decay.MIN_STEPS
+    cfg = load_scene("pedaware-lab").draw(fixed("test"))  # the lab's own materials: the fit does not know them
+    got = decay.fit_materials(meas, cfg, mics, decay.heel_sound("sneaker", "concrete", fs))
+    truth = dict(zip(rt["bands_hz"], rt["t30_s"]))
+    for b in decay.BANDS_HZ:
+        assert got["t30_s"][b] == pytest.approx(truth[b], rel=0.15), (b, got)
+    assert got["broadband_t30_s"] == pytest.approx(rt["broadband_t30_s"], rel=0.10)
+    assert got["materials"][0] == "wood_16mm"
