@@ -17,7 +17,7 @@ def test_image_energy_decays_as_eyring_in_a_uniform_room():
     path 4 V / S; with more absorption a shoebox's images decay slower than Eyring late, along its axes), and
     the first frame holds the direct sound and the floor's image of a source on the floor."""
     size, alpha, c = np.array([6.0, 5.0, 3.0]), 0.02, 343.0
-    h = decay.image_energy(size, np.zeros(3), c, np.array([[2.0, 2.5]]), np.array([[4.0, 2.5, 1.2]]), 0.0)
+    h = decay.image_energy(size, np.zeros(3), c, np.array([[2.0, 2.5, 0.0]]), np.array([[4.0, 2.5, 1.2]]))
     w = (1 - alpha) ** np.arange(h.shape[1])
     ceil = (1 - alpha) ** np.arange(h.shape[2])
     floor = (1 - alpha) ** np.maximum(np.arange(h.shape[2])[:, None] + np.arange(3)[None] - 1, 0)
@@ -31,17 +31,33 @@ def test_image_energy_decays_as_eyring_in_a_uniform_room():
     assert slope == pytest.approx(c * surface * math.log(1 - alpha) / (4 * volume), rel=0.05)
 
 
+def _shifted(x: np.ndarray, d: int) -> np.ndarray:
+    out = np.zeros_like(x)
+    if d >= 0:
+        out[d:] = x[: len(x) - d]
+    else:
+        out[:d] = x[-d:]
+    return out
+
+
 def test_score_finds_the_mix_of_heel_forefoot_and_noise():
-    """An envelope made of a decaying step with neighbours 0.6 s either side, the same 0.1 s later at a
-    third, and a floor: the score finds the delay and the weights, and misfits nothing."""
+    """An envelope made of a heel's decay with the neighbouring steps 0.6 s either side (give or take two
+    frames), the forefoot's 20-24 frames later at 0.3 of the heel, and a floor: the score finds the delay and
+    the weights, and misfits nothing."""
     ne, n_after = decay._frames()
     t = np.arange(ne) * decay.FRAME_S
-    model = np.where(t >= decay.PRE_FRAMES * decay.FRAME_S, np.exp(-t * 12.0), 0.0)
+    start = t >= decay.PRE_FRAMES * decay.FRAME_S
+    heel, toe = np.where(start, np.exp(-t * 12.0), 0.0), np.where(start, np.exp(-t * 20.0), 0.0)
     shifts = np.zeros(2 * n_after + 1)
     shifts[n_after + 120] = shifts[n_after - 120] = 1.0
-    mixed = model + np.concatenate([np.zeros(120), model[:-120]]) + np.concatenate([model[120:], np.zeros(120)])
-    env = 2.0 * mixed + 0.6 * np.concatenate([np.zeros(20), mixed[:-20]]) + 1e-3
-    err, how = decay.score(model, env, shifts)
+    w = [1 / 9, 2 / 9, 3 / 9, 2 / 9, 1 / 9]
+
+    def with_neighbours(x):
+        return x + sum(w[o + 2] * _shifted(x, d + o) for d in (120, -120) for o in range(-2, 3))
+
+    later = sum(w[k] * _shifted(with_neighbours(toe), 20 + k) for k in range(5))
+    env = 2.0 * with_neighbours(heel) + 0.6 * later + 1e-3
+    err, how = decay.score(np.stack([heel, toe]), env, shifts)
     assert err < 1e-8
     assert how["toe_frames"] == 20
     assert how["weights"] == pytest.approx([2.0, 0.6, 1e-3], rel=1e-5)
@@ -50,7 +66,8 @@ def test_score_finds_the_mix_of_heel_forefoot_and_noise():
 def test_the_materials_of_a_room_from_its_footsteps():
     """A 4.5 x 3.5 x 3 m room of wood, an audience floor and fissured ceiling tiles (the held-out hall's) and
     one walker, a minute of audio: the step envelope at the walker's own track finds materials whose engine
-    T30 is the room's within 15 % per octave 250 Hz – 4 kHz and 10 % broadband, and the walls' wood."""
+    T30 is the room's within 15 % per octave 250 Hz – 4 kHz and 10 % broadband, and the walls' wood; a room
+    ringing 1.4x longer or shorter matches clearly worse."""
     import tempfile
     from pathlib import Path
 
@@ -75,9 +92,26 @@ def test_the_materials_of_a_room_from_its_footsteps():
         mics = np.asarray(s.meta["mics"]["positions_m"], float)
     assert meas["steps"] >= decay.MIN_STEPS
     cfg = load_scene("pedaware-lab").draw(fixed("test"))  # the lab's own materials: the fit does not know them
-    got = decay.fit_materials(meas, cfg, mics, decay.heel_sound("sneaker", "concrete", fs))
+    got = decay.fit_materials(meas, cfg, mics, decay.step_sounds("sneaker", "concrete", fs))
     truth = dict(zip(rt["bands_hz"], rt["t30_s"]))
     for b in decay.BANDS_HZ:
         assert got["t30_s"][b] == pytest.approx(truth[b], rel=0.15), (b, got)
     assert got["broadband_t30_s"] == pytest.approx(rt["broadband_t30_s"], rel=0.10)
     assert got["materials"][0] == "wood_16mm"
+    assert min(got["sensitivity"].values()) >= decay.MIN_SENSITIVITY
+
+
+def test_steps_buried_in_noise_leave_the_reverberation_unfitted_and_say_why():
+    """Step envelopes peaking 6 dB over their floor in every band: no materials, and the reason names the bands."""
+    from avsim.config import load_scene
+    from avsim.rng import fixed
+
+    ne, n_after = decay._frames()
+    t = np.arange(ne) * decay.FRAME_S
+    env = {b: 1.0 + 3.0 * np.exp(-t * 10.0) for b in decay.BANDS_HZ}
+    meas = {"envelope": env, "shifts": np.zeros(2 * n_after + 1), "positions_xy": np.array([[1.0, 1.0]] * 8),
+            "pairs": 32, "steps": 60}
+    got = decay.fit_materials(meas, load_scene("pedaware-lab").draw(fixed("test")), np.zeros((4, 3)), [])
+    assert got["materials"] is None
+    assert "0 octave band(s), at least 3 needed" in got["why"]
+    assert all(5.5 < r < 6.5 for r in got["range_db"].values())

@@ -11,18 +11,25 @@ footsteps is not T30 itself (the engine's rooms differ by up to 6× between thei
   mics: the *step envelope*, :data:`SPAN_S` long. With it, where the steps were and the other steps'
   times relative to each (their tails and heads fall into the envelope too).
 * **Modelled** (:func:`exact_envelope`): the engine's RIR from those places (the walker's centre on the floor)
-  to the mics, convolved with a heel of the base preset's footwear, read exactly as the recording was. The
-  recording is then matched over its first :data:`FIT_S` by a positive mix, per band, of the steps
-  (:func:`score`): the heel's envelope with the neighbours', the forefoot's a delay later (the delay searched),
-  and the noise floor; the misfit is the mean squared difference in dB.
+  to the mics, convolved with heels and forefoot contacts of the fitted footwear (several individuals' shoes),
+  read exactly as the recording was. The recording is then matched over its first :data:`FIT_S` by a
+  positive mix, per band, of the steps (:func:`score`): the heels with the neighbouring steps', the forefeet a
+  delay later (searched; give or take a few frames), and the noise floor; the misfit is the mean squared
+  difference in dB (least squares in dB, by Gauss-Newton from the relative ones).
 * **Searched** (:func:`fit_materials`): every wall × floor × ceiling material the config allows, through a
   fast incoherent image-energy model of the same envelope (:func:`image_energy`) that the exact engine
-  model corrects frame by frame at the current best (:data:`ITERATIONS` engine builds). The twin takes the
-  best combination's materials; its T30 is the engine's at the reference point.
+  model corrects frame by frame at the current best (up to :data:`ITERATIONS` engine builds). The twin takes
+  the best combination's materials; its T30 is the engine's at the reference point.
+* **Said so** when the recording does not tell: fewer than :data:`MIN_BANDS` octaves whose steps stand
+  :data:`MIN_RANGE_DB` over the floor (a noisy recording), a best match off by more than
+  :data:`MAX_MISFIT_DB2`, or a room with every absorption × 0.7 or × 1.4 matching nearly as well
+  (:data:`MIN_SENSITIVITY`: a room much deader than the contacts are long, where their own sound shapes the
+  envelope).
 
-Measured on the held-out hall's 8 minutes of one walker (heels 13–27 dB above the noise): wood walls, a hard
-floor and an absorbing ceiling (the hall's own: wood, audience floor, fissured tiles), T30 1.57, 1.70, 1.67,
-1.45, 1.44 s at 250 Hz–4 kHz against its true 1.56, 1.69, 1.73, 1.50, 1.50 s.
+Measured on the held-out hall (heels 10–20 dB above the noise): from 8 minutes of one walker, wood walls, a
+hard floor and an absorbing ceiling (the hall's own: wood, audience floor, fissured tiles), T30 within 0.5 %
+of the hall's at 250 Hz–4 kHz; from its recovery bag's single minute, within 6 %. A randomized draw with T30
+0.13–0.5 s and heels 30 dB up is said undetermined (the room × 1.4 absorption matches better).
 """
 
 from __future__ import annotations
@@ -33,7 +40,8 @@ FRAME_S = 0.005
 #: Frames kept before the aligned peak.
 PRE_FRAMES = 4
 SPAN_S = 1.2
-FIT_S = 0.6
+#: The fit's window: before most next heels (cadence 1.5–2 steps/s).
+FIT_S = 0.45
 SEARCH_S = 0.1
 BANDS_HZ = (250.0, 500.0, 1000.0, 2000.0, 4000.0)
 #: Steps' places the exact model averages over, and the search's engine builds.
@@ -41,8 +49,23 @@ MODEL_STEPS = 8
 ITERATIONS = 3
 #: Fewer steps than this (with a track, over every session) leave the reverberation unfitted.
 MIN_STEPS = 40
+#: A band whose step envelope peaks less than this above its floor (its last 0.2 s in the fit) holds too
+#: little decay to tell materials apart; fewer than MIN_BANDS such bands leave the reverberation unfitted.
+MIN_RANGE_DB = 10.0
+MIN_BANDS = 3
+#: ... and so does a best match whose exact misfit, the mean over the bands used, is above this,
+MAX_MISFIT_DB2 = 3.0
+#: ... or one that the same room with every absorption x 0.7 or x 1.4 (ringing about 1.4x longer or shorter)
+#: matches nearly as well: the summed misfit must grow by this share at least (else the steps' own sound, not
+#: the room, shapes the envelope, as in rooms much deader than the contacts are long).
+MIN_SENSITIVITY = 0.2
+#: Gauss-Newton steps that take the mix's relative least squares to least squares in dB (a relative fit
+#: would rather undershoot a stretch it cannot follow than overshoot it).
+REFINE = 3
 #: The forefoot's delay after the heel, searched in frames.
-TOE_FRAMES = range(14, 40, 2)
+TOE_FRAMES = range(12, 40, 2)
+#: ... give or take a few frames (weights over 0 … 4 frames later: the delay then means the middle one)
+TOE_SPREAD = np.array([1.0, 2.0, 3.0, 2.0, 1.0]) / 9
 
 
 def _frames() -> tuple[int, int]:
@@ -129,33 +152,44 @@ def pooled(parts: list[dict]) -> dict | None:
             "pairs": pairs, "steps": steps}
 
 
-def heel_sound(footwear: str, floor: str, fs: int) -> np.ndarray:
-    """A dry heel strike of the footwear on the floor (the model's source; its level does not matter)."""
+def step_sounds(footwear: str, floor: str, fs: int, n: int = MODEL_STEPS) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` dry (heel strike, forefoot contact) pairs of the footwear on the floor, each another individual's
+    shoes (the simulator's timbre spread): the model's sources; their level does not matter."""
     from avsim.rng import fixed
-    from avsim.sensors.acoustics.footsteps import load_preset, synth_contact
+    from avsim.sensors.acoustics.footsteps import individual_preset, load_preset, synth_contact
 
-    return synth_contact(load_preset(footwear, floor), "heel", 60.0, fs, fixed("fit.decay.heel"))
+    rng = fixed("fit.decay.steps")
+    base = load_preset(footwear, floor)
+    out = []
+    for _ in range(n):
+        shoes = individual_preset(base, int(rng.integers(2**31)))
+        out.append((synth_contact(shoes, "heel", 60.0, fs, rng), synth_contact(shoes, "toe", 60.0, fs, rng)))
+    return out
 
 
-def exact_envelope(eng, heel: np.ndarray, positions_xy: np.ndarray, mics_m: np.ndarray) -> dict:
-    """{band: (frames,)} the engine ``eng``'s step envelope: its RIR from each place (on the floor, at the
-    engine's source height) to each mic, convolved with ``heel`` and read as :func:`step_envelopes` reads a
-    recording (each place a different tail realisation)."""
+def exact_envelope(eng, sounds: list[tuple[np.ndarray, np.ndarray]], positions_xy: np.ndarray,
+                   mics_m: np.ndarray) -> dict:
+    """{band: ((frames,) heel, (frames,) forefoot)} the engine ``eng``'s step envelopes: its RIR from each place
+    (on the floor, at the engine's source height) to each mic, convolved with one of the ``sounds``' heel and
+    its forefoot, read as :func:`step_envelopes` reads a recording — both at the heel's peak frame (each place
+    another pair of shoes and another tail realisation)."""
     from scipy.signal import fftconvolve, sosfilt
 
     fs = eng.fs
     n = int(round(FRAME_S * fs))
     wide, bands = filters(fs)
     mics = np.asarray(mics_m, float)
-    acc = {b: 0.0 for b in BANDS_HZ}
+    acc = {b: np.zeros((2, _frames()[0])) for b in BANDS_HZ}
     for j, (px, py) in enumerate(positions_xy):
         h = eng.rir([px, py, float(eng.spec.source_height_m)], mics, realization=j, symmetry=j)
-        y = fftconvolve(h, heel[None], axes=1)
+        heel, toe = sounds[j % len(sounds)]
+        y_heel, y_toe = fftconvolve(h, heel[None], axes=1), fftconvolve(h, toe[None], axes=1)
         for m in range(len(mics)):
-            f0 = int(np.argmax(_framed(sosfilt(wide, y[m]), n)))
+            f0 = int(np.argmax(_framed(sosfilt(wide, y_heel[m]), n)))
             for b, sos in bands.items():
-                acc[b] = acc[b] + _aligned(_framed(sosfilt(sos, y[m]), n), f0)
-    return {b: np.asarray(v) / (len(positions_xy) * len(mics)) for b, v in acc.items()}
+                acc[b][0] += _aligned(_framed(sosfilt(sos, y_heel[m]), n), f0)
+                acc[b][1] += _aligned(_framed(sosfilt(sos, y_toe[m]), n), f0)
+    return {b: v / (len(positions_xy) * len(mics)) for b, v in acc.items()}
 
 
 def hit_bins(size_m, c: float) -> tuple[int, int]:
@@ -164,67 +198,90 @@ def hit_bins(size_m, c: float) -> tuple[int, int]:
     return (int(reach / size_m[0] + reach / size_m[1]) + 6, int(reach / (2 * size_m[2])) + 3)
 
 
-def image_energy(size_m, origin_m, c: float, positions_xy: np.ndarray, mics_m: np.ndarray,
-                 source_z_m: float) -> np.ndarray:
+def image_energy(size_m, origin_m, c: float, sources_m: np.ndarray, mics_m: np.ndarray) -> np.ndarray:
     """(frames after the direct sound, wall hits, ceiling hits, floor hits - ceiling hits + 1) float32: the
     summed 1 / d² of the shoebox's image sources per frame of their delay after the direct sound, mean over the
-    places and mics (the incoherent ray limit of the engine's energy); :func:`hit_bins` wall and ceiling hits.
-    An image meets the floor as often as the ceiling, or once more or less, hence the last axis of three."""
+    source-mic pairs (``sources_m``, ``mics_m``: (n, 3) world, row by row) — the incoherent ray limit of the
+    engine's energy; :func:`hit_bins` wall and ceiling hits. An image meets the floor as often as the ceiling,
+    or once more or less, hence the last axis of three."""
     _, n_after = _frames()
     size, origin = np.asarray(size_m, float), np.asarray(origin_m, float)
     max_wall, max_flat = hit_bins(size, c)
     out = np.zeros(n_after * max_wall * max_flat * 3)
-    pairs = 0
-    for px, py in positions_xy:
-        s = np.array([px, py, source_z_m]) - origin
-        for mic in np.asarray(mics_m, float):
-            m = mic - origin
-            d0 = float(np.linalg.norm(s - m))
-            reach = d0 + c * SPAN_S
-            axes = []
-            for a in range(3):
-                k = np.arange(-int(reach / (2 * size[a])) - 2, int(reach / (2 * size[a])) + 3)
-                pos = np.concatenate([2 * k * size[a] + s[a], 2 * k * size[a] - s[a]]) - m[a]
-                at_0 = np.concatenate([np.abs(k), np.abs(k - 1)])   # reflections on the plane at 0
-                at_l = np.concatenate([np.abs(k), np.abs(k)])        # ... and on the plane at L
-                axes.append((pos, at_0, at_l))
-            (X, x0, x1), (Y, y0, y1), (Z, z0, z1) = axes
-            d2 = X[:, None, None] ** 2 + Y[None, :, None] ** 2 + Z[None, None, :] ** 2
+    sources, mics = np.atleast_2d(np.asarray(sources_m, float)), np.atleast_2d(np.asarray(mics_m, float))
+    for src, mic in zip(sources - origin, mics - origin):
+        d0 = float(np.linalg.norm(src - mic))
+        reach = d0 + c * SPAN_S
+        axes = []
+        for a in range(3):
+            k = np.arange(-int(reach / (2 * size[a])) - 2, int(reach / (2 * size[a])) + 3)
+            pos = np.concatenate([2 * k * size[a] + src[a], 2 * k * size[a] - src[a]]) - mic[a]
+            at_0 = np.concatenate([np.abs(k), np.abs(k - 1)])   # reflections on the plane at 0
+            at_l = np.concatenate([np.abs(k), np.abs(k)])        # ... and on the plane at L
+            axes.append((pos, at_0, at_l))
+        (X, x0, x1), (Y, y0, y1), (Z, z0, z1) = axes
+        yz2 = Y[:, None] ** 2 + Z[None, :] ** 2
+        flat_yz = (z1 * 3 + z0 - z1 + 1)[None, :]  # ceiling hits and the floor's extra, flattened
+        idx_parts: list = []
+        w_parts: list = []
+        held = 0
+        for i in np.flatnonzero(np.abs(X) <= reach):  # one plane of images at a time: bounded memory
+            d2 = X[i] ** 2 + yz2
             frame = np.floor(((np.sqrt(d2) - d0) / c + FRAME_S / 2) / FRAME_S).astype(np.int64)
-            walls = ((x0 + x1)[:, None] + (y0 + y1)[None, :])[:, :, None]
-            ceil = z1[None, None, :]
-            extra = (z0 - z1 + 1)[None, None, :]
             ok = (frame >= 0) & (frame < n_after)
-            ok &= (walls < max_wall) & (ceil < max_flat)  # (always, by hit_bins' reach)
-            idx = ((frame * max_wall + walls) * max_flat + ceil) * 3 + extra
-            out += np.bincount(idx[ok], weights=1.0 / d2[ok], minlength=out.size)
-            pairs += 1
-    return (out / max(pairs, 1)).astype(np.float32).reshape(n_after, max_wall, max_flat, 3)
+            walls = x0[i] + x1[i] + (y0 + y1)[:, None]
+            idx_parts.append(((frame * max_wall + walls) * (max_flat * 3) + flat_yz)[ok])
+            w_parts.append(1.0 / d2[ok])
+            held += len(w_parts[-1])
+            if held > 1 << 24 or i == len(X) - 1:
+                out += np.bincount(np.concatenate(idx_parts), weights=np.concatenate(w_parts), minlength=out.size)
+                idx_parts, w_parts, held = [], [], 0
+        if idx_parts:
+            out += np.bincount(np.concatenate(idx_parts), weights=np.concatenate(w_parts), minlength=out.size)
+    return (out / max(len(sources), 1)).astype(np.float32).reshape(n_after, max_wall, max_flat, 3)
 
 
 def score(model: np.ndarray, envelope: np.ndarray, shifts: np.ndarray) -> tuple[float, dict]:
     """(mean squared dB misfit over the first :data:`FIT_S`, {"toe_frames", "weights"}): the recording's
-    step ``envelope`` against the non-negative mix of the ``model`` step with its neighbours (``shifts``),
-    the same a forefoot delay later (searched over :data:`TOE_FRAMES`) and a constant noise floor."""
+    step ``envelope`` against the non-negative mix of the ``model``'s heel and forefoot envelopes (2, frames),
+    each step's forefoot a delay after its heel (searched over :data:`TOE_FRAMES`), the neighbouring steps
+    (``shifts``) likewise, and a constant noise floor."""
     from scipy.optimize import nnls
 
     ne, n_after = _frames()
-    model = np.asarray(model, float)
-    with_others = model + np.convolve(shifts, model)[n_after: n_after + ne]  # shifts[k]: a step k - n_after later
+    heel, toe = (np.asarray(m, float) for m in model)
+    # shifts[k]: a step k - n_after frames later, per step, give or take (the peaks' own timing)
+    others = np.convolve(shifts, TOE_SPREAD)[2: 2 + len(shifts)]
+    heels = heel + np.convolve(others, heel)[n_after: n_after + ne]
+    toes = toe + np.convolve(others, toe)[n_after: n_after + ne]
     sel = slice(PRE_FRAMES, PRE_FRAMES + int(round(FIT_S / FRAME_S)) + 1)
     e = np.maximum(np.asarray(envelope, float)[sel], 1e-30)
     best: tuple[float, dict] = (np.inf, {})
-    for toe in TOE_FRAMES:
-        later = np.concatenate([np.zeros(toe), with_others[:-toe]])
-        a = np.stack([with_others, later, np.ones(ne)], 1)[sel]
+    spread = np.convolve(toes, TOE_SPREAD)[: ne]  # the forefoot's delay varies from step to step
+    for delay in TOE_FRAMES:
+        later = np.concatenate([np.zeros(delay), spread[:-delay]])
+        a = np.stack([heels, later, np.ones(ne)], 1)[sel]
         w, _ = nnls(a / e[:, None], np.ones(len(e)))
         fit = a @ w
+        for _ in range(REFINE):  # towards the least squares in dB: linearised about the last fit
+            if not np.all(fit > 0):
+                break
+            w, _ = nnls(a / fit[:, None], 1 + np.log(e / fit))
+            fit = a @ w
         if not np.all(fit > 0):
             continue
         err = float(np.mean((10 * np.log10(fit / e)) ** 2))
         if err < best[0]:
-            best = (err, {"toe_frames": toe, "weights": w.tolist()})
+            best = (err, {"toe_frames": delay, "weights": w.tolist()})
     return best
+
+
+def decay_range_db(envelope) -> float:
+    """How far the step envelope's peak stands above its lowest (15 ms means) within the fit window: at most
+    the steps' height above the noise."""
+    e = np.asarray(envelope, float)[: PRE_FRAMES + int(round(FIT_S / FRAME_S)) + 1]
+    low = float(np.convolve(e, np.ones(3) / 3, mode="valid").min())
+    return float(10 * np.log10(e.max() / low)) if low > 0 else float("inf")
 
 
 def material_bands(name: str, eng) -> np.ndarray:
@@ -239,20 +296,30 @@ def material_bands(name: str, eng) -> np.ndarray:
     return coeffs[[centres.index(b) for b in BANDS_HZ]]
 
 
-def fit_materials(meas: dict, cfg, mics_m: np.ndarray, heel: np.ndarray) -> dict:
-    """{"materials": (wall, floor, ceiling), "score_db2": the exact model's misfit per band, "t30_s" and
-    "broadband_t30_s": the engine's T30 with them, "runners_up": the next combinations with their fast
-    misfit, "builds"}: the materials (those ``room`` config allows) whose engine's step envelope in ``cfg``'s
-    room matches the pooled measurement ``meas`` (:func:`pooled`)."""
+def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: list[tuple[np.ndarray, np.ndarray]]) -> dict:
+    """{"materials": (wall, floor, ceiling), "bands_hz": the bands matched, "range_db": each band's
+    :func:`decay_range_db`, "score_db2": the exact model's misfit per band matched, "t30_s" and
+    "broadband_t30_s": the engine's T30 with them, "runners_up": the next combinations with their fast misfit,
+    "builds"}: the materials (those ``room`` config allows) whose engine's step envelope in ``cfg``'s room
+    matches the pooled measurement ``meas`` (:func:`pooled`) in the bands whose decay stands at least
+    :data:`MIN_RANGE_DB` above the floor. {"materials": None, "why", "range_db"} when fewer than
+    :data:`MIN_BANDS` do, or the best match misfits by more than :data:`MAX_MISFIT_DB2`."""
     from avsim.config.room import CEILING_MATERIALS, FLOOR_MATERIALS, WALL_MATERIALS
     from avsim.dataset import spread_over
     from avsim.sensors.acoustics.engine import engine_for
     from avsim.sensors.acoustics.render import eng_rt60
     from avsim.sensors.acoustics.room import room_spec
 
+    ranges = {b: round(decay_range_db(meas["envelope"][b]), 1) for b in BANDS_HZ}
+    use = [b for b in BANDS_HZ if ranges[b] >= MIN_RANGE_DB]
+    if len(use) < MIN_BANDS:
+        return {"materials": None, "range_db": ranges,
+                "why": f"the steps' decay stands {MIN_RANGE_DB:g} dB above the noise in {len(use)} octave band(s), "
+                       f"at least {MIN_BANDS} needed"}
     base = engine_for(room_spec(cfg))
     places = meas["positions_xy"][spread_over(np.arange(len(meas["positions_xy"])), MODEL_STEPS)]
-    h = image_energy(base.size, base.origin, base.c, places, mics_m, float(base.spec.source_height_m))
+    srcs = np.column_stack([places, np.full(len(places), float(base.spec.source_height_m))])
+    h = image_energy(base.size, base.origin, base.c, srcs, np.asarray(mics_m, float)[np.arange(len(places)) % len(mics_m)])
     _, n_after = _frames()
     centres = list(base.centers_hz)
     air = np.exp(-base.air[[centres.index(b) for b in BANDS_HZ]][:, None] * base.c
@@ -261,11 +328,12 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, heel: np.ndarray) -> dict
     n = int(round(FRAME_S * base.fs))
     from scipy.signal import sosfilt
 
-    heel_frames = {}
+    kernels = {}  # per band: the heels' and the forefeet's mean band energy, 20 frames from the heel's peak
     for b, sos in bands.items():
-        e = _framed(sosfilt(sos, np.concatenate([heel, np.zeros(base.fs // 10)])), n)
-        k = int(np.argmax(e))
-        heel_frames[b] = e[k: k + 20] / e[k]
+        e = np.mean([[_framed(sosfilt(sos, np.concatenate([x, np.zeros(base.fs // 5)])), n)[:60] for x in pair]
+                     for pair in sounds], 0)
+        k = int(np.argmax(e[0]))
+        kernels[b] = e[:, k: k + 20] / e[0, k]
     alpha = {m: material_bands(m, base) for m in set(WALL_MATERIALS + FLOOR_MATERIALS + CEILING_MATERIALS)}
     hits_w, hits_c = np.arange(h.shape[1]), np.arange(h.shape[2])
     hits_f = np.maximum(hits_c[:, None] + np.arange(3)[None] - 1, 0)  # (ceiling hits, extra): floor hits
@@ -276,28 +344,48 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, heel: np.ndarray) -> dict
             g2 = np.einsum("btce,bce->btc", g, (1 - alpha[f])[:, None, None] ** hits_f[None])
             for c in CEILING_MATERIALS:
                 e = np.einsum("btc,bc->bt", g2, (1 - alpha[c])[:, None] ** hits_c[None]) * air
-                fast[(w, f, c)] = {b: np.concatenate([np.zeros(PRE_FRAMES), np.convolve(e[j], heel_frames[b])[:n_after]])
-                                   for j, b in enumerate(BANDS_HZ)}
+                fast[(w, f, c)] = {b: np.stack([np.concatenate([np.zeros(PRE_FRAMES), np.convolve(e[j], k)[:n_after]])
+                                                for k in kernels[b]]) for j, b in enumerate(BANDS_HZ)}
     env, shifts = meas["envelope"], np.asarray(meas["shifts"], float)
     correction = {b: 1.0 for b in BANDS_HZ}
     tried: dict = {}
     for _ in range(ITERATIONS):
-        total = {k: sum(score(v[b] * correction[b], env[b], shifts)[0] for b in BANDS_HZ) for k, v in fast.items()}
+        total = {k: sum(score(v[b] * correction[b], env[b], shifts)[0] for b in use) for k, v in fast.items()}
         ranked = sorted(total, key=lambda k: total[k])
         best = ranked[0]
         if best in tried:
             break
         spec = room_spec(cfg, materials=(best[0],) * 4 + (best[1], best[2]))
         eng = engine_for(spec)
-        exact = exact_envelope(eng, heel, places, mics_m)
-        tried[best] = {"eng": eng, "score": {b: score(exact[b], env[b], shifts)[0] for b in BANDS_HZ},
+        exact = exact_envelope(eng, sounds, places, mics_m)
+        tried[best] = {"eng": eng, "score": {b: score(exact[b], env[b], shifts)[0] for b in use},
                        "runners_up": [(k, round(total[k], 3)) for k in ranked[1:4]]}
         correction = {b: np.divide(exact[b], fast[best][b], out=np.ones_like(exact[b]), where=fast[best][b] > 0)
                       for b in BANDS_HZ}
     chosen = min(tried, key=lambda k: sum(tried[k]["score"].values()))
-    rt = eng_rt60(tried[chosen]["eng"])
+    misfit = float(np.mean(list(tried[chosen]["score"].values())))
+    if misfit > MAX_MISFIT_DB2:
+        return {"materials": None, "range_db": ranges,
+                "why": f"the engine's steps with the best materials ({' / '.join(chosen)}) misfit the recorded "
+                       f"ones by {misfit:.1f} dB² (at most {MAX_MISFIT_DB2:g})"}
+    eng = tried[chosen]["eng"]
+    own = sum(tried[chosen]["score"].values())
+    growth = {}
+    for factor in (0.7, 1.4):
+        tables = tuple(tuple(zip(map(float, eng.centers_hz), np.clip(a * factor, 0.0, 0.99).tolist()))
+                       for a in eng.absorption)
+        other = exact_envelope(engine_for(room_spec(cfg, materials=tables)), sounds, places, mics_m)
+        growth[factor] = sum(score(other[b], env[b], shifts)[0] for b in use) / own - 1
+    if min(growth.values()) < MIN_SENSITIVITY:
+        return {"materials": None, "range_db": ranges,
+                "why": f"the same room with its absorption x 0.7 or x 1.4 matches the steps nearly as well as "
+                       f"{' / '.join(chosen)} (misfit +{growth[0.7]:.0%}, +{growth[1.4]:.0%}; at least "
+                       f"+{MIN_SENSITIVITY:.0%}): the steps' own sound, not the room, shapes their decay"}
+    rt = eng_rt60(eng)
     t30 = dict(zip(rt["bands_hz"], rt["t30_s"]))
-    return {"materials": chosen, "score_db2": {b: round(v, 3) for b, v in tried[chosen]["score"].items()},
-            "t30_s": {b: round(float(t30[b]), 3) for b in BANDS_HZ},
+    return {"materials": chosen, "bands_hz": use, "range_db": ranges,
+            "score_db2": {b: round(v, 3) for b, v in tried[chosen]["score"].items()},
+            "t30_s": {b: round(float(t30[b]), 3) for b in use},
             "broadband_t30_s": round(float(rt["broadband_t30_s"]), 3),
-            "runners_up": tried[chosen]["runners_up"], "builds": len(tried)}
+            "runners_up": tried[chosen]["runners_up"], "builds": len(tried) + 2,
+            "sensitivity": {f: round(g, 3) for f, g in growth.items()}}

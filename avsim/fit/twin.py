@@ -206,8 +206,11 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     combine_lens(fit, sessions)
     _combine_audio(fit, sessions)
     _combine_people(fit, sessions)
-    _combine_reverb(fit, sessions, t30)
+    if t30:
+        _combine_t30(fit, t30)
     _combine_presets(fit, sessions)
+    if not t30:
+        _combine_decay(fit, sessions)  # its model's heels are the fitted footwear's
     _combine_levels(fit, sessions)
     combine_exposure(fit, sessions)  # first at the base's look, so that the look's renders are exposed alike
     combine_look(fit, sessions)
@@ -433,21 +436,23 @@ def _noise_slopes(fit: Fitted, audios: list[dict], cal: dict) -> None:
                 f"{len(slopes)} session(s)); {how} from the base's {getattr(base, field):+.1f}", spread(slopes, "db"))
 
 
-def _combine_reverb(fit: Fitted, sessions: list[dict], t30: dict[float, float] | None) -> None:
-    """The room's reverberation: with a measured ``t30``, ``room.band_absorption`` at which the engine rings as
-    long in the fitted room (:mod:`avsim.fit.reverb`); else the walls', floor's and ceiling's materials whose
-    engine rings as the recorded steps do (:mod:`avsim.fit.decay`)."""
-    if t30:
-        from .reverb import solve_absorption
+def _combine_t30(fit: Fitted, t30: dict[float, float]) -> None:
+    """``room.band_absorption`` at which the engine rings as long as the measured ``t30`` in the fitted room
+    (:mod:`avsim.fit.reverb`)."""
+    from .reverb import solve_absorption
 
-        sol = solve_absorption(twin_so_far(fit), t30)
-        got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
-        fit.put("room", "band_absorption", sol["absorption"],
-                "the engine's T30 in the fitted room meets the measured one (--t30): "
-                + ", ".join(f"{f:g} Hz {t:g} s → {got[f]:.3f} s" for f, t in sorted(t30.items()))
-                + f"; broadband {sol['engine']['broadband_t30_s']:.3f} s ({sol['iterations']} engine builds)")
-        return
-    from .decay import BANDS_HZ, MIN_STEPS, fit_materials, heel_sound, pooled
+    sol = solve_absorption(twin_so_far(fit), t30)
+    got = dict(zip(sol["engine"]["bands_hz"], sol["engine"]["t30_s"]))
+    fit.put("room", "band_absorption", sol["absorption"],
+            "the engine's T30 in the fitted room meets the measured one (--t30): "
+            + ", ".join(f"{f:g} Hz {t:g} s → {got[f]:.3f} s" for f, t in sorted(t30.items()))
+            + f"; broadband {sol['engine']['broadband_t30_s']:.3f} s ({sol['iterations']} engine builds)")
+
+
+def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
+    """The walls', floor's and ceiling's materials whose engine rings as the recorded steps do
+    (:mod:`avsim.fit.decay`)."""
+    from .decay import MIN_STEPS, MODEL_STEPS, fit_materials, pooled, step_sounds
 
     parts = [s["decay"] for s in sessions if s.get("decay")]
     meas = pooled(parts)
@@ -457,15 +462,21 @@ def _combine_reverb(fit: Fitted, sessions: list[dict], t30: dict[float, float] |
                            f"at least {MIN_STEPS} needed; or pass --t30 with the room's measured T30 per octave band")
         return
     cfg = twin_config(fit)
-    w = cfg.walkers
-    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float),
-                        heel_sound(w.footwear[0], cfg.room.floor_surface, int(cfg.mics.fs_hz)))
+    wear = list(cfg.walkers.footwear)
+    sounds = [pair for fw in wear for pair in step_sounds(fw, cfg.room.floor_surface, int(cfg.mics.fs_hz),
+                                                          max(1, MODEL_STEPS // len(wear)))]
+    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float), sounds)
+    if got["materials"] is None:
+        fit.missing.append(f"room materials (the reverberation): {got['why']} (" + ", ".join(
+            f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items()) + "); the base's stand, or pass --t30")
+        return
     for s in sessions:
         if s.get("decay"):
             s["decay"].update(fitted_t30_s=got["t30_s"], fitted_broadband_t30_s=got["broadband_t30_s"])
     why = (f"the engine's step envelope with these materials matches the recorded one ({steps} steps; misfit "
-           + ", ".join(f"{b:g} Hz {got['score_db2'][b]:.2f}" for b in BANDS_HZ) + " dB²): T30 "
-           + ", ".join(f"{b:g} Hz {got['t30_s'][b]:.2f} s" for b in BANDS_HZ)
+           + ", ".join(f"{b:g} Hz {got['score_db2'][b]:.2f}" for b in got["bands_hz"]) + " dB²; decay above the "
+           "noise " + ", ".join(f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items()) + "): T30 "
+           + ", ".join(f"{b:g} Hz {got['t30_s'][b]:.2f} s" for b in got["bands_hz"])
            + f", broadband {got['broadband_t30_s']:.2f} s ({got['builds']} engine builds); next by the fast model's "
            + "summed misfit: " + "; ".join(f"{' / '.join(k)} ({v:.2f})" for k, v in got["runners_up"]))
     wall, floor, ceiling = got["materials"]
