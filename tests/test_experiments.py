@@ -456,3 +456,27 @@ def test_darkness_compares_runs_at_each_level_by_the_significance_rule(tmp_path,
                           "--out", str(tmp_path / "r.md")]) == 2
     assert "not scored on the set 'held-out, darker dark'" in capsys.readouterr().err
     assert not (tmp_path / "r.md").exists()
+
+
+def test_arms_of_several_experiments_compare_paired_by_the_significance_rule(tmp_path, capsys):
+    """Three experiments' evals of one arm each, on the same samples: the arm that hits far more often holds
+    against the others, the two alike are not shown apart; a bad --arm names the flag."""
+    from avsim.train import scores
+    from avsim.train.experiments import compare_arms
+
+    rng = np.random.default_rng(3)
+    for name, rate in (("a", 0.7), ("b", 0.2), ("c", 0.2)):
+        for i in (0, 1):
+            s = _scores(rng, 400, rate)
+            s.update({k.replace("|L|", "|D|"): v for k, v in s.items()})
+            scores.save(tmp_path / name / "evals" / f"twin+target-s{i}.npz", s)
+    out = tmp_path / "cmp.md"
+    assert compare_arms.main([*(a for n in "abc" for a in ("--arm", f"{n}={tmp_path / n}:twin+target")),
+                              "--out", str(out)]) == 0
+    res = __import__("json").loads(out.with_suffix(".json").read_text())
+    light = {(p["a"], p["b"]): p for p in res["pairs"] if p["condition"] == "light" and p["key"] == "AP@avg"}
+    assert light[("a", "b")]["verdict"] == "holds" and light[("a", "c")]["verdict"] == "holds"
+    assert light[("b", "c")]["verdict"] == "not shown"
+    assert "| a | b | light |" in out.read_text()
+    with pytest.raises(SystemExit, match="--arm"):
+        compare_arms.main(["--arm", "x", "--arm", "y=z:w", "--out", str(out)])

@@ -39,18 +39,19 @@ import numpy as np
 FRAME_S = 0.005
 #: Frames kept before the aligned peak.
 PRE_FRAMES = 4
+#: The envelope's length after the peak (the steps before it ring into it from this far back).
 SPAN_S = 1.2
 #: The fit's window: before most next heels (cadence 1.5–2 steps/s).
 FIT_S = 0.45
 SEARCH_S = 0.1
 BANDS_HZ = (250.0, 500.0, 1000.0, 2000.0, 4000.0)
-#: Steps' places the exact model averages over, and the search's engine builds.
+#: Steps' places (and pairs of shoes) the exact model averages over; the search's engine builds at most.
 MODEL_STEPS = 8
 ITERATIONS = 3
 #: Fewer steps than this (with a track, over every session) leave the reverberation unfitted.
 MIN_STEPS = 40
-#: A band whose step envelope peaks less than this above its floor (its last 0.2 s in the fit) holds too
-#: little decay to tell materials apart; fewer than MIN_BANDS such bands leave the reverberation unfitted.
+#: A band whose step envelope peaks less than this above its lowest (:func:`decay_range_db`) holds too little
+#: decay to tell materials apart; fewer than MIN_BANDS such bands leave the reverberation unfitted.
 MIN_RANGE_DB = 10.0
 MIN_BANDS = 3
 #: ... and so does a best match whose exact misfit, the mean over the bands used, is above this,
