@@ -177,14 +177,17 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
     if k is not None and tr.get("dn_per_electron"):
         row("camera DN per electron (share)", round(k, 5), round(tr["dn_per_electron"], 5),
             err=abs(k / tr["dn_per_electron"] - 1))
-    dec = session_fit.get("decay") or {}
-    for b, t in (dec.get("fitted_t30_s") or {}).items():
-        true = tr["t30_s"].get(float(b))
-        if true:
-            row(f"T30 {float(b):g} Hz (share)", round(t, 3), round(true, 3), err=abs(t / true - 1))
-    if dec.get("fitted_broadband_t30_s") and tr.get("broadband_t30_s"):
-        row("T30 broadband (share)", dec["fitted_broadband_t30_s"], round(tr["broadband_t30_s"], 3),
-            err=abs(dec["fitted_broadband_t30_s"] / tr["broadband_t30_s"] - 1))
+    if "decay" in session_fit:  # the steps were measured: a band the fit left undetermined reads "—"
+        got = {float(b): t for b, t in (session_fit["decay"].get("fitted_t30_s") or {}).items()}
+        for b in (250.0, 500.0, 1000.0, 2000.0, 4000.0):
+            true = tr["t30_s"].get(b)
+            if true:
+                t = got.get(b)
+                row(f"T30 {b:g} Hz (share)", None if t is None else round(t, 3), round(true, 3),
+                    err=None if t is None else abs(t / true - 1))
+        bb, true_bb = session_fit["decay"].get("fitted_broadband_t30_s"), tr.get("broadband_t30_s")
+        if true_bb:
+            row("T30 broadband (share)", bb, round(true_bb, 3), err=None if bb is None else abs(bb / true_bb - 1))
     return rows
 
 
