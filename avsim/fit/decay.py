@@ -209,6 +209,8 @@ def image_energy(size_m, origin_m, c: float, sources_m: np.ndarray, mics_m: np.n
     source-mic pairs (``sources_m``, ``mics_m``: (n, 3) world, row by row) — the incoherent ray limit of the
     engine's energy; :func:`hit_bins` wall and ceiling hits. An image meets the floor as often as the ceiling,
     or once more or less, hence the last axis of three."""
+    from avsim.sensors.acoustics.engine import axis_images
+
     _, n_after = _frames()
     size, origin = np.asarray(size_m, float), np.asarray(origin_m, float)
     max_wall, max_flat = hit_bins(size, c)
@@ -217,14 +219,7 @@ def image_energy(size_m, origin_m, c: float, sources_m: np.ndarray, mics_m: np.n
     for src, mic in zip(sources - origin, mics - origin):
         d0 = float(np.linalg.norm(src - mic))
         reach = d0 + c * SPAN_S
-        axes = []
-        for a in range(3):
-            k = np.arange(-int(reach / (2 * size[a])) - 2, int(reach / (2 * size[a])) + 3)
-            pos = np.concatenate([2 * k * size[a] + src[a], 2 * k * size[a] - src[a]]) - mic[a]
-            at_0 = np.concatenate([np.abs(k), np.abs(k - 1)])   # reflections on the plane at 0
-            at_l = np.concatenate([np.abs(k), np.abs(k)])        # ... and on the plane at L
-            axes.append((pos, at_0, at_l))
-        (X, x0, x1), (Y, y0, y1), (Z, z0, z1) = axes
+        (X, x0, x1), (Y, y0, y1), (Z, z0, z1) = (axis_images(src[a], mic[a], size[a], reach) for a in range(3))
         yz2 = Y[:, None] ** 2 + Z[None, :] ** 2
         flat_yz = (z1 * 3 + z0 - z1 + 1)[None, :]  # ceiling hits and the floor's extra, flattened
         idx_parts: list = []

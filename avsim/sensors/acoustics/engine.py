@@ -59,6 +59,17 @@ def _pra():
     return pra
 
 
+def axis_images(src: float, mic: float, length: float, reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Along one axis of a shoebox [0, ``length``] (room frame): every image of the source coordinate ``src``
+    within ``reach`` of the mic's ``mic`` (and a few beyond) as its offset from the mic, with its reflection
+    counts on the wall at 0 and on the wall at ``length``."""
+    k = np.arange(-int(reach / (2 * length)) - 2, int(reach / (2 * length)) + 3)
+    offset = np.concatenate([2 * k * length + src, 2 * k * length - src]) - mic
+    at_0 = np.concatenate([np.abs(k), np.abs(k - 1)])
+    at_l = np.concatenate([np.abs(k), np.abs(k)])
+    return offset, at_0, at_l
+
+
 def _lattice(order: int):
     """Shoebox images up to ``order``: image = sign * src + offset (room frame, per axis in units of L).
 
@@ -205,10 +216,7 @@ class RoomEngine:
         r_lo, r_hi = c * t_min_s, c * t_max_s
         ax = []
         for a in range(3):
-            k = np.arange(-int(r_hi / (2 * L[a])) - 2, int(r_hi / (2 * L[a])) + 3)
-            X = np.concatenate([2 * k * L[a] + s[a], 2 * k * L[a] - s[a]]) - m[a]
-            lo = np.concatenate([np.abs(k), np.abs(k - 1)])  # reflections on the wall at 0
-            hi = np.concatenate([np.abs(k), np.abs(k)])  # ... and on the wall at L
+            X, lo, hi = axis_images(s[a], m[a], L[a], r_hi)
             ax.append((X, lo + hi, np.exp(lo[None] * lr[2 * a][:, None] + hi[None] * lr[2 * a + 1][:, None])))
         (X, ox, ax_x), (Y, oy, ay), (Z, oz, az) = ax
         # The (y, z) image columns sorted by their squared distance: for each x layer, the images of the
