@@ -75,8 +75,7 @@ def track_speeds(t_s: np.ndarray, xy: np.ndarray, baseline: int = BASELINE) -> l
     return out
 
 
-def pause_episodes(t_s: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]],
-                   baseline: int = BASELINE) -> tuple[list[float], float]:
+def pause_episodes(t_s: np.ndarray, parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[list[float], float]:
     """(the pauses' lengths in s, the walking seconds) along :func:`track_speeds` ``parts``: a pause is a
     maximal run of links at or below :data:`MOVING_MPS` lasting at least :data:`PAUSE_MIN_S`, with walking
     before and after it on the same track (a pause cut by a track's end is not counted); each link lasts the

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .decay import BANDS_HZ
 from .people import heel_cadence, link_speeds, walking
 from .steps import footstep_truth, quiet_level
 
@@ -21,7 +22,7 @@ TOLERANCES = {"room length (m)": 0.05, "room width (m)": 0.05, "room centre x (m
               "cruise speed (m/s, share)": 0.10, "walker height (m)": 0.05, "furniture (objects missed or extra)": 0,
               "furniture centre, worst (m)": 0.10, "furniture height, worst top seen (m)": 0.05,
               "camera DN per electron (share)": 0.15,
-              **{f"T30 {b:g} Hz (share)": 0.15 for b in (250, 500, 1000, 2000, 4000)}, "T30 broadband (share)": 0.10}
+              **{f"T30 {b:g} Hz (share)": 0.15 for b in BANDS_HZ}, "T30 broadband (share)": 0.10}
 
 
 def truth(sim_session) -> dict:
@@ -179,7 +180,7 @@ def compare(session_fit: dict, tr: dict) -> list[dict]:
             err=abs(k / tr["dn_per_electron"] - 1))
     if "decay" in session_fit:  # the steps were measured: a band the fit left undetermined reads "—"
         got = {float(b): t for b, t in (session_fit["decay"].get("fitted_t30_s") or {}).items()}
-        for b in (250.0, 500.0, 1000.0, 2000.0, 4000.0):
+        for b in BANDS_HZ:
             true = tr["t30_s"].get(b)
             if true:
                 t = got.get(b)
