@@ -28,7 +28,7 @@ footsteps is not T30 itself (the engine's rooms differ by up to 6× between thei
 
 Measured on the held-out hall (heels 10–20 dB above the noise): from 8 minutes of one walker, wood walls, a
 hard floor and an absorbing ceiling (the hall's own: wood, audience floor, fissured tiles), T30 within 0.5 %
-of the hall's at 250 Hz–4 kHz; from its recovery bag's single minute, within 4 %. Over the recovery bench's 11
+of the hall's at 250 Hz–4 kHz; from its recovery bag's single minute, within 5 %. Over the recovery bench's 11
 one-minute rooms (bench/results/fit_recovery_2026-12-25b.md): 21 of 30 T30 rows within tolerance where fitted
 (the floor's and ceiling's absorption show only as their product, which lab-like rooms that ring by their
 floor–ceiling flutter get a little off: +20–85 % at 250 Hz–1 kHz in two of them), six rooms said undetermined
