@@ -286,14 +286,10 @@ def decay_range_db(envelope) -> float:
 
 def material_bands(name: str, eng) -> np.ndarray:
     """A pyroomacoustics material's energy absorption at :data:`BANDS_HZ` (the engine's octave bank)."""
-    import pyroomacoustics as pra
+    from avsim.sensors.acoustics.engine import band_absorption
 
-    mat = pra.Material(name)
-    mat.resample(eng.bank)
-    coeffs = np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")
-                        else mat.energy_absorption["coeffs"], float)
     centres = list(eng.centers_hz)
-    return coeffs[[centres.index(b) for b in BANDS_HZ]]
+    return band_absorption(name, eng.bank)[[centres.index(b) for b in BANDS_HZ]]
 
 
 def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: list[tuple[np.ndarray, np.ndarray]]) -> dict:

@@ -59,6 +59,18 @@ def _pra():
     return pra
 
 
+def band_absorption(material, bank) -> np.ndarray:
+    """A material's energy absorption at each band of pyroomacoustics' octave ``bank``: a database name, a flat
+    absorption or ((centre Hz, absorption), ...)."""
+    pra = _pra()
+    if isinstance(material, tuple):
+        material = {"center_freqs": [f for f, _ in material], "coeffs": [a for _, a in material]}
+    mat = pra.Material(material)
+    mat.resample(bank)
+    return np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")
+                      else mat.energy_absorption["coeffs"], float)
+
+
 def axis_images(src: float, mic: float, length: float, reach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Along one axis of a shoebox [0, ``length``] (room frame): every image of the source coordinate ``src``
     within ``reach`` of the mic's ``mic`` (and a few beyond) as its offset from the mic, with its reflection
@@ -113,12 +125,7 @@ class RoomEngine:
         nb = len(self.centers_hz)
         alpha = np.zeros((6, nb))
         for i, name in enumerate(spec.materials):
-            if isinstance(name, tuple):  # ((centre Hz, absorption), ...)
-                name = {"center_freqs": [f for f, _ in name], "coeffs": [a for _, a in name]}
-            mat = pra.Material(name)
-            mat.resample(self.bank)
-            alpha[i] = np.asarray(mat.absorption_coeffs if hasattr(mat, "absorption_coeffs")
-                                  else mat.energy_absorption["coeffs"], float)
+            alpha[i] = band_absorption(name, self.bank)
         self.absorption = alpha
         # The full-order ISM's sum of positive impulses builds up a DC offset that pyroomacoustics removes
         # with its default high-pass; the tail calibration always removes it with that filter (it is not
