@@ -312,7 +312,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: list[tuple[np.nda
         return {"materials": None, "range_db": ranges,
                 "why": f"the steps' decay stands {MIN_RANGE_DB:g} dB above the noise in {len(use)} octave band(s), "
                        f"at least {MIN_BANDS} needed"}
-    base = engine_for(room_spec(cfg))
+    base = engine_for(room_spec(cfg, late_tail=False))  # the room, its bands and air only: no tail to build
     places = meas["positions_xy"][spread_over(np.arange(len(meas["positions_xy"])), MODEL_STEPS)]
     srcs = np.column_stack([places, np.full(len(places), float(base.spec.source_height_m))])
     h = image_energy(base.size, base.origin, base.c, srcs, np.asarray(mics_m, float)[np.arange(len(places)) % len(mics_m)])
