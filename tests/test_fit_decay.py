@@ -63,6 +63,35 @@ def test_score_finds_the_mix_of_heel_forefoot_and_noise():
     assert how["weights"] == pytest.approx([2.0, 0.6, 1e-3], rel=1e-5)
 
 
+def test_the_batched_non_negative_least_squares_is_scipys():
+    """Three-column systems like the score's (a decay, a later one, a constant; rows weighted as the score
+    weights them) and random ones with columns of very different scale: the batch solution is
+    scipy.optimize.nnls's (its active-set algorithm), solution and residual, whichever columns end up at zero."""
+    from scipy.optimize import nnls
+
+    rng = np.random.default_rng(7)
+    t = np.arange(91) * decay.FRAME_S
+    systems = []
+    for _ in range(300):
+        a = np.stack([np.exp(-t * rng.uniform(5, 40)), np.exp(-np.maximum(t - rng.uniform(0, 0.2), 0) * 30.0)
+                      * (t > 0.1), np.ones_like(t)], 1)
+        target = a @ rng.uniform(-0.5, 1.5, 3) + rng.normal(0, 0.05, len(t))
+        w_row = 1 / np.maximum(np.abs(target), 1e-3)
+        systems.append((a * w_row[:, None], target * w_row))
+        systems.append((np.abs(rng.normal(size=(91, 3))) * [1.0, 1e-3, 1e3], rng.normal(size=91)))
+    m = np.stack([a for a, _ in systems])
+    y = np.stack([b for _, b in systems])
+    got = decay.nnls3(m, y)
+    zeros = 0
+    for (a, b), w in zip(systems, got):
+        want, r = nnls(a, b)
+        assert np.all(w >= 0)
+        assert np.linalg.norm(a @ w - b) == pytest.approx(r, rel=1e-9, abs=1e-12)
+        assert w == pytest.approx(want, rel=1e-6, abs=1e-9)
+        zeros += int(np.sum(want == 0))
+    assert zeros > 100  # the constraint was active in many of them
+
+
 def test_the_step_groups_pool_to_the_envelope_and_rank_rooms_paired():
     """Two sessions' step envelopes (every GROUPS-th step in its group): their pooled groups, weighted by their
     pairs, average to the pooled envelope. A room whose decay is the recording's beats one decaying 1.5x faster
@@ -96,25 +125,19 @@ def test_the_step_groups_pool_to_the_envelope_and_rank_rooms_paired():
     assert decay.misfit_gap(right, right, meas, use, meas["shifts"]) == (0.0, 0.0)
 
 
-def test_the_materials_of_a_room_from_its_footsteps():
-    """A 4.5 x 3.5 x 3 m room of wood, an audience floor and fissured ceiling tiles (the held-out hall's) and
-    one walker, a minute of audio: the step envelope at the walker's own track finds materials whose engine
-    T30 is the room's within 15 % per octave 250 Hz – 4 kHz and 10 % broadband, and the walls' wood; a room
-    ringing 1.4x longer or shorter matches clearly worse."""
+def _recorded_steps(minutes: float, seed: int, values: dict) -> dict:
+    """One walker in the lab (camera and LIDAR off) with ``values``: the step envelope at the walker's own
+    track, what the fit is given, and the simulation's truth."""
     import tempfile
     from pathlib import Path
 
     import avsim
-    from avsim.config import load_scene
     from avsim.fit.audio import fit_audio
     from avsim.fit.steps import track_xy
-    from avsim.rng import fixed
 
-    hall = {"room.wall_material": "wood_16mm", "room.floor_material": "audience_floor",
-            "room.ceiling_material": "ceiling_fissured_tile"}
     with tempfile.TemporaryDirectory() as tmp:
-        avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=1.0, seed=5, scene="pedaware-lab",
-                               values={"camera.enabled": False, "lidar.enabled": False, **hall})
+        avsim.generate_dataset(Path(tmp) / "d", people=1, minutes=minutes, seed=seed, scene="pedaware-lab",
+                               values={"camera.enabled": False, "lidar.enabled": False, **values})
         s = avsim.open(Path(tmp) / "d").sessions[0]
         x, fs = s.audio()
         steps = np.asarray(fit_audio(x, fs)["step_times_s"], float)
@@ -122,16 +145,55 @@ def test_the_materials_of_a_room_from_its_footsteps():
         xy = track_xy(np.asarray(tr["t_s"], float), np.stack([tr["pelvis_x"], tr["pelvis_y"]], 1), steps)
         meas = decay.pooled([decay.step_envelopes(x.astype(float), fs, steps, xy, range(x.shape[1]))])
         rt = s.meta["audio"]["rt60_s"]
-        mics = np.asarray(s.meta["mics"]["positions_m"], float)
-    assert meas["steps"] >= decay.MIN_STEPS
-    cfg = load_scene("pedaware-lab").draw(fixed("test"))  # the lab's own materials: the fit does not know them
-    got = decay.fit_materials(meas, cfg, mics, decay.step_sounds("sneaker", "concrete", fs))
-    truth = dict(zip(rt["bands_hz"], rt["t30_s"]))
+        return {"meas": meas, "fs": fs, "mics": np.asarray(s.meta["mics"]["positions_m"], float),
+                "t30": dict(zip(rt["bands_hz"], rt["t30_s"])), "broadband_t30": rt["broadband_t30_s"],
+                "footwear": s.meta["walkers"][0]["footwear"], "surface": s.meta["config"]["room"]["floor_surface"]}
+
+
+def _fit_preferring_a_wrong_floor(rec: dict) -> tuple[dict, str]:
+    """fit_materials in the lab's base config (the materials unknown) with the walker's footwear on every
+    floor, preferring the first floor that is not the recording's (a wrong octave-profile pick)."""
+    from avsim.config import load_scene
+    from avsim.rng import fixed
+    from avsim.sensors.acoustics.footsteps import FLOORS
+
+    assert rec["meas"]["steps"] >= decay.MIN_STEPS
+    cfg = load_scene("pedaware-lab").draw(fixed("test"))
+    sounds = {fl: decay.step_sounds(rec["footwear"], fl, rec["fs"]) for fl in FLOORS}
+    wrong = next(fl for fl in FLOORS if fl != rec["surface"])
+    return decay.fit_materials(rec["meas"], cfg, rec["mics"], sounds, prefer=wrong), wrong
+
+
+def test_the_materials_of_a_room_from_its_footsteps():
+    """A 4.5 x 3.5 x 3 m room of wood, an audience floor and fissured ceiling tiles (the held-out hall's) and
+    one walker, a minute of audio: the step envelope at the walker's own track finds materials whose engine
+    T30 is the room's within 15 % per octave 250 Hz – 4 kHz and 10 % broadband, and the walls' wood; a room
+    ringing 1.4x longer or shorter matches clearly worse. The room rings far longer than a contact lasts, so
+    the steps do not tell the floor under them: the wrong floor preferred is not ruled out and stands."""
+    rec = _recorded_steps(1.0, 5, {"room.wall_material": "wood_16mm", "room.floor_material": "audience_floor",
+                                   "room.ceiling_material": "ceiling_fissured_tile"})
+    got, wrong = _fit_preferring_a_wrong_floor(rec)
     for b in decay.BANDS_HZ:
-        assert got["t30_s"][b] == pytest.approx(truth[b], rel=0.15), (b, got)
-    assert got["broadband_t30_s"] == pytest.approx(rt["broadband_t30_s"], rel=0.10)
-    assert got["materials"][0] == "wood_16mm"
+        assert got["t30_s"][b] == pytest.approx(rec["t30"][b], rel=0.15), (b, got)
+    assert got["broadband_t30_s"] == pytest.approx(rec["broadband_t30"], rel=0.10)
     assert min(got["sensitivity"].values()) >= decay.MIN_SENSITIVITY
+    assert got["materials"][0] == "wood_16mm"
+    gap = got["floor_gaps_db2"].get(wrong)
+    assert gap is None or gap[0] < 2 * gap[1]
+    assert got["floor_surface"] == wrong
+
+
+def test_the_floor_under_the_steps_from_their_decay_in_a_treated_room():
+    """The lab itself (perforated gypsum walls: its early decay about as short as a wooden floor's thump), six
+    minutes of one walker: with the wrong floor preferred (as the octave profile picked on two 6-minute lab
+    sessions), the contacts' decay rules it out by more than 2 standard errors and finds the lab's wood. (The
+    lab's T30 itself is not always recovered from one walker: off by 51-72 % at 500 Hz-1 kHz on 2 of 5 such
+    sessions, bench/results/fit_decay_lab_2026-12-25.md.)"""
+    rec = _recorded_steps(6.0, 11, {})
+    got, wrong = _fit_preferring_a_wrong_floor(rec)
+    assert got["floor_surface"] == rec["surface"] == "wood"
+    gap = got["floor_gaps_db2"][wrong]
+    assert gap[0] > 2 * gap[1]
 
 
 def test_steps_buried_in_noise_leave_the_reverberation_unfitted_and_say_why():
@@ -144,7 +206,7 @@ def test_steps_buried_in_noise_leave_the_reverberation_unfitted_and_say_why():
     env = {b: 1.0 + 3.0 * np.exp(-t * 10.0) for b in decay.BANDS_HZ}
     meas = {"envelope": env, "shifts": np.zeros(2 * n_after + 1), "positions_xy": np.array([[1.0, 1.0]] * 8),
             "pairs": 32, "steps": 60}
-    got = decay.fit_materials(meas, load_scene("pedaware-lab").draw(fixed("test")), np.zeros((4, 3)), [])
+    got = decay.fit_materials(meas, load_scene("pedaware-lab").draw(fixed("test")), np.zeros((4, 3)), {})
     assert got["materials"] is None
     assert "0 octave band(s), at least 3 needed" in got["why"]
     assert all(5.5 < r < 6.5 for r in got["range_db"].values())

@@ -16,11 +16,16 @@ footsteps is not T30 itself (the engine's rooms differ by up to 6× between thei
   positive mix, per band, of the steps (:func:`score`): the heels with the neighbouring steps', the forefeet a
   delay later (searched; give or take a few frames), and the noise floor; the misfit is the mean squared
   difference in dB (least squares in dB, by Gauss-Newton from the relative ones).
-* **Searched** (:func:`fit_materials`): every wall × floor × ceiling material the config allows, through a
-  fast incoherent image-energy model of the same envelope (:func:`image_energy`) that the exact engine
-  model corrects frame by frame at the current best (up to :data:`ITERATIONS` engine builds), then scores
-  exactly :data:`RIVALS` more of the fast model's best. The twin takes the best combination's materials; its
-  T30 is the engine's at the reference point.
+* **Searched** (:func:`fit_materials`): every wall × floor × ceiling material the config allows, with the
+  fitted footwear's steps on each floor surface (a wooden floor's thump rings 2-3x longer than concrete's,
+  which in a treated room shapes the envelope as much as the room does), through a fast incoherent
+  image-energy model of the same envelope (:func:`image_energy`) that the exact engine model corrects frame by
+  frame at the current best (up to :data:`ITERATIONS` engine builds), then scores exactly :data:`RIVALS` more
+  of the fast model's best and each floor surface's best. The floor surface the caller prefers (the octave
+  profile's) stands unless the steps rule it out (2 standard errors, below); the search is then run again on
+  that surface alone. The twin takes the best combination's materials; its T30 is the engine's at the
+  reference point. The batched fast scores (:func:`scores`, :func:`nnls3`) make the three surfaces' search
+  cost what one did.
 * **Uncertain, and said so** when a rival the steps do not rule out rings differently: the step envelope of
   every :data:`GROUPS`-th step gives the misfit's difference to the best a standard error (paired over the
   groups, :func:`misfit_gap`); a rival less than 2 of them worse whose T30 differs by more than
@@ -107,9 +112,9 @@ def filters(fs: int) -> tuple:
 
 
 def _framed(y: np.ndarray, n: int) -> np.ndarray:
-    """Mean square over consecutive ``n``-sample frames (the last partial frame dropped)."""
-    k = len(y) // n
-    return (y[: k * n].astype(np.float64) ** 2).reshape(k, n).mean(1)
+    """Mean square over consecutive ``n``-sample frames of the last axis (the last partial frame dropped)."""
+    k = y.shape[-1] // n
+    return (y[..., : k * n].astype(np.float64) ** 2).reshape(*y.shape[:-1], k, n).mean(-1)
 
 
 def _aligned(e: np.ndarray, f0: int) -> np.ndarray:
@@ -196,29 +201,40 @@ def step_sounds(footwear: str, floor: str, fs: int, n: int = MODEL_STEPS) -> lis
     return out
 
 
-def exact_envelope(eng, sounds: list[tuple[np.ndarray, np.ndarray]], positions_xy: np.ndarray,
-                   mics_m: np.ndarray) -> dict:
-    """{band: ((frames,) heel, (frames,) forefoot)} the engine ``eng``'s step envelopes: its RIR from each place
-    (on the floor, at the engine's source height) to each mic, convolved with one of the ``sounds``' heel and
-    its forefoot, read as :func:`step_envelopes` reads a recording — both at the heel's peak frame (each place
-    another pair of shoes and another tail realisation)."""
+def place_rirs(eng, positions_xy: np.ndarray, mics_m: np.ndarray) -> list[np.ndarray]:
+    """The engine ``eng``'s RIR (mics, samples) from each place (on the floor, at the engine's source height) to
+    the mics, each place another tail realisation."""
+    mics = np.asarray(mics_m, float)
+    return [eng.rir([px, py, float(eng.spec.source_height_m)], mics, realization=j, symmetry=j)
+            for j, (px, py) in enumerate(positions_xy)]
+
+
+def rir_envelope(rirs: list[np.ndarray], fs: int, sounds: list[tuple[np.ndarray, np.ndarray]]) -> dict:
+    """{band: ((frames,) heel, (frames,) forefoot)}: the step envelopes of RIRs (:func:`place_rirs`), each
+    convolved with one of the ``sounds``' heel and its forefoot, read as :func:`step_envelopes` reads a
+    recording — both at the heel's peak frame (each place another pair of shoes)."""
     from scipy.signal import fftconvolve, sosfilt
 
-    fs = eng.fs
     n = int(round(FRAME_S * fs))
     wide, bands = filters(fs)
-    mics = np.asarray(mics_m, float)
     acc = {b: np.zeros((2, _frames()[0])) for b in BANDS_HZ}
-    for j, (px, py) in enumerate(positions_xy):
-        h = eng.rir([px, py, float(eng.spec.source_height_m)], mics, realization=j, symmetry=j)
+    for j, h in enumerate(rirs):
         heel, toe = sounds[j % len(sounds)]
-        y_heel, y_toe = fftconvolve(h, heel[None], axes=1), fftconvolve(h, toe[None], axes=1)
-        for m in range(len(mics)):
-            f0 = int(np.argmax(_framed(sosfilt(wide, y_heel[m]), n)))
-            for b, sos in bands.items():
-                acc[b][0] += _aligned(_framed(sosfilt(sos, y_heel[m]), n), f0)
-                acc[b][1] += _aligned(_framed(sosfilt(sos, y_toe[m]), n), f0)
-    return {b: v / (len(positions_xy) * len(mics)) for b, v in acc.items()}
+        y = np.stack([fftconvolve(h, heel[None], axes=1), fftconvolve(h, toe[None], axes=1)])  # (2, mics, samples)
+        f0 = np.argmax(_framed(sosfilt(wide, y[0], axis=-1), n), axis=-1)
+        for b, sos in bands.items():
+            e = _framed(sosfilt(sos, y, axis=-1), n)
+            for m, f in enumerate(f0):
+                acc[b][0] += _aligned(e[0, m], int(f))
+                acc[b][1] += _aligned(e[1, m], int(f))
+    return {b: v / (len(rirs) * rirs[0].shape[0]) for b, v in acc.items()}
+
+
+def exact_envelope(eng, sounds: list[tuple[np.ndarray, np.ndarray]], positions_xy: np.ndarray,
+                   mics_m: np.ndarray) -> dict:
+    """{band: ((frames,) heel, (frames,) forefoot)} the engine ``eng``'s step envelopes from each place to each
+    mic (:func:`place_rirs`, :func:`rir_envelope`)."""
+    return rir_envelope(place_rirs(eng, positions_xy, mics_m), eng.fs, sounds)
 
 
 def hit_bins(size_m, c: float) -> tuple[int, int]:
@@ -265,39 +281,79 @@ def image_energy(size_m, origin_m, c: float, sources_m: np.ndarray, mics_m: np.n
     return (out / max(len(sources), 1)).astype(np.float32).reshape(n_after, max_wall, max_flat, 3)
 
 
+#: The column subsets :func:`nnls3` solves on (the non-negative optimum is the best non-negative one).
+_SUBSETS = ((0, 1, 2), (0, 1), (0, 2), (1, 2), (0,), (1,), (2,))
+
+
+def nnls3(m: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Non-negative least squares for a batch of three-column systems: ``m`` (..., n, 3), ``t`` (..., n) ->
+    ``w`` (..., 3) >= 0 minimising |m w - t|. The constrained optimum is the unconstrained one on its own
+    support, so it is the best of the subsets' unconstrained fits that come out non-negative (normal
+    equations on unit-norm columns; a subset whose columns are dependent is left to its smaller ones)."""
+    mt = np.swapaxes(m, -1, -2)
+    g = mt @ m
+    c = (mt @ t[..., None])[..., 0]
+    norm = np.sqrt(np.diagonal(g, axis1=-2, axis2=-1))
+    norm = np.where(norm > 0, norm, 1.0)
+    g = g / (norm[..., :, None] * norm[..., None, :])
+    c = c / norm
+    tt = np.sum(t * t, axis=-1)
+    best_r = tt  # w = 0
+    best_w = np.zeros(c.shape)
+    for sub in _SUBSETS:
+        gs, cs = g[..., sub, :][..., :, sub], c[..., sub]
+        det = np.linalg.det(gs)
+        ok = det > 1e-12
+        w = np.linalg.solve(np.where(ok[..., None, None], gs, np.eye(len(sub))), cs[..., None])[..., 0]
+        r = tt - np.einsum("...j,...j->...", w, cs)  # the residual at a least-squares solution
+        better = ok & np.all(w >= 0, axis=-1) & (r < best_r)
+        best_r = np.where(better, r, best_r)
+        full = np.zeros(c.shape)
+        full[..., sub] = w
+        best_w = np.where(better[..., None], full, best_w)
+    return best_w / norm
+
+
+def scores(models: np.ndarray, envelope: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`score` of many models at once: ``models`` (k, 2, frames) -> ((k,) misfit, inf where no mix fits;
+    (k,) forefoot delay in frames; (k, 3) weights)."""
+    from scipy.signal import fftconvolve
+
+    ne, n_after = _frames()
+    models = np.asarray(models, float).reshape(-1, 2, ne)
+    # shifts[k]: a step k - n_after frames later, per step, give or take (the peaks' own timing)
+    others = np.convolve(shifts, TOE_SPREAD)[2: 2 + len(shifts)]
+    with_others = models + np.maximum(fftconvolve(others[None, None], models, axes=2)[..., n_after: n_after + ne], 0)
+    heels, toes = with_others[:, 0], with_others[:, 1]
+    spread = sum(w * np.pad(toes, ((0, 0), (j, 0)))[:, :ne] for j, w in enumerate(TOE_SPREAD))  # the delay varies
+    sel = slice(PRE_FRAMES, PRE_FRAMES + int(round(FIT_S / FRAME_S)) + 1)
+    e = np.maximum(np.asarray(envelope, float)[sel], 1e-30)
+    delays = np.asarray(TOE_FRAMES)
+    later = np.stack([np.pad(spread, ((0, 0), (d, 0)))[:, :ne] for d in delays], 1)[..., sel]
+    a = np.stack([np.broadcast_to(heels[:, None, sel], later.shape), later, np.ones(later.shape)], -1)
+    w = nnls3(a / e[:, None], np.ones(a.shape[:-1]))
+    fit = (a @ w[..., None])[..., 0]
+    ok = np.all(fit > 0, axis=-1)
+    for _ in range(REFINE):  # towards the least squares in dB: linearised about the last fit
+        safe = np.where(ok[..., None], fit, 1.0)
+        w = np.where(ok[..., None], nnls3(a / safe[..., None], 1 + np.log(e / safe)), w)
+        fit = (a @ w[..., None])[..., 0]
+        ok &= np.all(fit > 0, axis=-1)
+    err = np.where(ok, np.mean((10 * np.log10(np.where(ok[..., None], fit, 1.0) / e)) ** 2, axis=-1), np.inf)
+    pick = np.argmin(err, axis=1)
+    rows = np.arange(len(models))
+    return err[rows, pick], delays[pick], w[rows, pick]
+
+
 def score(model: np.ndarray, envelope: np.ndarray, shifts: np.ndarray) -> tuple[float, dict]:
     """(mean squared dB misfit over the first :data:`FIT_S`, {"toe_frames", "weights"}): the recording's
     step ``envelope`` against the non-negative mix of the ``model``'s heel and forefoot envelopes (2, frames),
     each step's forefoot a delay after its heel (searched over :data:`TOE_FRAMES`), the neighbouring steps
     (``shifts``) likewise, and a constant noise floor."""
-    from scipy.optimize import nnls
-
-    ne, n_after = _frames()
-    heel, toe = (np.asarray(m, float) for m in model)
-    # shifts[k]: a step k - n_after frames later, per step, give or take (the peaks' own timing)
-    others = np.convolve(shifts, TOE_SPREAD)[2: 2 + len(shifts)]
-    heels = heel + np.convolve(others, heel)[n_after: n_after + ne]
-    toes = toe + np.convolve(others, toe)[n_after: n_after + ne]
-    sel = slice(PRE_FRAMES, PRE_FRAMES + int(round(FIT_S / FRAME_S)) + 1)
-    e = np.maximum(np.asarray(envelope, float)[sel], 1e-30)
-    best: tuple[float, dict] = (np.inf, {})
-    spread = np.convolve(toes, TOE_SPREAD)[: ne]  # the forefoot's delay varies from step to step
-    for delay in TOE_FRAMES:
-        later = np.concatenate([np.zeros(delay), spread[:-delay]])
-        a = np.stack([heels, later, np.ones(ne)], 1)[sel]
-        w, _ = nnls(a / e[:, None], np.ones(len(e)))
-        fit = a @ w
-        for _ in range(REFINE):  # towards the least squares in dB: linearised about the last fit
-            if not np.all(fit > 0):
-                break
-            w, _ = nnls(a / fit[:, None], 1 + np.log(e / fit))
-            fit = a @ w
-        if not np.all(fit > 0):
-            continue
-        err = float(np.mean((10 * np.log10(fit / e)) ** 2))
-        if err < best[0]:
-            best = (err, {"toe_frames": delay, "weights": w.tolist()})
-    return best
+    err, toe, w = scores(np.asarray(model, float)[None], envelope, shifts)
+    if not np.isfinite(err[0]):
+        return float("inf"), {}
+    return float(err[0]), {"toe_frames": int(toe[0]), "weights": w[0].tolist()}
 
 
 def decay_range_db(envelope) -> float:
@@ -316,16 +372,33 @@ def material_bands(name: str, eng) -> np.ndarray:
     return band_absorption(name, eng.bank)[[centres.index(b) for b in BANDS_HZ]]
 
 
-def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: list[tuple[np.ndarray, np.ndarray]]) -> dict:
-    """{"materials": (wall, floor, ceiling), "bands_hz": the bands matched, "range_db": each band's
-    :func:`decay_range_db`, "score_db2": the exact model's misfit per band matched, "t30_s" and
-    "broadband_t30_s": the engine's T30 with them, "runners_up": the next combinations with their fast misfit,
-    "rivals": those the steps do not rule out (:func:`misfit_gap`) with their T30, "t30_span_s" the T30 range of
-    the chosen and its rivals, "t30_uncertain" whether a rival's T30 is off by more than :data:`T30_AGREE`,
-    "builds", "sensitivity"}: the materials (those ``room`` config allows) whose engine's step envelope in ``cfg``'s room
-    matches the pooled measurement ``meas`` (:func:`pooled`) in the bands whose decay stands at least
-    :data:`MIN_RANGE_DB` above the floor. {"materials": None, "why", "range_db"} when fewer than
-    :data:`MIN_BANDS` do, or the best match misfits by more than :data:`MAX_MISFIT_DB2`."""
+def _kernels(sounds: list[tuple[np.ndarray, np.ndarray]], bands: dict, n: int, fs: int) -> dict:
+    """{band: (2, 20)}: the heels' and the forefeet's mean band energy in the 20 frames from the heel's peak,
+    relative to it (the fast model's sources)."""
+    from scipy.signal import sosfilt
+
+    out = {}
+    for b, sos in bands.items():
+        e = np.mean([[_framed(sosfilt(sos, np.concatenate([x, np.zeros(fs // 5)])), n)[:60] for x in pair]
+                     for pair in sounds], 0)
+        k = int(np.argmax(e[0]))
+        out[b] = e[:, k: k + 20] / e[0, k]
+    return out
+
+
+def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+                  prefer: str | None = None) -> dict:
+    """{"materials": (wall, floor, ceiling), "floor_surface": the ``sounds`` key whose steps ring so, "bands_hz":
+    the bands matched, "range_db": each band's :func:`decay_range_db`, "score_db2": the exact model's misfit per
+    band matched, "by_floor": each key's best exact misfit (mean over the bands), "t30_s" and "broadband_t30_s":
+    the engine's T30 with them, "runners_up": the next (materials, key, fast misfit), "rivals": those the steps
+    do not rule out (:func:`misfit_gap`) with their T30, "t30_span_s" the T30 range of the chosen and its
+    rivals, "t30_uncertain" whether a rival's T30 is off by more than :data:`T30_AGREE`, "builds",
+    "sensitivity"}: the materials (those ``room`` config allows) and the steps' sounds ({floor surface: dry
+    (heel, forefoot) pairs}) whose engine's step envelope in ``cfg``'s room matches the pooled measurement
+    ``meas`` (:func:`pooled`) in the bands whose decay stands at least :data:`MIN_RANGE_DB` above the floor.
+    {"materials": None, "why", "range_db"} when fewer than :data:`MIN_BANDS` do, or the best match misfits by
+    more than :data:`MAX_MISFIT_DB2`."""
     from avsim.config.room import CEILING_MATERIALS, FLOOR_MATERIALS, WALL_MATERIALS
     from avsim.dataset import spread_over
     from avsim.sensors.acoustics.engine import engine_for
@@ -342,89 +415,129 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: list[tuple[np.nda
     places = meas["positions_xy"][spread_over(np.arange(len(meas["positions_xy"])), MODEL_STEPS)]
     srcs = np.column_stack([places, np.full(len(places), float(base.spec.source_height_m))])
     h = image_energy(base.size, base.origin, base.c, srcs, np.asarray(mics_m, float)[np.arange(len(places)) % len(mics_m)])
-    _, n_after = _frames()
+    ne, n_after = _frames()
     centres = list(base.centers_hz)
     air = np.exp(-base.air[[centres.index(b) for b in BANDS_HZ]][:, None] * base.c
                  * np.arange(n_after)[None] * FRAME_S)
     wide, bands = filters(base.fs)
-    n = int(round(FRAME_S * base.fs))
-    from scipy.signal import sosfilt
-
-    kernels = {}  # per band: the heels' and the forefeet's mean band energy, 20 frames from the heel's peak
-    for b, sos in bands.items():
-        e = np.mean([[_framed(sosfilt(sos, np.concatenate([x, np.zeros(base.fs // 5)])), n)[:60] for x in pair]
-                     for pair in sounds], 0)
-        k = int(np.argmax(e[0]))
-        kernels[b] = e[:, k: k + 20] / e[0, k]
     alpha = {m: material_bands(m, base) for m in set(WALL_MATERIALS + FLOOR_MATERIALS + CEILING_MATERIALS)}
     hits_w, hits_c = np.arange(h.shape[1]), np.arange(h.shape[2])
     hits_f = np.maximum(hits_c[:, None] + np.arange(3)[None] - 1, 0)  # (ceiling hits, extra): floor hits
-    fast: dict = {}
+    rooms: list[tuple[str, str, str]] = []
+    bands_energy = []  # each combination's band energy after the direct sound (incoherent image limit)
     for w in WALL_MATERIALS:
         g = np.einsum("twce,bw->btce", h, (1 - alpha[w])[:, None] ** hits_w[None])
         for f in FLOOR_MATERIALS:
             g2 = np.einsum("btce,bce->btc", g, (1 - alpha[f])[:, None, None] ** hits_f[None])
             for c in CEILING_MATERIALS:
-                e = np.einsum("btc,bc->bt", g2, (1 - alpha[c])[:, None] ** hits_c[None]) * air
-                fast[(w, f, c)] = {b: np.stack([np.concatenate([np.zeros(PRE_FRAMES), np.convolve(e[j], k)[:n_after]])
-                                                for k in kernels[b]]) for j, b in enumerate(BANDS_HZ)}
+                rooms.append((w, f, c))
+                bands_energy.append(np.einsum("btc,bc->bt", g2, (1 - alpha[c])[:, None] ** hits_c[None]) * air)
+    energy = np.asarray(bands_energy)  # (rooms, bands, frames after)
+    index = {room: i for i, room in enumerate(rooms)}
+    fast = {}  # {floor: (rooms, bands, 2, frames)}: the energy through the sounds' kernels
+    for fl, snd in sounds.items():
+        kernels = _kernels(snd, bands, int(round(FRAME_S * base.fs)), base.fs)
+        fast[fl] = np.zeros((len(rooms), len(BANDS_HZ), 2, ne))
+        for j, b in enumerate(BANDS_HZ):
+            for q, kern in enumerate(kernels[b]):
+                fast[fl][:, j, q, PRE_FRAMES:] = sum(v * np.pad(energy[:, j], ((0, 0), (t, 0)))[:, :n_after]
+                                                     for t, v in enumerate(kern))
     env, shifts = meas["envelope"], np.asarray(meas["shifts"], float)
-    correction = {b: 1.0 for b in BANDS_HZ}
-    tried: dict = {}
+    band_at = {b: j for j, b in enumerate(BANDS_HZ)}
+    built: dict = {}  # materials -> (engine, its RIRs at the places)
+    tried: dict = {}  # (materials, floor) -> {"model", "score"}
 
     def exact(k: tuple) -> None:
-        eng = engine_for(room_spec(cfg, materials=(k[0],) * 4 + (k[1], k[2])))
-        model = exact_envelope(eng, sounds, places, mics_m)
-        tried[k] = {"eng": eng, "model": model, "score": {b: score(model[b], env[b], shifts)[0] for b in use}}
+        room, fl = k
+        if room not in built:
+            eng = engine_for(room_spec(cfg, materials=(room[0],) * 4 + (room[1], room[2])))
+            built[room] = (eng, place_rirs(eng, places, mics_m))
+        model = rir_envelope(built[room][1], base.fs, sounds[fl])
+        tried[k] = {"model": model, "score": {b: score(model[b], env[b], shifts)[0] for b in use}}
 
-    shortlist = list(fast)
-    for _ in range(ITERATIONS):
-        total = {k: sum(score(fast[k][b] * correction[b], env[b], shifts)[0] for b in use) for k in shortlist}
-        ranked = sorted(total, key=lambda k: total[k])
-        shortlist = ranked[:SHORTLIST]  # the rest stay far off under a correction this smooth
-        best = ranked[0]
-        if best in tried:
-            break
-        exact(best)
-        correction = {b: np.divide(tried[best]["model"][b], fast[best][b], out=np.ones_like(fast[best][b]),
-                                   where=fast[best][b] > 0) for b in BANDS_HZ}
-    for k in [k for k in ranked if k not in tried][:RIVALS]:
-        exact(k)
-    chosen = min(tried, key=lambda k: sum(tried[k]["score"].values()))
+    def fast_totals(short: dict) -> dict:
+        total = {}
+        for fl, idx in short.items():
+            t = np.sum([scores(fast[fl][idx, band_at[b]] * correction[b], env[b], shifts)[0] for b in use], 0)
+            total.update({(rooms[i], fl): float(v) for i, v in zip(idx, t)})
+        return total
+
+    correction = {b: np.ones(ne) for b in BANDS_HZ}
+
+    def search(floors) -> dict:
+        """The fast model's passes over ``floors``' combinations, the exact model at each pass's best (which
+        corrects the fast one) and at the next :data:`RIVALS` (and each floor's best the exact model has not
+        heard yet): the last pass's fast misfits."""
+        nonlocal correction
+        short = {fl: np.arange(len(rooms)) for fl in floors}
+        for _ in range(ITERATIONS):
+            total = fast_totals(short)
+            ranked = sorted(total, key=lambda k: total[k])
+            short = {fl: np.array([index[k[0]] for k in ranked if k[1] == fl][:SHORTLIST]) for fl in floors}
+            best = ranked[0]  # the rest stay far off under a correction this smooth
+            if best in tried:
+                break
+            exact(best)
+            j, r = index[best[0]], fast[best[1]]
+            correction = {b: np.divide(tried[best]["model"][b], r[j, band_at[b]], out=np.ones((2, ne)),
+                                       where=r[j, band_at[b]] > 0) for b in BANDS_HZ}
+        untried = [k for k in ranked if k not in tried]
+        unheard = [fl for fl in floors if not any(t[1] == fl for t in tried)]
+        for k in untried[:RIVALS] + [next(k for k in untried if k[1] == fl) for fl in unheard]:
+            if k not in tried:
+                exact(k)
+        return total
+
+    def best_on(fl):
+        return min((k for k in tried if k[1] == fl), key=lambda k: sum(tried[k]["score"].values()))
+
+    search(list(sounds))  # every floor's steps, then the floor they point to searched as the old one was
+    joint = min(tried, key=lambda k: sum(tried[k]["score"].values()))
+    floor_gaps = {fl: misfit_gap(tried[best_on(fl)]["model"], tried[joint]["model"], meas, use, shifts)
+                  for fl in sounds if fl != joint[1]}
+    floor = prefer if prefer in floor_gaps and floor_gaps[prefer][0] < 2 * floor_gaps[prefer][1] else joint[1]
+    total = search([floor])
+    ranked = sorted(total, key=lambda k: total[k])
+    chosen = best_on(floor)
     misfit = float(np.mean(list(tried[chosen]["score"].values())))
     if misfit > MAX_MISFIT_DB2:
         return {"materials": None, "range_db": ranges,
-                "why": f"the engine's steps with the best materials ({' / '.join(chosen)}) misfit the recorded "
-                       f"ones by {misfit:.1f} dB² (at most {MAX_MISFIT_DB2:g})"}
-    eng = tried[chosen]["eng"]
+                "why": f"the engine's steps with the best materials ({' / '.join(chosen[0])}, steps on "
+                       f"{chosen[1]}) misfit the recorded ones by {misfit:.1f} dB² (at most {MAX_MISFIT_DB2:g})"}
+    eng = built[chosen[0]][0]
     own = sum(tried[chosen]["score"].values())
     growth = {}
     for factor in (0.7, 1.4):
         tables = tuple(tuple(zip(map(float, eng.centers_hz), np.clip(a * factor, 0.0, 0.99).tolist()))
                        for a in eng.absorption)
-        other = exact_envelope(engine_for(room_spec(cfg, materials=tables)), sounds, places, mics_m)
+        other = exact_envelope(engine_for(room_spec(cfg, materials=tables)), sounds[chosen[1]], places, mics_m)
         growth[factor] = sum(score(other[b], env[b], shifts)[0] for b in use) / own - 1
     if min(growth.values()) < MIN_SENSITIVITY:
         return {"materials": None, "range_db": ranges,
                 "why": f"the same room with its absorption x 0.7 or x 1.4 matches the steps nearly as well as "
-                       f"{' / '.join(chosen)} (misfit {growth[0.7]:+.0%}, {growth[1.4]:+.0%}; at least "
+                       f"{' / '.join(chosen[0])} (misfit {growth[0.7]:+.0%}, {growth[1.4]:+.0%}; at least "
                        f"+{MIN_SENSITIVITY:.0%}): the steps' own sound, not the room, shapes their decay"}
     gaps = {k: misfit_gap(tried[k]["model"], tried[chosen]["model"], meas, use, shifts) for k in tried if k != chosen}
-    rivals = [k for k, (g, se) in gaps.items() if g < 2 * se]  # rooms the steps do not rule out
-    kept = [chosen, *rivals]
-    rts = {k: eng_rt60(tried[k]["eng"]) for k in kept}  # the ruled-out rooms' T30 is never read
-    t30 = {k: dict(zip(rts[k]["bands_hz"], rts[k]["t30_s"])) for k in kept}
-    return {"materials": chosen, "bands_hz": use, "range_db": ranges,
+    rivals = [k for k, (g, se) in gaps.items() if g < 2 * se]  # the steps do not rule these out
+    kept = list(dict.fromkeys(k[0] for k in [chosen, *rivals]))
+    rts = {room: eng_rt60(built[room][0]) for room in kept}  # the ruled-out rooms' T30 is never read
+    t30 = {room: dict(zip(rts[room]["bands_hz"], rts[room]["t30_s"])) for room in kept}
+    room = chosen[0]
+    return {"materials": room, "floor_surface": chosen[1], "bands_hz": use, "range_db": ranges,
             "score_db2": {b: round(v, 3) for b, v in tried[chosen]["score"].items()},
-            "t30_s": {b: round(float(t30[chosen][b]), 3) for b in use},
-            "broadband_t30_s": round(float(rts[chosen]["broadband_t30_s"]), 3),
-            "runners_up": [(k, round(total[k], 3)) for k in ranked[:4] if k != chosen][:3], "builds": len(tried) + 2,
-            "rivals": [{"materials": k, "misfit_gap_db2": [round(v, 3) for v in gaps[k]],
-                        "t30_s": {b: round(float(t30[k][b]), 3) for b in use},
-                        "broadband_t30_s": round(float(rts[k]["broadband_t30_s"]), 3)} for k in rivals],
+            "by_floor": {fl: round(float(np.mean(list(tried[best_on(fl)]["score"].values()))), 3)
+                         for fl in sounds if any(k[1] == fl for k in tried)},
+            "floor_gaps_db2": {fl: [round(v, 3) for v in g] for fl, g in floor_gaps.items()},
+            "t30_s": {b: round(float(t30[room][b]), 3) for b in use},
+            "broadband_t30_s": round(float(rts[room]["broadband_t30_s"]), 3),
+            "runners_up": [(k[0], k[1], round(total[k], 3)) for k in ranked[:4] if k != chosen][:3],
+            "builds": len(built) + 2,
+            "rivals": [{"materials": k[0], "floor_surface": k[1], "misfit_gap_db2": [round(v, 3) for v in gaps[k]],
+                        "t30_s": {b: round(float(t30[k[0]][b]), 3) for b in use},
+                        "broadband_t30_s": round(float(rts[k[0]]["broadband_t30_s"]), 3)} for k in rivals],
             "t30_span_s": {b: [round(min(float(t30[k][b]) for k in kept), 3), round(max(float(t30[k][b]) for k in kept), 3)]
                            for b in use},
-            "t30_uncertain": any(t30_disagreement(rts[k], rts[chosen], use) > T30_AGREE for k in rivals),
+            "t30_uncertain": any(t30_disagreement(rts[k], rts[room], use) > T30_AGREE for k in kept if k != room),
             "sensitivity": {f: round(g, 3) for f, g in growth.items()}}
 
 

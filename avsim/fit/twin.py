@@ -450,8 +450,10 @@ def _combine_t30(fit: Fitted, t30: dict[float, float]) -> None:
 
 
 def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
-    """The walls', floor's and ceiling's materials whose engine rings as the recorded steps do
-    (:mod:`avsim.fit.decay`)."""
+    """The walls', floor's and ceiling's materials whose engine rings as the recorded steps do, and the floor
+    surface under the fitted footwear whose contacts decay as theirs (:mod:`avsim.fit.decay`)."""
+    from avsim.sensors.acoustics.footsteps import FLOORS
+
     from .decay import GROUPS, MIN_STEPS, MODEL_STEPS, fit_materials, pooled, step_sounds
 
     parts = [s["decay"] for s in sessions if s.get("decay")]
@@ -463,8 +465,8 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
         return
     cfg = twin_config(fit)
     wear = list(cfg.walkers.footwear)
-    sounds = [pair for fw in wear for pair in step_sounds(fw, cfg.room.floor_surface, int(cfg.mics.fs_hz),
-                                                          max(1, MODEL_STEPS // len(wear)))]
+    sounds = {fl: [pair for fw in wear for pair in step_sounds(fw, fl, int(cfg.mics.fs_hz), max(1, MODEL_STEPS // len(wear)))]
+              for fl in FLOORS}
     got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float), sounds)
     if got["materials"] is None:
         fit.missing.append(f"room materials (the reverberation): {got['why']} (" + ", ".join(
@@ -477,23 +479,33 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
                               t30_span_s=got["t30_span_s"], t30_uncertain=got["t30_uncertain"])
             if got["t30_uncertain"]:
                 s["notes"].append(f"reverberation: T30 uncertain, rooms the steps do not rule out ring {span}")
-    why = (f"the engine's step envelope with these materials matches the recorded one ({steps} steps; misfit "
-           + ", ".join(f"{b:g} Hz {got['score_db2'][b]:.2f}" for b in got["bands_hz"]) + " dB²; decay above the "
-           "noise " + ", ".join(f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items()) + "): T30 "
-           + ", ".join(f"{b:g} Hz {got['t30_s'][b]:.2f} s" for b in got["bands_hz"])
+    floor = got["floor_surface"]
+    by_floor = ", ".join(f"{fl} {v:.2f}" for fl, v in got["by_floor"].items())
+    why = (f"the engine's step envelope with these materials and the {' / '.join(wear)} steps on {floor} matches the "
+           f"recorded one ({steps} steps; misfit " + ", ".join(f"{b:g} Hz {got['score_db2'][b]:.2f}" for b in got["bands_hz"])
+           + " dB²; decay above the noise " + ", ".join(f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items())
+           + "): T30 " + ", ".join(f"{b:g} Hz {got['t30_s'][b]:.2f} s" for b in got["bands_hz"])
            + f", broadband {got['broadband_t30_s']:.2f} s ({got['builds']} engine builds); next by the fast model's "
-           + "summed misfit: " + "; ".join(f"{' / '.join(k)} ({v:.2f})" for k, v in got["runners_up"]))
+           + "summed misfit: " + "; ".join(f"{' / '.join(k)} on {fl} ({v:.2f})" for k, fl, v in got["runners_up"]))
     if got["t30_uncertain"]:
         why += ("; T30 UNCERTAIN: the steps do not rule out " + "; ".join(
             f"{' / '.join(r['materials'])} (misfit {r['misfit_gap_db2'][0]:+.2f} ± {r['misfit_gap_db2'][1]:.2f} dB² "
             f"over {GROUPS} groups of the steps)" for r in got["rivals"])
             + f", which ring {span}: pass --t30 where the room's T30 was measured")
-    kept = [got["materials"], *(tuple(r["materials"]) for r in got["rivals"])]
+    kept = list(dict.fromkeys([got["materials"], *(tuple(r["materials"]) for r in got["rivals"])]))
     texts = (why, "with the walls' and the ceiling's (room.wall_material)",
              "with the walls' and the floor's (room.wall_material)")
     for i, (field, text) in enumerate(zip(("wall_material", "floor_material", "ceiling_material"), texts)):
         alternatives = list(dict.fromkeys(k[i] for k in kept))  # --spread draws among the rooms not ruled out
         fit.put("room", field, kept[0][i], text, alternatives if len(alternatives) > 1 else None)
+    if floor != cfg.room.floor_surface:
+        fit.put("room", "floor_surface", floor, f"the steps' decay (room.wall_material): the {' / '.join(wear)} "
+                f"contacts ring as the recorded ones on {floor} (best misfit per floor, dB²: {by_floor}), where the "
+                f"octave profile was nearest {cfg.room.floor_surface}'s")
+        for s in sessions:  # each session's footwear stays the octave profile's
+            if s.get("steps", {}).get("preset"):
+                s["steps"]["profile_preset"] = s["steps"]["preset"]
+                s["steps"]["preset"] = f"{s['steps']['preset'].split('_')[0]}_{floor}"
 
 
 def _combine_people(fit: Fitted, sessions: list[dict]) -> None:
