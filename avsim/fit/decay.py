@@ -315,8 +315,8 @@ def nnls3(m: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def scores(models: np.ndarray, envelope: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`score` of many models at once: ``models`` (k, 2, frames) -> ((k,) misfit, inf where no mix fits;
-    (k,) forefoot delay in frames; (k, 3) weights)."""
+    """:func:`score` of many models at once: ``models`` (k, 2, frames) against one ``envelope`` (frames,) or
+    one each (k, frames) -> ((k,) misfit, inf where no mix fits; (k,) forefoot delay in frames; (k, 3) weights)."""
     from scipy.signal import fftconvolve
 
     ne, n_after = _frames()
@@ -327,11 +327,12 @@ def scores(models: np.ndarray, envelope: np.ndarray, shifts: np.ndarray) -> tupl
     heels, toes = with_others[:, 0], with_others[:, 1]
     spread = sum(w * np.pad(toes, ((0, 0), (j, 0)))[:, :ne] for j, w in enumerate(TOE_SPREAD))  # the delay varies
     sel = slice(PRE_FRAMES, PRE_FRAMES + int(round(FIT_S / FRAME_S)) + 1)
-    e = np.maximum(np.asarray(envelope, float)[sel], 1e-30)
+    e = np.broadcast_to(np.maximum(np.asarray(envelope, float)[..., sel], 1e-30), (len(models), sel.stop - sel.start))
+    e = e[:, None, :]  # (k, 1, rows): the same for every delay
     delays = np.asarray(TOE_FRAMES)
     later = np.stack([np.pad(spread, ((0, 0), (d, 0)))[:, :ne] for d in delays], 1)[..., sel]
     a = np.stack([np.broadcast_to(heels[:, None, sel], later.shape), later, np.ones(later.shape)], -1)
-    w = nnls3(a / e[:, None], np.ones(a.shape[:-1]))
+    w = nnls3(a / e[..., None], np.ones(a.shape[:-1]))
     fit = (a @ w[..., None])[..., 0]
     ok = np.all(fit > 0, axis=-1)
     for _ in range(REFINE):  # towards the least squares in dB: linearised about the last fit
@@ -544,11 +545,15 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
 def misfit_gap(model: dict, best: dict, meas: dict, use: list, shifts: np.ndarray) -> tuple[float, float]:
     """(mean, standard error) over the step groups of ``model``'s summed misfit less ``best``'s, both scored
     against each group's envelope (:func:`pooled`'s "groups"): paired, so the steps' own scatter cancels."""
-    gaps = [sum(score(model[b], g_env[b], shifts)[0] - score(best[b], g_env[b], shifts)[0] for b in use)
-            for g_env in ({b: meas["groups"][b][g] for b in use} for g in range(GROUPS))
-            if all(np.any(np.asarray(g_env[b]) > 0) for b in use)]
-    if len(gaps) < 2:
+    groups = [g for g in range(GROUPS) if all(np.any(np.asarray(meas["groups"][b][g]) > 0) for b in use)]
+    if len(groups) < 2:
         return 0.0, float("inf")
+    gaps = np.zeros(len(groups))
+    for b in use:
+        envs = np.asarray(meas["groups"][b], float)[groups]
+        pair = np.concatenate([np.repeat(np.asarray(m[b], float)[None], len(groups), 0) for m in (model, best)])
+        err = scores(pair, np.concatenate([envs, envs]), shifts)[0]
+        gaps += err[: len(groups)] - err[len(groups):]
     return float(np.mean(gaps)), float(np.std(gaps, ddof=1) / np.sqrt(len(gaps)))
 
 
