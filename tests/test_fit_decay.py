@@ -196,6 +196,46 @@ def test_the_floor_under_the_steps_from_their_decay_in_a_treated_room():
     assert gap[0] > 2 * gap[1]
 
 
+def test_too_few_bands_for_a_t30_still_give_the_early_decay_a_level_calibration_needs():
+    """A dead room's steps (acoustical plaster, carpet, perforated gypsum ceiling) read in the engine, over a
+    noise floor that leaves only the 2 and 4 kHz octaves 10 dB of decay: no materials and no T30 (too few
+    bands), but the best match's early decay: its step envelope in those bands misfits the truth's by a small
+    fraction of what the lab's own materials do (the footstep level is calibrated in a room that rings like
+    the recording's, not in the lab)."""
+    from avsim.config import load_scene
+    from avsim.rng import fixed
+    from avsim.sensors.acoustics.engine import engine_for
+    from avsim.sensors.acoustics.room import room_spec
+
+    cfg = load_scene("pedaware-lab").draw(fixed("test"))
+    fs = int(cfg.mics.fs_hz)
+    r = 1.4
+    places = np.array([[r * math.cos(a), r * math.sin(a)] for a in np.linspace(0, 2 * math.pi, 8, endpoint=False)])
+    mics = np.array([[0.5, 0.0, 1.0], [0.0, 0.5, 1.0], [-0.5, 0.0, 1.0], [0.0, -0.5, 1.0]])
+    sounds = decay.step_sounds("sneaker", "wood", fs)
+    dead = ("acoustical_plaster_25mm", "carpet_cotton", "ceiling_perforated_gypsum_board")
+
+    def envelope(materials):
+        eng = engine_for(room_spec(cfg, materials=(materials[0],) * 4 + (materials[1], materials[2])))
+        return decay.exact_envelope(eng, sounds, places, mics)
+
+    truth = envelope(dead)
+    rise = {250.0: 4.0, 500.0: 4.0, 1000.0: 6.0, 2000.0: 14.0, 4000.0: 14.0}  # dB of heel over the floor
+    env = {b: truth[b][0] + truth[b][0].max() * 10 ** (-rise[b] / 10) for b in decay.BANDS_HZ}
+    ne, n_after = decay._frames()
+    meas = {"envelope": env, "groups": {b: np.stack([env[b]] * decay.GROUPS) for b in decay.BANDS_HZ},
+            "shifts": np.zeros(2 * n_after + 1), "positions_xy": places, "pairs": 32, "steps": 60}
+    got = decay.fit_materials(meas, cfg, mics, {"wood": sounds})
+    assert got["materials"] is None and "in 2 octave band(s)" in got["why"]
+    match = envelope(got["early_match"])
+    shifts = meas["shifts"]
+
+    def misfit(model):
+        return sum(decay.score(model[b], env[b], shifts)[0] for b in (2000.0, 4000.0))
+
+    assert misfit(match) < 0.2 * misfit(envelope(("gypsum_board", "stage_floor", "ceiling_plasterboard")))
+
+
 def test_steps_buried_in_noise_leave_the_reverberation_unfitted_and_say_why():
     """Step envelopes peaking 6 dB over their floor in every band: no materials, and the reason names the bands."""
     from avsim.config import load_scene

@@ -399,7 +399,9 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     (heel, forefoot) pairs}) whose engine's step envelope in ``cfg``'s room matches the pooled measurement
     ``meas`` (:func:`pooled`) in the bands whose decay stands at least :data:`MIN_RANGE_DB` above the floor.
     {"materials": None, "why", "range_db"} when fewer than :data:`MIN_BANDS` do, or the best match misfits by
-    more than :data:`MAX_MISFIT_DB2`."""
+    more than :data:`MAX_MISFIT_DB2`; with "early_match" (the best match's materials) and "floor_surface" too
+    where some band stands high enough or that room with every absorption x 0.7 or x 1.4 matches nearly as well
+    (its early decay is the recording's; its T30 does not follow)."""
     from avsim.config.room import CEILING_MATERIALS, FLOOR_MATERIALS, WALL_MATERIALS
     from avsim.dataset import spread_over
     from avsim.sensors.acoustics.engine import engine_for
@@ -408,10 +410,13 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
 
     ranges = {b: round(decay_range_db(meas["envelope"][b]), 1) for b in BANDS_HZ}
     use = [b for b in BANDS_HZ if ranges[b] >= MIN_RANGE_DB]
+    few = None
     if len(use) < MIN_BANDS:
-        return {"materials": None, "range_db": ranges,
-                "why": f"the steps' decay stands {MIN_RANGE_DB:g} dB above the noise in {len(use)} octave band(s), "
-                       f"at least {MIN_BANDS} needed"}
+        few = {"materials": None, "range_db": ranges,
+               "why": f"the steps' decay stands {MIN_RANGE_DB:g} dB above the noise in {len(use)} octave band(s), "
+                      f"at least {MIN_BANDS} needed"}
+        if not use:
+            return few
     base = engine_for(room_spec(cfg, late_tail=False))  # the room, its bands and air only: no tail to build
     places = meas["positions_xy"][spread_over(np.arange(len(meas["positions_xy"])), MODEL_STEPS)]
     srcs = np.column_stack([places, np.full(len(places), float(base.spec.source_height_m))])
@@ -500,6 +505,8 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     total = search([floor])
     ranked = sorted(total, key=lambda k: total[k])
     chosen = best_on(floor)
+    if few is not None:  # too few bands for the T30, enough for the early decay a level calibration rings with
+        return {**few, "early_match": chosen[0], "floor_surface": chosen[1]}
     misfit = float(np.mean(list(tried[chosen]["score"].values())))
     if misfit > MAX_MISFIT_DB2:
         return {"materials": None, "range_db": ranges,
@@ -514,7 +521,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
         other = exact_envelope(engine_for(room_spec(cfg, materials=tables)), sounds[chosen[1]], places, mics_m)
         growth[factor] = sum(score(other[b], env[b], shifts)[0] for b in use) / own - 1
     if min(growth.values()) < MIN_SENSITIVITY:
-        return {"materials": None, "range_db": ranges,
+        return {"materials": None, "range_db": ranges, "early_match": chosen[0], "floor_surface": chosen[1],
                 "why": f"the same room with its absorption x 0.7 or x 1.4 matches the steps nearly as well as "
                        f"{' / '.join(chosen[0])} (misfit {growth[0.7]:+.0%}, {growth[1.4]:+.0%}; at least "
                        f"+{MIN_SENSITIVITY:.0%}): the steps' own sound, not the room, shapes their decay"}

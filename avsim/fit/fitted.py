@@ -37,6 +37,8 @@ class Fitted:
         self.why: dict[str, str] = {}
         self.unc: dict[str, float | list] = {}  # a number's half-width, or a category's alternatives
         self.missing: list[str] = []
+        #: values the later calibrations simulate with but the scene does not state ("section.field": value)
+        self.calibration: dict = {}
 
     def put(self, section: str, field: str, value, text: str, spread: float | list | None = None) -> None:
         self.scene.setdefault(section, {})[field] = value
