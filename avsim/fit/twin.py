@@ -468,7 +468,7 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
     wear = list(cfg.walkers.footwear)
     sounds = {fl: [pair for fw in wear for pair in step_sounds(fw, fl, int(cfg.mics.fs_hz), max(1, MODEL_STEPS // len(wear)))]
               for fl in FLOORS}
-    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float), sounds)
+    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float), sounds, prefer=cfg.room.floor_surface)
     if got["materials"] is None:
         fit.missing.append(f"room materials (the reverberation): {got['why']} (" + ", ".join(
             f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items()) + "); the base's stand, or pass --t30")
