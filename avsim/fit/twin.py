@@ -390,7 +390,9 @@ def _combine_levels(fit: Fitted, sessions: list[dict]) -> None:
     fit.put("walkers", "level_range_db", [round(level - half, 1), round(level + half, 1)],
             f"heel level at 1 m {level:.1f} dB SPL (median of {len(levels)} session(s)) ± {half:g} dB: the steps' "
             f"level at the mics at the teacher's track, {d_level:+.1f} dB as the engine's twin session needs; the "
-            f"footsteps' SNR {snr:.1f} dB ({d_snr:+.1f} dB likewise)")
+            f"footsteps' SNR {snr:.1f} dB ({d_snr:+.1f} dB likewise)" + (
+                f"; that session rang with {' / '.join(str(v) for v in fit.calibration.values())}, the materials "
+                "whose early decay matches the steps'" if fit.calibration else ""))
 
 
 #: The quiet spectrum's slope answers a tilt of the noise sources only in part (the quietest frames still
