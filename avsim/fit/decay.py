@@ -502,7 +502,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     def best_on(fl):
         return min((k for k in tried if k[1] == fl), key=lambda k: sum(tried[k]["score"].values()))
 
-    search(list(sounds))  # every floor's steps, then the floor they point to searched as the old one was
+    search(list(sounds))  # every floor's steps; then the floor they point to (or the one preferred), alone
     joint = min(tried, key=lambda k: sum(tried[k]["score"].values()))
     floor_gaps = {fl: misfit_gap(tried[best_on(fl)]["model"], tried[joint]["model"], meas, use, shifts)
                   for fl in sounds if fl != joint[1]}
