@@ -404,8 +404,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     (heel, forefoot) pairs}) whose engine's step envelope in ``cfg``'s room matches the pooled measurement
     ``meas`` (:func:`pooled`) in the bands whose decay stands at least :data:`MIN_RANGE_DB` above the floor.
     {"materials": None, "why", "range_db"} when fewer than :data:`MIN_BANDS` do, or the best match misfits by
-    more than :data:`MAX_MISFIT_DB2`; with "early_match" (the best match's materials) and "floor_surface" too
-    where some band stands high enough or that room with every absorption x 0.7 or x 1.4 matches nearly as well
+    more than :data:`MAX_MISFIT_DB2`; with "early_match" (the best match's materials) too where some band stands high enough or that room with every absorption x 0.7 or x 1.4 matches nearly as well
     (its early decay is the recording's; its T30 does not follow)."""
     from avsim.config.room import CEILING_MATERIALS, FLOOR_MATERIALS, WALL_MATERIALS
     from avsim.dataset import spread_over
@@ -430,7 +429,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     centres = list(base.centers_hz)
     air = np.exp(-base.air[[centres.index(b) for b in BANDS_HZ]][:, None] * base.c
                  * np.arange(n_after)[None] * FRAME_S)
-    wide, bands = filters(base.fs)
+    _, bands = filters(base.fs)
     alpha = {m: material_bands(m, base) for m in set(WALL_MATERIALS + FLOOR_MATERIALS + CEILING_MATERIALS)}
     hits_w, hits_c = np.arange(h.shape[1]), np.arange(h.shape[2])
     hits_f = np.maximum(hits_c[:, None] + np.arange(3)[None] - 1, 0)  # (ceiling hits, extra): floor hits
@@ -499,11 +498,14 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
                 exact(k)
         return total
 
+    def summed(k) -> float:
+        return sum(tried[k]["score"].values())
+
     def best_on(fl):
-        return min((k for k in tried if k[1] == fl), key=lambda k: sum(tried[k]["score"].values()))
+        return min((k for k in tried if k[1] == fl), key=summed)
 
     search(list(sounds))  # every floor's steps; then the floor they point to (or the one preferred), alone
-    joint = min(tried, key=lambda k: sum(tried[k]["score"].values()))
+    joint = min(tried, key=summed)
     floor_gaps = {fl: misfit_gap(tried[best_on(fl)]["model"], tried[joint]["model"], meas, use, shifts)
                   for fl in sounds if fl != joint[1]}
     floor = prefer if prefer in floor_gaps and floor_gaps[prefer][0] < 2 * floor_gaps[prefer][1] else joint[1]
@@ -511,14 +513,14 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     ranked = sorted(total, key=lambda k: total[k])
     chosen = best_on(floor)
     if few is not None:  # too few bands for the T30, enough for the early decay a level calibration rings with
-        return {**few, "early_match": chosen[0], "floor_surface": chosen[1]}
+        return {**few, "early_match": chosen[0]}
     misfit = float(np.mean(list(tried[chosen]["score"].values())))
     if misfit > MAX_MISFIT_DB2:
         return {"materials": None, "range_db": ranges,
                 "why": f"the engine's steps with the best materials ({' / '.join(chosen[0])}, steps on "
                        f"{chosen[1]}) misfit the recorded ones by {misfit:.1f} dB² (at most {MAX_MISFIT_DB2:g})"}
     eng = built[chosen[0]][0]
-    own = sum(tried[chosen]["score"].values())
+    own = summed(chosen)
     growth = {}
     for factor in (0.7, 1.4):
         tables = tuple(tuple(zip(map(float, eng.centers_hz), np.clip(a * factor, 0.0, 0.99).tolist()))
@@ -526,7 +528,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
         other = exact_envelope(engine_for(room_spec(cfg, materials=tables)), sounds[chosen[1]], places, mics_m)
         growth[factor] = sum(score(other[b], env[b], shifts)[0] for b in use) / own - 1
     if min(growth.values()) < MIN_SENSITIVITY:
-        return {"materials": None, "range_db": ranges, "early_match": chosen[0], "floor_surface": chosen[1],
+        return {"materials": None, "range_db": ranges, "early_match": chosen[0],
                 "why": f"the same room with its absorption x 0.7 or x 1.4 matches the steps nearly as well as "
                        f"{' / '.join(chosen[0])} (misfit {growth[0.7]:+.0%}, {growth[1.4]:+.0%}; at least "
                        f"+{MIN_SENSITIVITY:.0%}): the steps' own sound, not the room, shapes their decay"}

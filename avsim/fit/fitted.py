@@ -48,11 +48,13 @@ class Fitted:
 
 
 def twin_so_far(fit: Fitted, extra: dict | None = None):
-    """The base preset with every value fitted so far (and ``extra``): the scene the engine calibrates in."""
+    """The base preset with every value fitted so far (and ``extra``, and the values only calibrations use,
+    :attr:`Fitted.calibration`): the scene the engine calibrates in."""
     from avsim.config import load_scene
 
     return load_scene(BASE_PRESET).with_values(
-        {**{f"{sec}.{k}": v for sec, fields in fit.scene.items() for k, v in fields.items()}, **(extra or {})})
+        {**fit.calibration, **{f"{sec}.{k}": v for sec, fields in fit.scene.items() for k, v in fields.items()},
+         **(extra or {})})
 
 
 def twin_config(fit: Fitted, extra: dict | None = None):

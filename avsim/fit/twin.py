@@ -349,8 +349,7 @@ def _combine_levels(fit: Fitted, sessions: list[dict]) -> None:
     apparent = [s["steps"] for s in sessions if s.get("steps", {}).get("level_db") is not None]
     cal = None
     if apparent:
-        spec = twin_so_far(fit, {**fit.calibration, "audio.noise_mode": "level",
-                                 "audio.ambient_level_db": _ambient(noise)})
+        spec = twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)})
         measured = float(np.median([a["level_db"] for a in apparent]))
         used = measured + FIRST_OFFSET_DB
         for _ in range(2):  # again at the fitted level when the guess was more than 1 dB off
@@ -423,7 +422,7 @@ def _noise_slopes(fit: Fitted, audios: list[dict], cal: dict) -> None:
 
     tilt, how = 0.0, f"the twin reads {s0:+.2f} untilted"
     if abs(measured - s0) > 0.25:
-        again = calibration(twin_so_far(fit, {**fit.calibration, **tilted(measured - s0)}), round(float(cal["level_db"]), 2))
+        again = calibration(twin_so_far(fit, tilted(measured - s0)), round(float(cal["level_db"]), 2))
         s1 = again.get("apparent_slope_db_per_oct")
         response = None if s1 is None else (s1 - s0) / (measured - s0)
         if response is None or response < MIN_SLOPE_RESPONSE:
@@ -474,7 +473,7 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
     if got["materials"] is None:
         fit.missing.append(f"room materials (the reverberation): {got['why']} (" + ", ".join(
             f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items()) + "); the base's stand, or pass --t30")
-        if got.get("early_match"):  # its early decay is the recording's: the level calibration rings so
+        if got.get("early_match"):  # its early decay is the recording's: later calibrations ring so
             fit.calibration.update({f"room.{f}": m for f, m in zip(
                 ("wall_material", "floor_material", "ceiling_material"), got["early_match"])})
         return
@@ -510,7 +509,6 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
                 f"octave profile was nearest {cfg.room.floor_surface}'s")
         for s in sessions:  # each session's footwear stays the octave profile's
             if s.get("steps", {}).get("preset"):
-                s["steps"]["profile_preset"] = s["steps"]["preset"]
                 s["steps"]["preset"] = f"{s['steps']['preset'].split('_')[0]}_{floor}"
 
 
