@@ -88,6 +88,28 @@ def test_mains_series_found_and_absent():
     assert mains(x, fs)["mains_hz"] is None
 
 
+def test_the_hum_heights_at_the_rig_rate_are_the_full_rate_spectrum():
+    """At 48 kHz the samples are low-passed and decimated before the spectrum: each harmonic's height over
+    its 3-10 Hz neighbours must be the full-rate Welch spectrum's (computed here without decimating)."""
+    from scipy.signal import welch
+
+    rng = np.random.default_rng(5)
+    fs = 48000
+    t = np.arange(70 * fs) / fs
+    hum = sum(a * np.sin(2 * np.pi * 50 * k * t + k) for k, a in ((1, 2e-4), (2, 4e-4), (3, 3e-4), (5, 1e-4)))
+    x = (_noise(len(t), 2, rng) + hum[:, None]).astype(np.float32)
+    f, p = welch(x, fs=fs, nperseg=30 * fs, axis=0, average="median")
+    p = p.mean(axis=1)
+    full = {}
+    for base in (50, 60):
+        heights = [10 * np.log10(p[np.argmin(np.abs(f - base * k))] / np.median(
+            p[(np.abs(f - base * k) >= 3) & (np.abs(f - base * k) <= 10)])) for k in range(1, 7)]
+        full[str(base)] = float(np.median(heights))
+    got = mains(x, fs)
+    assert got["mains_hz"] == 50
+    for base, v in full.items():
+        assert abs(got["prominence_db"][base] - v) < 0.05, (base, got["prominence_db"], full)
+
 def test_gains_and_faults_from_the_samples():
     rng = np.random.default_rng(4)
     fs = 16000
