@@ -161,7 +161,7 @@ def _fit_preferring_a_wrong_floor(rec: dict) -> tuple[dict, str]:
     cfg = load_scene("pedaware-lab").draw(fixed("test"))
     sounds = {fl: decay.step_sounds(rec["footwear"], fl, rec["fs"]) for fl in FLOORS}
     wrong = next(fl for fl in FLOORS if fl != rec["surface"])
-    return decay.fit_materials(rec["meas"], cfg, rec["mics"], sounds, prefer=wrong), wrong
+    return decay.fit_materials(rec["meas"], cfg, rec["mics"], sounds, [rec["footwear"]], prefer=wrong), wrong
 
 
 def test_the_materials_of_a_room_from_its_footsteps():
@@ -185,15 +185,19 @@ def test_the_materials_of_a_room_from_its_footsteps():
 
 def test_the_floor_under_the_steps_from_their_decay_in_a_treated_room():
     """The lab itself (perforated gypsum walls: its early decay about as short as a wooden floor's thump), six
-    minutes of one walker: with the wrong floor preferred (as the octave profile picked on two 6-minute lab
-    sessions), the contacts' decay rules it out by more than 2 standard errors and finds the lab's wood. (The
-    lab's T30 itself is not always recovered from one walker: off by 51-72 % at 500 Hz-1 kHz on 2 of 5 such
-    sessions, bench/results/fit_decay_lab_2026-12-25.md.)"""
-    rec = _recorded_steps(6.0, 11, {})
+    minutes of one walker in sneakers: with the wrong floor preferred (as the octave profile picked on two
+    6-minute lab sessions), the contacts' decay rules it out by more than 2 standard errors and finds the lab's
+    wood. The model's crowd of shoes then favours a room ringing up to 1.5x long (at 500 Hz-1 kHz); heard with
+    single individuals' shoes, rooms that ring as the lab does are not ruled out, so the fit says its T30 is
+    uncertain, and the span it states holds the lab's T30 in every band (bench/results/fit_decay_lab_2026-12-25b.md)."""
+    rec = _recorded_steps(6.0, 12, {})
     got, wrong = _fit_preferring_a_wrong_floor(rec)
     assert got["floor_surface"] == rec["surface"] == "wood"
     gap = got["floor_gaps_db2"][wrong]
     assert gap[0] > 2 * gap[1]
+    assert got["t30_uncertain"] and any(r["individual"] is not None for r in got["rivals"])
+    for b, (lo, hi) in got["t30_span_s"].items():
+        assert lo * 0.99 <= rec["t30"][b] <= hi * 1.01, (b, got["t30_span_s"], rec["t30"])
 
 
 def test_too_few_bands_for_a_t30_still_give_the_early_decay_a_level_calibration_needs():
@@ -225,7 +229,7 @@ def test_too_few_bands_for_a_t30_still_give_the_early_decay_a_level_calibration_
     ne, n_after = decay._frames()
     meas = {"envelope": env, "groups": {b: np.stack([env[b]] * decay.GROUPS) for b in decay.BANDS_HZ},
             "shifts": np.zeros(2 * n_after + 1), "positions_xy": places, "pairs": 32, "steps": 60}
-    got = decay.fit_materials(meas, cfg, mics, {"wood": sounds})
+    got = decay.fit_materials(meas, cfg, mics, {"wood": sounds}, ["sneaker"])
     assert got["materials"] is None and "in 2 octave band(s)" in got["why"]
     match = envelope(got["early_match"])
     shifts = meas["shifts"]
@@ -246,7 +250,7 @@ def test_steps_buried_in_noise_leave_the_reverberation_unfitted_and_say_why():
     env = {b: 1.0 + 3.0 * np.exp(-t * 10.0) for b in decay.BANDS_HZ}
     meas = {"envelope": env, "shifts": np.zeros(2 * n_after + 1), "positions_xy": np.array([[1.0, 1.0]] * 8),
             "pairs": 32, "steps": 60}
-    got = decay.fit_materials(meas, load_scene("pedaware-lab").draw(fixed("test")), np.zeros((4, 3)), {})
+    got = decay.fit_materials(meas, load_scene("pedaware-lab").draw(fixed("test")), np.zeros((4, 3)), {}, ["sneaker"])
     assert got["materials"] is None
     assert "0 octave band(s), at least 3 needed" in got["why"]
     assert all(5.5 < r < 6.5 for r in got["range_db"].values())

@@ -31,7 +31,11 @@ footsteps is not T30 itself (the engine's rooms differ by up to 6× between thei
   groups, :func:`misfit_gap`); a rival less than 2 of them worse whose T30 differs by more than
   :data:`T30_AGREE` makes the fit state the rivals and the T30 range they span. Steps on the floor see the
   floor's and the ceiling's absorption nearly as their product, and a hard-floored room's late flutter, which
-  sets its T30, lies under the noise.
+  sets its T30, lies under the noise. The model's contacts are a crowd's (:data:`MODEL_STEPS` individuals'
+  shoes), the recording's one person's, whose shoes can favour another room by far more than the steps'
+  scatter: so the :data:`SHOE_ROOMS` best rooms that ring otherwise are heard again with each of
+  :data:`SHOE_POOLS` single individuals' shoes (:func:`individual_pools`), chosen and rival alike, and one
+  less than 2 standard errors worse with some individual's is a rival too.
 * **Said so** when the recording does not tell: fewer than :data:`MIN_BANDS` octaves whose steps stand
   :data:`MIN_RANGE_DB` over the floor (a noisy recording), a best match off by more than
   :data:`MAX_MISFIT_DB2`, or a room with every absorption × 0.7 or × 1.4 matching nearly as well
@@ -94,6 +98,10 @@ MIN_SENSITIVITY = 0.2
 #: Gauss-Newton steps that take the mix's relative least squares to least squares in dB (a relative fit
 #: would rather undershoot a stretch it cannot follow than overshoot it).
 REFINE = 3
+#: Single individuals whose shoes a room that rings otherwise is heard with (:func:`fit_materials`), and at
+#: most this many such rooms, the best first.
+SHOE_POOLS = 4
+SHOE_ROOMS = 4
 #: Engines built and heard side by side (the machines this runs on have two cores or more).
 THREADS = 2
 #: The forefoot's delay after the heel, searched in frames.
@@ -205,6 +213,24 @@ def step_sounds(footwear: str, floor: str, fs: int, n: int = MODEL_STEPS) -> lis
     for _ in range(n):
         shoes = individual_preset(base, int(rng.integers(2**31)))
         out.append((synth_contact(shoes, "heel", 60.0, fs, rng), synth_contact(shoes, "toe", 60.0, fs, rng)))
+    return out
+
+
+def individual_pools(footwear, floor: str, fs: int, pools: int = SHOE_POOLS,
+                     n: int = MODEL_STEPS) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """``pools`` lists of ``n`` dry (heel, forefoot) pairs, each list one individual's shoes (the footwear in
+    turn, on the floor): the steps as one walker, not a crowd, makes them (:func:`step_sounds`). The same
+    individuals on every floor."""
+    from avsim.rng import fixed
+    from avsim.sensors.acoustics.footsteps import individual_preset, load_preset, synth_contact
+
+    rng = fixed("fit.decay.individuals")
+    wear = list(footwear)
+    out = []
+    for p in range(pools):
+        shoes = individual_preset(load_preset(wear[p % len(wear)], floor), int(rng.integers(2**31)))
+        out.append([(synth_contact(shoes, "heel", 60.0, fs, rng), synth_contact(shoes, "toe", 60.0, fs, rng))
+                    for _ in range(n)])
     return out
 
 
@@ -409,16 +435,18 @@ def _kernels(sounds: list[tuple[np.ndarray, np.ndarray]], bands: dict, n: int, f
 
 
 def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tuple[np.ndarray, np.ndarray]]],
-                  prefer: str | None = None) -> dict:
+                  footwear, prefer: str | None = None) -> dict:
     """{"materials": (wall, floor, ceiling), "floor_surface": the ``sounds`` key whose steps ring so, "bands_hz":
     the bands matched, "range_db": each band's :func:`decay_range_db`, "score_db2": the exact model's misfit per
     band matched, "by_floor": each key's best exact misfit (mean over the bands), "t30_s" and "broadband_t30_s":
     the engine's T30 with them, "runners_up": the next (materials, key, fast misfit), "rivals": those the steps
-    do not rule out (:func:`misfit_gap`) with their T30, "t30_span_s" the T30 range of the chosen and its
+    do not rule out (:func:`misfit_gap`) with their T30 ("individual": the :func:`individual_pools` pool whose
+    shoes make it fit, or None: the crowd's), "t30_span_s" the T30 range of the chosen and its
     rivals, "t30_uncertain" whether a rival's T30 is off by more than :data:`T30_AGREE`, "builds",
     "sensitivity"}: the materials (those ``room`` config allows) and the steps' sounds ({floor surface: dry
     (heel, forefoot) pairs}) whose engine's step envelope in ``cfg``'s room matches the pooled measurement
-    ``meas`` (:func:`pooled`) in the bands whose decay stands at least :data:`MIN_RANGE_DB` above the floor.
+    ``meas`` (:func:`pooled`) in the bands whose decay stands at least :data:`MIN_RANGE_DB` above the floor;
+    ``footwear``: the walkers' (the single individuals' shoes are of it).
     {"materials": None, "why", "range_db"} when fewer than :data:`MIN_BANDS` do, or the best match misfits by
     more than :data:`MAX_MISFIT_DB2`; with "early_match" (the best match's materials) too where some band stands high enough or that room with every absorption x 0.7 or x 1.4 matches nearly as well
     (its early decay is the recording's; its T30 does not follow)."""
@@ -557,8 +585,27 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
                        f"+{MIN_SENSITIVITY:.0%}): the steps' own sound, not the room, shapes their decay"}
     gaps = {k: misfit_gap(tried[k]["model"], tried[chosen]["model"], meas, use, shifts) for k in tried if k != chosen}
     rivals = [k for k, (g, se) in gaps.items() if g < 2 * se]  # the steps do not rule these out
+    rts = {room: eng_rt60(built[room][0]) for room in dict.fromkeys(k[0] for k in tried)}
+    # The model's contacts are a crowd's, the recording's one person's, whose shoes can favour a room by more
+    # than the steps' scatter: a room that rings otherwise is not ruled out either where, both heard with one
+    # individual's shoes, it is less than 2 standard errors worse than the chosen.
+    # (On another floor surface: the same individual's shoes there.)
+    others = sorted((k for k in gaps if k not in rivals and t30_disagreement(rts[k[0]], rts[chosen[0]], use) > T30_AGREE),
+                    key=summed)[:SHOE_ROOMS]
+    pools = {fl: individual_pools(footwear, fl, base.fs) for fl in dict.fromkeys(k[1] for k in [chosen, *others])}
+    by_shoes: dict = {}
+    for p in range(SHOE_POOLS if others else 0):
+        heard = side_by_side(lambda k, p=p: rir_envelope(built[k[0]][1], base.fs, pools[k[1]][p]), [chosen, *others])
+        for k, model in zip(others, heard[1:]):
+            g, se = misfit_gap(model, heard[0], meas, use, shifts)
+            if g < 2 * se:
+                by_shoes[k] = p
+                gaps[k] = (g, se)
+        others = [k for k in others if k not in by_shoes]
+        if not others:
+            break
+    rivals += list(by_shoes)
     kept = list(dict.fromkeys(k[0] for k in [chosen, *rivals]))
-    rts = {room: eng_rt60(built[room][0]) for room in kept}  # the ruled-out rooms' T30 is never read
     t30 = {room: dict(zip(rts[room]["bands_hz"], rts[room]["t30_s"])) for room in kept}
     room = chosen[0]
     return {"materials": room, "floor_surface": chosen[1], "bands_hz": use, "range_db": ranges,
@@ -571,6 +618,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
             "runners_up": [(k[0], k[1], round(total[k], 3)) for k in ranked[:4] if k != chosen][:3],
             "builds": len(built) + 2,
             "rivals": [{"materials": k[0], "floor_surface": k[1], "misfit_gap_db2": [round(v, 3) for v in gaps[k]],
+                        "individual": by_shoes.get(k),
                         "t30_s": {b: round(float(t30[k[0]][b]), 3) for b in use},
                         "broadband_t30_s": round(float(rts[k[0]]["broadband_t30_s"]), 3)} for k in rivals],
             "t30_span_s": {b: [round(min(float(t30[k][b]) for k in kept), 3), round(max(float(t30[k][b]) for k in kept), 3)]

@@ -469,7 +469,7 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
     wear = list(cfg.walkers.footwear)
     sounds = {fl: [pair for fw in wear for pair in step_sounds(fw, fl, int(cfg.mics.fs_hz), max(1, MODEL_STEPS // len(wear)))]
               for fl in FLOORS}
-    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float), sounds, prefer=cfg.room.floor_surface)
+    got = fit_materials(meas, cfg, np.asarray(parts[0]["mics_m"], float), sounds, wear, prefer=cfg.room.floor_surface)
     if got["materials"] is None:
         fit.missing.append(f"room materials (the reverberation): {got['why']} (" + ", ".join(
             f"{b:g} Hz {r:.0f} dB" for b, r in got["range_db"].items()) + "); the base's stand, or pass --t30")
@@ -495,7 +495,8 @@ def _combine_decay(fit: Fitted, sessions: list[dict]) -> None:
     if got["t30_uncertain"]:
         why += ("; T30 UNCERTAIN: the steps do not rule out " + "; ".join(
             f"{' / '.join(r['materials'])} (misfit {r['misfit_gap_db2'][0]:+.2f} ± {r['misfit_gap_db2'][1]:.2f} dB² "
-            f"over {GROUPS} groups of the steps)" for r in got["rivals"])
+            f"over {GROUPS} groups of the steps" + ("" if r["individual"] is None else ", both heard with one individual's "
+                                                    "shoes, not the model's crowd") + ")" for r in got["rivals"])
             + f", which ring {span}: pass --t30 where the room's T30 was measured")
     kept = list(dict.fromkeys([got["materials"], *(tuple(r["materials"]) for r in got["rivals"])]))
     texts = (why, "with the walls' and the ceiling's (room.wall_material)",
