@@ -98,8 +98,12 @@ def cluster_points(xy: np.ndarray, radius_m: float = 0.2, min_points: int = 8) -
     # link the occupied cells of a fine grid (a person's ~1000 returns fill ~100 cells of 5 cm): the
     # same components to within one cell size, without the millions of point pairs
     cell = radius_m / 4
-    keys, inverse = np.unique(np.floor(xy / cell).astype(np.int64), axis=0, return_inverse=True)
+    ij = np.floor(xy / cell).astype(np.int64)
+    lo = ij.min(axis=0)
+    dims = tuple(int(v) for v in ij.max(axis=0) - lo + 1)  # one integer per cell, in the cells' row order:
+    code, inverse = np.unique(np.ravel_multi_index((ij - lo).T, dims), return_inverse=True)  # 20x np.unique(axis=0)
     inverse = inverse.reshape(-1)
+    keys = np.stack(np.unravel_index(code, dims), axis=1) + lo
     centres = (keys + 0.5) * cell
     m = len(keys)
     pairs = cKDTree(centres).query_pairs(radius_m, output_type="ndarray")
