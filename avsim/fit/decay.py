@@ -205,15 +205,11 @@ def step_sounds(footwear: str, floor: str, fs: int, n: int = MODEL_STEPS) -> lis
     """``n`` dry (heel strike, forefoot contact) pairs of the footwear on the floor, each another individual's
     shoes (the simulator's timbre spread): the model's sources; their level does not matter."""
     from avsim.rng import fixed
-    from avsim.sensors.acoustics.footsteps import individual_preset, load_preset, synth_contact
+    from avsim.sensors.acoustics.footsteps import individual_preset, load_preset
 
     rng = fixed("fit.decay.steps")
     base = load_preset(footwear, floor)
-    out = []
-    for _ in range(n):
-        shoes = individual_preset(base, int(rng.integers(2**31)))
-        out.append((synth_contact(shoes, "heel", 60.0, fs, rng), synth_contact(shoes, "toe", 60.0, fs, rng)))
-    return out
+    return [_contact_pair(individual_preset(base, int(rng.integers(2**31))), fs, rng) for _ in range(n)]
 
 
 def individual_pools(footwear, floor: str, fs: int, pools: int = SHOE_POOLS,
@@ -222,16 +218,22 @@ def individual_pools(footwear, floor: str, fs: int, pools: int = SHOE_POOLS,
     turn, on the floor): the steps as one walker, not a crowd, makes them (:func:`step_sounds`). The same
     individuals on every floor."""
     from avsim.rng import fixed
-    from avsim.sensors.acoustics.footsteps import individual_preset, load_preset, synth_contact
+    from avsim.sensors.acoustics.footsteps import individual_preset, load_preset
 
     rng = fixed("fit.decay.individuals")
     wear = list(footwear)
     out = []
     for p in range(pools):
         shoes = individual_preset(load_preset(wear[p % len(wear)], floor), int(rng.integers(2**31)))
-        out.append([(synth_contact(shoes, "heel", 60.0, fs, rng), synth_contact(shoes, "toe", 60.0, fs, rng))
-                    for _ in range(n)])
+        out.append([_contact_pair(shoes, fs, rng) for _ in range(n)])
     return out
+
+
+def _contact_pair(shoes, fs: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """One dry (heel strike, forefoot contact) of ``shoes`` (a footstep preset); the level does not matter."""
+    from avsim.sensors.acoustics.footsteps import synth_contact
+
+    return synth_contact(shoes, "heel", 60.0, fs, rng), synth_contact(shoes, "toe", 60.0, fs, rng)
 
 
 def place_rirs(eng, positions_xy: np.ndarray, mics_m: np.ndarray) -> list[np.ndarray]:
@@ -588,8 +590,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     rts = {room: eng_rt60(built[room][0]) for room in dict.fromkeys(k[0] for k in tried)}
     # The model's contacts are a crowd's, the recording's one person's, whose shoes can favour a room by more
     # than the steps' scatter: a room that rings otherwise is not ruled out either where, both heard with one
-    # individual's shoes, it is less than 2 standard errors worse than the chosen.
-    # (On another floor surface: the same individual's shoes there.)
+    # individual's shoes (on a room's own floor surface), it is less than 2 standard errors worse than the chosen.
     others = sorted((k for k in gaps if k not in rivals and t30_disagreement(rts[k[0]], rts[chosen[0]], use) > T30_AGREE),
                     key=summed)[:SHOE_ROOMS]
     pools = {fl: individual_pools(footwear, fl, base.fs) for fl in dict.fromkeys(k[1] for k in [chosen, *others])}
