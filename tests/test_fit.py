@@ -215,11 +215,12 @@ def test_pause_probability_is_the_pause_rate_over_a_walker_who_pauses_at_every_g
 @pytest.fixture(scope="module")
 def hidden_room(tmp_path_factory):
     """A lab turned and moved (LIDAR yaw 4°, room 0.3 m off the rig, 60 Hz mains, a noisy mic 2, the camera
-    tilted down 4° with a 80° barrel lens, exposed 15 ms on a sensor of twice the lab's full well, blue walls and a darker floor; a noise spectrum 4 dB/octave steeper than the
+    tilted down 4° with a 80° barrel lens, exposed 15 ms on a sensor of twice the lab's full well, flat blue walls and a darker floor; a noise spectrum 4 dB/octave steeper than the
     lab's), 30 s, exported without the simulator's meta topic and ingested."""
     d = tmp_path_factory.mktemp("fit")
     sets = ["camera.width_px=160", "camera.height_px=90", "camera.pitch_deg=-4", "camera.hfov_deg=80",
             "camera.normal_exposure_ms=15", "camera.full_well_e=12000", "camera.wall_hue_deg=200", "camera.wall_saturation=0.3",
+            "camera.wall_texture=flat",
             "camera.floor_value=0.35", "audio.diffuse_slope_db_per_oct=-8", "audio.machine_slope_db_per_oct=-9",
             "camera.k1=-0.05", "lidar.yaw_deg=4.0", "room.center_x_m=0.3",
             "audio.mains_hz=60", "mics.fault_kind=noisy", "mics.fault_mic=2", "lidar.columns=512"]
@@ -280,6 +281,8 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     cam = scene["camera"]
     assert cam["pitch_deg"] == pytest.approx(-4.0, abs=0.01) and cam["hfov_deg"] == pytest.approx(80.0, abs=0.01)
     assert cam["k1"] == pytest.approx(-0.05) and cam["k2"] == cam["p1"] == 0.0
+    # flat walls over the lab's checker floor: told apart by their detail against the twin's, flat and textured
+    assert cam["wall_texture"] == "flat" and cam["floor_texture"] == "checker"
     # the sensor's full well from the frames' still pixels' noise, through the twin's JPEG (-3.5 … +2.7 % on four sensors)
     assert cam["full_well_e"] == pytest.approx(12000, rel=0.15)
     # the surfaces' colours through the renderer: the walls' hue and saturation, the floor's brightness

@@ -86,8 +86,16 @@ def render_size(fit: Fitted, width: int) -> dict:
 
 def combine_look(fit: Fitted, sessions: list[dict]) -> None:
     """The floor's, walls' and ceiling's colour (``camera.floor_*``, ``wall_*``, ``ceiling_value``) at which
-    the twin's lit frames show the recording's (:mod:`avsim.fit.look`): two renders of the twin so far."""
-    from .look import SIZE_PX, SURFACES, albedo_rgb, look_values, surface_colours, surface_labels
+    the twin's lit frames show the recording's (:mod:`avsim.fit.look`): two renders of the twin so far, and
+    between them one of flat surfaces for the textures (:func:`_textures`)."""
+    from .look import (
+        SIZE_PX,
+        SURFACES,
+        albedo_rgb,
+        look_values,
+        surface_colours,
+        surface_labels,
+    )
     from .people import EXPOSURE_WIDTH_PX, twin_frames
 
     imgs = [s["camera"]["median_image"] for s in sessions if s.get("camera", {}).get("median_image") is not None]
@@ -103,14 +111,18 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
     albedo = albedo_rgb(cfg.camera)
     size = render_size(fit, EXPOSURE_WIDTH_PX)
     got: dict = {}
-    for _ in range(2):
-        img = twin_frames(twin_so_far(fit, look_values(albedo)), {"camera.lighting": "normal", **size})["median_image"]
+    textures: dict = {}
+    for attempt in range(2):
+        img = twin_frames(twin_so_far(fit, {**look_values(albedo), **textures}),
+                          {"camera.lighting": "normal", **size})["median_image"]
         if img is None:
             break
         got = surface_colours(img, labels)
         for k in SURFACES:
             if rec[k] is not None and got[k] is not None:
                 albedo[k] = albedo[k] * np.asarray(rec[k]) / np.maximum(np.asarray(got[k]), 1.0)
+        if attempt == 0:  # the base's textures rendered: against flat surfaces, the nearer detail stands
+            textures = _textures(fit, imgs, labels, img, look_values(albedo), size)
     # an image holds albedo x exposure only: the base's mean surface brightness stays, the exposure
     # (fitted after this) carries the overall level
     fitted = [k for k in SURFACES if rec[k] is not None and got.get(k) is not None]
@@ -129,7 +141,43 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
             fit.put("camera", key.split(".")[1], v, f"the {whose} median colour in {len(imgs)} lit session(s) "
                     f"RGB {rgb(rec[surface])}; the twin's, one render before this value, {rgb(got.get(surface))}; "
                     f"the surfaces' albedo then x {scale:.3f} to the base's mean brightness, the exposure carrying "
-                    "the level (the textures stay the base's)")
+                    "the level")
     missing = [k for k in SURFACES if rec[k] is None]
     if missing:
         fit.missing.append(f"camera look: the {', '.join(missing)} not in the camera's view; the base's colour stands")
+
+
+def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray, look: dict, size: dict) -> dict:
+    """``camera.floor_texture`` and ``wall_texture``: the base's or flat, whichever twin's detail
+    (:func:`avsim.fit.look.surface_detail`, in log ratio) is nearer the recording's, over the pixels where a
+    render of flat surfaces shows the bare surface; ``textured``: the twin's median image with the base's
+    textures. Returns the values for the later renders."""
+    from .look import FLAT_DETAIL, plain, surface_detail
+    from .people import twin_frames
+
+    base = base_config().camera
+    flat = {"camera.floor_texture": "flat", "camera.wall_texture": "flat"}
+    img = twin_frames(twin_so_far(fit, {**look, **flat}), {"camera.lighting": "normal", **size})["median_image"]
+    if img is None:
+        return {}
+    keep = plain(img, labels)
+    flat_detail, base_detail = surface_detail(img, labels, keep), surface_detail(textured, labels, keep)
+    per = [surface_detail(np.asarray(im, np.float32), labels, keep) for im in imgs]
+    out = {}
+    for surface, field in (("floor", "floor_texture"), ("walls", "wall_texture")):
+        rec = [p[surface] for p in per if p[surface] is not None]
+        if not rec or base_detail[surface] is None or flat_detail[surface] is None:
+            continue
+        r = float(np.median(rec))
+
+        def off(d: float) -> float:
+            return abs(math.log((r + FLAT_DETAIL) / (d + FLAT_DETAIL)))
+
+        pick = "flat" if off(flat_detail[surface]) < off(base_detail[surface]) else getattr(base, field)
+        out[f"camera.{field}"] = pick
+        whose = "floor's" if surface == "floor" else "walls'"
+        fit.put("camera", field, pick, f"the {whose} detail in {len(rec)} lit session(s) {r:.4f} (the median "
+                f"image less its blur, over its level, where the flat twin shows the bare surface); the twin's "
+                f"{flat_detail[surface]:.4f} flat and {base_detail[surface]:.4f} with the base's "
+                f"{getattr(base, field)} (the texture's kind, tile and contrast are the base's)")
+    return out

@@ -7,8 +7,16 @@ box, so the nearest of its six planes), away from the surfaces' edges and corner
 median of its pixels. The renderer's pixel is the surface's albedo times the light that reaches it, so the
 twin's albedo per colour channel is scaled by the recording's colour over the twin's own in a short render
 (:func:`avsim.fit.people.twin_frames`), twice, and written back as hue, saturation and value.
-The textures (panels, checker, grid), the lamps' colour and the door keep the base preset's look; the
-per-channel scale also takes in the lamps' colour, as the room's surfaces show it.
+The per-channel scale also takes in the lamps' colour, as the room's surfaces show it.
+
+Whether the floor and the walls are textured or flat: a surface's detail (:func:`surface_detail`, the
+median image less its blur, relative to its level) in the recording against the twin's with the base's
+textures and with flat surfaces, over the pixels where the flat twin shows the bare surface
+(:func:`plain`: no door, furniture, walker or edge); the nearer stands. It matters beyond the look: the frames' JPEG keeps more
+of the sensor's noise on a textured surface than on a flat one, so the sensor-noise fit
+(:mod:`avsim.fit.sensor`) reads a recording of flat walls through lab panels as a larger full well (the
+held-out hall: 22 % low in DN per electron; 7 % with the hall's own textures). The texture's kind (checker,
+grid, noise, gradient), its tile and its contrast, the lamps' colour and the door keep the base preset's look.
 """
 
 from __future__ import annotations
@@ -24,6 +32,13 @@ EDGE_CLEAR_M = 0.25
 SURFACES = ("floor", "walls", "ceiling")
 #: Too few pixels of a surface in view to read its colour.
 MIN_PIXELS = 40
+#: The blur (px at :data:`SIZE_PX`) whose residual is a surface's detail, and the detail of a surface that
+#: shows none (a flat wall's, from the frames' noise and the median's rounding).
+DETAIL_BLUR_PX = 2.0
+FLAT_DETAIL = 0.005
+#: A flat render's pixel is plain within this many noise sigmas of its surface's detail, this far from the rest.
+PLAIN_SIGMA = 3.0
+PLAIN_GROW_PX = 2
 
 
 def median_image(session, frames: int = FRAMES) -> np.ndarray | None:
@@ -78,6 +93,41 @@ def surface_colours(image: np.ndarray, labels: np.ndarray) -> dict[str, list[flo
     for k, name in enumerate(SURFACES):
         px = image[labels == k]
         out[name] = np.median(px, axis=0).tolist() if len(px) >= MIN_PIXELS else None
+    return out
+
+
+def detail(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the grey image less its :data:`DETAIL_BLUR_PX` Gaussian blur, the grey image) of an (H, W, 3) image."""
+    from scipy.ndimage import gaussian_filter
+
+    grey = np.asarray(image, np.float32).mean(axis=2)
+    return grey - gaussian_filter(grey, DETAIL_BLUR_PX), grey
+
+
+def plain(image: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of ``image`` (a render of flat surfaces) whose detail stays within
+    :data:`PLAIN_SIGMA` of its surface's noise (robust: 1.4826 median absolute detail), away by
+    :data:`PLAIN_GROW_PX` from the rest: where a surface shows nothing but itself (no door, furniture, walker
+    or edge)."""
+    from scipy.ndimage import maximum_filter
+
+    d, _ = detail(image)
+    busy = np.zeros(labels.shape, bool)
+    for k in range(len(SURFACES)):
+        px = labels == k
+        if px.any():
+            busy |= px & (np.abs(d) > PLAIN_SIGMA * 1.4826 * float(np.median(np.abs(d[px]))))
+    return ~maximum_filter(busy, size=2 * PLAIN_GROW_PX + 1)
+
+
+def surface_detail(image: np.ndarray, labels: np.ndarray, keep: np.ndarray) -> dict[str, float | None]:
+    """{surface: the standard deviation of :func:`detail` over the surface's pixels in ``keep`` (:func:`plain`),
+    relative to their mean level; None with fewer than :data:`MIN_PIXELS`}: how much texture a surface shows."""
+    d, grey = detail(image)
+    out: dict[str, float | None] = {}
+    for k, name in enumerate(SURFACES):
+        px = (labels == k) & keep
+        out[name] = float(d[px].std() / max(float(grey[px].mean()), 1.0)) if px.sum() >= MIN_PIXELS else None
     return out
 
 

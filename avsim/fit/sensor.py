@@ -132,8 +132,9 @@ def session_noise(session, pairs: int = PAIRS) -> dict | None:
 
 
 #: Renders of the twin per lighting in the noise's secant search, each this long (at the recording's size
-#: and rate: PAIRS pairs need PAIRS + 1 frames at least).
-RENDERS = 3
+#: and rate: PAIRS pairs need PAIRS + 1 frames at least). Flat walls in small JPEG frames keep so little of
+#: the noise that its power follows the full well slowly: 3 renders left a 160 x 90 test room's 14 % off, 4 10 %.
+RENDERS = 4
 RENDER_SECONDS = 2.0  # the simulator's shortest session
 #: The twin's noise power within this of the recording's ends the search.
 POWER_TOLERANCE = 0.03
