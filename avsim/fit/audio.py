@@ -98,10 +98,11 @@ def mains(x: np.ndarray, fs: int) -> dict:
     from scipy.signal import resample_poly, welch
 
     q = max(1, int(fs // MAINS_RATE_HZ))
+    rate = fs / q
     if q > 1:
-        x, fs = resample_poly(x, 1, q, axis=0), fs / q
-    n = min(len(x), int(MAINS_SEGMENT_S * fs))
-    f, p = welch(x, fs=fs, nperseg=n, axis=0, average="median" if len(x) >= 2 * n else "mean")
+        x = resample_poly(x, 1, q, axis=0)
+    n = min(len(x), int(MAINS_SEGMENT_S * rate))
+    f, p = welch(x, fs=rate, nperseg=n, axis=0, average="median" if len(x) >= 2 * n else "mean")
     p = p.mean(axis=1)
     score = {}
     for base in (50, 60):

@@ -150,8 +150,9 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
 def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray, look: dict, size: dict) -> dict:
     """``camera.floor_texture`` and ``wall_texture``: the base's or flat, whichever twin's detail
     (:func:`avsim.fit.look.surface_detail`, in log ratio) is nearer the recording's, over the pixels where a
-    render of flat surfaces shows the bare surface; ``textured``: the twin's median image with the base's
-    textures. Returns the values for the later renders."""
+    render of flat surfaces shows the bare surface (not fitted where the recording shows more than twice
+    either's); ``textured``: the twin's median image with the base's textures. Returns the values for the
+    later renders."""
     from .look import FLAT_DETAIL, plain, surface_detail
     from .people import twin_frames
 
@@ -165,19 +166,24 @@ def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray,
     per = [surface_detail(np.asarray(im, np.float32), labels, keep) for im in imgs]
     out = {}
     for surface, field in (("floor", "floor_texture"), ("walls", "wall_texture")):
-        rec = [p[surface] for p in per if p[surface] is not None]
-        if not rec or base_detail[surface] is None or flat_detail[surface] is None:
+        rec = [v for p in per if (v := p[surface]) is not None]
+        f_d, b_d = flat_detail[surface], base_detail[surface]
+        if not rec or f_d is None or b_d is None:
             continue
         r = float(np.median(rec))
 
         def off(d: float) -> float:
             return abs(math.log((r + FLAT_DETAIL) / (d + FLAT_DETAIL)))
 
-        pick = "flat" if off(flat_detail[surface]) < off(base_detail[surface]) else getattr(base, field)
-        out[f"camera.{field}"] = pick
         whose = "floor's" if surface == "floor" else "walls'"
-        fit.put("camera", field, pick, f"the {whose} detail in {len(rec)} lit session(s) {r:.4f} (the median "
-                f"image less its blur, over its level, where the flat twin shows the bare surface); the twin's "
-                f"{flat_detail[surface]:.4f} flat and {base_detail[surface]:.4f} with the base's "
-                f"{getattr(base, field)} (the texture's kind, tile and contrast are the base's)")
+        why = (f"the {whose} detail in {len(rec)} lit session(s) {r:.4f} (the median image less its blur, over its "
+               f"level, where the flat twin shows the bare surface); the twin's {f_d:.4f} flat and {b_d:.4f} with the "
+               f"base's {getattr(base, field)}")
+        if r > 2 * max(f_d, b_d):
+            fit.missing.append(f"camera.{field}: {why}: the recording shows more there than either twin (objects or "
+                               "light the twin lacks); the base's stands")
+            continue
+        pick = "flat" if off(f_d) < off(b_d) else getattr(base, field)
+        out[f"camera.{field}"] = pick
+        fit.put("camera", field, pick, why + " (the texture's kind, tile and contrast are the base's)")
     return out

@@ -44,16 +44,16 @@ footsteps is not T30 itself (the engine's rooms differ by up to 6× between thei
 
 Measured on the held-out hall (heels 10–20 dB above the noise): from 8 minutes of one walker, wood walls, a
 hard floor and an absorbing ceiling (the hall's own: wood, audience floor, fissured tiles), T30 within 0.5 %
-of the hall's at 250 Hz–4 kHz (measured before the floors were searched); from its recovery bag's single minute, within 3.2 % (broadband 4.6 %). Over the recovery bench's 11
-one-minute rooms (bench/results/fit_recovery_2026-12-25d.md): 25 of 36 T30 rows within tolerance where fitted;
-of the 11 missed, 7 are in rooms the fit said uncertain (the turned lab 41, stress-occluded 51) and 4 in
-stress-mic-fault 31, fitted with a plasterboard ceiling that rings 1.3-1.4x long at 250 Hz-1 kHz and not said uncertain (the search
-before the floors were searched left that room undetermined). Five rooms are said undetermined. On six-minute
-recordings of one walker in the lab (bench/results/fit_decay_lab_2026-12-25.md) the floor under the steps is
-found in 5 of 6 whichever floor is preferred, and T30 is within 15 % in 2 of 6 (before: 1 with the true floor's
-steps, 0 with a wrong floor's); in that room the walls take the early decay and the floor–ceiling flutter
-under the noise carries T30, and the walker's own shoes (the simulator's individual timbre), which the model
-does not know, shape the envelope as much as a change of ceiling.
+of the hall's at 250 Hz–4 kHz (measured before the floors were searched); from its recovery bag's single
+minute, within 3.2 % (broadband 4.6 %). Over the recovery bench's 11 one-minute rooms
+(bench/results/fit_recovery_2026-12-25e.md): 25 of 36 T30 rows within tolerance where fitted, and all 11 missed
+in rooms the fit said uncertain (the lab's own materials with one walker: the turned lab 41, stress-mic-fault
+31, stress-occluded 51); before the single-shoes test, 31's four were not. Five rooms are said undetermined. On
+six-minute recordings of one walker in the lab (bench/results/fit_decay_lab_2026-12-25b.md) the floor under the
+steps is found in 5 of 6 whichever floor is preferred, T30 is within 15 % in 2 of 6, and 11 of the 12 fits say
+uncertain (the exact ones too); one is off by more than 15 % without saying so (3 before the single-shoes test).
+In that room the walls take the early decay and the floor–ceiling flutter under the noise carries T30, and the
+walker's own shoes, which the model does not know, shape the envelope as much as a change of ceiling.
 """
 
 from __future__ import annotations
