@@ -46,7 +46,7 @@ Measured on the held-out hall (heels 10–20 dB above the noise): from 8 minutes
 hard floor and an absorbing ceiling (the hall's own: wood, audience floor, fissured tiles), T30 within 0.5 %
 of the hall's at 250 Hz–4 kHz (measured before the floors were searched); from its recovery bag's single
 minute, within 3.2 % (broadband 4.6 %). Over the recovery bench's 11 one-minute rooms
-(bench/results/fit_recovery_2026-12-25e.md): 25 of 36 T30 rows within tolerance where fitted, and all 11 missed
+(bench/results/fit_recovery_2026-12-25f.md): 25 of 36 T30 rows within tolerance where fitted, and all 11 missed
 in rooms the fit said uncertain (the lab's own materials with one walker: the turned lab 41, stress-mic-fault
 31, stress-occluded 51); before the single-shoes test, 31's four were not. Five rooms are said undetermined. On
 six-minute recordings of one walker in the lab (bench/results/fit_decay_lab_2026-12-25b.md) the floor under the
