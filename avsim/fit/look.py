@@ -11,12 +11,12 @@ The per-channel scale also takes in the lamps' colour, as the room's surfaces sh
 
 Whether the floor and the walls are textured or flat: a surface's detail (:func:`surface_detail`, the
 median image less its blur, relative to its level) in the recording against the twin's with the base's
-textures and with flat surfaces, over the pixels where the flat twin shows the bare surface
-(:func:`plain`: no door, furniture, walker or edge); the nearer stands. It matters beyond the look: the frames' JPEG keeps more
-of the sensor's noise on a textured surface than on a flat one, so the sensor-noise fit
+textures and with flat surfaces, over the pixels where the flat twin shows the bare surface (:func:`plain`:
+no door, furniture, walker or edge); the nearer stands. It matters beyond the look: the frames' JPEG keeps
+more of the sensor's noise on a textured surface than on a flat one, so the sensor-noise fit
 (:mod:`avsim.fit.sensor`) reads a recording of flat walls through lab panels as a larger full well (the
-held-out hall: 22 % low in DN per electron with the lab's textures, 7 % with the hall's own, 10 % with the fitted
-flat ones). On the recovery bench (bench/results/fit_recovery_2026-12-25f.md) the walls come out flat or
+held-out hall: 22 % low in DN per electron with the lab's textures, 7 % with the hall's own, 10 % with the
+fitted flat ones). On the recovery bench (bench/results/fit_recovery_2026-12-25f.md) the walls come out flat or
 textured as they are in 9 of 10 rooms, the floors in 5 of 8 (a thin grid reads as flat at this size), and the
 DN per electron within 15 % in all 10 lit rooms (8 before). The texture's kind (checker, grid, noise,
 gradient), its tile and its contrast, the lamps' colour and the door keep the base preset's look.
