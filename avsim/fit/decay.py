@@ -591,8 +591,8 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
     # The model's contacts are a crowd's, the recording's one person's, whose shoes can favour a room by more
     # than the steps' scatter: a room that rings otherwise is not ruled out either where, both heard with one
     # individual's shoes (on a room's own floor surface), it is less than 2 standard errors worse than the chosen.
-    others = sorted((k for k in gaps if k not in rivals and t30_disagreement(rts[k[0]], rts[chosen[0]], use) > T30_AGREE),
-                    key=summed)[:SHOE_ROOMS]
+    rings_otherwise = [k for k in gaps if t30_disagreement(rts[k[0]], rts[chosen[0]], use) > T30_AGREE]
+    others = sorted((k for k in rings_otherwise if k not in rivals), key=summed)[:SHOE_ROOMS]
     pools = {fl: individual_pools(footwear, fl, base.fs) for fl in dict.fromkeys(k[1] for k in [chosen, *others])}
     by_shoes: dict = {}
     for p in range(SHOE_POOLS if others else 0):
