@@ -111,10 +111,8 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
     albedo = albedo_rgb(cfg.camera)
     size = render_size(fit, EXPOSURE_WIDTH_PX)
     got: dict = {}
-    textures: dict = {}
     for attempt in range(2):
-        img = twin_frames(twin_so_far(fit, {**look_values(albedo), **textures}),
-                          {"camera.lighting": "normal", **size})["median_image"]
+        img = twin_frames(twin_so_far(fit, look_values(albedo)), {"camera.lighting": "normal", **size})["median_image"]
         if img is None:
             break
         got = surface_colours(img, labels)
@@ -122,7 +120,7 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
             if rec[k] is not None and got[k] is not None:
                 albedo[k] = albedo[k] * np.asarray(rec[k]) / np.maximum(np.asarray(got[k]), 1.0)
         if attempt == 0:  # the base's textures rendered: against flat surfaces, the nearer detail stands
-            textures = _textures(fit, imgs, labels, img, look_values(albedo), size)
+            _textures(fit, imgs, labels, img, look_values(albedo), size)
     # an image holds albedo x exposure only: the base's mean surface brightness stays, the exposure
     # (fitted after this) carries the overall level
     fitted = [k for k in SURFACES if rec[k] is not None and got.get(k) is not None]
@@ -147,12 +145,12 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
         fit.missing.append(f"camera look: the {', '.join(missing)} not in the camera's view; the base's colour stands")
 
 
-def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray, look: dict, size: dict) -> dict:
+def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray, look: dict, size: dict) -> None:
     """``camera.floor_texture`` and ``wall_texture``: the base's or flat, whichever twin's detail
     (:func:`avsim.fit.look.surface_detail`, in log ratio) is nearer the recording's, over the pixels where a
     render of flat surfaces shows the bare surface (not fitted where the recording shows more than twice
-    either's); ``textured``: the twin's median image with the base's textures. Returns the values for the
-    later renders."""
+    either's), put in ``fit`` so that the later renders have them; ``textured``: the twin's median image with
+    the base's textures."""
     from .look import FLAT_DETAIL, plain, surface_detail
     from .people import twin_frames
 
@@ -160,11 +158,10 @@ def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray,
     flat = {"camera.floor_texture": "flat", "camera.wall_texture": "flat"}
     img = twin_frames(twin_so_far(fit, {**look, **flat}), {"camera.lighting": "normal", **size})["median_image"]
     if img is None:
-        return {}
+        return
     keep = plain(img, labels)
     flat_detail, base_detail = surface_detail(img, labels, keep), surface_detail(textured, labels, keep)
     per = [surface_detail(np.asarray(im, np.float32), labels, keep) for im in imgs]
-    out = {}
     for surface, field in (("floor", "floor_texture"), ("walls", "wall_texture")):
         rec = [v for p in per if (v := p[surface]) is not None]
         f_d, b_d = flat_detail[surface], base_detail[surface]
@@ -184,6 +181,4 @@ def _textures(fit: Fitted, imgs: list, labels: np.ndarray, textured: np.ndarray,
                                "light the twin lacks); the base's stands")
             continue
         pick = "flat" if off(f_d) < off(b_d) else getattr(base, field)
-        out[f"camera.{field}"] = pick
         fit.put("camera", field, pick, why + " (the texture's kind, tile and contrast are the base's)")
-    return out

@@ -624,7 +624,7 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
                         "broadband_t30_s": round(float(rts[k[0]]["broadband_t30_s"]), 3)} for k in rivals],
             "t30_span_s": {b: [round(min(float(t30[k][b]) for k in kept), 3), round(max(float(t30[k][b]) for k in kept), 3)]
                            for b in use},
-            "t30_uncertain": any(t30_disagreement(rts[k], rts[room], use) > T30_AGREE for k in kept if k != room),
+            "t30_uncertain": any(k in rings_otherwise for k in rivals),
             "sensitivity": {f: round(g, 3) for f, g in growth.items()}}
 
 
