@@ -269,3 +269,14 @@ def test_paths_in_a_crafted_teacher_csv_or_manifest_are_refused_without_opening_
     with pytest.raises(DatasetError, match="path to re-hash: '../outside.png' leaves"):
         teacher.refresh_checksums(copy, ["../outside.png"])
     assert "../outside.png" not in json.loads((copy / "dataset.json").read_text())["files"]
+
+
+def test_labels_from_worker_processes_are_the_labels_of_one(labelled):
+    s = dataset.open(labelled[0])[0]
+    one, masks_one = teacher.label_session(s)
+    two, masks_two = teacher.label_session(s, workers=2)
+    assert list(one) == list(two) and np.sum(one["det"] >= 0) > 0
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+    assert masks_one.keys() == masks_two.keys()
+    assert all(np.array_equal(masks_one[k], masks_two[k]) for k in masks_one)

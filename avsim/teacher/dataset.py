@@ -62,7 +62,7 @@ def refresh_checksums(dataset_dir: str | Path, paths: list[str] | None = None) -
 def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
                   params: TeacherParams = TeacherParams(),
                   progress: Callable[[int, int], None] | None = None,
-                  box_detector: BoxDetector | None = None) -> dict:
+                  box_detector: BoxDetector | None = None, workers: int = 1) -> dict:
     """Write teacher labels into every session of a dataset (generated or ingested).
 
     Per session: ``teacher.csv`` (:data:`TEACHER_COLUMNS`) and ``teacher_masks/NNNNNN.png`` (NNNNNN =
@@ -72,7 +72,8 @@ def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
     replaces the LIDAR teacher's D and S (the boxes stay the LIDAR's).
     ``box_detector(points (N, 4) float32 x, y, z, intensity) -> (boxes (n, 7), scores (n,))`` replaces
     the geometric boxes (e.g. OpenPCDet's PointRCNN trained on the KITTI export of simulated data); D and
-    S then come from its boxes (S refined by the foreground points inside each box).
+    S then come from its boxes (S refined by the foreground points inside each box). ``workers``: processes
+    that read and cluster each session's scans (the same labels whatever the number).
     Returns {session id: {"samples": n, "detections": n}}.
     """
     from .. import dataset as ds
@@ -81,7 +82,7 @@ def label_dataset(dataset_dir: str | Path, detector: Detector | None = None,
     data = ds.open(dataset_dir)
     summary, touched = {}, []
     for n, session in enumerate(data.sessions):
-        cols, masks = label_session(session, detector, params, box_detector=box_detector)
+        cols, masks = label_session(session, detector, params, box_detector=box_detector, workers=workers)
         mdir = session.dir / "teacher_masks"
         mdir.mkdir(exist_ok=True)
         for sid, m in masks.items():

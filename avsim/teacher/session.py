@@ -30,14 +30,47 @@ TEACHER_COLUMNS = ("sample", "det", "scan", "frame", "t_center_s", *BOX_COLUMNS,
 TEACHER_FORMATS = {"t_center_s": "%.4f", "score": "%.4f"}
 
 
-def _session_background(session, params: TeacherParams, max_scans: int = 400) -> np.ndarray:
+def _ranges(session, ids) -> np.ndarray:
+    """(n, beams, columns) ranges of the scans ``ids``."""
+    return np.stack([session.scan(int(j))["range"] for j in ids])
+
+
+def _session_background(session, params: TeacherParams, pool=None, max_scans: int = 400) -> np.ndarray:
     scans = session.scans
     ids = np.asarray(scans.get("scan", []), int)
     if len(ids) == 0:
         raise ConfigError(f"{session.dir}: lidar.csv lists no scans; the teacher needs the LIDAR")
-    pick = spread_over(ids, max_scans)
-    ranges = np.stack([session.scan(int(j))["range"] for j in pick])
+    pick = [int(j) for j in spread_over(ids, max_scans)]
+    if pool is None:
+        ranges = _ranges(session, pick)
+    else:
+        ranges = np.concatenate(list(pool.map(_worker_ranges, _chunks(pick))))
     return background_model(ranges, params.percentile)
+
+
+#: Scans per task of the teacher's worker processes.
+CHUNK_SCANS = 40
+
+
+def _chunks(ids: list[int]) -> list[list[int]]:
+    return [ids[i:i + CHUNK_SCANS] for i in range(0, len(ids), CHUNK_SCANS)]
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(session, params: TeacherParams, floor_z: float) -> None:
+    _WORKER.update(session=session, params=params, floor_z=floor_z)
+
+
+def _worker_ranges(ids: list[int]) -> np.ndarray:
+    return _ranges(_WORKER["session"], ids)
+
+
+def _worker_clusters(task: tuple[list[int], np.ndarray]) -> list[list[Cluster]]:
+    ids, background = task
+    scans = _Scans(_WORKER["session"], _WORKER["params"], _WORKER["floor_z"], background)
+    return [scans.clusters(j) for j in ids]
 
 
 def _provisional_centre(points: np.ndarray, p: TeacherParams) -> np.ndarray:
@@ -86,13 +119,24 @@ class _Scans:
     """A session's scans as the teacher sees them: the clusters of each (computed once), their tracking
     centres and firing times, and each cluster's velocity from the neighbouring scans."""
 
-    def __init__(self, session, p: TeacherParams, floor_z: float):
+    def __init__(self, session, p: TeacherParams, floor_z: float, background: np.ndarray | None = None,
+                 pool=None):
         self.session, self.p, self.floor_z = session, p, floor_z
         self.rate = float(session.meta["lidar"].get("rate_hz", 10.0))
         self.t0 = dict(zip(np.asarray(session.scans.get("scan", []), int),
                            np.asarray(session.scans.get("t_s", []), float)))
-        self.background = _session_background(session, p)
+        self.background = _session_background(session, p, pool) if background is None else background
         self._clusters: dict[int, list[Cluster]] = {}
+
+    def prefetch(self, ids, pool) -> None:
+        """The clusters of the scans ``ids`` (and their neighbours, for the velocities), computed in ``pool``'s
+        worker processes: each scan's clusters depend on that scan and the background alone, so they are the
+        ones :meth:`clusters` gives."""
+        want = {j + d for j in ids for d in (-1, 0, 1)}
+        todo = [j for j in sorted(want) if j in self.t0 and j not in self._clusters]
+        chunks = _chunks(todo)
+        for chunk, found in zip(chunks, pool.map(_worker_clusters, [(c, self.background) for c in chunks])):
+            self._clusters.update(zip(chunk, found))
 
     def clusters(self, j: int) -> list[Cluster]:
         if j not in self._clusters:
@@ -212,8 +256,9 @@ def _boxes_from_detector(scans: _Scans, j: int, box_detector: BoxDetector) -> li
 
 def label_session(session, detector: Detector | None = None, params: TeacherParams = TeacherParams(),
                   progress: Callable[[int, int], None] | None = None,
-                  box_detector: BoxDetector | None = None) -> tuple[dict, dict[int, np.ndarray]]:
-    """Teacher labels of one session (an ``avsim.dataset.Session``); see :func:`label_dataset`.
+                  box_detector: BoxDetector | None = None, workers: int = 1) -> tuple[dict, dict[int, np.ndarray]]:
+    """Teacher labels of one session (an ``avsim.dataset.Session``); see :func:`label_dataset`. ``workers`` > 1
+    reads and clusters the scans in that many processes (the same labels).
 
     Returns (columns of teacher.csv, {sample: (H, W) uint8 mask}); the mask holds det + 1 per pixel of
     each detection's S (or 1 = person, from ``detector``).
@@ -224,11 +269,18 @@ def label_session(session, detector: Detector | None = None, params: TeacherPara
         raise ConfigError(f"{session.dir}: samples.csv (with a scan column) is needed to label a session")
     calib = Calibration.from_meta(session.meta)
     columns = int(session.meta["lidar"].get("columns", 1024))
-    scans = _Scans(session, p, calib.floor_z)
     sample_ids, first = np.unique(np.asarray(S["sample"], int), return_index=True)
     t_c = np.asarray(S["t_center_s"], float)[first]
     scan_of = np.asarray(S["scan"], int)[first]
     frame_of = np.asarray(S.get("frame", np.full(len(S["sample"]), -1)), int)[first]
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(session, p, calib.floor_z)) as pool:
+            scans = _Scans(session, p, calib.floor_z, pool=pool)
+            scans.prefetch([int(j) for j in scan_of if j >= 0], pool)
+    else:
+        scans = _Scans(session, p, calib.floor_z)
 
     # each sample's clusters, their tracking centres and times, and their velocities from the neighbouring
     # scans when the recording has them (a real rig's 10 Hz stream)
