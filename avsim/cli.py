@@ -246,12 +246,27 @@ def _add_rir(sub) -> None:
     r.set_defaults(func=_rir)
 
 
+def _add_workers(parser, what: str) -> None:
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    parser.add_argument("--workers", type=_positive_int, default=cpus, help=f"{what}; default: the CPUs ({cpus})")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+    return n
+
+
 def _label(args: argparse.Namespace) -> int:
     from .teacher import check_copy_target, evaluate_teacher, label_dataset, teacher_copy
 
     if args.copy_to:  # check the target before the (long) labelling
         check_copy_target(Path(args.dir), Path(args.copy_to), args.overwrite)
-    label_dataset(Path(args.dir))
+    label_dataset(Path(args.dir), workers=args.workers)
     print(f"teacher labels written into {args.dir} (teacher.csv, teacher_masks/ per session)")
     if args.copy_to:
         counts = teacher_copy(Path(args.dir), Path(args.copy_to), overwrite=args.overwrite)
@@ -272,6 +287,7 @@ def _add_label(sub) -> None:
     lb.add_argument("--copy-to", default=None, metavar="OUT",
                     help="also write a copy (hard links) whose samples carry the teacher's labels, for avsim train")
     lb.add_argument("--overwrite", action="store_true", help="replace an earlier --copy-to folder")
+    _add_workers(lb, "processes that read and cluster the scans (the same labels whatever the number)")
     lb.set_defaults(func=_label)
 
 
@@ -291,7 +307,7 @@ def _fit(args: argparse.Namespace) -> int:
     t30 = parse_t30(args.t30) if args.t30 is not None else None
     with _bar("fit", "sessions", not args.quiet) as progress:
         fit = fit_dataset(Path(args.dir), full_scale_db_spl=args.full_scale_db_spl,
-                          run_teacher=not args.no_teacher, t30=t30, progress=progress)
+                          run_teacher=not args.no_teacher, t30=t30, progress=progress, workers=args.workers)
     text = scene_toml(fit, args.name or out.stem, str(args.dir), spread=args.spread)
     from .config import load_scene
 
@@ -331,6 +347,7 @@ def _add_fit(sub) -> None:
                          "as long in the fitted room")
     ft.add_argument("--overwrite", action="store_true", help="replace --out")
     ft.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_workers(ft, "processes for the parts of the fit that run apart (the same fit whatever the number)")
     ft.set_defaults(func=_fit)
 
 

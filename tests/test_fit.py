@@ -231,6 +231,9 @@ def hidden_room(tmp_path_factory):
     assert p.returncode == 0, p.stderr
     p = _cli("ingest", str(d / "bag" / "session_000"), str(d / "ing"))
     assert p.returncode == 0, p.stderr
+    p = _cli("fit", str(d / "ing"), "--out", str(d / "twin.toml"), "--report", str(d / "rep"), "--quiet",
+             "--workers", "2")
+    assert p.returncode == 0, p.stderr
     return d
 
 
@@ -244,8 +247,6 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     with AnyReader([d / "bag" / "session_000"]) as r:
         assert "/avsim/session_meta" not in {c.topic for c in r.connections}
     assert "config" not in json.loads((d / "ing" / "session_000" / "meta.json").read_text())
-    p = _cli("fit", str(d / "ing"), "--out", str(d / "twin.toml"), "--report", str(d / "rep"), "--quiet")
-    assert p.returncode == 0, p.stderr
     fit = json.loads((d / "rep" / "fit.json").read_text())
     rows = {r["quantity"]: r for r in compare(fit["per_session"][0], truth(avsim.open(d / "sim").sessions[0]))}
     for q in ("room length (m)", "room width (m)", "room centre x (m)", "room centre y (m)", "LIDAR yaw (deg)",
@@ -300,6 +301,15 @@ def test_fit_recovers_a_hidden_room_from_a_rig_like_bag(hidden_room):
     x, fs = avsim.open(d / "twin").sessions[0].audio()
     twin_slope = fit_audio(x, fs)["noise_slope_db_per_oct"]
     assert twin_slope == pytest.approx(fit["per_session"][0]["audio"]["noise_slope_db_per_oct"], abs=0.75)
+
+
+def test_the_fit_in_one_process_is_the_fit_in_two(hidden_room, tmp_path):
+    d = hidden_room
+    p = _cli("fit", str(d / "ing"), "--out", str(tmp_path / "twin.toml"), "--report", str(tmp_path / "rep"),
+             "--quiet", "--workers", "1")
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "twin.toml").read_text() == (d / "twin.toml").read_text()
+    assert json.loads((tmp_path / "rep" / "fit.json").read_text()) == json.loads((d / "rep" / "fit.json").read_text())
 
 
 def test_fit_without_lidar_fits_the_audio_and_says_what_it_could_not(hidden_room, tmp_path):

@@ -152,20 +152,25 @@ def quiet_level(ambient_db_spl: float, self_noise_db_spl: float) -> float:
     return float(10 * np.log10(10 ** (ambient_db_spl / 10) + 10 ** (self_noise_db_spl / 10)))
 
 
-def preset_profiles(spec, level_db: float, minutes: float = PRESET_MINUTES) -> dict[str, list[float]]:
+def preset_profiles(spec, level_db: float, minutes: float = PRESET_MINUTES, workers: int = 1) -> dict[str, list[float]]:
     """{"FOOTWEAR_FLOOR": octave profile}: each footwear × floor's steps as :func:`measure` reads them in a
-    simulated session of the twin so far with one walker at ``level_db``."""
+    simulated session of the twin so far with one walker at ``level_db``; ``workers`` processes simulate them."""
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+
     from avsim.config.walkers import FOOTWEAR
     from avsim.sensors.acoustics.footsteps import FLOORS
 
-    out = {}
-    for fw in FOOTWEAR:
-        for fl in FLOORS:
-            prof = calibration(spec, level_db, minutes,
-                               {"walkers.footwear": [fw], "room.floor_surface": fl})["apparent"]["profile_db"]
-            if prof is not None:
-                out[f"{fw}_{fl}"] = prof
-    return out
+    keys = [(fw, fl) for fw in FOOTWEAR for fl in FLOORS]
+    values = [{"walkers.footwear": [fw], "room.floor_surface": fl} for fw, fl in keys]
+    run = partial(calibration, spec, level_db, minutes)
+    if workers > 1:
+        with ProcessPoolExecutor(min(workers, len(keys))) as pool:
+            cals = list(pool.map(run, values))
+    else:
+        cals = [run(v) for v in values]
+    return {f"{fw}_{fl}": c["apparent"]["profile_db"] for (fw, fl), c in zip(keys, cals)
+            if c["apparent"]["profile_db"] is not None}
 
 
 def nearest_preset(profile_db, references: dict[str, list[float]]) -> tuple[str, dict[str, float]]:

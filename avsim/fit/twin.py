@@ -52,8 +52,9 @@ def _yaw_deg(T: np.ndarray) -> float:
     return float(np.degrees(math.atan2(T[1, 0], T[0, 0])))
 
 
-def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool = True) -> dict:
-    """One session's measurements; ``notes`` says what could not be measured and why."""
+def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool = True, workers: int = 1) -> dict:
+    """One session's measurements; ``notes`` says what could not be measured and why. ``workers``: processes
+    for the teacher's scans."""
     meta = session.meta
     out: dict = {"session": session.id, "duration_s": session.duration_s, "notes": []}
     lid = meta.get("lidar") or {}
@@ -93,7 +94,7 @@ def fit_session(session, *, full_scale_db_spl: float = 110.0, run_teacher: bool 
     elif run_teacher and "room" in out and session.samples:
         from avsim.teacher import label_session
 
-        cols, _ = label_session(session)
+        cols, _ = label_session(session, workers=workers)
         out["people_source"] = "the LIDAR teacher, run by fit"
     if cols is not None:
         out["people"] = fit_people(cols)
@@ -197,8 +198,9 @@ def _walker_corridor(room: dict, put, unc: dict) -> None:
             f"the rig in the measured room (its nearest wall {nearest:.3f} m from the rig axis)")
 
 
-def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict:
-    """The scene's values from every session's measurements (and the room's measured ``t30``, {band Hz: s}):
+def combine(sessions: list[dict], t30: dict[float, float] | None = None, workers: int = 1) -> dict:
+    """The scene's values from every session's measurements (and the room's measured ``t30``, {band Hz: s};
+    ``workers``: processes for the calibrations that run apart):
     {"scene": {section: {field: value}}, "evidence": {"section.field": text}, "spread": {"section.field":
     half-width}, "not_fitted": [text]}."""
     fit = Fitted()
@@ -208,7 +210,7 @@ def combine(sessions: list[dict], t30: dict[float, float] | None = None) -> dict
     _combine_people(fit, sessions)
     if t30:
         _combine_t30(fit, t30)
-    _combine_presets(fit, sessions)
+    _combine_presets(fit, sessions, workers)
     if not t30:
         _combine_decay(fit, sessions)  # its model's heels are the fitted footwear's
     _combine_levels(fit, sessions)
@@ -302,7 +304,7 @@ def _combine_audio(fit: Fitted, sessions: list[dict]) -> None:
         missing.append("audio, mics: no audio")
 
 
-def _combine_presets(fit: Fitted, sessions: list[dict]) -> None:
+def _combine_presets(fit: Fitted, sessions: list[dict], workers: int = 1) -> None:
     """The floor (the room's) and the footwear (each session's walker) whose simulated steps' octave profile
     is nearest the recorded one (:func:`avsim.fit.steps.preset_profiles`)."""
     from avsim.config.walkers import FOOTWEAR
@@ -316,7 +318,7 @@ def _combine_presets(fit: Fitted, sessions: list[dict]) -> None:
     level = float(np.median([s["steps"]["level_db"] for s in found])) + FIRST_OFFSET_DB
     noise = float(np.median([s["audio"]["noise_level_db_spl"] for s in found]))
     refs = preset_profiles(twin_so_far(fit, {"audio.noise_mode": "level", "audio.ambient_level_db": _ambient(noise)}),
-                           round(level, 2))
+                           round(level, 2), workers=workers)
     for s in found:
         s["steps"]["preset"], s["steps"]["preset_rms_db"] = nearest_preset(s["steps"]["profile_db"], refs)
     picks = [s["steps"]["preset"].split("_") for s in found]
@@ -575,17 +577,18 @@ def scene_toml(fit: dict, name: str, source: str, spread: bool = False) -> str:
 
 
 def fit_dataset(path: str | Path, *, full_scale_db_spl: float = 110.0, run_teacher: bool = True,
-                t30: dict[float, float] | None = None, progress=None) -> dict:
+                t30: dict[float, float] | None = None, progress=None, workers: int = 1) -> dict:
     """{"dataset", "per_session": [fit_session()], **combine()} for a dataset folder; ``t30``: the room's
-    measured T30, {octave band Hz: s}."""
+    measured T30, {octave band Hz: s}; ``workers``: processes for the parts that run apart (the same fit
+    whatever the number)."""
     import avsim
 
     ds = avsim.open(path)
     sessions = []
     for i, s in enumerate(ds.sessions):
-        sessions.append(fit_session(s, full_scale_db_spl=full_scale_db_spl, run_teacher=run_teacher))
+        sessions.append(fit_session(s, full_scale_db_spl=full_scale_db_spl, run_teacher=run_teacher, workers=workers))
         if progress is not None:
             progress(i + 1, len(ds.sessions))
     if not sessions:
         raise ConfigError(f"{path}: the dataset has no sessions")
-    return {"dataset": str(path), "per_session": sessions, **combine(sessions, t30)}
+    return {"dataset": str(path), "per_session": sessions, **combine(sessions, t30, workers)}
