@@ -123,12 +123,18 @@ def step_times(x: np.ndarray, fs: int, healthy=None) -> np.ndarray:
     """Times (s, the 10 ms frames' starts) of the array level's step peaks (see the module's doc)."""
     from scipy.signal import butter, find_peaks, sosfilt
 
+    from ..parallel import side_by_side
+
     cols = x if healthy is None else x[:, healthy]
     sos = butter(4, [200.0, min(4000.0, 0.45 * fs)], btype="bandpass", fs=fs, output="sos")
-    y = sosfilt(sos, cols.astype(np.float64), axis=0)
     n = int(round(STEP_FRAME_S * fs))
-    k = len(y) // n
-    level = 10 * np.log10(np.median(np.mean(y[: k * n].reshape(k, n, -1) ** 2, axis=1), axis=1) + 1e-30)
+    k = len(cols) // n
+
+    def power(m: int) -> np.ndarray:  # one mic's band power per frame
+        y = sosfilt(sos, cols[:, m].astype(np.float64))
+        return np.mean(y[: k * n].reshape(k, n) ** 2, axis=1)
+
+    level = 10 * np.log10(np.median(np.stack(side_by_side(power, range(cols.shape[1])), 1), axis=1) + 1e-30)
     floor = np.percentile(level, 100 * QUIET_SHARE)
     peaks, _ = find_peaks(level, height=floor + STEP_PROMINENCE_DB, distance=int(MIN_STEP_S / STEP_FRAME_S),
                           prominence=STEP_PROMINENCE_DB)

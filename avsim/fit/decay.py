@@ -60,6 +60,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..parallel import side_by_side
+
 FRAME_S = 0.005
 #: Frames kept before the aligned peak.
 PRE_FRAMES = 4
@@ -102,8 +104,6 @@ REFINE = 3
 #: most this many such rooms, the best first.
 SHOE_POOLS = 4
 SHOE_ROOMS = 4
-#: Engines built and heard side by side (the machines this runs on have two cores or more).
-THREADS = 2
 #: The forefoot's delay after the heel, searched in frames.
 TOE_FRAMES = range(12, 40, 2)
 #: ... give or take a few frames (weights over 0 … 4 frames later: the delay then means the middle one)
@@ -158,18 +158,26 @@ def step_envelopes(x: np.ndarray, fs: int, steps_t: np.ndarray, steps_xy: np.nda
     keep = [i for i, (t, p) in enumerate(zip(steps_t, steps_xy))
             if np.all(np.isfinite(p)) and (t - SEARCH_S) / FRAME_S >= PRE_FRAMES
             and (t + SEARCH_S) / FRAME_S + n_after < k_total]
-    acc = {b: np.zeros((GROUPS, ne)) for b in BANDS_HZ}
-    for m in healthy:
+
+    def mic(m: int) -> dict:
+        """{band: (GROUPS, frames)} mic ``m``'s step envelopes summed per group."""
         xm = np.asarray(x[:, m], np.float64)
         bb = _framed(sosfilt(wide, xm), n)
         peaks = []
         for i in keep:
             a = int((steps_t[i] - SEARCH_S) / FRAME_S)
             peaks.append(a + int(np.argmax(bb[a: int((steps_t[i] + SEARCH_S) / FRAME_S)])))
+        out = {b: np.zeros((GROUPS, ne)) for b in BANDS_HZ}
         for b, sos in bands.items():
             e = _framed(sosfilt(sos, xm), n)
             for j, f0 in enumerate(peaks):
-                acc[b][j % GROUPS] += _aligned(e, f0)
+                out[b][j % GROUPS] += _aligned(e, f0)
+        return out
+
+    acc = {b: np.zeros((GROUPS, ne)) for b in BANDS_HZ}
+    for part in side_by_side(mic, healthy):  # summed in the mics' order, whatever the threads
+        for b in BANDS_HZ:
+            acc[b] += part[b]
     pairs = len(keep) * len(healthy)
     shifts = np.zeros(2 * n_after + 1)
     for i in keep:
@@ -626,18 +634,6 @@ def fit_materials(meas: dict, cfg, mics_m: np.ndarray, sounds: dict[str, list[tu
                            for b in use},
             "t30_uncertain": any(k in rings_otherwise for k in rivals),
             "sensitivity": {f: round(g, 3) for f, g in growth.items()}}
-
-
-def side_by_side(fn, items) -> list:
-    """``[fn(x) for x in items]``, :data:`THREADS` at a time: the engine's builds, its RIRs and the band
-    filters spend their time in numpy and scipy, which let go of the GIL."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    items = list(items)
-    if len(items) < 2:
-        return [fn(x) for x in items]
-    with ThreadPoolExecutor(max_workers=min(THREADS, len(items))) as pool:
-        return list(pool.map(fn, items))
 
 
 def misfit_gap(model: dict, best: dict, meas: dict, use: list, shifts: np.ndarray) -> tuple[float, float]:

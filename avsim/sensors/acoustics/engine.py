@@ -46,6 +46,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ...parallel import side_by_side
 from ...rng import substream
 from .diffuse import array_symmetries, diffuse_mixing
 from .room import RoomSpec
@@ -304,8 +305,7 @@ class RoomEngine:
         k_s = max(1, int(round(smooth_s * self.fs)))
         t0, t1 = 0.0, min(t_cap, 0.3)
         while True:
-            for p, (src, mic) in enumerate(pairs):
-                self.late_image_trains(src, mic, t1, t0, out=trains[p])
+            side_by_side(lambda p: self.late_image_trains(*pairs[p], t1, t0, out=trains[p]), range(len(pairs)))
             n1 = int(t1 * self.fs)
             e = self.band_energy(trains[..., :n1]).mean(0)  # (B, n1)
             cs = np.concatenate([np.zeros((len(e), 1)), np.cumsum(e, 1)], 1)
