@@ -100,6 +100,8 @@ MIN_SENSITIVITY = 0.2
 #: Gauss-Newton steps that take the mix's relative least squares to least squares in dB (a relative fit
 #: would rather undershoot a stretch it cannot follow than overshoot it).
 REFINE = 3
+#: The model's heel peaks (its direct sound) within this of the RIR's start.
+MODEL_PEAK_S = 0.2
 #: Single individuals whose shoes a room that rings otherwise is heard with (:func:`fit_materials`), and at
 #: most this many such rooms, the best first.
 SHOE_POOLS = 4
@@ -255,15 +257,19 @@ def place_rirs(eng, positions_xy: np.ndarray, mics_m: np.ndarray) -> list[np.nda
 def rir_envelope(rirs: list[np.ndarray], fs: int, sounds: list[tuple[np.ndarray, np.ndarray]]) -> dict:
     """{band: ((frames,) heel, (frames,) forefoot)}: the step envelopes of RIRs (:func:`place_rirs`), each
     convolved with one of the ``sounds``' heel and its forefoot, read as :func:`step_envelopes` reads a
-    recording — both at the heel's peak frame (each place another pair of shoes)."""
+    recording — both at the heel's peak frame (each place another pair of shoes), which the direct sound puts
+    within :data:`MODEL_PEAK_S`: what rings later is not read."""
     from scipy.signal import fftconvolve, sosfilt
 
     n = int(round(FRAME_S * fs))
     wide, bands = filters(fs)
-    acc = {b: np.zeros((2, _frames()[0])) for b in BANDS_HZ}
+    ne = _frames()[0]
+    keep = (int(MODEL_PEAK_S / FRAME_S) + ne) * n  # the samples the envelopes read (the filters are causal)
+    acc = {b: np.zeros((2, ne)) for b in BANDS_HZ}
     for j, h in enumerate(rirs):
         heel, toe = sounds[j % len(sounds)]
-        y = np.stack([fftconvolve(h, heel[None], axes=1), fftconvolve(h, toe[None], axes=1)])  # (2, mics, samples)
+        h = h[:, :keep]
+        y = np.stack([fftconvolve(h, s[None], axes=1)[:, :keep] for s in (heel, toe)])  # (2, mics, samples)
         f0 = np.argmax(_framed(sosfilt(wide, y[0], axis=-1), n), axis=-1)
         for b, sos in bands.items():
             e = _framed(sosfilt(sos, y, axis=-1), n)
