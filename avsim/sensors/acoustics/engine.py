@@ -304,8 +304,12 @@ class RoomEngine:
         trains = np.zeros((len(pairs), len(self.centers_hz), n_cap))
         k_s = max(1, int(round(smooth_s * self.fs)))
         t0, t1 = 0.0, min(t_cap, 0.3)
+        def shell(p: int) -> None:  # pair p's images arriving in [t0, t1), into its trains
+            src, mic = pairs[p]
+            self.late_image_trains(src, mic, t1, t0, out=trains[p])
+
         while True:
-            side_by_side(lambda p: self.late_image_trains(*pairs[p], t1, t0, out=trains[p]), range(len(pairs)))
+            side_by_side(shell, range(len(pairs)))
             n1 = int(t1 * self.fs)
             e = self.band_energy(trains[..., :n1]).mean(0)  # (B, n1)
             cs = np.concatenate([np.zeros((len(e), 1)), np.cumsum(e, 1)], 1)
