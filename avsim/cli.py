@@ -389,12 +389,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"avsim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("avsim: interrupted; finished sessions are kept (use --resume)", file=sys.stderr)
+        print(f"avsim {args.command}: interrupted{_KEPT if args.command == 'generate' else ''}", file=sys.stderr)
         return 130
     except OSError as exc:  # e.g. the disk filled up: what finished is kept, the rest is redone on --resume
-        print(f"avsim {args.command}: error: {exc.strerror or exc} ({exc.filename or 'output'}); "
-              "finished sessions are kept (generate --resume continues)", file=sys.stderr)
+        print(f"avsim {args.command}: error: {exc.strerror or exc} ({exc.filename or 'output'})"
+              f"{_KEPT if args.command == 'generate' else ''}", file=sys.stderr)
         return 1
+
+
+#: What an interrupted or failed ``avsim generate`` keeps.
+_KEPT = "; finished sessions are kept (generate --resume continues)"
 
 
 if __name__ == "__main__":

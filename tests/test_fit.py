@@ -312,6 +312,25 @@ def test_the_fit_in_one_process_is_the_fit_in_two(hidden_room, tmp_path):
     assert json.loads((tmp_path / "rep" / "fit.json").read_text()) == json.loads((d / "rep" / "fit.json").read_text())
 
 
+def test_ctrl_c_stops_the_fit_and_its_workers_and_writes_nothing(hidden_room, tmp_path):
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "twin.toml"
+    p = subprocess.Popen([sys.executable, "-m", "avsim", "fit", str(hidden_room / "ing"), "--out", str(out),
+                          "--quiet", "--workers", "2"], stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(8)
+    assert p.poll() is None, "the fit ended before it was interrupted"
+    os.killpg(p.pid, signal.SIGINT)  # Ctrl-C reaches the terminal's whole process group
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "avsim fit: interrupted" in err and "--resume" not in err, err
+    time.sleep(1)
+    left = subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert left == [] and list(tmp_path.iterdir()) == []
+
+
 def test_fit_without_lidar_fits_the_audio_and_says_what_it_could_not(hidden_room, tmp_path):
     import shutil
 
