@@ -88,14 +88,7 @@ def combine_look(fit: Fitted, sessions: list[dict]) -> None:
     """The floor's, walls' and ceiling's colour (``camera.floor_*``, ``wall_*``, ``ceiling_value``) at which
     the twin's lit frames show the recording's (:mod:`avsim.fit.look`): two renders of the twin so far, and
     between them one of flat surfaces for the textures (:func:`_textures`)."""
-    from .look import (
-        SIZE_PX,
-        SURFACES,
-        albedo_rgb,
-        look_values,
-        surface_colours,
-        surface_labels,
-    )
+    from .look import SIZE_PX, SURFACES, albedo_rgb, look_values, surface_colours, surface_labels
     from .people import EXPOSURE_WIDTH_PX, twin_frames
 
     imgs = [s["camera"]["median_image"] for s in sessions if s.get("camera", {}).get("median_image") is not None]

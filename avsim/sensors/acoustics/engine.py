@@ -304,6 +304,9 @@ class RoomEngine:
         trains = np.zeros((len(pairs), len(self.centers_hz), n_cap))
         k_s = max(1, int(round(smooth_s * self.fs)))
         t0, t1 = 0.0, min(t_cap, 0.3)
+        # imported before the shells' threads import it: two first imports at once can half-load scipy
+        import scipy.sparse  # noqa: F401
+
         def shell(p: int) -> None:  # pair p's images arriving in [t0, t1), into its trains
             src, mic = pairs[p]
             self.late_image_trains(src, mic, t1, t0, out=trains[p])
